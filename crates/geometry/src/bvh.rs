@@ -1,0 +1,546 @@
+//! The BVH over a scene's triangles (obvhs' compressed wide BVH8) and the ray queries on it.
+//!
+//! Three obvhs pitfalls are handled here, each guarded by a test:
+//! 1. The stock build presets degenerate on finely tessellated axis-aligned walls (node
+//!    visits per ray grow with the tessellation) unless `search_depth_threshold = 0`:
+//!    [`build_params`] sets it.
+//! 2. CwBvh traversal picks the child order from the sign of each direction component but
+//!    the slab test from its inverse, so a `-0.0` component makes them disagree and hits are
+//!    missed. [`Ray::new`] adds `+0.0`, which turns `-0.0` into `+0.0`.
+//! 3. obvhs' Möller–Trumbore triangle test is not watertight (rays through a shared edge can
+//!    slip between two triangles). We intersect with the watertight test of Woop, Benthin and
+//!    Wald (JCGT 2013) instead, on our own copy of the triangles in BVH order.
+//!
+//! Two more, found here while testing the above:
+//! 4. The node slab test is not robust for flat boxes (every axis-aligned wall has them): a
+//!    ray through the corner where two flat leaf boxes meet can miss both. The BVH is built
+//!    over triangle boxes padded by a few ulps ([`padded_aabb`]), so no box is flat and
+//!    neighbouring boxes overlap.
+//! 5. The node test culls boxes whose exit is closer than t = 1e-4 (an absolute constant),
+//!    which would blind every query in a scene 1e-4 m in size. The ray handed to obvhs
+//!    starts [`TRAVERSAL_BACKOFF`] behind the real origin, so nothing in front of the real
+//!    origin is culled; triangles are still tested against the real ray.
+
+use crate::scene::{Scene, TriangleId};
+use glam::{UVec2, Vec3, Vec3A};
+use obvhs::{Boundable, BvhBuildParams, aabb::Aabb, cwbvh::CwBvh, ploc::PlocSearchDistance};
+use std::time::Duration;
+
+/// A ray `origin + t·direction`, `0 < t < t_max`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Ray {
+    pub origin: Vec3,
+    /// Unit direction, with no `-0.0` component (see the module doc).
+    pub direction: Vec3,
+    pub t_max: f32,
+}
+
+impl Ray {
+    /// `direction` must be unit length (not checked beyond a debug assertion).
+    #[inline]
+    pub fn new(origin: Vec3, direction: Vec3, t_max: f32) -> Ray {
+        debug_assert!(direction.is_normalized(), "ray direction {direction} is not unit");
+        // -0.0 + 0.0 = +0.0: keeps CwBvh's octant and slab tests consistent.
+        Ray { origin, direction: direction + Vec3::ZERO, t_max }
+    }
+
+    #[inline]
+    pub fn at(&self, t: f32) -> Vec3 {
+        self.origin + self.direction * t
+    }
+}
+
+/// The closest intersection of a ray with the scene.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Hit {
+    /// The scene triangle hit.
+    pub triangle: TriangleId,
+    /// Ray parameter: distance along the unit direction, m.
+    pub t: f32,
+    /// Barycentric weight of vertex 1.
+    pub b1: f32,
+    /// Barycentric weight of vertex 2.
+    pub b2: f32,
+}
+
+/// The build parameters relume uses: obvhs' `fast_build` with `search_depth_threshold = 0`
+/// (pitfall 1 in the module doc) and a bit more reinsertion, which measured better per ray
+/// on scene b at almost the same build time.
+pub const fn build_params() -> BvhBuildParams {
+    let mut p = BvhBuildParams::fast_build();
+    p.ploc_search_distance = PlocSearchDistance::Low;
+    p.search_depth_threshold = 0;
+    p.reinsertion_batch_ratio = 0.05;
+    p.max_prims_per_leaf = 3;
+    p
+}
+
+/// The three vertices of a triangle: all the watertight test needs.
+type TriangleVertices = [Vec3A; 3];
+
+/// A triangle's bounding box as the BVH builder sees it (pitfall 4 in the module doc).
+struct PaddedBox(Aabb);
+
+impl Boundable for PaddedBox {
+    fn aabb(&self) -> Aabb {
+        self.0
+    }
+}
+
+/// The triangle's box grown by 2^-20 of its largest coordinate plus `floor` on every side:
+/// a few ulps, enough that no box is flat and the slab test at a box edge has margin.
+pub fn padded_aabb(vertices: &TriangleVertices, floor: f32) -> Aabb {
+    let min = vertices[0].min(vertices[1]).min(vertices[2]);
+    let max = vertices[0].max(vertices[1]).max(vertices[2]);
+    let pad = min.abs().max(max.abs()).max_element() * (1.0 / 1_048_576.0) + floor;
+    Aabb::new(min - pad, max + pad)
+}
+
+/// The scene's BVH. Triangles are stored in BVH leaf order, so a leaf's triangles are
+/// adjacent in memory.
+pub struct Bvh {
+    cwbvh: CwBvh,
+    /// Vertices of each BVH primitive, in BVH order.
+    triangles: Vec<TriangleVertices>,
+    /// BVH primitive → scene triangle id.
+    ids: Vec<TriangleId>,
+    /// Absolute part of the ray-origin offset, m: 2^-18 × the scene extent.
+    offset_floor: f32,
+    build_time: Duration,
+}
+
+/// How far behind its origin a ray's BVH traversal starts, m: twice obvhs' node-test cut-off
+/// of t = 1e-4 (pitfall 5 in the module doc).
+pub const TRAVERSAL_BACKOFF: f32 = 2e-4;
+
+/// Relative ray-origin offset: 2^-18, i.e. 32 ulps of the coordinate it is applied to.
+const OFFSET_RELATIVE: f32 = 1.0 / 262_144.0;
+
+impl Bvh {
+    pub fn build(scene: &Scene) -> Bvh {
+        Bvh::build_with(scene, build_params())
+    }
+
+    pub fn build_with(scene: &Scene, params: BvhBuildParams) -> Bvh {
+        let start = std::time::Instant::now();
+        let bounds = scene.bounds();
+        let extent = if bounds.is_empty() { 1.0 } else { bounds.extent().max(f32::MIN_POSITIVE) };
+        let offset_floor = extent * OFFSET_RELATIVE;
+        let vertices: Vec<TriangleVertices> = (0..scene.n_triangles() as u32).map(|t| scene.vertices(t).map(Vec3A::from)).collect();
+        let boxes: Vec<PaddedBox> = vertices.iter().map(|v| PaddedBox(padded_aabb(v, offset_floor * 0.25))).collect();
+        let cwbvh = if boxes.is_empty() {
+            CwBvh::default()
+        } else {
+            obvhs::cwbvh::builder::build_cwbvh(&boxes, params, &mut Duration::default())
+        };
+        let ids = cwbvh.primitive_indices.clone();
+        let triangles = ids.iter().map(|&id| vertices[id as usize]).collect();
+        Bvh { cwbvh, triangles, ids, offset_floor, build_time: start.elapsed() }
+    }
+
+    /// The ray as obvhs traverses it: started [`TRAVERSAL_BACKOFF`] behind the real origin
+    /// (pitfall 5 in the module doc).
+    #[inline]
+    fn obvhs_ray(&self, ray: &Ray) -> obvhs::ray::Ray {
+        let direction = Vec3A::from(ray.direction);
+        let origin = Vec3A::from(ray.origin) - direction * TRAVERSAL_BACKOFF;
+        obvhs::ray::Ray::new(origin, direction, 0.0, ray.t_max + TRAVERSAL_BACKOFF)
+    }
+
+    /// Wall-clock time the build took.
+    pub fn build_time(&self) -> Duration {
+        self.build_time
+    }
+
+    pub fn n_nodes(&self) -> usize {
+        self.cwbvh.nodes.len()
+    }
+
+    /// The closest hit with `0 < t < ray.t_max`.
+    #[inline]
+    pub fn closest_hit(&self, ray: &Ray) -> Option<Hit> {
+        self.traverse_closest::<false>(ray).0
+    }
+
+    /// The closest hit and the number of BVH nodes visited (for benchmarks).
+    pub fn closest_hit_counting(&self, ray: &Ray) -> (Option<Hit>, u32) {
+        self.traverse_closest::<true>(ray)
+    }
+
+    /// Whether anything lies on the ray with `0 < t < ray.t_max`.
+    #[inline]
+    pub fn occluded(&self, ray: &Ray) -> bool {
+        if self.cwbvh.nodes.is_empty() {
+            return false;
+        }
+        let test = WatertightRay::new(ray);
+        let bvh_ray = self.obvhs_ray(ray);
+        let mut state = self.cwbvh.new_traversal(bvh_ray.direction);
+        let mut node;
+        let mut occluded = false;
+        obvhs::traverse!(self.cwbvh, node, state, node.intersect_ray(&bvh_ray, state.oct_inv4), {
+            if test.intersect(&self.triangles[state.primitive_id as usize], ray.t_max).is_some() {
+                occluded = true;
+                break;
+            }
+        });
+        occluded
+    }
+
+    fn traverse_closest<const COUNT: bool>(&self, ray: &Ray) -> (Option<Hit>, u32) {
+        if self.cwbvh.nodes.is_empty() {
+            return (None, 0);
+        }
+        let test = WatertightRay::new(ray);
+        let mut bvh_ray = self.obvhs_ray(ray);
+        let mut t_best = ray.t_max;
+        let mut state = self.cwbvh.new_traversal(bvh_ray.direction);
+        let mut node;
+        let mut best: Option<(u32, f32, f32, f32)> = None;
+        let mut visits = 0u32;
+        obvhs::traverse!(
+            self.cwbvh,
+            node,
+            state,
+            {
+                if COUNT {
+                    visits += 1;
+                }
+                node.intersect_ray(&bvh_ray, state.oct_inv4)
+            },
+            {
+                let primitive = state.primitive_id;
+                if let Some((t, b1, b2)) = test.intersect(&self.triangles[primitive as usize], t_best) {
+                    best = Some((primitive, t, b1, b2));
+                    t_best = t;
+                    // Nodes beyond the hit are culled (in the backed-off ray's t).
+                    bvh_ray.tmax = t + TRAVERSAL_BACKOFF;
+                }
+            }
+        );
+        let hit = best.map(|(primitive, t, b1, b2)| Hit { triangle: self.ids[primitive as usize], t, b1, b2 });
+        (hit, visits)
+    }
+
+    /// The distance a ray origin is pushed off a surface at `position`: 32 ulps of the
+    /// position's largest coordinate plus 32 ulps of the scene extent, so it is correct at any
+    /// scene scale (the error of a hit point is a few ulps of the coordinates involved).
+    #[inline]
+    pub fn offset_distance(&self, position: Vec3) -> f32 {
+        position.abs().max_element() * OFFSET_RELATIVE + self.offset_floor
+    }
+
+    /// The origin for a ray leaving a surface at `position` with unit geometric normal
+    /// `geometric_normal` towards `direction`: pushed off the surface to the side the ray
+    /// goes (also for a ray exactly in the tangent plane, which goes to the front side).
+    #[inline]
+    pub fn offset_origin(&self, position: Vec3, geometric_normal: Vec3, direction: Vec3) -> Vec3 {
+        let side = if geometric_normal.dot(direction) < 0.0 { -1.0 } else { 1.0 };
+        position + geometric_normal * (side * self.offset_distance(position))
+    }
+
+    /// A ray leaving a surface point without hitting the surface it leaves.
+    #[inline]
+    pub fn spawn_ray(&self, position: Vec3, geometric_normal: Vec3, direction: Vec3) -> Ray {
+        Ray::new(self.offset_origin(position, geometric_normal, direction), direction, f32::INFINITY)
+    }
+
+    /// A shadow ray from a surface point towards `target`, stopping short of it by the
+    /// offset at the target (so a target on a surface does not occlude itself). `None` if the
+    /// target is (numerically) at the origin.
+    #[inline]
+    pub fn spawn_ray_to(&self, position: Vec3, geometric_normal: Vec3, target: Vec3) -> Option<Ray> {
+        let towards = target - position;
+        let direction = towards.try_normalize()?;
+        let origin = self.offset_origin(position, geometric_normal, direction);
+        let distance = (target - origin).length() - self.offset_distance(target);
+        (distance > 0.0).then(|| Ray::new(origin, direction, distance))
+    }
+}
+
+
+/// The per-ray part of the watertight ray/triangle test (Woop, Benthin, Wald 2013): a shear
+/// that maps the ray to the +z axis, so edge tests are exact 2D sign tests that two triangles
+/// sharing an edge evaluate identically.
+#[derive(Clone, Copy)]
+pub struct WatertightRay {
+    origin: Vec3A,
+    kx: usize,
+    ky: usize,
+    kz: usize,
+    shear: Vec3A,
+}
+
+impl WatertightRay {
+    #[inline]
+    pub fn new(ray: &Ray) -> WatertightRay {
+        let d = Vec3A::from(ray.direction);
+        let kz = d.abs().max_position();
+        let mut kx = (kz + 1) % 3;
+        let mut ky = (kx + 1) % 3;
+        // Keep the winding (and so the sign of the determinant) consistent.
+        if d[kz] < 0.0 {
+            std::mem::swap(&mut kx, &mut ky);
+        }
+        let shear = Vec3A::new(d[kx] / d[kz], d[ky] / d[kz], 1.0 / d[kz]);
+        WatertightRay { origin: Vec3A::from(ray.origin), kx, ky, kz, shear }
+    }
+
+    /// Returns (t, b1, b2) for a hit with `0 < t < t_max`.
+    #[inline]
+    pub fn intersect(&self, triangle: &TriangleVertices, t_max: f32) -> Option<(f32, f32, f32)> {
+        let (kx, ky, kz) = (self.kx, self.ky, self.kz);
+        let a = triangle[0] - self.origin;
+        let b = triangle[1] - self.origin;
+        let c = triangle[2] - self.origin;
+        let (sx, sy, sz) = (self.shear.x, self.shear.y, self.shear.z);
+        let ax = a[kx] - sx * a[kz];
+        let ay = a[ky] - sy * a[kz];
+        let bx = b[kx] - sx * b[kz];
+        let by = b[ky] - sy * b[kz];
+        let cx = c[kx] - sx * c[kz];
+        let cy = c[ky] - sy * c[kz];
+        let mut u = cx * by - cy * bx;
+        let mut v = ax * cy - ay * cx;
+        let mut w = bx * ay - by * ax;
+        // An edge function of exactly zero is decided in double precision, so that the
+        // ray through a shared edge or vertex is claimed consistently.
+        if u == 0.0 || v == 0.0 || w == 0.0 {
+            let (ax, ay, bx, by, cx, cy) = (ax as f64, ay as f64, bx as f64, by as f64, cx as f64, cy as f64);
+            u = (cx * by - cy * bx) as f32;
+            v = (ax * cy - ay * cx) as f32;
+            w = (bx * ay - by * ax) as f32;
+        }
+        if (u < 0.0 || v < 0.0 || w < 0.0) && (u > 0.0 || v > 0.0 || w > 0.0) {
+            return None;
+        }
+        let det = u + v + w;
+        if det == 0.0 {
+            return None;
+        }
+        let az = sz * a[kz];
+        let bz = sz * b[kz];
+        let cz = sz * c[kz];
+        let t_scaled = u * az + v * bz + w * cz;
+        // t = t_scaled / det must lie in (0, t_max); compare without dividing.
+        let sign = det.signum();
+        let t_signed = t_scaled * sign;
+        if t_signed <= 0.0 || t_signed >= t_max * det.abs() {
+            return None;
+        }
+        let inv_det = 1.0 / det;
+        let t = t_scaled * inv_det;
+        if t <= 0.0 || t >= t_max {
+            return None;
+        }
+        Some((t, v * inv_det, w * inv_det))
+    }
+}
+
+/// Brute force over all triangles: the reference the BVH is tested against.
+pub fn brute_force_closest_hit(scene: &Scene, ray: &Ray) -> Option<Hit> {
+    let test = WatertightRay::new(ray);
+    let mut best: Option<Hit> = None;
+    for t in 0..scene.n_triangles() as u32 {
+        let vertices = scene.vertices(t).map(Vec3A::from);
+        let t_max = best.map_or(ray.t_max, |h| h.t);
+        if let Some((distance, b1, b2)) = test.intersect(&vertices, t_max) {
+            best = Some(Hit { triangle: t, t: distance, b1, b2 });
+        }
+    }
+    best
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sampling::{Rng, uniform_sphere};
+    use crate::scene::{Material, NonFinitePolicy, SceneParts};
+    use proptest::prelude::{ProptestConfig, any, prop_assert, prop_assert_eq, proptest};
+
+    /// A random triangle soup plus a tessellated floor (to exercise shared edges).
+    fn soup(seed: u64, n: usize, scale: f32) -> Scene {
+        let mut rng = Rng::for_index(seed, 0);
+        let mut parts = SceneParts { materials: vec![Material::diffuse("m", Vec3::splat(0.5))], ..Default::default() };
+        for _ in 0..n {
+            let c = Vec3::new(rng.next_f32(), rng.next_f32(), rng.next_f32()) * 2.0 - 1.0;
+            for _ in 0..3 {
+                let v = c + (Vec3::new(rng.next_f32(), rng.next_f32(), rng.next_f32()) - 0.5) * 0.4;
+                parts.positions.push(v * scale);
+            }
+            let i = parts.positions.len() as u32;
+            parts.triangles.push([i - 3, i - 2, i - 1]);
+            parts.material_ids.push(0);
+        }
+        add_grid(&mut parts, 8, -1.0 * scale, 2.0 * scale);
+        Scene::from_parts(parts, NonFinitePolicy::Reject).unwrap().0
+    }
+
+    /// A k×k grid of quads in the plane y = `y`, spanning [-size/2, size/2]² in x and z.
+    fn add_grid(parts: &mut SceneParts, k: u32, y: f32, size: f32) {
+        let base = parts.positions.len() as u32;
+        for j in 0..=k {
+            for i in 0..=k {
+                let x = (i as f32 / k as f32 - 0.5) * size;
+                let z = (j as f32 / k as f32 - 0.5) * size;
+                parts.positions.push(Vec3::new(x, y, z));
+            }
+        }
+        for j in 0..k {
+            for i in 0..k {
+                let v = base + j * (k + 1) + i;
+                parts.triangles.push([v, v + k + 1, v + 1]);
+                parts.triangles.push([v + 1, v + k + 1, v + k + 2]);
+                parts.material_ids.extend([0, 0]);
+            }
+        }
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(32))]
+
+        #[test]
+        fn closest_hit_equals_brute_force(seed in any::<u64>(), n in 1usize..300) {
+            let scene = soup(seed, n, 1.0);
+            let bvh = Bvh::build(&scene);
+            let mut rng = Rng::for_index(seed, 1);
+            for _ in 0..200 {
+                let origin = Vec3::new(rng.next_f32(), rng.next_f32(), rng.next_f32()) * 3.0 - 1.5;
+                let ray = Ray::new(origin, uniform_sphere(rng.next_vec2()), f32::INFINITY);
+                let a = bvh.closest_hit(&ray);
+                let b = brute_force_closest_hit(&scene, &ray);
+                prop_assert_eq!(a.map(|h| h.t), b.map(|h| h.t));
+                if let (Some(a), Some(b)) = (a, b) {
+                    // Equal t with different triangles is a tie between coplanar overlaps.
+                    if a.triangle != b.triangle {
+                        prop_assert_eq!(a.t, b.t);
+                    }
+                }
+            }
+        }
+
+        #[test]
+        fn occlusion_equals_brute_force(seed in any::<u64>(), n in 1usize..300, t_max in 0.01f32..4.0) {
+            let scene = soup(seed, n, 1.0);
+            let bvh = Bvh::build(&scene);
+            let mut rng = Rng::for_index(seed, 2);
+            for _ in 0..200 {
+                let origin = Vec3::new(rng.next_f32(), rng.next_f32(), rng.next_f32()) * 3.0 - 1.5;
+                let ray = Ray::new(origin, uniform_sphere(rng.next_vec2()), t_max);
+                prop_assert_eq!(bvh.occluded(&ray), brute_force_closest_hit(&scene, &ray).is_some());
+            }
+        }
+
+        /// Rays aimed exactly at shared edges and vertices of a tessellated plane never slip
+        /// through it.
+        #[test]
+        fn shared_edges_are_watertight(seed in any::<u64>(), k in 2u32..40) {
+            let mut parts = SceneParts { materials: vec![Material::diffuse("m", Vec3::ONE)], ..Default::default() };
+            add_grid(&mut parts, k, 0.0, 2.0);
+            let scene = Scene::from_parts(parts, NonFinitePolicy::Reject).unwrap().0;
+            let bvh = Bvh::build(&scene);
+            let mut rng = Rng::for_index(seed, 3);
+            for _ in 0..300 {
+                // A point on a grid line (an edge shared by two triangles) or a diagonal.
+                let i = (rng.next_u32() % (k - 1) + 1) as f32 / k as f32 - 0.5;
+                let s = rng.next_f32() - 0.5;
+                let target = match rng.next_u32() % 3 {
+                    0 => Vec3::new(i * 2.0, 0.0, s * 1.8),
+                    1 => Vec3::new(s * 1.8, 0.0, i * 2.0),
+                    _ => Vec3::new(i * 2.0, 0.0, i * 2.0),
+                };
+                let mut d = uniform_sphere(rng.next_vec2());
+                if d.y.abs() < 0.05 { d = Vec3::new(d.x, 0.5, d.z).normalize(); }
+                let origin = target + d * (0.1 + rng.next_f32());
+                let ray = Ray::new(origin, -d, f32::INFINITY);
+                prop_assert!(bvh.closest_hit(&ray).is_some(), "ray {:?} slipped through at {}", ray, target);
+                prop_assert!(bvh.occluded(&ray));
+            }
+        }
+
+        /// Rays spawned from a hit point never hit the surface they leave, at any scene scale
+        /// from 1e-4 to 1e5, including rays in the tangent plane.
+        #[test]
+        fn spawned_rays_do_not_self_intersect(seed in any::<u64>(), exponent in -4i32..=5) {
+            let scale = 10f32.powi(exponent) * 1.37;
+            let scene = soup(seed, 60, scale);
+            let bvh = Bvh::build(&scene);
+            let mut rng = Rng::for_index(seed, 4);
+            for _ in 0..300 {
+                let t = rng.next_u32() % scene.n_triangles() as u32;
+                let b = crate::sampling::uniform_triangle(rng.next_vec2());
+                let p = scene.surface_point(t, b.x, b.y);
+                let n = p.geometric_normal;
+                let frame = crate::sampling::Frame::from_normal(n);
+                let mut local = uniform_sphere(rng.next_vec2());
+                if rng.next_u32() % 4 == 0 { local.z = 0.0; local = local.normalize(); }
+                let d = frame.to_world(local).normalize();
+                let ray = bvh.spawn_ray(p.position, n, d);
+                if let Some(hit) = bvh.closest_hit(&ray) {
+                    prop_assert!(hit.triangle != t, "self-hit at scale {} t = {}", scale, hit.t);
+                }
+            }
+        }
+    }
+
+    /// Pitfall 2: a `-0.0` direction component must not lose hits.
+    #[test]
+    fn negative_zero_direction_hits() {
+        let mut parts = SceneParts { materials: vec![Material::diffuse("m", Vec3::ONE)], ..Default::default() };
+        add_grid(&mut parts, 16, 0.0, 2.0);
+        // A second grid so the BVH has structure in every axis.
+        add_grid(&mut parts, 16, 1.0, 2.0);
+        let scene = Scene::from_parts(parts, NonFinitePolicy::Reject).unwrap().0;
+        let bvh = Bvh::build(&scene);
+        let mut missed = 0;
+        for i in 0..100 {
+            let x = -0.95 + 1.9 * i as f32 / 99.0;
+            for z in [-0.7f32, -0.2, 0.3, 0.8] {
+                let dir = Vec3::new(-0.0, -1.0, -0.0);
+                let ray = Ray::new(Vec3::new(x, 0.5, z), dir, f32::INFINITY);
+                if bvh.closest_hit(&ray).is_none_or(|h| (h.t - 0.5).abs() > 1e-5) {
+                    missed += 1;
+                }
+            }
+        }
+        assert_eq!(missed, 0);
+    }
+
+    /// Pitfall 1: on a finely tessellated axis-aligned box the node visits per ray must not
+    /// grow with the tessellation.
+    #[test]
+    fn node_visits_do_not_grow_with_wall_tessellation() {
+        let visits_for = |k: u32| {
+            let mut parts = SceneParts { materials: vec![Material::diffuse("m", Vec3::ONE)], ..Default::default() };
+            add_grid(&mut parts, k, 0.0, 2.0);
+            add_grid(&mut parts, k, 2.0, 2.0);
+            let scene = Scene::from_parts(parts, NonFinitePolicy::Reject).unwrap().0;
+            let bvh = Bvh::build(&scene);
+            let mut rng = Rng::for_index(9, 9);
+            let mut total = 0u64;
+            for _ in 0..4000 {
+                let origin = Vec3::new(rng.next_f32() * 1.8 - 0.9, 1.0, rng.next_f32() * 1.8 - 0.9);
+                let ray = Ray::new(origin, uniform_sphere(rng.next_vec2()), f32::INFINITY);
+                total += bvh.closest_hit_counting(&ray).1 as u64;
+            }
+            total as f64 / 4000.0
+        };
+        let coarse = visits_for(16);
+        let fine = visits_for(256);
+        // A healthy BVH grows like log(n): 256× the triangles costs a few levels more.
+        assert!(fine < coarse * 2.5 + 4.0, "visits per ray: {coarse} at 16², {fine} at 256²");
+    }
+
+    #[test]
+    fn spawn_ray_to_stops_short_of_its_target_surface() {
+        let mut parts = SceneParts { materials: vec![Material::diffuse("m", Vec3::ONE)], ..Default::default() };
+        add_grid(&mut parts, 4, 0.0, 2.0);
+        add_grid(&mut parts, 4, 1.0, 2.0);
+        let scene = Scene::from_parts(parts, NonFinitePolicy::Reject).unwrap().0;
+        let bvh = Bvh::build(&scene);
+        let ray = bvh.spawn_ray_to(Vec3::new(0.1, 0.0, 0.1), Vec3::Y, Vec3::new(-0.3, 1.0, 0.2)).unwrap();
+        assert!(!bvh.occluded(&ray));
+        let ray = Ray::new(Vec3::new(0.1, 0.5, 0.1), Vec3::Y, 0.6);
+        assert!(bvh.occluded(&ray));
+    }
+}

@@ -1,0 +1,775 @@
+//! The scene model: triangles flattened to world space, materials, lights, cameras.
+//!
+//! Units (see `shared/CONVENTIONS.md`, which relume follows):
+//! - lengths in metres, as written in the file;
+//! - point/spot light `intensity` in W/sr (glTF's candela taken as the number written, no
+//!   683 lm/W factor), so a point light's power is Φ = 4π·I W;
+//! - directional light `intensity` = irradiance in W/m² on a surface facing the light;
+//! - material `emission` = emitted radiance in W/(m²·sr);
+//! - material `albedo` = diffuse reflectance ρ (BRDF ρ/π), linear RGB.
+
+use glam::{Affine3A, Vec2, Vec3};
+use std::f32::consts::PI;
+
+/// Index of a triangle in [`Scene`]'s flat arrays.
+pub type TriangleId = u32;
+
+/// A surface's specular behaviour. Specular surfaces carry no photons (no density estimate
+/// on them) and are the reason a scene gets a caustic map.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Specular {
+    /// Lambertian only.
+    None,
+    /// Ideal mirror; reflectance = the material's albedo.
+    Mirror,
+    /// Smooth dielectric (glass) with index of refraction `ior`; Fresnel-weighted reflection
+    /// and refraction, tinted by the albedo.
+    Dielectric { ior: f32 },
+}
+
+/// A material. `albedo` × the texture (decoded from sRGB to linear) is the diffuse
+/// reflectance ρ, so the BRDF is ρ/π.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Material {
+    pub name: String,
+    /// Diffuse reflectance factor ρ, linear RGB in [0, 1].
+    pub albedo: Vec3,
+    /// Index into [`Scene::textures`], multiplied with `albedo`.
+    pub albedo_texture: Option<u32>,
+    /// Emitted radiance L_e, W/(m²·sr), linear RGB. Zero for non-emitters.
+    pub emission: Vec3,
+    /// Emission from both faces (glTF `doubleSided`); otherwise only the front face (the side
+    /// the counter-clockwise geometric normal points to) emits.
+    pub double_sided: bool,
+    pub specular: Specular,
+}
+
+impl Material {
+    pub fn diffuse(name: &str, albedo: Vec3) -> Material {
+        Material {
+            name: name.to_owned(),
+            albedo,
+            albedo_texture: None,
+            emission: Vec3::ZERO,
+            double_sided: false,
+            specular: Specular::None,
+        }
+    }
+
+    pub fn is_emissive(&self) -> bool {
+        self.emission.max_element() > 0.0
+    }
+}
+
+/// An RGB texture in linear colour (decoded from sRGB at import), sampled bilinearly with
+/// repeat wrapping.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Texture {
+    pub width: u32,
+    pub height: u32,
+    /// Row-major, top row first, linear RGB.
+    pub texels: Vec<[f32; 3]>,
+}
+
+impl Texture {
+    /// Bilinear lookup at `uv` (glTF convention: (0, 0) is the top-left of the image).
+    pub fn sample(&self, uv: Vec2) -> Vec3 {
+        let (w, h) = (self.width as i64, self.height as i64);
+        let x = uv.x * self.width as f32 - 0.5;
+        let y = uv.y * self.height as f32 - 0.5;
+        if !x.is_finite() || !y.is_finite() {
+            return Vec3::ONE;
+        }
+        let (x0, y0) = (x.floor(), y.floor());
+        let (fx, fy) = (x - x0, y - y0);
+        let texel = |xi: i64, yi: i64| -> Vec3 {
+            let xi = xi.rem_euclid(w) as usize;
+            let yi = yi.rem_euclid(h) as usize;
+            Vec3::from(self.texels[yi * self.width as usize + xi])
+        };
+        let (x0, y0) = (x0 as i64, y0 as i64);
+        let top = texel(x0, y0).lerp(texel(x0 + 1, y0), fx);
+        let bottom = texel(x0, y0 + 1).lerp(texel(x0 + 1, y0 + 1), fx);
+        top.lerp(bottom, fy)
+    }
+}
+
+/// glTF's spot cone falloff (CONVENTIONS.md): a smoothstep-like curve in cos θ, not a linear
+/// ramp in angle.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SpotCone {
+    /// Inner cone half-angle, radians: full intensity inside.
+    pub inner_cone: f32,
+    /// Outer cone half-angle, radians: zero outside.
+    pub outer_cone: f32,
+}
+
+impl SpotCone {
+    fn scale_offset(&self) -> (f32, f32) {
+        let cos_outer = self.outer_cone.cos();
+        let scale = 1.0 / (self.inner_cone.cos() - cos_outer).max(0.001);
+        (scale, -cos_outer * scale)
+    }
+
+    /// The falloff factor in [0, 1] at `cos_angle` = cos of the angle to the spot axis.
+    pub fn falloff(&self, cos_angle: f32) -> f32 {
+        let (scale, offset) = self.scale_offset();
+        let t = (cos_angle * scale + offset).clamp(0.0, 1.0);
+        t * t
+    }
+
+    /// ∫ falloff(cos θ) dω over the sphere, in sr: the factor that turns intensity into power.
+    pub fn solid_angle(&self) -> f32 {
+        // falloff = ((c − cos_o)·scale)² for cos_o ≤ c ≤ c1 = cos_o + 1/scale, then 1.
+        let (scale, _) = self.scale_offset();
+        let cos_outer = self.outer_cone.cos();
+        let c1 = (cos_outer + 1.0 / scale).min(1.0);
+        let ramp = scale * scale * (c1 - cos_outer).powi(3) / 3.0;
+        2.0 * PI * (ramp + (1.0 - c1))
+    }
+}
+
+/// The kinds of punctual and distant light (area lights are emissive triangles, see
+/// [`Scene::emitters`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum LightKind {
+    /// Emits uniformly in all directions from `position` (m).
+    Point { position: Vec3 },
+    /// Emits around the unit axis `direction` from `position`, with glTF's cone falloff.
+    Spot { position: Vec3, direction: Vec3, cone: SpotCone },
+    /// Light arriving from infinitely far along the unit `direction` it travels in.
+    Directional { direction: Vec3 },
+}
+
+/// A punctual or directional light.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Light {
+    pub name: String,
+    /// Point/spot: radiant intensity I, W/sr (RGB). Directional: irradiance E, W/m² (RGB),
+    /// on a surface facing the light.
+    pub intensity: Vec3,
+    pub kind: LightKind,
+}
+
+impl Light {
+    /// Emitted power Φ in W (RGB). Directional lights have no finite power of their own; the
+    /// photon tracer uses `intensity × area` of the disk it emits from.
+    pub fn power(&self) -> Option<Vec3> {
+        match self.kind {
+            LightKind::Point { .. } => Some(self.intensity * 4.0 * PI),
+            LightKind::Spot { cone, .. } => Some(self.intensity * cone.solid_angle()),
+            LightKind::Directional { .. } => None,
+        }
+    }
+
+    /// The light's position, if it has one.
+    pub fn position(&self) -> Option<Vec3> {
+        match self.kind {
+            LightKind::Point { position } | LightKind::Spot { position, .. } => Some(position),
+            LightKind::Directional { .. } => None,
+        }
+    }
+}
+
+/// A perspective pinhole camera.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Camera {
+    pub name: String,
+    pub eye: Vec3,
+    /// Unit viewing direction.
+    pub forward: Vec3,
+    /// Unit up vector, orthogonal to `forward`.
+    pub up: Vec3,
+    /// Vertical field of view, radians.
+    pub yfov: f32,
+}
+
+impl Camera {
+    /// A camera at `eye` looking at `target`; `up` need not be orthogonal to the view.
+    /// Returns `None` when `eye == target` or `up` is parallel to the view.
+    pub fn look_at(name: &str, eye: Vec3, target: Vec3, up: Vec3, yfov: f32) -> Option<Camera> {
+        let forward = (target - eye).try_normalize()?;
+        let right = forward.cross(up).try_normalize()?;
+        let up = right.cross(forward);
+        Some(Camera { name: name.to_owned(), eye, forward, up, yfov })
+    }
+
+    /// From a glTF-style transform: the camera looks along its local −Z with +Y up.
+    pub fn from_transform(name: &str, world_from_camera: Affine3A, yfov: f32) -> Option<Camera> {
+        let eye = Vec3::from(world_from_camera.translation);
+        let forward = Vec3::from(world_from_camera.transform_vector3(-Vec3::Z)).try_normalize()?;
+        let up = Vec3::from(world_from_camera.transform_vector3(Vec3::Y));
+        Camera::look_at(name, eye, eye + forward, up, yfov)
+    }
+
+    pub fn right(&self) -> Vec3 {
+        self.forward.cross(self.up)
+    }
+
+    /// The unit direction through image-plane point `ndc` ∈ [0, 1]² ((0, 0) = top-left) for
+    /// an image of `aspect` = width / height.
+    pub fn direction(&self, ndc: Vec2, aspect: f32) -> Vec3 {
+        let tan_half = (0.5 * self.yfov).tan();
+        let x = (2.0 * ndc.x - 1.0) * tan_half * aspect;
+        let y = (1.0 - 2.0 * ndc.y) * tan_half;
+        (self.forward + self.right() * x + self.up * y).normalize()
+    }
+}
+
+/// An emissive triangle: one piece of an area light.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Emitter {
+    pub triangle: TriangleId,
+    /// Emitted radiance L_e, W/(m²·sr).
+    pub radiance: Vec3,
+    /// Area in m².
+    pub area: f32,
+    pub double_sided: bool,
+}
+
+impl Emitter {
+    /// Emitted power Φ = π · L_e · A (· 2 when double-sided), W: a Lambertian emitter's
+    /// radiance integrated over the hemisphere with the cosine gives π.
+    pub fn power(&self) -> Vec3 {
+        let sides = if self.double_sided { 2.0 } else { 1.0 };
+        self.radiance * PI * self.area * sides
+    }
+}
+
+/// What the import found and changed, for the user to see.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct ImportReport {
+    /// Zero-area triangles dropped.
+    pub degenerate_triangles: usize,
+    /// Triangles with a non-finite vertex dropped (only when import is asked to drop them).
+    pub non_finite_triangles: usize,
+    /// Human-readable notes (unsupported features ignored, defaults applied).
+    pub warnings: Vec<String>,
+}
+
+/// Raw scene content before validation: what an importer or a builder produces.
+#[derive(Clone, Debug, Default)]
+pub struct SceneParts {
+    pub name: String,
+    pub positions: Vec<Vec3>,
+    /// Per-vertex shading normals; empty means "use face normals".
+    pub normals: Vec<Vec3>,
+    /// Per-vertex texture coordinates; empty means all zero.
+    pub uvs: Vec<Vec2>,
+    pub triangles: Vec<[u32; 3]>,
+    pub material_ids: Vec<u32>,
+    pub materials: Vec<Material>,
+    pub textures: Vec<Texture>,
+    pub lights: Vec<Light>,
+    pub cameras: Vec<Camera>,
+}
+
+/// Why [`Scene::from_parts`] refused its input.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum SceneError {
+    #[error("triangle {triangle} refers to vertex {index}, but there are only {n_vertices} vertices")]
+    IndexOutOfRange { triangle: usize, index: u32, n_vertices: usize },
+    #[error("triangle {triangle} refers to material {material}, but there are only {n_materials} materials")]
+    MaterialOutOfRange { triangle: usize, material: u32, n_materials: usize },
+    #[error("vertex {vertex} has a non-finite position {position}")]
+    NonFiniteVertex { vertex: usize, position: Vec3 },
+    #[error("{what} arrays disagree in length: {a} vs {b}")]
+    LengthMismatch { what: &'static str, a: usize, b: usize },
+    #[error("material {material} (\"{name}\") has a non-finite or negative value")]
+    BadMaterial { material: usize, name: String },
+    #[error("light {light} (\"{name}\") has a non-finite or negative value")]
+    BadLight { light: usize, name: String },
+    #[error("texture {texture} has {texels} texels, expected {width}×{height}")]
+    BadTexture { texture: usize, texels: usize, width: u32, height: u32 },
+}
+
+/// How [`Scene::from_parts`] treats a triangle with a non-finite vertex.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum NonFinitePolicy {
+    /// Refuse the scene (the default for files: a NaN vertex means the file is broken).
+    #[default]
+    Reject,
+    /// Drop such triangles and count them in the report.
+    Drop,
+}
+
+/// A validated scene, flattened to world space.
+///
+/// **Invariants** (established by [`Scene::from_parts`], relied on everywhere):
+/// every triangle has three in-range, finite vertices and non-zero area; every triangle has
+/// an in-range material; shading normals are unit length and finite; `uvs.len() ==
+/// positions.len()`; materials and lights are finite and non-negative.
+#[derive(Clone, Debug)]
+pub struct Scene {
+    name: String,
+    positions: Vec<Vec3>,
+    normals: Vec<Vec3>,
+    uvs: Vec<Vec2>,
+    triangles: Vec<[u32; 3]>,
+    material_ids: Vec<u32>,
+    materials: Vec<Material>,
+    textures: Vec<Texture>,
+    emitters: Vec<Emitter>,
+    /// Punctual and directional lights: free to change between frames.
+    pub lights: Vec<Light>,
+    pub cameras: Vec<Camera>,
+    bounds: Bounds,
+}
+
+/// An axis-aligned box.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Bounds {
+    pub min: Vec3,
+    pub max: Vec3,
+}
+
+impl Bounds {
+    pub const EMPTY: Bounds = Bounds { min: Vec3::INFINITY, max: Vec3::NEG_INFINITY };
+
+    pub fn from_points(points: impl IntoIterator<Item = Vec3>) -> Bounds {
+        points.into_iter().fold(Bounds::EMPTY, |b, p| Bounds { min: b.min.min(p), max: b.max.max(p) })
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.min.cmpgt(self.max).any()
+    }
+
+    pub fn diagonal(&self) -> Vec3 {
+        if self.is_empty() { Vec3::ZERO } else { self.max - self.min }
+    }
+
+    pub fn center(&self) -> Vec3 {
+        0.5 * (self.min + self.max)
+    }
+
+    /// The length of the diagonal: the scene's characteristic size, m.
+    pub fn extent(&self) -> f32 {
+        self.diagonal().length()
+    }
+
+    pub fn contains(&self, p: Vec3) -> bool {
+        p.cmpge(self.min).all() && p.cmple(self.max).all()
+    }
+}
+
+impl Scene {
+    /// Validates `parts` and builds the scene: drops zero-area triangles (counted in the
+    /// report), normalises or recomputes shading normals, finds the emissive triangles.
+    pub fn from_parts(parts: SceneParts, policy: NonFinitePolicy) -> Result<(Scene, ImportReport), SceneError> {
+        let SceneParts { name, positions, mut normals, mut uvs, triangles, material_ids, materials, textures, lights, cameras } =
+            parts;
+        let mut report = ImportReport::default();
+        if triangles.len() != material_ids.len() {
+            return Err(SceneError::LengthMismatch { what: "triangle and material-id", a: triangles.len(), b: material_ids.len() });
+        }
+        if !normals.is_empty() && normals.len() != positions.len() {
+            return Err(SceneError::LengthMismatch { what: "position and normal", a: positions.len(), b: normals.len() });
+        }
+        if !uvs.is_empty() && uvs.len() != positions.len() {
+            return Err(SceneError::LengthMismatch { what: "position and uv", a: positions.len(), b: uvs.len() });
+        }
+        for (i, m) in materials.iter().enumerate() {
+            let ok = |v: Vec3| v.is_finite() && v.min_element() >= 0.0;
+            let ior_ok = match m.specular {
+                Specular::Dielectric { ior } => ior.is_finite() && ior > 0.0,
+                _ => true,
+            };
+            if !ok(m.albedo) || !ok(m.emission) || !ior_ok || m.albedo_texture.is_some_and(|t| t as usize >= textures.len()) {
+                return Err(SceneError::BadMaterial { material: i, name: m.name.clone() });
+            }
+        }
+        for (i, t) in textures.iter().enumerate() {
+            if t.width == 0 || t.height == 0 || t.texels.len() != t.width as usize * t.height as usize {
+                return Err(SceneError::BadTexture { texture: i, texels: t.texels.len(), width: t.width, height: t.height });
+            }
+        }
+        for (i, l) in lights.iter().enumerate() {
+            let finite = match l.kind {
+                LightKind::Point { position } => position.is_finite(),
+                LightKind::Spot { position, direction, cone } => {
+                    position.is_finite() && direction.is_normalized() && cone.inner_cone.is_finite() && cone.outer_cone.is_finite()
+                }
+                LightKind::Directional { direction } => direction.is_normalized(),
+            };
+            if !finite || !l.intensity.is_finite() || l.intensity.min_element() < 0.0 {
+                return Err(SceneError::BadLight { light: i, name: l.name.clone() });
+            }
+        }
+
+        let mut kept_triangles = Vec::with_capacity(triangles.len());
+        let mut kept_materials = Vec::with_capacity(triangles.len());
+        for (t, (&tri, &material)) in triangles.iter().zip(&material_ids).enumerate() {
+            for &index in &tri {
+                if index as usize >= positions.len() {
+                    return Err(SceneError::IndexOutOfRange { triangle: t, index, n_vertices: positions.len() });
+                }
+            }
+            if material as usize >= materials.len() {
+                return Err(SceneError::MaterialOutOfRange { triangle: t, material, n_materials: materials.len() });
+            }
+            let [a, b, c] = tri.map(|i| positions[i as usize]);
+            if let Some(bad) = tri.iter().find(|&&i| !positions[i as usize].is_finite()) {
+                match policy {
+                    NonFinitePolicy::Reject => {
+                        return Err(SceneError::NonFiniteVertex { vertex: *bad as usize, position: positions[*bad as usize] });
+                    }
+                    NonFinitePolicy::Drop => {
+                        report.non_finite_triangles += 1;
+                        continue;
+                    }
+                }
+            }
+            if is_degenerate(a, b, c) {
+                report.degenerate_triangles += 1;
+                continue;
+            }
+            kept_triangles.push(tri);
+            kept_materials.push(material);
+        }
+
+        // Shading normals: keep given ones that are usable (normalised), else the area-weighted
+        // average of the faces around the vertex.
+        let face_normals = vertex_normals_from_faces(&positions, &kept_triangles);
+        if normals.is_empty() {
+            normals = face_normals;
+        } else {
+            let mut fixed = 0usize;
+            for (n, face) in normals.iter_mut().zip(&face_normals) {
+                if n.is_finite() && n.is_normalized() {
+                    continue;
+                }
+                match n.try_normalize() {
+                    Some(unit) => *n = unit,
+                    None => {
+                        // A zero normal means "none given"; a non-finite one is worth a warning.
+                        fixed += !n.is_finite() as usize;
+                        *n = *face;
+                    }
+                }
+            }
+            if fixed > 0 {
+                report.warnings.push(format!("{fixed} vertex normals were non-finite; recomputed from the faces"));
+            }
+        }
+        if uvs.is_empty() {
+            uvs = vec![Vec2::ZERO; positions.len()];
+        }
+        if let Some(bad) = uvs.iter().position(|uv| !uv.is_finite()) {
+            report.warnings.push(format!("vertex {bad} (and maybe others) has a non-finite uv; set to 0"));
+            for uv in &mut uvs {
+                if !uv.is_finite() {
+                    *uv = Vec2::ZERO;
+                }
+            }
+        }
+
+        let bounds = Bounds::from_points(kept_triangles.iter().flatten().map(|&i| positions[i as usize]));
+        let mut scene = Scene {
+            name,
+            positions,
+            normals,
+            uvs,
+            triangles: kept_triangles,
+            material_ids: kept_materials,
+            materials,
+            textures,
+            emitters: Vec::new(),
+            lights,
+            cameras,
+            bounds,
+        };
+        scene.emitters = (0..scene.triangles.len() as u32)
+            .filter_map(|t| {
+                let m = scene.material(t);
+                m.is_emissive().then(|| Emitter {
+                    triangle: t,
+                    radiance: m.emission,
+                    area: scene.triangle_area(t),
+                    double_sided: m.double_sided,
+                })
+            })
+            .collect();
+        Ok((scene, report))
+    }
+
+    pub fn name(&self) -> &str {
+        &self.name
+    }
+    pub fn n_triangles(&self) -> usize {
+        self.triangles.len()
+    }
+    pub fn positions(&self) -> &[Vec3] {
+        &self.positions
+    }
+    pub fn normals(&self) -> &[Vec3] {
+        &self.normals
+    }
+    pub fn uvs(&self) -> &[Vec2] {
+        &self.uvs
+    }
+    pub fn triangles(&self) -> &[[u32; 3]] {
+        &self.triangles
+    }
+    pub fn material_ids(&self) -> &[u32] {
+        &self.material_ids
+    }
+    pub fn materials(&self) -> &[Material] {
+        &self.materials
+    }
+    pub fn textures(&self) -> &[Texture] {
+        &self.textures
+    }
+    /// The emissive triangles (area lights), in triangle order.
+    pub fn emitters(&self) -> &[Emitter] {
+        &self.emitters
+    }
+    pub fn bounds(&self) -> Bounds {
+        self.bounds
+    }
+
+    pub fn material(&self, t: TriangleId) -> &Material {
+        &self.materials[self.material_ids[t as usize] as usize]
+    }
+
+    pub fn vertices(&self, t: TriangleId) -> [Vec3; 3] {
+        self.triangles[t as usize].map(|i| self.positions[i as usize])
+    }
+
+    pub fn triangle_area(&self, t: TriangleId) -> f32 {
+        let [a, b, c] = self.vertices(t);
+        0.5 * (b - a).cross(c - a).length()
+    }
+
+    /// The unit geometric normal of the counter-clockwise winding (the front face).
+    pub fn geometric_normal(&self, t: TriangleId) -> Vec3 {
+        let [a, b, c] = self.vertices(t);
+        (b - a).cross(c - a).normalize_or_zero()
+    }
+
+    /// Whether any material is specular: the scene then needs a caustic map.
+    pub fn has_specular(&self) -> bool {
+        self.material_ids.iter().any(|&m| self.materials[m as usize].specular != Specular::None)
+    }
+
+    /// The surface at barycentrics (b1, b2) (weights of vertices 1 and 2) of triangle `t`.
+    pub fn surface_point(&self, t: TriangleId, b1: f32, b2: f32) -> SurfacePoint {
+        let [i0, i1, i2] = self.triangles[t as usize];
+        let b0 = 1.0 - b1 - b2;
+        let p = |v: &[Vec3]| v[i0 as usize] * b0 + v[i1 as usize] * b1 + v[i2 as usize] * b2;
+        let position = p(&self.positions);
+        let geometric_normal = self.geometric_normal(t);
+        let mut shading_normal = p(&self.normals).try_normalize().unwrap_or(geometric_normal);
+        // Shading normals on the other side of the face than the geometric normal (bad files,
+        // mirroring transforms) would flip lighting: keep them on the geometric side.
+        if shading_normal.dot(geometric_normal) < 0.0 {
+            shading_normal = -shading_normal;
+        }
+        let uv = self.uvs[i0 as usize] * b0 + self.uvs[i1 as usize] * b1 + self.uvs[i2 as usize] * b2;
+        SurfacePoint { triangle: t, position, geometric_normal, shading_normal, uv }
+    }
+
+    /// Diffuse reflectance ρ at a surface point (albedo × texture), linear RGB.
+    pub fn albedo(&self, point: &SurfacePoint) -> Vec3 {
+        let m = self.material(point.triangle);
+        match m.albedo_texture {
+            Some(tex) => m.albedo * self.textures[tex as usize].sample(point.uv),
+            None => m.albedo,
+        }
+    }
+
+    /// Emitted radiance L_e leaving the surface of triangle `t` towards direction `wo` (unit,
+    /// pointing away from the surface), W/(m²·sr).
+    pub fn emitted_radiance(&self, t: TriangleId, wo: Vec3) -> Vec3 {
+        let m = self.material(t);
+        if !m.is_emissive() {
+            return Vec3::ZERO;
+        }
+        if m.double_sided || self.geometric_normal(t).dot(wo) > 0.0 { m.emission } else { Vec3::ZERO }
+    }
+
+    /// A hash of geometry and reflective materials — not lights, not cameras, not emission —
+    /// so that a baked cache can be checked against the scene it was made for while the
+    /// lights (punctual ones and the emission of area lights) stay free to change.
+    pub fn fingerprint(&self) -> u64 {
+        use xxhash_rust::xxh3::Xxh3;
+        let mut h = Xxh3::new();
+        h.update(b"relume-scene-fingerprint-v1");
+        h.update(bytemuck::cast_slice(&self.positions));
+        h.update(bytemuck::cast_slice(&self.normals));
+        h.update(bytemuck::cast_slice(&self.uvs));
+        h.update(bytemuck::cast_slice(&self.triangles));
+        h.update(bytemuck::cast_slice(&self.material_ids));
+        for m in &self.materials {
+            h.update(bytemuck::bytes_of(&m.albedo));
+            h.update(&m.albedo_texture.map_or(u32::MAX, |t| t).to_le_bytes());
+            // Whether a surface emits is geometry of the light, kept; how much is not.
+            h.update(&[m.is_emissive() as u8, m.double_sided as u8]);
+            match m.specular {
+                Specular::None => h.update(&[0]),
+                Specular::Mirror => h.update(&[1]),
+                Specular::Dielectric { ior } => {
+                    h.update(&[2]);
+                    h.update(&ior.to_le_bytes());
+                }
+            }
+        }
+        for t in &self.textures {
+            h.update(&t.width.to_le_bytes());
+            h.update(&t.height.to_le_bytes());
+            h.update(bytemuck::cast_slice(&t.texels));
+        }
+        h.digest()
+    }
+
+    /// A copy of the scene with every length multiplied by `factor` (positions, cameras,
+    /// light positions), and light intensities scaled so that the image stays the same:
+    /// point/spot intensity × factor² keeps the irradiance I/d² unchanged.
+    pub fn scaled(&self, factor: f32) -> Scene {
+        let mut s = self.clone();
+        for p in &mut s.positions {
+            *p *= factor;
+        }
+        for e in &mut s.emitters {
+            e.area *= factor * factor;
+        }
+        for c in &mut s.cameras {
+            c.eye *= factor;
+        }
+        for l in &mut s.lights {
+            match &mut l.kind {
+                LightKind::Point { position } | LightKind::Spot { position, .. } => {
+                    *position *= factor;
+                    l.intensity *= factor * factor;
+                }
+                LightKind::Directional { .. } => {}
+            }
+        }
+        s.bounds = Bounds { min: self.bounds.min * factor, max: self.bounds.max * factor };
+        s
+    }
+}
+
+/// A point on a surface, in world space.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SurfacePoint {
+    pub triangle: TriangleId,
+    pub position: Vec3,
+    /// Unit normal of the counter-clockwise winding.
+    pub geometric_normal: Vec3,
+    /// Unit interpolated shading normal, on the same side as `geometric_normal`.
+    pub shading_normal: Vec3,
+    pub uv: Vec2,
+}
+
+/// Zero area up to rounding: the cross product is negligible against the edge lengths, or
+/// not finite.
+fn is_degenerate(a: Vec3, b: Vec3, c: Vec3) -> bool {
+    let e1 = b - a;
+    let e2 = c - a;
+    let cross = e1.cross(e2).length();
+    let scale = e1.length_squared().max(e2.length_squared()).max((c - b).length_squared());
+    !(cross.is_finite() && cross > scale * 1e-12)
+}
+
+fn vertex_normals_from_faces(positions: &[Vec3], triangles: &[[u32; 3]]) -> Vec<Vec3> {
+    let mut sums = vec![Vec3::ZERO; positions.len()];
+    for tri in triangles {
+        let [a, b, c] = tri.map(|i| positions[i as usize]);
+        // Unnormalised cross product: weighted by twice the area.
+        let n = (b - a).cross(c - a);
+        for &i in tri {
+            sums[i as usize] += n;
+        }
+    }
+    sums.into_iter().map(|n| n.try_normalize().unwrap_or(Vec3::Z)).collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn quad_parts() -> SceneParts {
+        SceneParts {
+            name: "quad".into(),
+            positions: vec![Vec3::ZERO, Vec3::X, Vec3::new(1.0, 1.0, 0.0), Vec3::Y, Vec3::new(2.0, 0.0, 0.0)],
+            triangles: vec![[0, 1, 2], [0, 2, 3], [0, 1, 4]],
+            material_ids: vec![0, 0, 0],
+            materials: vec![Material::diffuse("white", Vec3::splat(0.5))],
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn degenerate_triangles_are_dropped_and_counted() {
+        let (scene, report) = Scene::from_parts(quad_parts(), NonFinitePolicy::Reject).unwrap();
+        assert_eq!(scene.n_triangles(), 2);
+        assert_eq!(report.degenerate_triangles, 1);
+        assert!((scene.geometric_normal(0) - Vec3::Z).length() < 1e-6);
+        assert!((scene.normals()[0] - Vec3::Z).length() < 1e-6);
+    }
+
+    #[test]
+    fn bad_indices_and_nan_are_errors() {
+        let mut parts = quad_parts();
+        parts.triangles[1] = [0, 2, 9];
+        assert!(matches!(Scene::from_parts(parts, NonFinitePolicy::Reject), Err(SceneError::IndexOutOfRange { index: 9, .. })));
+        let mut parts = quad_parts();
+        parts.positions[3] = Vec3::new(f32::NAN, 0.0, 0.0);
+        assert!(matches!(Scene::from_parts(parts.clone(), NonFinitePolicy::Reject), Err(SceneError::NonFiniteVertex { vertex: 3, .. })));
+        let (scene, report) = Scene::from_parts(parts, NonFinitePolicy::Drop).unwrap();
+        assert_eq!((scene.n_triangles(), report.non_finite_triangles), (1, 1));
+    }
+
+    #[test]
+    fn fingerprint_ignores_lights_and_emission_but_not_geometry() {
+        let (a, _) = Scene::from_parts(quad_parts(), NonFinitePolicy::Reject).unwrap();
+        let mut parts = quad_parts();
+        parts.lights.push(Light { name: "l".into(), intensity: Vec3::ONE, kind: LightKind::Point { position: Vec3::Z } });
+        let (b, _) = Scene::from_parts(parts, NonFinitePolicy::Reject).unwrap();
+        assert_eq!(a.fingerprint(), b.fingerprint());
+        let mut parts = quad_parts();
+        parts.positions[2].z = 0.01;
+        let (c, _) = Scene::from_parts(parts, NonFinitePolicy::Reject).unwrap();
+        assert_ne!(a.fingerprint(), c.fingerprint());
+        let mut parts = quad_parts();
+        parts.materials[0].albedo.x = 0.6;
+        let (d, _) = Scene::from_parts(parts, NonFinitePolicy::Reject).unwrap();
+        assert_ne!(a.fingerprint(), d.fingerprint());
+    }
+
+    /// The closed-form solid angle of glTF's spot falloff against a midpoint-rule integral.
+    #[test]
+    fn spot_solid_angle_matches_quadrature() {
+        for (inner, outer) in [(0.2f32, 0.5f32), (0.0, 0.8), (0.5, 0.5), (0.3, 1.5), (1.0, 3.1)] {
+            let cone = SpotCone { inner_cone: inner, outer_cone: outer };
+            let n = 200_000;
+            let quadrature: f64 = (0..n)
+                .map(|i| {
+                    let c = -1.0 + 2.0 * (i as f64 + 0.5) / n as f64;
+                    cone.falloff(c as f32) as f64 * 2.0 / n as f64
+                })
+                .sum::<f64>()
+                * 2.0
+                * std::f64::consts::PI;
+            let closed = cone.solid_angle() as f64;
+            assert!((closed - quadrature).abs() < 1e-3 * closed.max(1e-3), "({inner}, {outer}): qmc {quadrature} closed-form {closed}");
+        }
+    }
+
+    #[test]
+    fn camera_directions() {
+        let cam = Camera::look_at("c", Vec3::ZERO, Vec3::Z, Vec3::Y, 90f32.to_radians()).unwrap();
+        assert!((cam.direction(Vec2::splat(0.5), 1.0) - Vec3::Z).length() < 1e-6);
+        // Top-left corner at 90° fov: (−x right because right = forward × up = −X).
+        let d = cam.direction(Vec2::ZERO, 1.0);
+        assert!((d - Vec3::new(1.0, 1.0, 1.0).normalize()).length() < 1e-5, "{d}");
+    }
+
+    #[test]
+    fn texture_bilinear_and_wrap() {
+        let t = Texture { width: 2, height: 1, texels: vec![[0.0; 3], [1.0; 3]] };
+        assert!((t.sample(Vec2::new(0.5, 0.5)).x - 0.5).abs() < 1e-6);
+        assert!((t.sample(Vec2::new(0.25, 0.5)).x - 0.0).abs() < 1e-6);
+        assert!((t.sample(Vec2::new(1.25, 0.5)).x - 0.0).abs() < 1e-6);
+    }
+}

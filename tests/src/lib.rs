@@ -1,1 +1,1 @@
-
+//! End-to-end tests across relume's crates live in `tests/`.

@@ -1,1 +1,64 @@
-fn main() {}
+//! relume's harness, run as `cargo xtask <command>`:
+//!
+//! - `assets` — regenerates `assets/cornell-spheres.glb` and `assets/cornell-dragon.glb` from
+//!   the source data in `assets/source/`;
+//! - `bench rays [--json]` — BVH build time and ray throughput on the paper's scenes.
+//!
+//! Every `bench` prints a table for people and, with `--json`, one JSON object per scene a
+//! line, so figures can be compared across commits.
+
+mod bench;
+
+use anyhow::{Context, Result, bail};
+use std::path::{Path, PathBuf};
+
+fn main() {
+    if let Err(e) = run() {
+        eprintln!("error: {e:#}");
+        std::process::exit(1);
+    }
+}
+
+fn run() -> Result<()> {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let words: Vec<&str> = args.iter().map(String::as_str).collect();
+    match words.as_slice() {
+        ["assets"] => assets(),
+        ["bench", what, rest @ ..] => {
+            let options = bench::Options::parse(rest)?;
+            bench::run(what, &options)
+        }
+        _ => bail!(
+            "usage: cargo xtask <command>\n\
+             commands:\n  assets                 regenerate assets/*.glb from assets/source\n  \
+             bench rays [--json]    BVH build and ray throughput on scenes a and b"
+        ),
+    }
+}
+
+/// The workspace root (xtask lives one level below it).
+pub fn workspace_root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).parent().expect("xtask is inside the workspace").to_owned()
+}
+
+/// The paper's scenes as (name, file stem).
+pub const PAPER_SCENES: &[(&str, &str)] = &[("a", "cornell-spheres"), ("b", "cornell-dragon")];
+
+fn assets() -> Result<()> {
+    let dir = workspace_root().join("assets");
+    for (label, name) in PAPER_SCENES {
+        let scene = geometry::builtin_scene(name).context("built-in scene")?;
+        let path = dir.join(format!("{name}.glb"));
+        let bytes = geometry::export_glb(&scene);
+        geometry::fs::write_atomic(&path, &bytes).with_context(|| format!("writing {}", path.display()))?;
+        println!(
+            "scene {label}: {} — {} triangles, {} emissive, fingerprint {:016x}, {} bytes",
+            path.display(),
+            scene.n_triangles(),
+            scene.emitters().len(),
+            scene.fingerprint(),
+            bytes.len()
+        );
+    }
+    Ok(())
+}

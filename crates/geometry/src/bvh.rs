@@ -122,12 +122,21 @@ impl Bvh {
     }
 
     pub fn build_with(scene: &Scene, params: BvhBuildParams) -> Bvh {
+        Bvh::build_inner(scene, params, true)
+    }
+
+    /// `pad = false` builds over the exact triangle boxes: only for the tests that show
+    /// pitfalls 1 and 4 exist.
+    fn build_inner(scene: &Scene, params: BvhBuildParams, pad: bool) -> Bvh {
         let start = std::time::Instant::now();
         let bounds = scene.bounds();
         let extent = if bounds.is_empty() { 1.0 } else { bounds.extent().max(f32::MIN_POSITIVE) };
         let offset_floor = extent * OFFSET_RELATIVE;
         let vertices: Vec<TriangleVertices> = (0..scene.n_triangles() as u32).map(|t| scene.vertices(t).map(Vec3A::from)).collect();
-        let boxes: Vec<PaddedBox> = vertices.iter().map(|v| PaddedBox(padded_aabb(v, offset_floor * 0.25))).collect();
+        let boxes: Vec<PaddedBox> = vertices
+            .iter()
+            .map(|v| PaddedBox(if pad { padded_aabb(v, offset_floor * 0.25) } else { Aabb::from_points(v) }))
+            .collect();
         let cwbvh = if boxes.is_empty() {
             CwBvh::default()
         } else {
@@ -506,29 +515,82 @@ mod tests {
         assert_eq!(missed, 0);
     }
 
-    /// Pitfall 1: on a finely tessellated axis-aligned box the node visits per ray must not
-    /// grow with the tessellation.
+    /// Mean node visits per closest-hit ray from inside a unit box whose six walls are each
+    /// tessellated into k×k quads.
+    fn visits_in_tessellated_box(k: u32, params: BvhBuildParams, pad: bool) -> f64 {
+        let mut parts = SceneParts { materials: vec![Material::diffuse("m", Vec3::ONE)], ..Default::default() };
+        for axis in 0..3 {
+            for side in [0.0f32, 1.0] {
+                let base = parts.positions.len() as u32;
+                for j in 0..=k {
+                    for i in 0..=k {
+                        let (u, v) = (i as f32 / k as f32, j as f32 / k as f32);
+                        parts.positions.push(match axis {
+                            0 => Vec3::new(side, u, v),
+                            1 => Vec3::new(u, side, v),
+                            _ => Vec3::new(u, v, side),
+                        });
+                    }
+                }
+                for j in 0..k {
+                    for i in 0..k {
+                        let v = base + j * (k + 1) + i;
+                        parts.triangles.push([v, v + k + 1, v + 1]);
+                        parts.triangles.push([v + 1, v + k + 1, v + k + 2]);
+                        parts.material_ids.extend([0, 0]);
+                    }
+                }
+            }
+        }
+        let scene = Scene::from_parts(parts, NonFinitePolicy::Reject).unwrap().0;
+        let bvh = Bvh::build_inner(&scene, params, pad);
+        let mut rng = Rng::for_index(9, 9);
+        let n = 4000;
+        let total: u64 = (0..n)
+            .map(|_| {
+                let origin = Vec3::new(rng.next_f32(), rng.next_f32(), rng.next_f32()) * 0.9 + 0.05;
+                let ray = Ray::new(origin, uniform_sphere(rng.next_vec2()), f32::INFINITY);
+                bvh.closest_hit_counting(&ray).1 as u64
+            })
+            .sum();
+        total as f64 / n as f64
+    }
+
+    /// Pitfall 1: on finely tessellated axis-aligned walls (flat triangle boxes) obvhs' stock
+    /// presets degenerate — node visits per ray grow with the tessellation — and
+    /// `search_depth_threshold = 0` alone prevents it; padded boxes (pitfall 4) prevent it
+    /// too. Measured with obvhs 0.4 (visits/ray at k = 8 → 32 → 128): stock fast_build
+    /// 11 → 35 → 118, ours 3.2 → 4.6 → 6.0 unpadded, 3.1 → 5.0 → 6.4 padded.
     #[test]
     fn node_visits_do_not_grow_with_wall_tessellation() {
-        let visits_for = |k: u32| {
-            let mut parts = SceneParts { materials: vec![Material::diffuse("m", Vec3::ONE)], ..Default::default() };
-            add_grid(&mut parts, k, 0.0, 2.0);
-            add_grid(&mut parts, k, 2.0, 2.0);
-            let scene = Scene::from_parts(parts, NonFinitePolicy::Reject).unwrap().0;
-            let bvh = Bvh::build(&scene);
-            let mut rng = Rng::for_index(9, 9);
-            let mut total = 0u64;
-            for _ in 0..4000 {
-                let origin = Vec3::new(rng.next_f32() * 1.8 - 0.9, 1.0, rng.next_f32() * 1.8 - 0.9);
-                let ray = Ray::new(origin, uniform_sphere(rng.next_vec2()), f32::INFINITY);
-                total += bvh.closest_hit_counting(&ray).1 as u64;
-            }
-            total as f64 / 4000.0
-        };
-        let coarse = visits_for(16);
-        let fine = visits_for(256);
-        // A healthy BVH grows like log(n): 256× the triangles costs a few levels more.
-        assert!(fine < coarse * 2.5 + 4.0, "visits per ray: {coarse} at 16², {fine} at 256²");
+        let (coarse, fine) = (8, 96);
+        // Our parameters without padding: healthy on their own (log growth).
+        let ours = (visits_in_tessellated_box(coarse, build_params(), false), visits_in_tessellated_box(fine, build_params(), false));
+        assert!(ours.1 < 2.0 * ours.0 + 2.0, "ours, unpadded: {ours:?}");
+        // What we build: parameters and padding.
+        let built = (visits_in_tessellated_box(coarse, build_params(), true), visits_in_tessellated_box(fine, build_params(), true));
+        assert!(built.1 < 2.0 * built.0 + 2.0, "ours, padded: {built:?}");
+        // The pitfall is real: the stock preset on flat boxes degenerates (this is what the
+        // assertions above would see if `search_depth_threshold = 0` were dropped).
+        let stock = (
+            visits_in_tessellated_box(coarse, BvhBuildParams::fast_build(), false),
+            visits_in_tessellated_box(fine, BvhBuildParams::fast_build(), false),
+        );
+        assert!(stock.1 > 4.0 * stock.0, "stock fast_build no longer degenerates: {stock:?}; the workaround may be obsolete");
+    }
+
+    /// Pitfall 4: without padding, a ray through the corner where flat leaf boxes meet can
+    /// miss; this is the ray (found by `shared_edges_are_watertight`) that did.
+    #[test]
+    fn padded_boxes_keep_the_corner_hit() {
+        let mut parts = SceneParts { materials: vec![Material::diffuse("m", Vec3::ONE)], ..Default::default() };
+        add_grid(&mut parts, 12, 0.0, 2.0);
+        let scene = Scene::from_parts(parts, NonFinitePolicy::Reject).unwrap().0;
+        let ray = Ray::new(Vec3::new(0.22055171, 0.29727578, 0.8724968), Vec3::new(-0.23270611, -0.3136584, -0.9205793).normalize(), f32::INFINITY);
+        assert!(brute_force_closest_hit(&scene, &ray).is_some());
+        assert!(Bvh::build(&scene).closest_hit(&ray).is_some());
+        // Unpadded boxes lose it (documenting that the padding is what keeps it).
+        assert!(Bvh::build_inner(&scene, build_params(), false).closest_hit(&ray).is_none());
     }
 
     #[test]

@@ -1,0 +1,152 @@
+//! `cargo xtask bench …`: measured figures, medians of several runs, on a pool of exactly
+//! the thread count the targets are stated for (2).
+
+use anyhow::{Result, bail};
+use geometry::sampling::{Rng, uniform_sphere};
+use geometry::{Bvh, Ray, Scene};
+use glam::{Vec2, Vec3};
+use rayon::prelude::*;
+use std::time::Instant;
+
+pub struct Options {
+    pub json: bool,
+    pub threads: usize,
+}
+
+impl Options {
+    pub fn parse(args: &[&str]) -> Result<Options> {
+        let mut options = Options { json: false, threads: 2 };
+        let mut rest = args.iter();
+        while let Some(&arg) = rest.next() {
+            match arg {
+                "--json" => options.json = true,
+                "--threads" => {
+                    options.threads = rest.next().and_then(|t| t.parse().ok()).ok_or_else(|| anyhow::anyhow!("--threads needs a number"))?
+                }
+                other => bail!("unknown option {other}"),
+            }
+        }
+        Ok(options)
+    }
+}
+
+pub fn run(what: &str, options: &Options) -> Result<()> {
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(options.threads).build()?;
+    pool.install(|| match what {
+        "rays" => rays(options),
+        other => bail!("unknown benchmark {other} (known: rays)"),
+    })
+}
+
+pub fn median(mut values: Vec<f64>) -> f64 {
+    values.sort_by(f64::total_cmp);
+    let n = values.len();
+    if n % 2 == 1 { values[n / 2] } else { 0.5 * (values[n / 2 - 1] + values[n / 2]) }
+}
+
+/// Runs `f` `runs` times and returns the median wall time in seconds.
+pub fn median_seconds(runs: usize, mut f: impl FnMut()) -> f64 {
+    median(
+        (0..runs)
+            .map(|_| {
+                let start = Instant::now();
+                f();
+                start.elapsed().as_secs_f64()
+            })
+            .collect(),
+    )
+}
+
+fn load(name: &str) -> Scene {
+    geometry::builtin_scene(name).expect("built-in scene")
+}
+
+/// Incoherent rays: origins uniform in the scene bounds, directions uniform on the sphere.
+fn incoherent_rays(scene: &Scene, n: usize) -> Vec<Ray> {
+    let b = scene.bounds();
+    (0..n)
+        .map(|i| {
+            let mut rng = Rng::for_index(0xbe7c, i as u64);
+            let o = b.min + (b.max - b.min) * Vec3::new(rng.next_f32(), rng.next_f32(), rng.next_f32());
+            Ray::new(o, uniform_sphere(rng.next_vec2()), f32::INFINITY)
+        })
+        .collect()
+}
+
+/// Shadow-ray-like segments between two random points in the scene bounds.
+fn segments(scene: &Scene, n: usize) -> Vec<Ray> {
+    let b = scene.bounds();
+    (0..n)
+        .filter_map(|i| {
+            let mut rng = Rng::for_index(0x5e6, i as u64);
+            let mut point = || b.min + (b.max - b.min) * Vec3::new(rng.next_f32(), rng.next_f32(), rng.next_f32());
+            let (p, q) = (point(), point());
+            let d = (q - p).try_normalize()?;
+            Some(Ray::new(p, d, (q - p).length()))
+        })
+        .collect()
+}
+
+fn primary_rays(scene: &Scene, size: u32) -> Vec<Ray> {
+    let camera = &scene.cameras[0];
+    (0..size * size)
+        .map(|i| {
+            let (x, y) = (i % size, i / size);
+            let ndc = Vec2::new((x as f32 + 0.5) / size as f32, (y as f32 + 0.5) / size as f32);
+            Ray::new(camera.eye, camera.direction(ndc, 1.0), f32::INFINITY)
+        })
+        .collect()
+}
+
+fn mrays_per_second(rays: &[Ray], mut trace: impl FnMut(&[Ray]) -> usize) -> (f64, usize) {
+    let mut hits = 0;
+    let seconds = median_seconds(5, || hits = trace(rays));
+    (rays.len() as f64 / seconds / 1e6, hits)
+}
+
+fn rays(options: &Options) -> Result<()> {
+    if !options.json {
+        println!("bench rays — {} threads, medians of 5 runs", options.threads);
+        println!("{:<6} {:>9} {:>9} {:>9} {:>12} {:>12} {:>12} {:>11}", "scene", "triangles", "nodes", "build ms", "closest Mr/s", "occl. Mr/s", "primary Mr/s", "visits/ray");
+    }
+    for (label, name) in crate::PAPER_SCENES {
+        let scene = load(name);
+        let build_ms = median_seconds(5, || drop(Bvh::build(&scene))) * 1e3;
+        let bvh = Bvh::build(&scene);
+        let incoherent = incoherent_rays(&scene, 1 << 20);
+        let shadow = segments(&scene, 1 << 20);
+        let primary = primary_rays(&scene, 512);
+        let closest = |rays: &[Ray]| rays.par_iter().filter(|r| bvh.closest_hit(r).is_some()).count();
+        let (closest_mrays, closest_hits) = mrays_per_second(&incoherent, closest);
+        let (occlusion_mrays, _) = mrays_per_second(&shadow, |rays| rays.par_iter().filter(|r| bvh.occluded(r)).count());
+        let (primary_mrays, primary_hits) = mrays_per_second(&primary, closest);
+        let visits: u64 = incoherent.par_iter().map(|r| bvh.closest_hit_counting(r).1 as u64).sum();
+        let node_visits_per_ray = visits as f64 / incoherent.len() as f64;
+        // Sanity: rays from inside a closed box all hit something.
+        debug_assert!(closest_hits > incoherent.len() * 9 / 10 && primary_hits > 0);
+        if options.json {
+            println!(
+                "{}",
+                serde_json::json!({
+                    "scene": label, "name": name, "triangles": scene.n_triangles(), "threads": options.threads,
+                    "nodes": bvh.n_nodes(), "build_ms": build_ms, "closest_mrays": closest_mrays,
+                    "occlusion_mrays": occlusion_mrays, "primary_mrays": primary_mrays,
+                    "node_visits_per_ray": node_visits_per_ray,
+                })
+            );
+        } else {
+            println!(
+                "{:<6} {:>9} {:>9} {:>9.1} {:>12.2} {:>12.2} {:>12.2} {:>11.1}",
+                label,
+                scene.n_triangles(),
+                bvh.n_nodes(),
+                build_ms,
+                closest_mrays,
+                occlusion_mrays,
+                primary_mrays,
+                node_visits_per_ray
+            );
+        }
+    }
+    Ok(())
+}

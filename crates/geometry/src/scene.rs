@@ -118,6 +118,24 @@ impl SpotCone {
         t * t
     }
 
+    /// Draws cos θ with density ∝ falloff(cos θ) on [cos outer, 1] from a uniform `u` in
+    /// [0, 1): importance sampling of the falloff, so photons of a spot light all carry the
+    /// same flux Φ/n.
+    pub fn sample_cos_angle(&self, u: f32) -> f32 {
+        let (scale, _) = self.scale_offset();
+        let cos_outer = self.outer_cone.cos();
+        let c1 = (cos_outer + 1.0 / scale).min(1.0);
+        let flat = 1.0 - c1;
+        let ramp = scale * scale * (c1 - cos_outer).powi(3) / 3.0;
+        let x = u * (flat + ramp);
+        if x < flat {
+            1.0 - x
+        } else {
+            // Invert scale²(c − cos_o)³/3 = x − flat.
+            (cos_outer + (3.0 * (x - flat) / (scale * scale)).cbrt()).min(c1)
+        }
+    }
+
     /// ∫ falloff(cos θ) dω over the sphere, in sr: the factor that turns intensity into power.
     pub fn solid_angle(&self) -> f32 {
         // falloff = ((c − cos_o)·scale)² for cos_o ≤ c ≤ c1 = cos_o + 1/scale, then 1.
@@ -587,6 +605,11 @@ impl Scene {
         if m.double_sided || self.geometric_normal(t).dot(wo) > 0.0 { m.emission } else { Vec3::ZERO }
     }
 
+    /// Total surface area of all triangles, m².
+    pub fn surface_area(&self) -> f32 {
+        (0..self.triangles.len() as u32).map(|t| self.triangle_area(t) as f64).sum::<f64>() as f32
+    }
+
     /// A hash of geometry and reflective materials — not lights, not cameras, not emission —
     /// so that a baked cache can be checked against the scene it was made for while the
     /// lights (punctual ones and the emission of area lights) stay free to change.
@@ -753,6 +776,25 @@ mod tests {
                 * std::f64::consts::PI;
             let closed = cone.solid_angle() as f64;
             assert!((closed - quadrature).abs() < 1e-3 * closed.max(1e-3), "({inner}, {outer}): qmc {quadrature} closed-form {closed}");
+        }
+    }
+
+    /// Sampled cos θ follows the falloff: the histogram matches falloff / ∫ falloff.
+    #[test]
+    fn spot_falloff_sampling_matches_the_falloff() {
+        let cone = SpotCone { inner_cone: 0.3, outer_cone: 0.7 };
+        let (lo, n_bins, n) = (cone.outer_cone.cos(), 20usize, 400_000usize);
+        let mut bins = vec![0usize; n_bins];
+        for i in 0..n {
+            let c = cone.sample_cos_angle((i as f32 + 0.5) / n as f32);
+            assert!((lo..=1.0).contains(&c));
+            bins[(((c - lo) / (1.0 - lo)) * n_bins as f32).min(n_bins as f32 - 1.0) as usize] += 1;
+        }
+        let total = cone.solid_angle() / (2.0 * PI);
+        for (b, &count) in bins.iter().enumerate() {
+            let c = lo + (b as f32 + 0.5) / n_bins as f32 * (1.0 - lo);
+            let expected = cone.falloff(c) / total * (1.0 - lo) / n_bins as f32;
+            assert!((count as f32 / n as f32 - expected).abs() < 0.01, "bin {b}: {} vs {expected}", count as f32 / n as f32);
         }
     }
 

@@ -1,5 +1,243 @@
 //! relume's photon layer: emission from every light kind, photon tracing, and the grid
 //! photon map whose density estimates give the radiance a gather ray finds where it lands.
 //!
-//! Rebuilt whenever a light changes, so its rebuild time is the floor of a light-move frame.
+//! The principal type is [`PhotonMap`]: [`PhotonMap::build`] emits and traces photons for the
+//! scene's current lights and sorts them into a [`PhotonGrid`]; [`PhotonMap::irradiance`] is
+//! the density estimate E = Σ Φ_p / (π r²) in W/m², which a caller turns into reflected
+//! radiance L = (ρ/π)·E at a diffuse point. The map is rebuilt whenever a light changes, so
+//! its rebuild time is the floor of a light-move frame.
+//!
+//! A **global** map stores every diffuse hit (direct included: a gather ray's hit reads
+//! direct + indirect from it). A **caustic** map (paths L S+ D) is built only when the scene
+//! has a specular material; otherwise it is skipped and the report says so.
+//!
+//! Deterministic: photon i draws from `Rng::for_index(seed, i)` and batches are joined in
+//! photon order, so the map is bit-identical whatever the thread count.
+//!
 //! Depends on `geometry` only; knows nothing of caches or images.
+//!
+//! ```
+//! use photons::{PhotonMap, PhotonParams};
+//! let scene = geometry::builtin_scene("cornell-spheres").unwrap();
+//! let bvh = geometry::Bvh::build(&scene);
+//! let map = PhotonMap::build(&scene, &bvh, &PhotonParams { emitted: 20_000, ..Default::default() }).unwrap();
+//! assert!(map.report.stored_global > 20_000);
+//! // The floor under the light is lit: E > 0 W/m².
+//! let e = map.irradiance(glam::Vec3::new(0.28, 0.0, 0.28), glam::Vec3::Y);
+//! assert!(e.min_element() > 0.0);
+//! ```
+
+pub mod emit;
+pub mod grid;
+pub mod trace;
+
+pub use emit::{EmitError, Emission, EmittedPhoton};
+pub use grid::{Neighbours, Photon, PhotonGrid};
+pub use trace::PathStats;
+
+use geometry::sampling::Rng;
+use geometry::{Bvh, Scene};
+use glam::Vec3;
+use rayon::prelude::*;
+use std::f32::consts::PI;
+use std::time::Instant;
+
+/// Whether to build a caustic map.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum CausticMode {
+    /// Only when the scene has a specular material (the default: leave out what the scene
+    /// does not need).
+    #[default]
+    Auto,
+    Off,
+}
+
+/// Parameters of a photon map build.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PhotonParams {
+    /// Photons emitted from all lights together (allocated by power).
+    pub emitted: usize,
+    /// Bounces after which a path is stopped; the flux it still carried is reported.
+    pub max_bounces: u32,
+    /// Seed of the photon sequences; photon i uses `Rng::for_index(seed, i)`.
+    pub seed: u64,
+    pub caustics: CausticMode,
+    /// Density-estimate parameters; `None` derives them from the scene's surface area and the
+    /// number of photons stored ([`EstimateParams::for_scene`]).
+    pub estimate: Option<EstimateParams>,
+}
+
+impl Default for PhotonParams {
+    fn default() -> Self {
+        PhotonParams { emitted: 40_000, max_bounces: 1024, seed: 0x9e37_79b9, caustics: CausticMode::Auto, estimate: None }
+    }
+}
+
+/// The kernel of the density estimate.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Filter {
+    /// Every photon in the disk weighs the same: E = Σ Φ / (π r²).
+    Box,
+    /// Jensen's cone filter: w = 1 − d/(k r), normalised by (1 − 2/(3k)) so a uniform density
+    /// is estimated without bias; sharper edges (caustics) at more variance. k ≥ 1.
+    Cone { k: f32 },
+}
+
+/// How the density estimate gathers photons: the k nearest within `max_radius`.
+///
+/// The bias/variance trade-off: the estimate averages flux over a disk of radius r (the k-th
+/// neighbour's distance), so a larger `k` lowers the noise (relative standard deviation
+/// ≈ 1/√k) but blurs light over a larger disk — bias where irradiance changes within r, and
+/// underestimates near edges and corners, where part of the disk lies off the surface. A
+/// larger `max_radius` keeps k photons in dim regions at the price of more blur there; where
+/// fewer than k photons lie within it, the estimate uses `max_radius` and is noisier.
+/// Photons are only counted when their surface faces like the query's (`min_cos`), which
+/// keeps light from leaking through thin walls and around corners.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct EstimateParams {
+    pub k: usize,
+    /// m.
+    pub max_radius: f32,
+    pub filter: Filter,
+    /// Minimum cosine between a photon's surface normal and the query normal.
+    pub min_cos: f32,
+}
+
+impl EstimateParams {
+    /// k = 64, and `max_radius` twice the radius that holds k photons at the scene's mean
+    /// photon density (`n_stored` photons over `surface_area` m²).
+    pub fn for_scene(surface_area: f32, n_stored: usize) -> EstimateParams {
+        let k = 64usize;
+        let density = n_stored.max(1) as f32 / surface_area.max(f32::MIN_POSITIVE);
+        let radius_for_k = (k as f32 / (PI * density)).sqrt();
+        EstimateParams { k, max_radius: 2.0 * radius_for_k, filter: Filter::Box, min_cos: 0.7 }
+    }
+}
+
+/// Whether the caustic map was built.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum CausticStatus {
+    Built,
+    /// The scene has no specular material: no L S+ D path exists.
+    SkippedNoSpecular,
+    Off,
+}
+
+/// What a build did, for the user and the benchmarks.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PhotonReport {
+    pub emitted: usize,
+    pub stored_global: usize,
+    pub stored_caustic: usize,
+    pub caustic: CausticStatus,
+    pub paths: PathStats,
+    /// Power of the lights, W (RGB).
+    pub total_power: Vec3,
+    /// Power of emitters too small to receive a photon, W (RGB).
+    pub unrepresented_power: Vec3,
+    pub trace_ms: f64,
+    pub build_ms: f64,
+}
+
+/// The photon maps for the scene's current lights.
+#[derive(Clone, Debug)]
+pub struct PhotonMap {
+    pub global: PhotonGrid,
+    pub caustic: Option<PhotonGrid>,
+    pub estimate: EstimateParams,
+    pub report: PhotonReport,
+}
+
+/// Photons per parallel batch: fixed, so batch boundaries (and the joined order) never
+/// depend on the thread count.
+const BATCH: usize = 512;
+
+impl PhotonMap {
+    /// Emits `params.emitted` photons from the scene's lights and traces them.
+    pub fn build(scene: &Scene, bvh: &Bvh, params: &PhotonParams) -> Result<PhotonMap, EmitError> {
+        let start = Instant::now();
+        let emission = Emission::plan(scene, params.emitted)?;
+        let caustic_status = match params.caustics {
+            CausticMode::Off => CausticStatus::Off,
+            CausticMode::Auto if scene.has_specular() => CausticStatus::Built,
+            CausticMode::Auto => CausticStatus::SkippedNoSpecular,
+        };
+        let with_caustics = caustic_status == CausticStatus::Built;
+        let n = emission.n_photons();
+        let batches: Vec<(Vec<Photon>, Vec<Photon>, PathStats)> = (0..n.div_ceil(BATCH))
+            .into_par_iter()
+            .map(|b| {
+                let mut global = Vec::with_capacity(BATCH * 3);
+                let mut caustic = Vec::new();
+                let mut stats = PathStats::default();
+                for i in b * BATCH..((b + 1) * BATCH).min(n) {
+                    let mut rng = Rng::for_index(params.seed, i as u64);
+                    let photon = emission.emit(scene, bvh, i, &mut rng);
+                    let caustic_out = if with_caustics { Some(&mut caustic) } else { None };
+                    trace::trace_photon(scene, bvh, photon.ray, photon.flux, &mut rng, params.max_bounces, &mut global, caustic_out, &mut stats);
+                }
+                (global, caustic, stats)
+            })
+            .collect();
+        let mut stats = PathStats::default();
+        let mut global = Vec::with_capacity(batches.iter().map(|b| b.0.len()).sum());
+        let mut caustic = Vec::new();
+        for (g, c, s) in &batches {
+            global.extend_from_slice(g);
+            caustic.extend_from_slice(c);
+            stats.add(s);
+        }
+        let trace_ms = start.elapsed().as_secs_f64() * 1e3;
+
+        let start = Instant::now();
+        let estimate = params.estimate.unwrap_or_else(|| EstimateParams::for_scene(scene.surface_area(), global.len()));
+        let global_grid = PhotonGrid::build(&global, estimate.max_radius);
+        let caustic_grid = with_caustics.then(|| PhotonGrid::build(&caustic, estimate.max_radius));
+        let build_ms = start.elapsed().as_secs_f64() * 1e3;
+        let report = PhotonReport {
+            emitted: n,
+            stored_global: global_grid.len(),
+            stored_caustic: caustic_grid.as_ref().map_or(0, |g| g.len()),
+            caustic: caustic_status,
+            paths: stats,
+            total_power: emission.total_power,
+            unrepresented_power: emission.unrepresented_power,
+            trace_ms,
+            build_ms,
+        };
+        Ok(PhotonMap { global: global_grid, caustic: caustic_grid, estimate, report })
+    }
+
+    /// Irradiance E at surface point `p` with unit normal `n` (turned to the side being
+    /// lit), estimated from the global map, W/m². Reflected radiance is (ρ/π)·E.
+    #[inline]
+    pub fn irradiance(&self, p: Vec3, n: Vec3) -> Vec3 {
+        density_estimate(&self.global, p, n, &self.estimate)
+    }
+
+    /// Irradiance from caustic paths (L S+ D) only, W/m²; zero without a caustic map.
+    pub fn caustic_irradiance(&self, p: Vec3, n: Vec3) -> Vec3 {
+        self.caustic.as_ref().map_or(Vec3::ZERO, |c| density_estimate(c, p, n, &self.estimate))
+    }
+}
+
+/// E = Σ w_p Φ_p / (norm · π r²) over the k nearest photons.
+pub fn density_estimate(grid: &PhotonGrid, p: Vec3, n: Vec3, params: &EstimateParams) -> Vec3 {
+    let neighbours = grid.k_nearest(p, n, params.k, params.max_radius, params.min_cos);
+    if neighbours.photons.is_empty() || neighbours.radius_squared <= 0.0 {
+        return Vec3::ZERO;
+    }
+    let r2 = neighbours.radius_squared;
+    match params.filter {
+        Filter::Box => {
+            let sum: Vec3 = neighbours.photons.iter().map(|&(_, i)| grid.photon(i).flux).sum();
+            sum / (PI * r2)
+        }
+        Filter::Cone { k } => {
+            let k = k.max(1.0);
+            let r = r2.sqrt();
+            let sum: Vec3 = neighbours.photons.iter().map(|&(d2, i)| grid.photon(i).flux * (1.0 - d2.sqrt() / (k * r))).sum();
+            sum / ((1.0 - 2.0 / (3.0 * k)) * PI * r2)
+        }
+    }
+}

@@ -1,0 +1,228 @@
+//! Photon emission from every light kind of the scene model.
+//!
+//! Photons are allocated to *sources* — each punctual/directional light is one source, all
+//! emissive triangles together are one — in proportion to their power (largest-remainder
+//! rounding), and inside a source every photon carries the same flux, so the emitted flux
+//! adds up to each light's power exactly (up to float rounding):
+//! - point: uniform on the sphere, Φ = 4π·I;
+//! - spot: cos θ importance-sampled from glTF's falloff, Φ = I·∫falloff dω;
+//! - directional: from a disk perpendicular to the light that covers the scene's bounding
+//!   sphere, Φ = E·(disk area);
+//! - area: emitters picked by power with stratified numbers, position uniform on the
+//!   triangle, direction cosine-weighted; emitter k's photons carry Φ_k / n_k.
+
+use geometry::sampling::{Frame, Rng, concentric_disk, cosine_hemisphere, uniform_sphere, uniform_triangle};
+use geometry::{Bvh, LightKind, Ray, Scene};
+use glam::Vec3;
+use std::f32::consts::PI;
+
+/// Why photons cannot be emitted.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum EmitError {
+    #[error("the scene has no light: no punctual or directional light and no emissive surface")]
+    NoLights,
+    #[error("light {index} (\"{name}\") has a non-finite or negative intensity, position or direction")]
+    BadLight { index: usize, name: String },
+}
+
+/// A photon leaving a light: its ray and its flux Φ in W (RGB).
+#[derive(Clone, Copy, Debug)]
+pub struct EmittedPhoton {
+    pub ray: Ray,
+    pub flux: Vec3,
+}
+
+#[derive(Clone, Debug)]
+enum SourceKind {
+    Light(usize),
+    /// All emissive triangles: a stratified pick by power.
+    Area { cdf: Vec<f32>, counts: Vec<u32> },
+}
+
+/// One unit of photon allocation.
+#[derive(Clone, Debug)]
+struct Source {
+    kind: SourceKind,
+    /// First global photon index of this source.
+    first: usize,
+    n_photons: usize,
+}
+
+/// The emission plan for a scene's current lights: which photon index comes from which
+/// light with which flux. Building it is cheap (no ray is traced).
+#[derive(Clone, Debug)]
+pub struct Emission {
+    sources: Vec<Source>,
+    n_photons: usize,
+    /// Bounding sphere of the scene, for directional lights.
+    scene_centre: Vec3,
+    scene_radius: f32,
+    /// Power of the lights, W (RGB): what the emitted flux must add up to.
+    pub total_power: Vec3,
+    /// Power of emitters that received no photon (too small for the photon count), W.
+    pub unrepresented_power: Vec3,
+}
+
+/// Scalar "size" of an RGB power used for allocation: the channel mean.
+fn scalar(power: Vec3) -> f64 {
+    power.element_sum() as f64 / 3.0
+}
+
+impl Emission {
+    pub fn plan(scene: &Scene, n_photons: usize) -> Result<Emission, EmitError> {
+        if scene.lights.is_empty() && scene.emitters().is_empty() {
+            return Err(EmitError::NoLights);
+        }
+        let bounds = scene.bounds();
+        let scene_centre = bounds.center();
+        let scene_radius = (0.5 * bounds.extent()).max(f32::MIN_POSITIVE);
+        let mut powers: Vec<(SourceKind, Vec3)> = Vec::new();
+        for (index, light) in scene.lights.iter().enumerate() {
+            let ok = light.intensity.is_finite()
+                && light.intensity.min_element() >= 0.0
+                && match light.kind {
+                    LightKind::Point { position } => position.is_finite(),
+                    LightKind::Spot { position, direction, cone } => {
+                        position.is_finite() && direction.is_normalized() && cone.outer_cone.is_finite() && cone.inner_cone.is_finite()
+                    }
+                    LightKind::Directional { direction } => direction.is_normalized(),
+                };
+            if !ok {
+                return Err(EmitError::BadLight { index, name: light.name.clone() });
+            }
+            let power = light.power().unwrap_or(light.intensity * PI * scene_radius * scene_radius);
+            powers.push((SourceKind::Light(index), power));
+        }
+        let area_power: Vec3 = scene.emitters().iter().map(|e| e.power()).sum();
+        if !scene.emitters().is_empty() {
+            powers.push((SourceKind::Area { cdf: Vec::new(), counts: Vec::new() }, area_power));
+        }
+        let total_power: Vec3 = powers.iter().map(|(_, p)| *p).sum();
+        let total = scalar(total_power);
+
+        // Largest-remainder allocation of n_photons over the sources by power.
+        let mut counts: Vec<usize> = Vec::with_capacity(powers.len());
+        let mut remainders: Vec<(f64, usize)> = Vec::new();
+        for (i, (_, p)) in powers.iter().enumerate() {
+            let share = if total > 0.0 { scalar(*p) / total * n_photons as f64 } else { 0.0 };
+            counts.push(share.floor() as usize);
+            remainders.push((share - share.floor(), i));
+        }
+        let mut left = n_photons.saturating_sub(counts.iter().sum());
+        remainders.sort_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
+        for &(r, i) in &remainders {
+            if left == 0 || r <= 0.0 {
+                break;
+            }
+            counts[i] += 1;
+            left -= 1;
+        }
+
+        let mut sources = Vec::new();
+        let mut first = 0;
+        let mut unrepresented_power = Vec3::ZERO;
+        for ((kind, power), n) in powers.into_iter().zip(counts) {
+            if n == 0 {
+                unrepresented_power += power;
+                continue;
+            }
+            let kind = match kind {
+                SourceKind::Area { .. } => {
+                    let (cdf, emitter_counts) = area_plan(scene, n);
+                    for (e, &c) in scene.emitters().iter().zip(&emitter_counts) {
+                        if c == 0 {
+                            unrepresented_power += e.power();
+                        }
+                    }
+                    SourceKind::Area { cdf, counts: emitter_counts }
+                }
+                other => other,
+            };
+            sources.push(Source { kind, first, n_photons: n });
+            first += n;
+        }
+        Ok(Emission { sources, n_photons: first, scene_centre, scene_radius, total_power, unrepresented_power })
+    }
+
+    /// Photons actually planned (the request, less nothing unless every light is dark).
+    pub fn n_photons(&self) -> usize {
+        self.n_photons
+    }
+
+    /// Photon `index` of the plan, drawing its numbers from `rng` (seeded by the index).
+    pub fn emit(&self, scene: &Scene, bvh: &Bvh, index: usize, rng: &mut Rng) -> EmittedPhoton {
+        let source = self.sources.partition_point(|s| s.first + s.n_photons <= index);
+        let source = &self.sources[source];
+        let n = source.n_photons as f32;
+        let local = index - source.first;
+        match &source.kind {
+            SourceKind::Light(l) => {
+                let light = &scene.lights[*l];
+                match light.kind {
+                    LightKind::Point { position } => {
+                        let flux = light.intensity * (4.0 * PI) / n;
+                        EmittedPhoton { ray: Ray::new(position, uniform_sphere(rng.next_vec2()), f32::INFINITY), flux }
+                    }
+                    LightKind::Spot { position, direction, cone } => {
+                        let cos_theta = cone.sample_cos_angle(rng.next_f32());
+                        let sin_theta = (1.0 - cos_theta * cos_theta).max(0.0).sqrt();
+                        let phi = 2.0 * PI * rng.next_f32();
+                        let local_dir = Vec3::new(sin_theta * phi.cos(), sin_theta * phi.sin(), cos_theta);
+                        let dir = Frame::from_normal(direction).to_world(local_dir).normalize();
+                        let flux = light.intensity * cone.solid_angle() / n;
+                        EmittedPhoton { ray: Ray::new(position, dir, f32::INFINITY), flux }
+                    }
+                    LightKind::Directional { direction } => {
+                        let frame = Frame::from_normal(direction);
+                        let d = concentric_disk(rng.next_vec2()) * self.scene_radius;
+                        // Start outside the bounding sphere, on the side the light comes from.
+                        let origin = self.scene_centre - direction * (self.scene_radius * 1.01)
+                            + frame.tangent * d.x
+                            + frame.bitangent * d.y;
+                        let area = PI * self.scene_radius * self.scene_radius;
+                        EmittedPhoton { ray: Ray::new(origin, direction, f32::INFINITY), flux: light.intensity * area / n }
+                    }
+                }
+            }
+            SourceKind::Area { cdf, counts } => {
+                let k = pick_emitter(cdf, local, source.n_photons);
+                let emitter = &scene.emitters()[k];
+                let b = uniform_triangle(rng.next_vec2());
+                let p = scene.surface_point(emitter.triangle, b.x, b.y);
+                let mut normal = p.geometric_normal;
+                if emitter.double_sided && rng.next_f32() < 0.5 {
+                    normal = -normal;
+                }
+                let dir = Frame::from_normal(normal).to_world(cosine_hemisphere(rng.next_vec2())).normalize();
+                let ray = bvh.spawn_ray(p.position, p.geometric_normal, dir);
+                EmittedPhoton { ray, flux: emitter.power() / counts[k].max(1) as f32 }
+            }
+        }
+    }
+}
+
+/// The emitters' power CDF and how many of `n` photons each receives.
+fn area_plan(scene: &Scene, n: usize) -> (Vec<f32>, Vec<u32>) {
+    let powers: Vec<f64> = scene.emitters().iter().map(|e| scalar(e.power())).collect();
+    let total: f64 = powers.iter().sum();
+    let mut running = 0.0;
+    let cdf: Vec<f32> = powers
+        .iter()
+        .map(|p| {
+            running += p;
+            if total > 0.0 { (running / total) as f32 } else { 1.0 }
+        })
+        .collect();
+    let mut counts = vec![0u32; powers.len()];
+    for j in 0..n {
+        counts[pick_emitter(&cdf, j, n)] += 1;
+    }
+    (cdf, counts)
+}
+
+/// Photon `j` of `n` takes emitter at the stratum midpoint (j + ½)/n of the power CDF:
+/// deterministic, so the per-emitter counts (and fluxes Φ_k / n_k) are known before tracing.
+fn pick_emitter(cdf: &[f32], j: usize, n: usize) -> usize {
+    let u = ((j as f64 + 0.5) / n as f64) as f32;
+    cdf.partition_point(|&c| c <= u).min(cdf.len() - 1)
+}

@@ -34,7 +34,8 @@ pub fn run(what: &str, options: &Options) -> Result<()> {
     let pool = rayon::ThreadPoolBuilder::new().num_threads(options.threads).build()?;
     pool.install(|| match what {
         "rays" => rays(options),
-        other => bail!("unknown benchmark {other} (known: rays)"),
+        "photons" => photons(options),
+        other => bail!("unknown benchmark {other} (known: rays, photons)"),
     })
 }
 
@@ -145,6 +146,70 @@ fn rays(options: &Options) -> Result<()> {
                 occlusion_mrays,
                 primary_mrays,
                 node_visits_per_ray
+            );
+        }
+    }
+    Ok(())
+}
+
+/// Photons emitted so that about `target` are stored, from a calibration build.
+fn emitted_for_stored(scene: &Scene, bvh: &Bvh, target: usize) -> usize {
+    let probe = 20_000;
+    let map = photons::PhotonMap::build(scene, bvh, &photons::PhotonParams { emitted: probe, ..Default::default() }).expect("scene has lights");
+    let per_photon = map.report.stored_global as f64 / probe as f64;
+    (target as f64 / per_photon).round() as usize
+}
+
+fn photons(options: &Options) -> Result<()> {
+    if !options.json {
+        println!("bench photons — {} threads, full rebuild (emit + trace + grid) at ~100,000 stored photons, medians of 9 runs", options.threads);
+        println!(
+            "{:<6} {:>8} {:>8} {:>9} {:>9} {:>11} {:>10} {:>14} {:>14}",
+            "scene", "emitted", "stored", "trace ms", "build ms", "rebuild ms", "caustics", "lookups/s k=50", "lookups/s k=100"
+        );
+    }
+    for (label, name) in crate::PAPER_SCENES {
+        let scene = load(name);
+        let bvh = Bvh::build(&scene);
+        let emitted = emitted_for_stored(&scene, &bvh, 100_000);
+        let params = photons::PhotonParams { emitted, ..Default::default() };
+        let mut reports = Vec::new();
+        let rebuild_ms = median_seconds(9, || reports.push(photons::PhotonMap::build(&scene, &bvh, &params).unwrap().report)) * 1e3;
+        let trace_ms = median(reports.iter().map(|r| r.trace_ms).collect());
+        let build_ms = median(reports.iter().map(|r| r.build_ms).collect());
+        let map = photons::PhotonMap::build(&scene, &bvh, &params).unwrap();
+        // Queries where gather rays land: at stored photons' positions, facing their normals.
+        let queries: Vec<(Vec3, Vec3)> = (0..200_000u32)
+            .map(|i| {
+                let p = map.global.photon((i as u64 * 7919 % map.global.len() as u64) as u32);
+                (p.position, p.normal)
+            })
+            .collect();
+        let lookups = |k: usize| {
+            let estimate = photons::EstimateParams { k, ..map.estimate };
+            let seconds = median_seconds(5, || {
+                let sum: f32 = queries.par_iter().map(|&(p, n)| photons::density_estimate(&map.global, p, n, &estimate).x).sum();
+                assert!(sum.is_finite());
+            });
+            queries.len() as f64 / seconds
+        };
+        let (lookups_50, lookups_100) = (lookups(50), lookups(100));
+        let caustics = format!("{:?}", map.report.caustic);
+        if options.json {
+            println!(
+                "{}",
+                serde_json::json!({
+                    "scene": label, "name": name, "threads": options.threads, "emitted": map.report.emitted,
+                    "stored": map.report.stored_global, "stored_caustic": map.report.stored_caustic, "caustic_map": caustics,
+                    "trace_ms": trace_ms, "build_ms": build_ms, "rebuild_ms": rebuild_ms,
+                    "lookups_per_s": lookups_50, "lookups_per_s_k100": lookups_100,
+                    "k_default": map.estimate.k, "max_radius_m": map.estimate.max_radius,
+                })
+            );
+        } else {
+            println!(
+                "{:<6} {:>8} {:>8} {:>9.1} {:>9.1} {:>11.1} {:>10} {:>14.0} {:>14.0}",
+                label, map.report.emitted, map.report.stored_global, trace_ms, build_ms, rebuild_ms, caustics.replace("SkippedNoSpecular", "skipped"), lookups_50, lookups_100
             );
         }
     }

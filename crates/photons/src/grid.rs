@@ -1,12 +1,11 @@
 //! The grid photon map: photons sorted into a uniform grid by a counting sort (O(n) build),
 //! stored as flat arrays in cell order so that a query reads contiguous memory.
 //!
-//! The cell size is the estimate's maximum radius, so a query sphere overlaps at most 3×3×3
-//! cells, and the cells of one grid row are adjacent in memory: a query scans at most nine
-//! contiguous runs of photons.
+//! The cell size is half the estimate's maximum radius, so a query sphere overlaps at most
+//! 5×5×5 cells, and the cells of one grid row are adjacent in memory: a query scans at most
+//! 25 contiguous runs of photons.
 
 use glam::{UVec3, Vec3};
-use std::collections::BinaryHeap;
 
 /// One stored photon, as the tracer produces it.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -44,15 +43,6 @@ pub struct Neighbours {
     /// Squared radius of the estimate's disk: the k-th distance when k were found, else the
     /// maximum radius squared.
     pub radius_squared: f32,
-}
-
-#[derive(Clone, Copy, PartialEq, PartialOrd)]
-struct ByDistance(f32, u32);
-impl Eq for ByDistance {}
-impl Ord for ByDistance {
-    fn cmp(&self, other: &Self) -> std::cmp::Ordering {
-        self.0.total_cmp(&other.0).then(self.1.cmp(&other.1))
-    }
 }
 
 impl PhotonGrid {
@@ -119,6 +109,12 @@ impl PhotonGrid {
         Photon { position: self.positions[i], normal: self.normals[i], flux: self.flux[i] }
     }
 
+    /// Flux of photon `i`, W (RGB).
+    #[inline]
+    pub fn flux(&self, i: u32) -> Vec3 {
+        self.flux[i as usize]
+    }
+
     /// Sum of the flux of all stored photons, W (RGB).
     pub fn total_flux(&self) -> Vec3 {
         self.flux.iter().map(|f| f.as_dvec3()).sum::<glam::DVec3>().as_vec3()
@@ -175,24 +171,40 @@ impl PhotonGrid {
 
     /// The `k` photons nearest to `p` within `max_radius` facing like `n`.
     pub fn k_nearest(&self, p: Vec3, n: Vec3, k: usize, max_radius: f32, min_cos: f32) -> Neighbours {
-        let mut heap: BinaryHeap<ByDistance> = BinaryHeap::with_capacity(k + 1);
-        let mut worst = max_radius * max_radius;
-        self.for_each_within(p, n, max_radius, min_cos, |i, d2| {
-            if heap.len() < k {
-                heap.push(ByDistance(d2, i));
-                if heap.len() == k {
-                    worst = heap.peek().map_or(worst, |w| w.0);
-                }
-            } else if d2 < worst {
-                heap.pop();
-                heap.push(ByDistance(d2, i));
-                worst = heap.peek().map_or(worst, |w| w.0);
-            }
-        });
-        let full = heap.len() == k && k > 0;
-        let photons: Vec<(f32, u32)> = heap.into_iter().map(|ByDistance(d2, i)| (d2, i)).collect();
-        let radius_squared = if full { photons.iter().map(|p| p.0).fold(0.0, f32::max) } else { max_radius * max_radius };
+        let mut photons = Vec::new();
+        let radius_squared = self.k_nearest_into(p, n, k, max_radius, min_cos, &mut photons);
         Neighbours { photons, radius_squared }
+    }
+
+    /// [`PhotonGrid::k_nearest`] into a caller's buffer (reused across queries, so the hot
+    /// loop allocates nothing); returns the squared radius of the estimate's disk. Candidates
+    /// within `max_radius` are collected and the k nearest selected in O(n)
+    /// (`select_nth_unstable`), which measured faster than a heap at k = 50–100.
+    pub fn k_nearest_into(&self, p: Vec3, n: Vec3, k: usize, max_radius: f32, min_cos: f32, found: &mut Vec<(f32, u32)>) -> f32 {
+        found.clear();
+        // First within 0.7 × max_radius (a smaller region of cells); when that already holds
+        // k photons, the k nearest are among them. Otherwise search the whole radius.
+        let first_radius = 0.7 * max_radius;
+        if first_radius > self.cell_size {
+            self.for_each_within(p, n, first_radius, min_cos, |i, d2| found.push((d2, i)));
+        }
+        if found.len() < k {
+            found.clear();
+            self.for_each_within(p, n, max_radius, min_cos, |i, d2| found.push((d2, i)));
+        }
+        if k == 0 {
+            found.clear();
+            return max_radius * max_radius;
+        }
+        if found.len() < k {
+            return max_radius * max_radius;
+        }
+        let by_distance = |a: &(f32, u32), b: &(f32, u32)| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1));
+        if found.len() > k {
+            found.select_nth_unstable_by(k - 1, by_distance);
+            found.truncate(k);
+        }
+        found.iter().map(|x| x.0).fold(0.0, f32::max)
     }
 }
 

@@ -191,8 +191,8 @@ impl PhotonMap {
 
         let start = Instant::now();
         let estimate = params.estimate.unwrap_or_else(|| EstimateParams::for_scene(scene.surface_area(), global.len()));
-        let global_grid = PhotonGrid::build(&global, estimate.max_radius);
-        let caustic_grid = with_caustics.then(|| PhotonGrid::build(&caustic, estimate.max_radius));
+        let global_grid = PhotonGrid::build(&global, 0.5 * estimate.max_radius);
+        let caustic_grid = with_caustics.then(|| PhotonGrid::build(&caustic, 0.5 * estimate.max_radius));
         let build_ms = start.elapsed().as_secs_f64() * 1e3;
         let report = PhotonReport {
             emitted: n,
@@ -223,20 +223,27 @@ impl PhotonMap {
 
 /// E = Σ w_p Φ_p / (norm · π r²) over the k nearest photons.
 pub fn density_estimate(grid: &PhotonGrid, p: Vec3, n: Vec3, params: &EstimateParams) -> Vec3 {
-    let neighbours = grid.k_nearest(p, n, params.k, params.max_radius, params.min_cos);
-    if neighbours.photons.is_empty() || neighbours.radius_squared <= 0.0 {
+    thread_local! {
+        static FOUND: std::cell::RefCell<Vec<(f32, u32)>> = const { std::cell::RefCell::new(Vec::new()) };
+    }
+    FOUND.with_borrow_mut(|found| density_estimate_with(grid, p, n, params, found))
+}
+
+/// [`density_estimate`] with a caller-owned scratch buffer.
+pub fn density_estimate_with(grid: &PhotonGrid, p: Vec3, n: Vec3, params: &EstimateParams, found: &mut Vec<(f32, u32)>) -> Vec3 {
+    let r2 = grid.k_nearest_into(p, n, params.k, params.max_radius, params.min_cos, found);
+    if found.is_empty() || r2 <= 0.0 {
         return Vec3::ZERO;
     }
-    let r2 = neighbours.radius_squared;
     match params.filter {
         Filter::Box => {
-            let sum: Vec3 = neighbours.photons.iter().map(|&(_, i)| grid.photon(i).flux).sum();
+            let sum: Vec3 = found.iter().map(|&(_, i)| grid.flux(i)).sum();
             sum / (PI * r2)
         }
         Filter::Cone { k } => {
             let k = k.max(1.0);
             let r = r2.sqrt();
-            let sum: Vec3 = neighbours.photons.iter().map(|&(d2, i)| grid.photon(i).flux * (1.0 - d2.sqrt() / (k * r))).sum();
+            let sum: Vec3 = found.iter().map(|&(d2, i)| grid.flux(i) * (1.0 - d2.sqrt() / (k * r))).sum();
             sum / ((1.0 - 2.0 / (3.0 * k)) * PI * r2)
         }
     }

@@ -35,7 +35,8 @@ pub fn run(what: &str, options: &Options) -> Result<()> {
     pool.install(|| match what {
         "rays" => rays(options),
         "photons" => photons(options),
-        other => bail!("unknown benchmark {other} (known: rays, photons)"),
+        "cache" => cache_bench(options),
+        other => bail!("unknown benchmark {other} (known: rays, photons, cache)"),
     })
 }
 
@@ -210,6 +211,99 @@ fn photons(options: &Options) -> Result<()> {
             println!(
                 "{:<6} {:>8} {:>8} {:>9.1} {:>9.1} {:>11.1} {:>10} {:>14.0} {:>14.0}",
                 label, map.report.emitted, map.report.stored_global, trace_ms, build_ms, rebuild_ms, caustics.replace("SkippedNoSpecular", "skipped"), lookups_50, lookups_100
+            );
+        }
+    }
+    Ok(())
+}
+
+/// The visible surface points of the scene's camera at `size`², turned to the viewer, in
+/// pixel order (`None` where the ray leaves the scene).
+pub fn visible_sites(scene: &Scene, bvh: &Bvh, size: u32) -> Vec<Option<cache::GatherSite>> {
+    primary_rays(scene, size)
+        .par_iter()
+        .map(|ray| {
+            let hit = bvh.closest_hit(ray)?;
+            cache::placement::candidate_site(scene, hit.triangle, hit.b1, hit.b2, ray.direction)
+                .or_else(|| {
+                    // A back face seen by the camera: shade its seen side.
+                    let p = scene.surface_point(hit.triangle, hit.b1, hit.b2);
+                    Some(cache::GatherSite { position: p.position, geometric_normal: -p.geometric_normal, shading_normal: -p.shading_normal, triangle: hit.triangle })
+                })
+        })
+        .collect()
+}
+
+fn cache_bench(options: &Options) -> Result<()> {
+    let paper_points = [("a", 7_382), ("b", 13_092)];
+    if !options.json {
+        println!("bench cache — {} threads, N = 200 (BakeParams::paper), lookups and relight medians of 5 runs", options.threads);
+        println!(
+            "{:<6} {:>8} {:>8} {:>10} {:>8} {:>10} {:>8} {:>10} {:>11} {:>12} {:>7}",
+            "scene", "points", "paper", "hits", "bake s", "file MB", "load ms", "samples", "lookup ms", "relight ms", "holes"
+        );
+    }
+    for (label, name) in crate::PAPER_SCENES {
+        let scene = load(name);
+        let bvh = Bvh::build(&scene);
+        let params = cache::BakeParams::paper();
+        let start = Instant::now();
+        let baked = cache::Cache::bake(&scene, &bvh, &params, &|_, _, _| {})?;
+        let bake_s = start.elapsed().as_secs_f64();
+        let dir = std::env::temp_dir().join(format!("relume-bench-{}", std::process::id()));
+        std::fs::create_dir_all(&dir)?;
+        let path = dir.join(format!("{name}.relume"));
+        let file_bytes = cache::file::save(&baked, &scene, &path)?;
+        let load_ms = median_seconds(5, || drop(cache::file::load(&path, &scene).unwrap())) * 1e3;
+        std::fs::remove_dir_all(&dir)?;
+
+        let emitted = emitted_for_stored(&scene, &bvh, 100_000);
+        let map = photons::PhotonMap::build(&scene, &bvh, &photons::PhotonParams { emitted, ..Default::default() }).unwrap();
+        let mut lighting = cache::Lighting::new(&baked);
+        let relight_all_ms = median_seconds(5, || {
+            lighting.invalidate();
+            lighting.relight_all(&baked, &scene, &map);
+        }) * 1e3;
+        let sites: Vec<cache::GatherSite> = visible_sites(&scene, &bvh, 512).into_iter().flatten().collect();
+        let a = params.a_render;
+        let mut misses = 0;
+        let lookup_512_ms = median_seconds(5, || {
+            misses = sites.par_iter().filter(|s| baked.interpolate(&lighting, s.position, s.shading_normal, a).is_none()).count();
+        }) * 1e3;
+        let holes = baked.report.holes_fraction;
+        let paper = paper_points.iter().find(|p| p.0 == *label).map_or(0, |p| p.1);
+        if options.json {
+            println!(
+                "{}",
+                serde_json::json!({
+                    "scene": label, "name": name, "threads": options.threads, "gather_rays": params.gather_rays,
+                    "cache_points": baked.n_points(), "paper_cache_points": paper, "hit_records": baked.hits().len(),
+                    "samples": baked.samples().len(), "bake_s": bake_s, "file_bytes": file_bytes, "load_ms": load_ms,
+                    "lookup_512_ms": lookup_512_ms, "lookup_misses": misses, "relight_all_ms": relight_all_ms,
+                    "holes_fraction": holes, "holes_before_fill": baked.report.holes_before_fill,
+                    "gathers": baked.report.placement.gathers, "discarded_gathers": baked.report.placement.discarded_gathers,
+                    "clamped_min": baked.report.placement.clamped_min, "clamped_max": baked.report.placement.clamped_max,
+                })
+            );
+        } else {
+            println!(
+                "{:<6} {:>8} {:>8} {:>10} {:>8.2} {:>10.1} {:>8.1} {:>10} {:>11.2} {:>12.1} {:>6.2}%",
+                label,
+                baked.n_points(),
+                paper,
+                baked.hits().len(),
+                bake_s,
+                file_bytes as f64 / 1e6,
+                load_ms,
+                baked.samples().len(),
+                lookup_512_ms,
+                relight_all_ms,
+                100.0 * holes
+            );
+            let c = &baked.report.placement;
+            println!(
+                "       candidates {}, gathers {} ({} discarded), R clamped to min {} / max {}, holes before filling {:.2}%, 512² lookups without a usable point {}",
+                c.candidates, c.gathers, c.discarded_gathers, c.clamped_min, c.clamped_max, 100.0 * baked.report.holes_before_fill, misses
             );
         }
     }

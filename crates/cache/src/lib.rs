@@ -1,6 +1,398 @@
-//! relume's extended irradiance cache (Yue, Onoue, Nishita, sec. 3): cache points placed over
-//! the whole scene in a preprocess, each keeping its gather rays' hit records, so that a
-//! light move re-looks-up radiance at the stored hits without tracing a single gather ray;
-//! Ward interpolation; the baked cache file.
+//! relume's extended irradiance cache (Yue, Onoue, Nishita, sec. 3).
 //!
-//! Depends on `geometry` and `photons`; knows nothing of frames, cameras' images or the CLI.
+//! The principal types are [`Cache`] — cache points placed over the whole scene, each with the
+//! hit records of its N gather rays, and the candidate index that finds the usable ones at a
+//! point — and [`Lighting`], the cache's state under the current lights (each point's
+//! irradiance and the paper's flag). A light move rebuilds the photon map, calls
+//! [`Lighting::invalidate`], and the next frame relights only the cache points its pixels use,
+//! from their hit records: **no ray is traced**.
+//!
+//! The bake ([`Cache::bake`]) needs no photon map at all: placement uses Ward's criterion,
+//! which is geometric, so the baked cache is independent of the lights and of the view.
+//! The baked file ([`file`]) stores it; `docs/FORMAT.md` documents the bytes.
+//!
+//! Depends on `geometry` and `photons`; knows nothing of frames, images or the CLI.
+//!
+//! ```
+//! use cache::{BakeParams, Cache, Lighting};
+//! let scene = geometry::builtin_scene("cornell-spheres").unwrap();
+//! let bvh = geometry::Bvh::build(&scene);
+//! let cache = Cache::bake(&scene, &bvh, &BakeParams::preview(), &|_, _, _| {}).unwrap();
+//! let map = photons::PhotonMap::build(&scene, &bvh, &photons::PhotonParams::default()).unwrap();
+//! let mut lighting = Lighting::new(&cache);
+//! lighting.relight_all(&cache, &scene, &map);
+//! // Indirect irradiance on the floor, interpolated from usable cache points.
+//! let e = cache.interpolate(&lighting, glam::Vec3::new(0.28, 0.0, 0.28), glam::Vec3::Y, cache.params.a_render);
+//! assert!(e.is_some_and(|e| e.irradiance.min_element() > 0.0));
+//! ```
+
+pub mod file;
+pub mod gather;
+pub mod index;
+pub mod placement;
+pub mod point;
+pub mod relight;
+pub mod samples;
+pub mod ward;
+
+pub use gather::{GatherPattern, GatherSite};
+pub use index::CandidateIndex;
+pub use point::{CachePoint, HitRecord, SamplePoint};
+pub use relight::{HitLookup, Lighting, RelightStats};
+pub use ward::{harmonic_mean_distance, usable_weight, ward_weight};
+
+use geometry::sampling::GatherOffset;
+use geometry::{Bvh, Scene};
+use glam::Vec3;
+use placement::{Candidate, Placement, PlacementCounts, PlacementParams};
+use rayon::prelude::*;
+use std::time::Instant;
+
+/// Everything that decides a bake. Lengths are fractions of the scene extent (the diagonal
+/// of its bounds) so one set of parameters fits scenes of any scale.
+#[derive(Clone, Debug, PartialEq)]
+pub struct BakeParams {
+    /// N, gather rays per cache point.
+    pub gather_rays: u32,
+    pub gather_offset: GatherOffset,
+    /// Rotate each point's gather pattern by a per-point random turn.
+    pub rotate_pattern: bool,
+    /// Ward's threshold in the preprocess (smaller → more cache points).
+    pub a_pre: f32,
+    /// Ward's threshold when rendering (larger than `a_pre`, so every visible point finds
+    /// usable cache points).
+    pub a_render: f32,
+    /// Seed points chosen automatically when `seeds` is empty.
+    pub seed_points: u32,
+    /// Seed points given by the user, m.
+    pub seeds: Vec<Vec3>,
+    /// Placement rays shot from each seed point.
+    pub seed_rays: u32,
+    /// Clamp of R_k = r0: [r_min, r_max] × extent.
+    pub r_min_fraction: f32,
+    pub r_max_fraction: f32,
+    /// Spacing of irradiance sample points × extent.
+    pub sample_spacing_fraction: f32,
+    /// Points sampled by area for the coverage measure.
+    pub coverage_samples: u32,
+    /// Gather new cache points at the holes the coverage measure finds.
+    pub fill_holes: bool,
+}
+
+impl BakeParams {
+    /// The paper's setting: N = 200.
+    pub fn paper() -> BakeParams {
+        BakeParams {
+            gather_rays: 200,
+            gather_offset: GatherOffset::Midpoint,
+            rotate_pattern: true,
+            a_pre: 0.15,
+            a_render: 0.3,
+            seed_points: 8,
+            seeds: Vec::new(),
+            seed_rays: 4096,
+            r_min_fraction: 0.02,
+            r_max_fraction: 0.2,
+            sample_spacing_fraction: 0.01,
+            coverage_samples: 20_000,
+            fill_holes: true,
+        }
+    }
+
+    /// A quick bake for tests and previews: N = 64, fewer seed rays.
+    pub fn preview() -> BakeParams {
+        BakeParams { gather_rays: 64, seed_rays: 1024, seed_points: 4, coverage_samples: 4000, ..BakeParams::paper() }
+    }
+}
+
+impl Default for BakeParams {
+    fn default() -> Self {
+        BakeParams::paper()
+    }
+}
+
+/// Why a bake could not run.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum BakeError {
+    #[error("no seed point in free space was found inside the scene (give seed points explicitly)")]
+    NoSeedPoints,
+    #[error("the scene has no triangles")]
+    EmptyScene,
+    #[error("invalid bake parameters: {0}")]
+    BadParams(String),
+}
+
+/// What a bake did.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct BakeReport {
+    pub placement: PlacementCounts,
+    pub seed_points: usize,
+    /// Fraction of area-sampled surface points with no usable cache point at a_render,
+    /// before and after filling holes.
+    pub holes_before_fill: f32,
+    pub holes_fraction: f32,
+    pub bake_seconds: f64,
+}
+
+/// The baked extended irradiance cache.
+///
+/// **Invariants:** `hits.len() == points.len() × gather_rays`; every hit's triangle is a
+/// scene triangle or [`HitRecord::MISS`], and its sample is in range (or MISS for a miss);
+/// every candidate in the index names an existing point.
+#[derive(Clone, Debug)]
+pub struct Cache {
+    pub params: BakeParams,
+    /// `Scene::fingerprint` of the scene baked.
+    pub fingerprint: u64,
+    /// The scene's extent when baked, m.
+    pub extent: f32,
+    points: Vec<CachePoint>,
+    hits: Vec<HitRecord>,
+    samples: Vec<SamplePoint>,
+    index: CandidateIndex,
+    pub report: BakeReport,
+}
+
+/// The result of interpolating at a point.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Interpolated {
+    /// E(p) = Σ w_k E_k / Σ w_k, W/m².
+    pub irradiance: Vec3,
+    pub weight_sum: f32,
+    pub n_used: u32,
+}
+
+/// Streams of the bake's random numbers.
+const COVERAGE_STREAM: u64 = 0xc0fe;
+
+impl Cache {
+    /// Places cache points over the whole scene and gathers at each (no photon map needed).
+    /// `progress(stage, done, total)` reports long work.
+    pub fn bake(scene: &Scene, bvh: &Bvh, params: &BakeParams, progress: &(dyn Fn(&str, usize, usize) + Sync)) -> Result<Cache, BakeError> {
+        let start = Instant::now();
+        if scene.n_triangles() == 0 {
+            return Err(BakeError::EmptyScene);
+        }
+        let ok = |x: f32| x.is_finite() && x > 0.0;
+        if params.gather_rays == 0 || !ok(params.a_pre) || !ok(params.a_render) || !ok(params.r_min_fraction) || params.r_max_fraction < params.r_min_fraction || !ok(params.sample_spacing_fraction) {
+            return Err(BakeError::BadParams(format!("{params:?}")));
+        }
+        let extent = scene.bounds().extent();
+        let placement_params = PlacementParams {
+            pattern: GatherPattern { n: params.gather_rays, offset: params.gather_offset, rotate: params.rotate_pattern },
+            a_pre: params.a_pre,
+            a_render: params.a_render.max(params.a_pre),
+            r_min: params.r_min_fraction * extent,
+            r_max: params.r_max_fraction * extent,
+        };
+        let b = scene.bounds();
+        let grid = index::VoxelGrid::new(b.min, b.max, placement_params.a_render * placement_params.r_min);
+        let surface = index::surface_voxels(scene, &grid);
+        let mut placement = Placement::new(scene, bvh, placement_params, index::GrowingIndex::new(grid, surface));
+
+        let seeds = if params.seeds.is_empty() { placement::automatic_seed_points(scene, bvh, params.seed_points as usize) } else { params.seeds.clone() };
+        if seeds.is_empty() {
+            return Err(BakeError::NoSeedPoints);
+        }
+        let candidates = placement::placement_candidates(scene, bvh, &seeds, params.seed_rays);
+        placement.run(&candidates, &|done, total| progress("placing", done, total));
+
+        // Coverage, and filling the holes it finds.
+        let coverage_sites = placement::area_samples(scene, params.coverage_samples as usize, COVERAGE_STREAM);
+        let holes = |placement: &Placement| -> Vec<usize> {
+            let a = placement.params.a_render;
+            let flags: Vec<bool> = coverage_sites.par_iter().map(|s| !placement.covered(s, a)).collect();
+            flags.iter().enumerate().filter(|(_, h)| **h).map(|(i, _)| i).collect()
+        };
+        let fraction = |n: usize| if coverage_sites.is_empty() { 0.0 } else { n as f32 / coverage_sites.len() as f32 };
+        let mut hole_ids = holes(&placement);
+        let holes_before_fill = fraction(hole_ids.len());
+        if params.fill_holes && !hole_ids.is_empty() {
+            let first_seed = candidates.len() as u32;
+            let fill: Vec<Candidate> = hole_ids.iter().map(|&i| Candidate { site: coverage_sites[i], seed: first_seed + i as u32 }).collect();
+            placement.run(&fill, &|done, total| progress("filling holes", done, total));
+            hole_ids = holes(&placement);
+        }
+        let holes_fraction = fraction(hole_ids.len());
+
+        let Placement { points, mut hits, index, counts, .. } = placement;
+        let samples = samples::assign_samples(scene, &points, &mut hits, params.gather_rays as usize, params.sample_spacing_fraction * extent);
+        let report = BakeReport { placement: counts, seed_points: seeds.len(), holes_before_fill, holes_fraction, bake_seconds: start.elapsed().as_secs_f64() };
+        Ok(Cache { params: params.clone(), fingerprint: scene.fingerprint(), extent, points, hits, samples, index: index.freeze(), report })
+    }
+
+    pub fn n_points(&self) -> usize {
+        self.points.len()
+    }
+    pub fn gather_rays(&self) -> u32 {
+        self.params.gather_rays
+    }
+    pub fn points(&self) -> &[CachePoint] {
+        &self.points
+    }
+    pub fn hits(&self) -> &[HitRecord] {
+        &self.hits
+    }
+    /// The N hit records of cache point `k`.
+    #[inline]
+    pub fn hits_of(&self, k: u32) -> &[HitRecord] {
+        let n = self.params.gather_rays as usize;
+        &self.hits[k as usize * n..(k as usize + 1) * n]
+    }
+    pub fn samples(&self) -> &[SamplePoint] {
+        &self.samples
+    }
+    pub fn index(&self) -> &CandidateIndex {
+        &self.index
+    }
+
+    /// Calls `visit(k, w_k)` for every cache point usable at (p, n) with threshold `a`.
+    #[inline]
+    pub fn for_each_usable(&self, p: Vec3, n: Vec3, a: f32, mut visit: impl FnMut(u32, f32)) {
+        for &k in self.index.candidates(p) {
+            let point = &self.points[k as usize];
+            if let Some(w) = usable_weight(p, n, point.position(), point.normal(), point.r0, a) {
+                visit(k, w);
+            }
+        }
+    }
+
+    /// Ward interpolation of the irradiance at (p, n) from the usable, fresh cache points;
+    /// `None` where no point is usable (a hole) or a usable point is not fresh.
+    pub fn interpolate(&self, lighting: &Lighting, p: Vec3, n: Vec3, a: f32) -> Option<Interpolated> {
+        let (mut sum, mut weight_sum, mut n_used, mut stale) = (Vec3::ZERO, 0.0f32, 0u32, false);
+        self.for_each_usable(p, n, a, |k, w| {
+            if !lighting.is_fresh(k) {
+                stale = true;
+            }
+            // An exact hit on a cache point has w = MAX; keep the sum finite.
+            let w = w.min(1e30);
+            sum += lighting.irradiance(k) * w;
+            weight_sum += w;
+            n_used += 1;
+        });
+        (n_used > 0 && !stale).then(|| Interpolated { irradiance: sum / weight_sum, weight_sum, n_used })
+    }
+
+    /// Fraction of `n_samples` surface points (uniform by area, fixed stream) with no usable
+    /// cache point at threshold `a`.
+    pub fn holes_fraction(&self, scene: &Scene, n_samples: usize, a: f32) -> f32 {
+        let sites = placement::area_samples(scene, n_samples, COVERAGE_STREAM ^ 1);
+        if sites.is_empty() {
+            return 0.0;
+        }
+        let holes = sites.par_iter().filter(|s| {
+            let mut found = false;
+            self.for_each_usable(s.position, s.shading_normal, a, |_, _| found = true);
+            !found
+        });
+        holes.count() as f32 / sites.len() as f32
+    }
+
+    /// The same cache points with their gather rays traced again (what Ward's method must do
+    /// after a light move, and the reference of the relight identity).
+    pub fn regather(&self, scene: &Scene, bvh: &Bvh) -> Cache {
+        let pattern = GatherPattern { n: self.params.gather_rays, offset: self.params.gather_offset, rotate: self.params.rotate_pattern };
+        let mut hits: Vec<HitRecord> = self
+            .points
+            .par_iter()
+            .flat_map_iter(|point| {
+                let site = point_site(scene, point);
+                gather::gather(bvh, &site, &pattern, point.gather_seed).hits
+            })
+            .collect();
+        let samples = samples::assign_samples(scene, &self.points, &mut hits, self.params.gather_rays as usize, self.params.sample_spacing_fraction * self.extent);
+        Cache { hits, samples, ..self.clone() }
+    }
+
+    /// Gathers new cache points at `sites` where no point is usable at `a_render` (render-
+    /// time hole filling), by the same deterministic batch procedure as the bake. Returns how
+    /// many were added; a [`Lighting`] must then [`Lighting::grow`].
+    pub fn add_points(&mut self, scene: &Scene, bvh: &Bvh, sites: &[GatherSite]) -> usize {
+        let before = self.points.len();
+        let n = self.params.gather_rays as usize;
+        let mut params = self.placement_params();
+        // These are points a frame could not interpolate: accept against a_render.
+        params.a_pre = params.a_render;
+        let index = std::mem::replace(&mut self.index, CandidateIndex::empty());
+        let mut placement = Placement::new(scene, bvh, params, index.thaw());
+        placement.points = std::mem::take(&mut self.points);
+        placement.hits = std::mem::take(&mut self.hits);
+        // Seeds past every bake candidate.
+        let first_seed = u32::MAX / 2 + before as u32;
+        let candidates: Vec<Candidate> = sites.iter().enumerate().map(|(i, &site)| Candidate { site, seed: first_seed.wrapping_add(i as u32) }).collect();
+        placement.run(&candidates, &|_, _| {});
+        let Placement { points, mut hits, index, .. } = placement;
+        // New hits get sample points of their own, appended, so existing samples keep their ids.
+        let mut new_hits = hits.split_off(before * n);
+        let mut extra = samples::assign_samples(scene, &points[before..], &mut new_hits, n, self.params.sample_spacing_fraction * self.extent);
+        let offset = self.samples.len() as u32;
+        for h in new_hits.iter_mut().filter(|h| h.sample != HitRecord::MISS) {
+            h.sample += offset;
+        }
+        self.samples.append(&mut extra);
+        hits.extend(new_hits);
+        self.points = points;
+        self.hits = hits;
+        self.index = index.freeze();
+        self.points.len() - before
+    }
+
+    fn placement_params(&self) -> PlacementParams {
+        PlacementParams {
+            pattern: GatherPattern { n: self.params.gather_rays, offset: self.params.gather_offset, rotate: self.params.rotate_pattern },
+            a_pre: self.params.a_pre,
+            a_render: self.params.a_render.max(self.params.a_pre),
+            r_min: self.params.r_min_fraction * self.extent,
+            r_max: self.params.r_max_fraction * self.extent,
+        }
+    }
+
+    /// Ward's own method, the baseline: a cache filled from one view's visible points
+    /// (`sites`, in pixel order), with a single threshold `params.a_render`, and no
+    /// placement over the rest of the scene. After a light move it must [`Cache::regather`].
+    pub fn ward_screen_space(scene: &Scene, bvh: &Bvh, params: &BakeParams, sites: &[GatherSite]) -> Cache {
+        let start = Instant::now();
+        let extent = scene.bounds().extent();
+        let placement_params = PlacementParams {
+            pattern: GatherPattern { n: params.gather_rays, offset: params.gather_offset, rotate: params.rotate_pattern },
+            a_pre: params.a_render,
+            a_render: params.a_render,
+            r_min: params.r_min_fraction * extent,
+            r_max: params.r_max_fraction * extent,
+        };
+        let b = scene.bounds();
+        let grid = index::VoxelGrid::new(b.min, b.max, placement_params.a_render * placement_params.r_min);
+        let surface = index::surface_voxels(scene, &grid);
+        let mut placement = Placement::new(scene, bvh, placement_params, index::GrowingIndex::new(grid, surface));
+        let candidates: Vec<Candidate> = sites.iter().enumerate().map(|(i, &site)| Candidate { site, seed: i as u32 }).collect();
+        placement.run(&candidates, &|_, _| {});
+        let Placement { points, mut hits, index, counts, .. } = placement;
+        let samples = samples::assign_samples(scene, &points, &mut hits, params.gather_rays as usize, params.sample_spacing_fraction * extent);
+        let report = BakeReport { placement: counts, bake_seconds: start.elapsed().as_secs_f64(), ..Default::default() };
+        Cache { params: BakeParams { a_pre: params.a_render, ..params.clone() }, fingerprint: scene.fingerprint(), extent, points, hits, samples, index: index.freeze(), report }
+    }
+
+    /// Builds a cache from stored parts (the file loader), checking the invariants.
+    pub(crate) fn from_parts(
+        params: BakeParams,
+        fingerprint: u64,
+        extent: f32,
+        points: Vec<CachePoint>,
+        hits: Vec<HitRecord>,
+        samples: Vec<SamplePoint>,
+        index: CandidateIndex,
+        report: BakeReport,
+    ) -> Cache {
+        Cache { params, fingerprint, extent, points, hits, samples, index, report }
+    }
+}
+
+/// The gather site of an existing cache point: its position and normal, with the geometric
+/// normal of its triangle turned to the point's side.
+fn point_site(scene: &Scene, point: &CachePoint) -> GatherSite {
+    let n = point.normal();
+    let g = scene.geometric_normal(point.triangle);
+    let geometric_normal = if g.dot(n) >= 0.0 { g } else { -g };
+    GatherSite { position: point.position(), geometric_normal, shading_normal: n, triangle: point.triangle }
+}

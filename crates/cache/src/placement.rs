@@ -1,0 +1,252 @@
+//! Placing cache points over the whole scene (paper sec. 3.3, fig. 4), deterministically and
+//! in parallel.
+//!
+//! Seed points e_i in free space shoot rays over the whole sphere; each ray continues through
+//! every surface it meets until it leaves the scene, and every crossing is a *candidate*
+//! (on the side the ray arrives from: front faces, and both faces of double-sided
+//! materials; never specular surfaces, which have no diffuse irradiance to cache).
+//! Candidates are processed in a fixed order, in batches:
+//! 1. in parallel, test each candidate against the points accepted so far (Ward's criterion
+//!    at a_pre);
+//! 2. in parallel, final-gather at every candidate not covered;
+//! 3. in order, accept a gathered candidate unless a point accepted earlier in the batch now
+//!    covers it.
+//! Batch boundaries are fixed, so the result does not depend on the thread count; the
+//! price is the occasional gather thrown away in step 3 (counted in the report).
+
+use crate::gather::{GatherPattern, GatherSite, gather};
+use crate::index::GrowingIndex;
+use crate::point::{CachePoint, HitRecord};
+use crate::ward::usable_weight;
+use geometry::sampling::{Rng, radical_inverse, uniform_sphere};
+use geometry::{Bvh, Ray, Scene, Specular};
+use glam::{Vec2, Vec3};
+use rayon::prelude::*;
+
+/// A surface point where a cache point may be made.
+#[derive(Clone, Copy, Debug)]
+pub struct Candidate {
+    pub site: GatherSite,
+    /// Stable identity (its position in the candidate order): seeds the gather pattern.
+    pub seed: u32,
+}
+
+/// The side of a surface a ray arriving along `direction` sees, if a cache point may be
+/// placed there.
+pub fn candidate_site(scene: &Scene, triangle: u32, b1: f32, b2: f32, direction: Vec3) -> Option<GatherSite> {
+    let material = scene.material(triangle);
+    if material.specular != Specular::None {
+        return None;
+    }
+    let point = scene.surface_point(triangle, b1, b2);
+    let front = point.geometric_normal.dot(direction) < 0.0;
+    if !front && !material.double_sided {
+        return None;
+    }
+    let sign = if front { 1.0 } else { -1.0 };
+    Some(GatherSite { position: point.position, geometric_normal: point.geometric_normal * sign, shading_normal: point.shading_normal * sign, triangle })
+}
+
+/// Whether a point inside the bounds is in free space: fewer than half of 14 probe rays
+/// (axes and diagonals) first meet the back of a single-sided surface, and at least one
+/// meets anything.
+pub fn is_free_space(scene: &Scene, bvh: &Bvh, p: Vec3) -> bool {
+    let mut directions: Vec<Vec3> = vec![Vec3::X, -Vec3::X, Vec3::Y, -Vec3::Y, Vec3::Z, -Vec3::Z];
+    for sx in [-1.0, 1.0] {
+        for sy in [-1.0, 1.0] {
+            for sz in [-1.0f32, 1.0] {
+                directions.push(Vec3::new(sx, sy, sz).normalize());
+            }
+        }
+    }
+    let (mut hits, mut inside) = (0, 0);
+    for d in directions {
+        if let Some(hit) = bvh.closest_hit(&Ray::new(p, d, f32::INFINITY)) {
+            hits += 1;
+            let material = scene.material(hit.triangle);
+            if !material.double_sided && scene.geometric_normal(hit.triangle).dot(d) > 0.0 {
+                inside += 1;
+            }
+        }
+    }
+    hits > 0 && 2 * inside < hits
+}
+
+/// `count` seed points in free space: a Halton sequence over the central 80% of the bounds,
+/// keeping the points that pass [`is_free_space`].
+pub fn automatic_seed_points(scene: &Scene, bvh: &Bvh, count: usize) -> Vec<Vec3> {
+    let b = scene.bounds();
+    let lo = b.min + 0.1 * b.diagonal();
+    let size = 0.8 * b.diagonal();
+    (1..=64 * count as u64)
+        .map(|i| lo + size * Vec3::new(radical_inverse(2, i) as f32, radical_inverse(3, i) as f32, radical_inverse(5, i) as f32))
+        .filter(|&p| is_free_space(scene, bvh, p))
+        .take(count)
+        .collect()
+}
+
+/// Every surface crossing of `rays_per_seed` rays from each seed point, in (seed, ray,
+/// crossing) order. Ray directions are a Halton (2, 3) pattern over the sphere, rotated per
+/// seed.
+pub fn placement_candidates(scene: &Scene, bvh: &Bvh, seeds: &[Vec3], rays_per_seed: u32) -> Vec<Candidate> {
+    let per_ray: Vec<Vec<GatherSite>> = (0..seeds.len() * rays_per_seed as usize)
+        .into_par_iter()
+        .map(|r| {
+            let (s, j) = (r / rays_per_seed as usize, r % rays_per_seed as usize);
+            let rotation = Rng::for_index(0x5eed, s as u64).next_vec2();
+            let u = Vec2::new(radical_inverse(2, j as u64 + 1) as f32, radical_inverse(3, j as u64 + 1) as f32) + rotation;
+            let direction = uniform_sphere(u.fract());
+            let mut ray = Ray::new(seeds[s], direction, f32::INFINITY);
+            let mut sites = Vec::new();
+            // Through every surface until the ray leaves the scene (bounded for safety).
+            for _ in 0..256 {
+                let Some(hit) = bvh.closest_hit(&ray) else { break };
+                let point = scene.surface_point(hit.triangle, hit.b1, hit.b2);
+                if let Some(site) = candidate_site(scene, hit.triangle, hit.b1, hit.b2, direction) {
+                    sites.push(site);
+                }
+                ray = bvh.spawn_ray(point.position, point.geometric_normal, direction);
+            }
+            sites
+        })
+        .collect();
+    per_ray.into_iter().flatten().enumerate().map(|(i, site)| Candidate { site, seed: i as u32 }).collect()
+}
+
+/// What placement needs to know.
+#[derive(Clone, Copy, Debug)]
+pub struct PlacementParams {
+    pub pattern: GatherPattern,
+    /// Ward's threshold for "can be interpolated" during placement.
+    pub a_pre: f32,
+    /// The render threshold: sets the candidate lists' reach (a_render · R_k).
+    pub a_render: f32,
+    /// Clamp of R_k, m.
+    pub r_min: f32,
+    pub r_max: f32,
+}
+
+/// Counters of a placement run.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct PlacementCounts {
+    pub candidates: u64,
+    /// Final gathers traced (accepted or thrown away).
+    pub gathers: u64,
+    /// Gathers thrown away because a point accepted earlier in the same batch covered them.
+    pub discarded_gathers: u64,
+    /// Points whose R_k was raised to r_min (concave corners) or lowered to r_max (open space).
+    pub clamped_min: u64,
+    pub clamped_max: u64,
+}
+
+/// The growing cache during placement: points, their hit records (N each), the index.
+pub struct Placement<'a> {
+    pub params: PlacementParams,
+    pub points: Vec<CachePoint>,
+    pub hits: Vec<HitRecord>,
+    pub index: GrowingIndex,
+    pub counts: PlacementCounts,
+    scene: &'a Scene,
+    bvh: &'a Bvh,
+}
+
+/// Candidates per batch: fixed, so results do not depend on the thread count.
+const BATCH: usize = 256;
+
+impl<'a> Placement<'a> {
+    pub fn new(scene: &'a Scene, bvh: &'a Bvh, params: PlacementParams, index: GrowingIndex) -> Placement<'a> {
+        Placement { params, points: Vec::new(), hits: Vec::new(), index, counts: PlacementCounts::default(), scene, bvh }
+    }
+
+    /// Whether some accepted point is usable at the site with threshold `a`.
+    pub fn covered(&self, site: &GatherSite, a: f32) -> bool {
+        self.index.candidates(site.position).iter().any(|&k| {
+            let point = &self.points[k as usize];
+            usable_weight(site.position, site.shading_normal, point.position(), point.normal(), point.r0, a).is_some()
+        })
+    }
+
+    /// Runs the batch procedure over `candidates` (in order). `progress(done, total)` is
+    /// called after each batch.
+    pub fn run(&mut self, candidates: &[Candidate], progress: &(dyn Fn(usize, usize) + Sync)) {
+        self.counts.candidates += candidates.len() as u64;
+        for (b, batch) in candidates.chunks(BATCH).enumerate() {
+            let a_pre = self.params.a_pre;
+            let uncovered: Vec<&Candidate> = {
+                let flags: Vec<bool> = batch.par_iter().map(|c| !self.covered(&c.site, a_pre)).collect();
+                batch.iter().zip(flags).filter(|(_, f)| *f).map(|(c, _)| c).collect()
+            };
+            let gathered: Vec<_> =
+                uncovered.par_iter().map(|c| gather(self.bvh, &c.site, &self.params.pattern, c.seed)).collect();
+            self.counts.gathers += gathered.len() as u64;
+            for (candidate, result) in uncovered.iter().zip(gathered) {
+                // Points accepted earlier in this batch are in the index already.
+                if self.covered(&candidate.site, a_pre) {
+                    self.counts.discarded_gathers += 1;
+                    continue;
+                }
+                self.accept(candidate, result.hits, result.harmonic_mean_distance);
+            }
+            progress(((b + 1) * BATCH).min(candidates.len()), candidates.len());
+        }
+    }
+
+    fn accept(&mut self, candidate: &Candidate, hits: Vec<HitRecord>, harmonic_mean: f32) {
+        let p = &self.params;
+        let r0 = if harmonic_mean < p.r_min {
+            self.counts.clamped_min += 1;
+            p.r_min
+        } else if harmonic_mean > p.r_max {
+            self.counts.clamped_max += 1;
+            p.r_max
+        } else {
+            harmonic_mean
+        };
+        let id = self.points.len() as u32;
+        let point = CachePoint {
+            position: candidate.site.position.to_array(),
+            normal: candidate.site.shading_normal.to_array(),
+            r0,
+            gather_seed: candidate.seed,
+            triangle: candidate.site.triangle,
+        };
+        self.points.push(point);
+        self.hits.extend(hits);
+        self.index.insert(id, candidate.site.position, self.params.a_render * r0);
+    }
+
+    /// The scene this placement runs in.
+    pub fn scene(&self) -> &Scene {
+        self.scene
+    }
+}
+
+/// `n` points uniformly by area on the surfaces a cache point could be placed on (front
+/// faces of non-specular triangles, both faces of double-sided ones), for the coverage
+/// measure. Deterministic in `stream`.
+pub fn area_samples(scene: &Scene, n: usize, stream: u64) -> Vec<GatherSite> {
+    let eligible: Vec<u32> = (0..scene.n_triangles() as u32).filter(|&t| scene.material(t).specular == Specular::None).collect();
+    let mut cdf = Vec::with_capacity(eligible.len());
+    let mut total = 0.0f64;
+    for &t in &eligible {
+        let sides = if scene.material(t).double_sided { 2.0 } else { 1.0 };
+        total += scene.triangle_area(t) as f64 * sides;
+        cdf.push(total);
+    }
+    if eligible.is_empty() || total <= 0.0 {
+        return Vec::new();
+    }
+    (0..n)
+        .map(|i| {
+            let mut rng = Rng::for_index(stream, i as u64);
+            let x = (i as f64 + rng.next_f32() as f64) / n as f64 * total;
+            let k = cdf.partition_point(|&c| c <= x).min(eligible.len() - 1);
+            let t = eligible[k];
+            let b = geometry::sampling::uniform_triangle(rng.next_vec2());
+            let point = scene.surface_point(t, b.x, b.y);
+            let back = scene.material(t).double_sided && rng.next_f32() < 0.5;
+            let sign = if back { -1.0 } else { 1.0 };
+            GatherSite { position: point.position, geometric_normal: point.geometric_normal * sign, shading_normal: point.shading_normal * sign, triangle: t }
+        })
+        .collect()
+}

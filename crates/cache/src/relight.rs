@@ -1,0 +1,183 @@
+//! Lighting a cache: the radiance at every hit record from the current photon map, the
+//! cache points' irradiance, and the paper's flags (sec. 3.4).
+//!
+//! When the photon map changes, [`Lighting::invalidate`] sets every flag to 0; a frame then
+//! calls [`Lighting::relight`] with the cache points its pixels use, and only those whose
+//! flag is 0 are recomputed — from their stored hit records, without tracing a ray.
+
+use crate::Cache;
+use crate::point::HitRecord;
+use geometry::Scene;
+use glam::Vec3;
+use photons::PhotonMap;
+use rayon::prelude::*;
+
+/// Where a hit record reads its irradiance from the photon map.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum HitLookup {
+    /// From the irradiance sample point it was assigned at bake time (each sample is
+    /// estimated once per relight): Christensen's precomputed irradiance at fixed points.
+    #[default]
+    Samples,
+    /// A density estimate at the hit point itself (the paper's literal re-look-up; slower).
+    Direct,
+}
+
+/// What a relight did.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct RelightStats {
+    /// Cache points recomputed (their flag was 0).
+    pub points_relit: usize,
+    /// Irradiance samples estimated from the photon map.
+    pub samples_estimated: usize,
+    /// Hit records read.
+    pub hits_read: usize,
+}
+
+/// The lighting-dependent state of a cache: per cache point its irradiance E (W/m²,
+/// indirect: reflected radiance of the surfaces its gather rays hit, from the photon map;
+/// emission of area lights is direct light, computed by the renderer) and its flag.
+#[derive(Clone, Debug)]
+pub struct Lighting {
+    irradiance: Vec<Vec3>,
+    fresh: Vec<bool>,
+    sample_irradiance: Vec<Vec3>,
+    sample_fresh: Vec<bool>,
+    pub lookup: HitLookup,
+}
+
+/// Diffuse albedo ρ where a hit record landed: the material's, times its texture if any.
+#[inline]
+pub fn hit_albedo(scene: &Scene, hit: &HitRecord) -> Vec3 {
+    let material = scene.material(hit.triangle);
+    match material.albedo_texture {
+        None => material.albedo,
+        Some(_) => {
+            let (b1, b2) = hit.barycentrics();
+            scene.albedo(&scene.surface_point(hit.triangle, b1, b2))
+        }
+    }
+}
+
+impl Lighting {
+    /// All flags 0: nothing computed yet.
+    pub fn new(cache: &Cache) -> Lighting {
+        Lighting {
+            irradiance: vec![Vec3::ZERO; cache.n_points()],
+            fresh: vec![false; cache.n_points()],
+            sample_irradiance: vec![Vec3::ZERO; cache.samples().len()],
+            sample_fresh: vec![false; cache.samples().len()],
+            lookup: HitLookup::default(),
+        }
+    }
+
+    /// The photon map changed: every cache point and sample must be recomputed before use.
+    pub fn invalidate(&mut self) {
+        self.fresh.fill(false);
+        self.sample_fresh.fill(false);
+    }
+
+    /// Makes room for cache points added after this lighting was created (flag 0).
+    pub fn grow(&mut self, cache: &Cache) {
+        self.irradiance.resize(cache.n_points(), Vec3::ZERO);
+        self.fresh.resize(cache.n_points(), false);
+        self.sample_irradiance.resize(cache.samples().len(), Vec3::ZERO);
+        self.sample_fresh.resize(cache.samples().len(), false);
+    }
+
+    #[inline]
+    pub fn is_fresh(&self, point: u32) -> bool {
+        self.fresh[point as usize]
+    }
+
+    /// Irradiance of a cache point, W/m² (meaningful when fresh).
+    #[inline]
+    pub fn irradiance(&self, point: u32) -> Vec3 {
+        self.irradiance[point as usize]
+    }
+
+    pub fn n_fresh(&self) -> usize {
+        self.fresh.iter().filter(|&&f| f).count()
+    }
+
+    /// Recomputes every cache point.
+    pub fn relight_all(&mut self, cache: &Cache, scene: &Scene, photons: &PhotonMap) -> RelightStats {
+        let all: Vec<u32> = (0..cache.n_points() as u32).collect();
+        self.relight(cache, scene, photons, &all)
+    }
+
+    /// Recomputes those of `points` whose flag is 0 (duplicates allowed), then sets their
+    /// flags. Traces no ray.
+    pub fn relight(&mut self, cache: &Cache, scene: &Scene, photons: &PhotonMap, points: &[u32]) -> RelightStats {
+        // The stale points, each once, in ascending order.
+        let mut stale: Vec<u32> = points.iter().copied().filter(|&k| !self.fresh[k as usize]).collect();
+        stale.sort_unstable();
+        stale.dedup();
+        let n = cache.gather_rays() as usize;
+        let mut stats = RelightStats { points_relit: stale.len(), hits_read: stale.len() * n, ..Default::default() };
+        if stale.is_empty() {
+            return stats;
+        }
+        let values: Vec<Vec3> = match self.lookup {
+            HitLookup::Samples => {
+                // The samples these points read that are not estimated yet, each once.
+                let mut needed: Vec<u32> = stale
+                    .par_iter()
+                    .flat_map_iter(|&k| cache.hits_of(k).iter().map(|h| h.sample))
+                    .filter(|&s| s != HitRecord::MISS && !self.sample_fresh[s as usize])
+                    .collect();
+                needed.par_sort_unstable();
+                needed.dedup();
+                stats.samples_estimated = needed.len();
+                let estimates: Vec<Vec3> = needed
+                    .par_iter()
+                    .map(|&s| {
+                        let sample = &cache.samples()[s as usize];
+                        photons.irradiance(sample.position(), sample.normal())
+                    })
+                    .collect();
+                for (&s, e) in needed.iter().zip(estimates) {
+                    self.sample_irradiance[s as usize] = e;
+                    self.sample_fresh[s as usize] = true;
+                }
+                let sample_irradiance = &self.sample_irradiance;
+                stale
+                    .par_iter()
+                    .map(|&k| {
+                        let sum: Vec3 = cache
+                            .hits_of(k)
+                            .iter()
+                            .filter(|h| !h.is_miss())
+                            .map(|h| hit_albedo(scene, h) * sample_irradiance[h.sample as usize])
+                            .sum();
+                        sum / n as f32
+                    })
+                    .collect()
+            }
+            HitLookup::Direct => stale
+                .par_iter()
+                .map(|&k| {
+                    let point = cache.points()[k as usize].position();
+                    let sum: Vec3 = cache
+                        .hits_of(k)
+                        .iter()
+                        .filter(|h| !h.is_miss())
+                        .map(|h| {
+                            let (b1, b2) = h.barycentrics();
+                            let at = scene.surface_point(h.triangle, b1, b2);
+                            let ng = if at.geometric_normal.dot(point - at.position) >= 0.0 { at.geometric_normal } else { -at.geometric_normal };
+                            scene.albedo(&at) * photons.irradiance(at.position, ng)
+                        })
+                        .sum();
+                    sum / n as f32
+                })
+                .collect(),
+        };
+        // E = (π/N) Σ L_i with L_i = (ρ_i/π) E_i, i.e. (1/N) Σ ρ_i E_i.
+        for (&k, e) in stale.iter().zip(values) {
+            self.irradiance[k as usize] = if e.is_finite() { e } else { Vec3::ZERO };
+            self.fresh[k as usize] = true;
+        }
+        stats
+    }
+}

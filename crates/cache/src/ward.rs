@@ -2,14 +2,21 @@
 
 use glam::Vec3;
 
+/// √(1 − n·n_k), with the rounding of n·n_k for equal unit normals (which leaves up to
+/// ~1e-7, i.e. a term of ~3e-4 after the square root) taken as zero.
+#[inline]
+fn normal_term(n: Vec3, n_k: Vec3) -> f32 {
+    let c = 1.0 - n.dot(n_k);
+    if c < 1e-6 { 0.0 } else { c.sqrt() }
+}
+
 /// Ward's weight of cache point k (position `p_k`, unit normal `n_k`, harmonic mean
 /// distance `r_k`) at a point `p` with unit normal `n`:
 /// w = 1 / (|p − p_k| / R_k + √(1 − n·n_k)). Infinite at the cache point itself.
 #[inline]
 pub fn ward_weight(p: Vec3, n: Vec3, p_k: Vec3, n_k: Vec3, r_k: f32) -> f32 {
     let distance_term = (p - p_k).length() / r_k;
-    let normal_term = (1.0 - n.dot(n_k)).max(0.0).sqrt();
-    1.0 / (distance_term + normal_term)
+    1.0 / (distance_term + normal_term(n, n_k))
 }
 
 /// Whether cache point k may be used at (p, n) with error threshold `a`: w > 1/a, i.e.
@@ -19,7 +26,7 @@ pub fn ward_weight(p: Vec3, n: Vec3, p_k: Vec3, n_k: Vec3, r_k: f32) -> f32 {
 #[inline]
 pub fn usable_weight(p: Vec3, n: Vec3, p_k: Vec3, n_k: Vec3, r_k: f32, a: f32) -> Option<f32> {
     let offset = p - p_k;
-    let error = offset.length() / r_k + (1.0 - n.dot(n_k)).max(0.0).sqrt();
+    let error = offset.length() / r_k + normal_term(n, n_k);
     if error >= a {
         return None;
     }

@@ -1,0 +1,276 @@
+//! The cache end to end within the crate: the relight identity, interpolation at a cache
+//! point, determinism across thread counts, the baked file and its error paths.
+
+use cache::{BakeParams, Cache, HitLookup, Lighting, file};
+use geometry::{Bvh, Light, LightKind, Scene};
+use glam::Vec3;
+use photons::{PhotonMap, PhotonParams};
+use proptest::prelude::{ProptestConfig, prop_assert, proptest};
+use std::sync::OnceLock;
+
+fn scene_with_point_light(position: Vec3) -> Scene {
+    let mut scene = geometry::builtin_scene("cornell-spheres").unwrap();
+    scene.lights.push(Light { name: "key".into(), intensity: Vec3::splat(0.3), kind: LightKind::Point { position } });
+    scene
+}
+
+struct Fixture {
+    scene: Scene,
+    bvh: Bvh,
+    cache: Cache,
+}
+
+/// One preview bake of scene a shared by the tests (the bake is deterministic).
+fn fixture() -> &'static Fixture {
+    static FIXTURE: OnceLock<Fixture> = OnceLock::new();
+    FIXTURE.get_or_init(|| {
+        let scene = scene_with_point_light(Vec3::new(0.4, 0.45, 0.2));
+        let bvh = Bvh::build(&scene);
+        let cache = Cache::bake(&scene, &bvh, &BakeParams::preview(), &|_, _, _| {}).unwrap();
+        Fixture { scene, bvh, cache }
+    })
+}
+
+fn photon_map(scene: &Scene, bvh: &Bvh) -> PhotonMap {
+    PhotonMap::build(scene, bvh, &PhotonParams { emitted: 20_000, ..Default::default() }).unwrap()
+}
+
+#[test]
+fn bake_is_sane() {
+    let f = fixture();
+    let c = &f.cache;
+    assert!(c.n_points() > 200, "{} points", c.n_points());
+    assert_eq!(c.hits().len(), c.n_points() * 64);
+    assert!(c.report.holes_fraction < 0.01, "holes {}", c.report.holes_fraction);
+    assert!(c.report.holes_fraction <= c.report.holes_before_fill);
+    for p in c.points() {
+        assert!(p.r0 >= c.params.r_min_fraction * c.extent * 0.999 && p.r0 <= c.params.r_max_fraction * c.extent * 1.001);
+        assert!(p.normal().is_normalized());
+    }
+    // Inside a closed-but-for-the-front box most gather rays hit something.
+    let misses = c.hits().iter().filter(|h| h.is_miss()).count();
+    assert!(misses < c.hits().len() / 4, "{misses} misses");
+}
+
+/// The relight identity: the cache relit from its hit records under moved lights equals a
+/// cache whose gather rays were traced again, lit by the same photon map — bit for bit.
+#[test]
+fn relit_cache_equals_freshly_gathered_cache() {
+    let f = fixture();
+    let map_before = photon_map(&f.scene, &f.bvh);
+    let mut lighting = Lighting::new(&f.cache);
+    lighting.relight_all(&f.cache, &f.scene, &map_before);
+    let before = lighting.clone();
+
+    // Move the light, rebuild the photon map, relight lazily.
+    let mut moved = f.scene.clone();
+    moved.lights[0].kind = LightKind::Point { position: Vec3::new(0.15, 0.3, 0.4) };
+    let map_after = photon_map(&moved, &f.bvh);
+    lighting.invalidate();
+    assert_eq!(lighting.n_fresh(), 0);
+    lighting.relight_all(&f.cache, &moved, &map_after);
+
+    let fresh = f.cache.regather(&moved, &f.bvh);
+    assert_eq!(fresh.hits(), f.cache.hits(), "re-traced gather rays hit the same points");
+    assert_eq!(fresh.samples(), f.cache.samples());
+    let mut fresh_lighting = Lighting::new(&fresh);
+    fresh_lighting.relight_all(&fresh, &moved, &map_after);
+    let mut changed = 0;
+    for k in 0..f.cache.n_points() as u32 {
+        assert_eq!(lighting.irradiance(k), fresh_lighting.irradiance(k), "point {k}");
+        changed += (lighting.irradiance(k) != before.irradiance(k)) as usize;
+    }
+    // The light did move: most points changed.
+    assert!(changed > f.cache.n_points() / 2, "{changed} of {} changed", f.cache.n_points());
+}
+
+/// Relighting a subset leaves the others stale, and equals relighting everything.
+#[test]
+fn lazy_relight_touches_only_what_is_asked() {
+    let f = fixture();
+    let map = photon_map(&f.scene, &f.bvh);
+    let mut all = Lighting::new(&f.cache);
+    all.relight_all(&f.cache, &f.scene, &map);
+    let mut some = Lighting::new(&f.cache);
+    let subset: Vec<u32> = (0..f.cache.n_points() as u32).step_by(7).collect();
+    let stats = some.relight(&f.cache, &f.scene, &map, &[subset.clone(), subset.clone()].concat());
+    assert_eq!(stats.points_relit, subset.len());
+    assert!(stats.samples_estimated < f.cache.samples().len());
+    for k in 0..f.cache.n_points() as u32 {
+        assert_eq!(some.is_fresh(k), k % 7 == 0);
+        if k % 7 == 0 {
+            assert_eq!(some.irradiance(k), all.irradiance(k));
+        }
+    }
+    // Asking again relights nothing.
+    assert_eq!(some.relight(&f.cache, &f.scene, &map, &subset).points_relit, 0);
+    // A stale usable point makes interpolation refuse (the renderer relights first).
+    let p = f.cache.points()[1];
+    assert!(some.is_fresh(1) || f.cache.interpolate(&some, p.position(), p.normal(), f.cache.params.a_render).is_none());
+}
+
+#[test]
+fn interpolation_at_a_cache_point_returns_its_irradiance() {
+    let f = fixture();
+    let map = photon_map(&f.scene, &f.bvh);
+    let mut lighting = Lighting::new(&f.cache);
+    lighting.relight_all(&f.cache, &f.scene, &map);
+    for k in (0..f.cache.n_points() as u32).step_by(13) {
+        let p = f.cache.points()[k as usize];
+        let e = f.cache.interpolate(&lighting, p.position(), p.normal(), f.cache.params.a_render).expect("a cache point is usable at itself");
+        let own = lighting.irradiance(k);
+        assert!((e.irradiance - own).abs().max_element() <= 1e-4 * own.max_element().max(1e-6), "point {k}: {} vs {own}", e.irradiance);
+    }
+}
+
+/// Samples (the default) against the direct density estimate at every hit: close.
+#[test]
+fn sample_lookup_is_close_to_direct_lookup() {
+    let f = fixture();
+    let map = photon_map(&f.scene, &f.bvh);
+    let mut samples = Lighting::new(&f.cache);
+    samples.relight_all(&f.cache, &f.scene, &map);
+    let mut direct = Lighting::new(&f.cache);
+    direct.lookup = HitLookup::Direct;
+    direct.relight_all(&f.cache, &f.scene, &map);
+    let (mut num, mut den) = (0.0f64, 0.0f64);
+    for k in 0..f.cache.n_points() as u32 {
+        num += (samples.irradiance(k) - direct.irradiance(k)).abs().element_sum() as f64;
+        den += direct.irradiance(k).element_sum() as f64;
+    }
+    let relative = num / den;
+    assert!(relative < 0.05, "mean relative difference {relative}");
+}
+
+#[test]
+fn bake_is_identical_for_one_and_two_threads() {
+    let scene = scene_with_point_light(Vec3::splat(0.3));
+    let bvh = Bvh::build(&scene);
+    let params = BakeParams { seed_rays: 256, coverage_samples: 1000, ..BakeParams::preview() };
+    let bake = |threads: usize| {
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+        pool.install(|| Cache::bake(&scene, &bvh, &params, &|_, _, _| {}).unwrap())
+    };
+    let (one, two) = (bake(1), bake(2));
+    assert_eq!(one.points(), two.points());
+    assert_eq!(one.hits(), two.hits());
+    assert_eq!(one.samples(), two.samples());
+    assert_eq!(one.index(), two.index());
+}
+
+fn temp_dir(name: &str) -> std::path::PathBuf {
+    let dir = std::env::temp_dir().join(format!("relume-cache-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+#[test]
+fn file_round_trip() {
+    let f = fixture();
+    let dir = temp_dir("round-trip");
+    let path = dir.join("a.relume");
+    let bytes = file::save(&f.cache, &f.scene, &path).unwrap();
+    assert_eq!(std::fs::metadata(&path).unwrap().len(), bytes);
+    let loaded = file::load(&path, &f.scene).unwrap();
+    assert_eq!(loaded.points(), f.cache.points());
+    assert_eq!(loaded.hits(), f.cache.hits());
+    assert_eq!(loaded.samples(), f.cache.samples());
+    assert_eq!(loaded.index(), f.cache.index());
+    assert_eq!(loaded.params, f.cache.params);
+    assert_eq!(loaded.report, f.cache.report);
+    let info = file::info(&path).unwrap();
+    assert_eq!(info.n_points, f.cache.n_points() as u64);
+    assert_eq!(info.fingerprint, f.scene.fingerprint());
+    // Lights are not part of the bake: the same file loads for moved lights.
+    let mut moved = f.scene.clone();
+    moved.lights.clear();
+    assert!(file::load(&path, &moved).is_ok());
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn file_errors_are_clear() {
+    let f = fixture();
+    let bytes = file::to_bytes(&f.cache, f.scene.n_triangles());
+    let message = |b: &[u8], scene: &Scene| file::load_bytes(b, "x.relume", scene).err().expect("must not load").to_string();
+    assert!(message(b"hello, world, not a cache at all", &f.scene).contains("not a relume cache"));
+    let mut v = bytes.clone();
+    v[8] = 9;
+    assert!(message(&v, &f.scene).contains("version 9"));
+    assert!(message(&bytes[..bytes.len() / 2], &f.scene).contains("checksum"));
+    assert!(message(&bytes[..10], &f.scene).contains("truncated"));
+    let other = geometry::builtin_scene("cornell-dragon").unwrap();
+    let m = message(&bytes, &other);
+    assert!(m.contains("baked for another scene") && m.contains("x.relume"), "{m}");
+    // A missing file names its path.
+    let m = file::load(std::path::Path::new("/nonexistent/x.relume"), &f.scene).err().unwrap().to_string();
+    assert!(m.contains("/nonexistent/x.relume"), "{m}");
+    // An unwritable path: an error, and nothing left behind.
+    assert!(file::save(&f.cache, &f.scene, std::path::Path::new("/nonexistent/dir/x.relume")).is_err());
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(200))]
+
+    /// Random truncations and bit flips of a valid file never panic and never load.
+    #[test]
+    fn damaged_files_never_load(cut in 0.0f64..1.0, flip in 0.0f64..1.0, bit in 0u8..8, truncate in proptest::bool::ANY) {
+        let f = fixture();
+        static BYTES: OnceLock<Vec<u8>> = OnceLock::new();
+        let bytes = BYTES.get_or_init(|| file::to_bytes(&f.cache, f.scene.n_triangles()));
+        let damaged: Vec<u8> = if truncate {
+            bytes[..(cut * bytes.len() as f64) as usize].to_vec()
+        } else {
+            let mut v = bytes.clone();
+            let i = ((flip * v.len() as f64) as usize).min(v.len() - 1);
+            v[i] ^= 1 << bit;
+            v
+        };
+        prop_assert!(file::load_bytes(&damaged, "damaged.relume", &f.scene).is_err());
+    }
+}
+
+#[test]
+fn ward_baseline_covers_its_view() {
+    let f = fixture();
+    let camera = &f.scene.cameras[0];
+    let size = 48u32;
+    let sites: Vec<cache::GatherSite> = (0..size * size)
+        .filter_map(|i| {
+            let ndc = glam::Vec2::new(((i % size) as f32 + 0.5) / size as f32, ((i / size) as f32 + 0.5) / size as f32);
+            let ray = geometry::Ray::new(camera.eye, camera.direction(ndc, 1.0), f32::INFINITY);
+            let hit = f.bvh.closest_hit(&ray)?;
+            cache::placement::candidate_site(&f.scene, hit.triangle, hit.b1, hit.b2, ray.direction)
+        })
+        .collect();
+    let ward = Cache::ward_screen_space(&f.scene, &f.bvh, &BakeParams::preview(), &sites);
+    assert!(ward.n_points() > 10);
+    let uncovered = sites.iter().filter(|s| {
+        let mut found = false;
+        ward.for_each_usable(s.position, s.shading_normal, ward.params.a_render, |_, _| found = true);
+        !found
+    });
+    assert_eq!(uncovered.count(), 0, "every visible point of the view is covered");
+}
+
+#[test]
+fn render_time_hole_filling_adds_usable_points() {
+    let f = fixture();
+    let mut cache = f.cache.clone();
+    // A site in a corner, typically under-covered: after adding, usable.
+    let site = cache::GatherSite { position: Vec3::new(0.001, 0.001, 0.3), geometric_normal: Vec3::Y, shading_normal: Vec3::Y, triangle: 0 };
+    let before = cache.n_points();
+    let added = cache.add_points(&f.scene, &f.bvh, &[site]);
+    let mut found = false;
+    cache.for_each_usable(site.position, site.shading_normal, cache.params.a_render, |_, _| found = true);
+    assert!(found);
+    assert_eq!(cache.n_points(), before + added);
+    assert_eq!(cache.hits().len(), cache.n_points() * 64);
+    // Lighting grows to the new points and relights them.
+    let map = photon_map(&f.scene, &f.bvh);
+    let mut lighting = Lighting::new(&f.cache);
+    lighting.grow(&cache);
+    lighting.relight_all(&cache, &f.scene, &map);
+    assert!(cache.interpolate(&lighting, site.position, site.shading_normal, cache.params.a_render).is_some());
+}

@@ -271,6 +271,8 @@ fn cache_bench(options: &Options) -> Result<()> {
             misses = sites.par_iter().filter(|s| baked.interpolate(&lighting, s.position, s.shading_normal, a).is_none()).count();
         }) * 1e3;
         let holes = baked.report.holes_fraction;
+        let mean_candidates = sites.iter().map(|s| baked.index().candidates(s.position).len()).sum::<usize>() as f64 / sites.len() as f64;
+        let mean_usable = sites.iter().map(|s| { let mut n = 0; baked.for_each_usable(s.position, s.shading_normal, a, |_, _| n += 1); n }).sum::<usize>() as f64 / sites.len() as f64;
         let paper = paper_points.iter().find(|p| p.0 == *label).map_or(0, |p| p.1);
         if options.json {
             println!(
@@ -281,6 +283,7 @@ fn cache_bench(options: &Options) -> Result<()> {
                     "samples": baked.samples().len(), "bake_s": bake_s, "file_bytes": file_bytes, "load_ms": load_ms,
                     "lookup_512_ms": lookup_512_ms, "lookup_misses": misses, "relight_all_ms": relight_all_ms,
                     "holes_fraction": holes, "holes_before_fill": baked.report.holes_before_fill,
+                    "mean_candidates": mean_candidates, "mean_usable": mean_usable, "index_entries": baked.index().entries.len(),
                     "gathers": baked.report.placement.gathers, "discarded_gathers": baked.report.placement.discarded_gathers,
                     "clamped_min": baked.report.placement.clamped_min, "clamped_max": baked.report.placement.clamped_max,
                 })
@@ -305,6 +308,7 @@ fn cache_bench(options: &Options) -> Result<()> {
                 "       candidates {}, gathers {} ({} discarded), R clamped to min {} / max {}, holes before filling {:.2}%, 512² lookups without a usable point {}",
                 c.candidates, c.gathers, c.discarded_gathers, c.clamped_min, c.clamped_max, 100.0 * baked.report.holes_before_fill, misses
             );
+            println!("       per lookup: {mean_candidates:.1} candidates, {mean_usable:.1} usable; index {} entries", baked.index().entries.len());
         }
     }
     Ok(())

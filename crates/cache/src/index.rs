@@ -209,12 +209,18 @@ impl CandidateIndex {
     /// The cache points that may be usable at `p` (a superset; Ward's test decides).
     #[inline]
     pub fn candidates(&self, p: Vec3) -> &[u32] {
+        &self.entries[self.candidate_range(p)]
+    }
+
+    /// Where `p`'s candidates are in `entries` (empty off the surface voxels).
+    #[inline]
+    pub fn candidate_range(&self, p: Vec3) -> std::ops::Range<usize> {
         match self.grid.voxel_of(p).map(|v| self.slot_of[v as usize]) {
             Some(slot) if slot != u32::MAX => {
                 let s = slot as usize;
-                &self.entries[self.offsets[s] as usize..self.offsets[s + 1] as usize]
+                self.offsets[s] as usize..self.offsets[s + 1] as usize
             }
-            _ => &[],
+            _ => 0..0,
         }
     }
 

@@ -150,7 +150,30 @@ pub struct Cache {
     hits: Vec<HitRecord>,
     samples: Vec<SamplePoint>,
     index: CandidateIndex,
+    /// The index's entries with their points' data inline (derived, not stored): a lookup
+    /// scans contiguous memory. Invariant: `packed[i]` is point `index.entries[i]`.
+    packed: Vec<PackedCandidate>,
     pub report: BakeReport,
+}
+
+/// A candidate list entry with what Ward's test needs.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct PackedCandidate {
+    position: Vec3,
+    inv_r0: f32,
+    normal: Vec3,
+    id: u32,
+}
+
+fn pack(points: &[CachePoint], index: &CandidateIndex) -> Vec<PackedCandidate> {
+    index
+        .entries
+        .iter()
+        .map(|&id| {
+            let p = &points[id as usize];
+            PackedCandidate { position: p.position(), inv_r0: 1.0 / p.r0, normal: p.normal(), id }
+        })
+        .collect()
 }
 
 /// The result of interpolating at a point.
@@ -218,7 +241,7 @@ impl Cache {
         let Placement { points, mut hits, index, counts, .. } = placement;
         let samples = samples::assign_samples(scene, &points, &mut hits, params.gather_rays as usize, params.sample_spacing_fraction * extent);
         let report = BakeReport { placement: counts, seed_points: seeds.len(), holes_before_fill, holes_fraction, bake_seconds: start.elapsed().as_secs_f64() };
-        Ok(Cache { params: params.clone(), fingerprint: scene.fingerprint(), extent, points, hits, samples, index: index.freeze(), report })
+        Ok(Cache::from_parts(params.clone(), scene.fingerprint(), extent, points, hits, samples, index.freeze(), report))
     }
 
     pub fn n_points(&self) -> usize {
@@ -249,10 +272,9 @@ impl Cache {
     /// Calls `visit(k, w_k)` for every cache point usable at (p, n) with threshold `a`.
     #[inline]
     pub fn for_each_usable(&self, p: Vec3, n: Vec3, a: f32, mut visit: impl FnMut(u32, f32)) {
-        for &k in self.index.candidates(p) {
-            let point = &self.points[k as usize];
-            if let Some(w) = usable_weight(p, n, point.position(), point.normal(), point.r0, a) {
-                visit(k, w);
+        for c in &self.packed[self.index.candidate_range(p)] {
+            if let Some(w) = ward::usable_weight_inv(p, n, c.position, c.normal, c.inv_r0, a) {
+                visit(c.id, w);
             }
         }
     }
@@ -315,6 +337,7 @@ impl Cache {
         // These are points a frame could not interpolate: accept against a_render.
         params.a_pre = params.a_render;
         let index = std::mem::replace(&mut self.index, CandidateIndex::empty());
+        self.packed.clear();
         let mut placement = Placement::new(scene, bvh, params, index.thaw());
         placement.points = std::mem::take(&mut self.points);
         placement.hits = std::mem::take(&mut self.hits);
@@ -335,6 +358,7 @@ impl Cache {
         self.points = points;
         self.hits = hits;
         self.index = index.freeze();
+        self.packed = pack(&self.points, &self.index);
         self.points.len() - before
     }
 
@@ -370,10 +394,12 @@ impl Cache {
         let Placement { points, mut hits, index, counts, .. } = placement;
         let samples = samples::assign_samples(scene, &points, &mut hits, params.gather_rays as usize, params.sample_spacing_fraction * extent);
         let report = BakeReport { placement: counts, bake_seconds: start.elapsed().as_secs_f64(), ..Default::default() };
-        Cache { params: BakeParams { a_pre: params.a_render, ..params.clone() }, fingerprint: scene.fingerprint(), extent, points, hits, samples, index: index.freeze(), report }
+        Cache::from_parts(BakeParams { a_pre: params.a_render, ..params.clone() }, scene.fingerprint(), extent, points, hits, samples, index.freeze(), report)
     }
 
-    /// Builds a cache from stored parts (the file loader), checking the invariants.
+    /// Builds a cache from its parts (the bake, the file loader); the parts' invariants are
+    /// the caller's to check.
+    #[allow(clippy::too_many_arguments)]
     pub(crate) fn from_parts(
         params: BakeParams,
         fingerprint: u64,
@@ -384,7 +410,8 @@ impl Cache {
         index: CandidateIndex,
         report: BakeReport,
     ) -> Cache {
-        Cache { params, fingerprint, extent, points, hits, samples, index, report }
+        let packed = pack(&points, &index);
+        Cache { params, fingerprint, extent, points, hits, samples, index, packed, report }
     }
 }
 

@@ -25,13 +25,24 @@ pub fn ward_weight(p: Vec3, n: Vec3, p_k: Vec3, n_k: Vec3, r_k: f32) -> f32 {
 /// it cannot see). Returns the weight when usable.
 #[inline]
 pub fn usable_weight(p: Vec3, n: Vec3, p_k: Vec3, n_k: Vec3, r_k: f32, a: f32) -> Option<f32> {
+    usable_weight_inv(p, n, p_k, n_k, 1.0 / r_k, a)
+}
+
+/// [`usable_weight`] with 1/R_k precomputed; rejects by squared distance before any square
+/// root (the hot loop of every frame).
+#[inline]
+pub fn usable_weight_inv(p: Vec3, n: Vec3, p_k: Vec3, n_k: Vec3, inv_r_k: f32, a: f32) -> Option<f32> {
     let offset = p - p_k;
-    let error = offset.length() / r_k + normal_term(n, n_k);
+    let scaled2 = offset.length_squared() * (inv_r_k * inv_r_k);
+    if scaled2 >= a * a {
+        return None;
+    }
+    let error = scaled2.sqrt() + normal_term(n, n_k);
     if error >= a {
         return None;
     }
     // In front: the cache point is more than 1% of its radius ahead of p along the normals.
-    if offset.dot(n + n_k) * 0.5 < -0.01 * r_k {
+    if offset.dot(n + n_k) * 0.5 * inv_r_k < -0.01 {
         return None;
     }
     Some(if error > 0.0 { 1.0 / error } else { f32::MAX })

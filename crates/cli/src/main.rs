@@ -1,13 +1,14 @@
-//! `relume`: the command-line program. For now `relume demo` loads the built-in scene a,
-//! builds its BVH and prints scene statistics and ray throughput; bake, render and info come
-//! with the cache and renderer.
+//! `relume`: bake an extended irradiance cache offline, load it, and render frames while the
+//! camera and the lights move.
+//!
+//! Every error a user can cause is one line on stderr and exit status 1; never a panic.
 
-use anyhow::Result;
-use clap::{Parser, Subcommand};
-use geometry::sampling::{Rng, uniform_sphere};
-use geometry::{Bvh, Ray};
-use glam::Vec3;
-use rayon::prelude::*;
+use anyhow::{Context, Result, bail};
+use cache::{BakeParams, Cache};
+use clap::{Args, Parser, Subcommand};
+use geometry::{Bvh, Camera, Scene};
+use render::{Exposure, FrameStats, RenderSettings, Renderer, Shots};
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 #[derive(Parser)]
@@ -19,18 +20,134 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// Runs the main job on a built-in scene (no files needed).
+    /// Bakes the cache of a scene (placement + gathering; no lights needed) into a file.
+    Bake {
+        /// A .gltf/.glb path, or builtin:cornell-spheres / builtin:cornell-dragon.
+        scene: String,
+        #[arg(short, long)]
+        out: PathBuf,
+        #[command(flatten)]
+        bake: BakeArgs,
+    },
+    /// Loads a cache and renders frames: a shots file, a camera orbit or a light orbit.
+    Render {
+        scene: String,
+        #[arg(long)]
+        cache: PathBuf,
+        #[command(flatten)]
+        render: RenderArgs,
+        /// A JSON shots file (see docs/SHOTS.md).
+        #[arg(long, conflicts_with_all = ["orbit_camera", "orbit_light"])]
+        shots: Option<PathBuf>,
+        /// N frames of the camera swinging around the scene.
+        #[arg(long, conflicts_with = "orbit_light")]
+        orbit_camera: Option<usize>,
+        /// N frames of a point light circling in the scene.
+        #[arg(long)]
+        orbit_light: Option<usize>,
+        /// Write per-frame statistics as JSON here.
+        #[arg(long)]
+        stats: Option<PathBuf>,
+    },
+    /// Prints the header, parameters, counts and sizes of a cache file.
+    Info { file: PathBuf },
+    /// The README's main job: bakes (or reuses) a cache of the built-in scene a, renders a
+    /// camera orbit and a light move, prints the paper's table 1 beside ours, writes PNGs.
     Demo {
-        /// `builtin:cornell-spheres`, `builtin:cornell-dragon` or a .gltf/.glb path.
         #[arg(long, default_value = "builtin:cornell-spheres")]
         scene: String,
+        #[arg(long, default_value = "out")]
+        out: PathBuf,
+        /// Frames per move.
+        #[arg(long, default_value_t = 8)]
+        frames: usize,
+        #[arg(long, default_value = "512x512")]
+        size: String,
     },
+}
+
+#[derive(Args)]
+struct BakeArgs {
+    /// N, gather rays per cache point.
+    #[arg(long, default_value_t = 200)]
+    gather_rays: u32,
+    /// Ward's error threshold a in the preprocess.
+    #[arg(long)]
+    error: Option<f32>,
+    /// Ward's threshold when rendering (must be ≥ --error).
+    #[arg(long)]
+    render_error: Option<f32>,
+    /// Seed points chosen automatically.
+    #[arg(long)]
+    seed_points: Option<u32>,
+    /// Placement rays per seed point.
+    #[arg(long)]
+    seed_rays: Option<u32>,
+    /// Do not gather extra cache points at the holes coverage finds.
+    #[arg(long)]
+    no_fill_holes: bool,
+}
+
+impl BakeArgs {
+    fn params(&self) -> Result<BakeParams> {
+        let mut p = BakeParams { gather_rays: self.gather_rays, ..BakeParams::paper() };
+        if let Some(a) = self.error {
+            p.a_pre = a;
+        }
+        if let Some(a) = self.render_error {
+            p.a_render = a;
+        }
+        if p.a_render < p.a_pre {
+            p.a_render = p.a_pre;
+        }
+        if let Some(k) = self.seed_points {
+            p.seed_points = k;
+        }
+        if let Some(m) = self.seed_rays {
+            p.seed_rays = m;
+        }
+        p.fill_holes = !self.no_fill_holes;
+        if !(p.gather_rays >= 1 && p.gather_rays <= 1 << 16) {
+            bail!("--gather-rays must be between 1 and 65536");
+        }
+        if !(p.a_pre.is_finite() && p.a_pre > 0.0 && p.a_render.is_finite()) {
+            bail!("--error must be a positive number");
+        }
+        Ok(p)
+    }
+}
+
+#[derive(Args)]
+struct RenderArgs {
+    /// Image size WxH.
+    #[arg(long, default_value = "512x512")]
+    size: String,
+    /// Output directory for the frames.
+    #[arg(long, default_value = "out")]
+    out: PathBuf,
+    /// Also write linear HDR OpenEXR frames.
+    #[arg(long)]
+    exr: bool,
+    /// Exposure multiplier for the PNGs (default: automatic).
+    #[arg(long)]
+    exposure: Option<f32>,
+    /// Photons emitted per photon map build.
+    #[arg(long, default_value_t = 50_000)]
+    photons: usize,
+    /// Shadow samples per pixel for area lights.
+    #[arg(long, default_value_t = 16)]
+    area_samples: u32,
 }
 
 fn main() {
     let cli = Cli::parse();
     let result = match cli.command {
-        Command::Demo { scene } => demo(&scene),
+        Command::Bake { scene, out, bake } => bake_command(&scene, &out, &bake),
+        Command::Render { scene, cache, render, shots, orbit_camera, orbit_light, stats } => {
+            render_command(&scene, &cache, &render, shots.as_deref(), orbit_camera, orbit_light, stats.as_deref())
+        }
+        Command::Info { file } => info_command(&file),
+        Command::Demo { scene, out, frames, size } => demo_command(&scene, &out, frames, &size),
     };
     if let Err(e) = result {
         eprintln!("relume: {e:#}");
@@ -38,38 +155,281 @@ fn main() {
     }
 }
 
-fn demo(spec: &str) -> Result<()> {
-    let start = Instant::now();
+fn load_scene(spec: &str) -> Result<Scene> {
     let (scene, report) = geometry::load_scene(spec)?;
-    let load_ms = start.elapsed().as_secs_f64() * 1e3;
     for w in &report.warnings {
         eprintln!("warning: {w}");
     }
-    let bvh = Bvh::build(&scene);
-    let b = scene.bounds();
-    println!("scene {} ({spec})", scene.name());
-    println!("  triangles      {} ({} dropped as degenerate)", scene.n_triangles(), report.degenerate_triangles);
-    println!("  materials      {}{}", scene.materials().len(), if scene.has_specular() { " (with specular)" } else { "" });
-    println!("  area lights    {} emissive triangles, {:.2} W", scene.emitters().len(), scene.emitters().iter().map(|e| e.power().element_sum() / 3.0).sum::<f32>());
-    println!("  punctual       {} lights", scene.lights.len());
-    println!("  bounds         {:.4?} .. {:.4?} m", b.min, b.max);
-    println!("  fingerprint    {:016x}", scene.fingerprint());
-    println!("  load           {load_ms:.1} ms, BVH build {:.1} ms ({} nodes)", bvh.build_time().as_secs_f64() * 1e3, bvh.n_nodes());
-    let rays: Vec<Ray> = (0..1_000_000u64)
-        .map(|i| {
-            let mut rng = Rng::for_index(1, i);
-            let o = b.min + (b.max - b.min) * Vec3::new(rng.next_f32(), rng.next_f32(), rng.next_f32());
-            Ray::new(o, uniform_sphere(rng.next_vec2()), f32::INFINITY)
-        })
-        .collect();
-    let start = Instant::now();
-    let hits = rays.par_iter().filter(|r| bvh.closest_hit(r).is_some()).count();
-    let seconds = start.elapsed().as_secs_f64();
+    if report.degenerate_triangles > 0 {
+        eprintln!("note: {} degenerate triangles dropped", report.degenerate_triangles);
+    }
+    Ok(scene)
+}
+
+fn parse_size(size: &str) -> Result<(u32, u32)> {
+    let parse = || -> Option<(u32, u32)> {
+        let (w, h) = size.split_once(['x', 'X'])?;
+        let (w, h) = (w.trim().parse().ok()?, h.trim().parse().ok()?);
+        (w > 0 && h > 0 && w <= 16384 && h <= 16384).then_some((w, h))
+    };
+    parse().with_context(|| format!("--size must be WxH with 1 ≤ W, H ≤ 16384, got \"{size}\""))
+}
+
+/// A progress bar on stderr for the bake's stages.
+fn progress_bar() -> impl Fn(&str, usize, usize) + Sync {
+    let bar = indicatif::ProgressBar::new(0);
+    bar.set_style(indicatif::ProgressStyle::with_template("{msg:>14} [{bar:40}] {pos}/{len} candidates ({elapsed})").expect("valid template").progress_chars("=> "));
+    move |stage: &str, done: usize, total: usize| {
+        if bar.message() != stage {
+            bar.set_message(stage.to_owned());
+            bar.reset();
+        }
+        bar.set_length(total as u64);
+        bar.set_position(done as u64);
+        if done == total {
+            bar.tick();
+        }
+    }
+}
+
+fn bake(scene: &Scene, bvh: &Bvh, params: &BakeParams) -> Result<Cache> {
+    let progress = progress_bar();
+    Cache::bake(scene, bvh, params, &progress).context("bake failed")
+}
+
+fn print_bake(cache: &Cache, seconds: f64, file: &Path, bytes: u64) {
+    let r = &cache.report;
     println!(
-        "  rays           {:.2} Mrays/s closest-hit, incoherent, {} threads ({:.1}% hit)",
-        rays.len() as f64 / seconds / 1e6,
-        rayon::current_num_threads(),
-        100.0 * hits as f64 / rays.len() as f64
+        "baked {} cache points ({} hit records, N = {}) in {seconds:.2} s → {} ({:.1} MB)",
+        cache.n_points(),
+        cache.hits().len(),
+        cache.gather_rays(),
+        file.display(),
+        bytes as f64 / 1e6
     );
+    println!(
+        "  {} candidates from {} seed points, {} gathers ({} discarded), R clamped to min {} / max {}, holes {:.2}% (before filling {:.2}%)",
+        r.placement.candidates,
+        r.seed_points,
+        r.placement.gathers,
+        r.placement.discarded_gathers,
+        r.placement.clamped_min,
+        r.placement.clamped_max,
+        100.0 * r.holes_fraction,
+        100.0 * r.holes_before_fill
+    );
+}
+
+fn bake_command(spec: &str, out: &Path, args: &BakeArgs) -> Result<()> {
+    let params = args.params()?;
+    let scene = load_scene(spec)?;
+    let bvh = Bvh::build(&scene);
+    let start = Instant::now();
+    let cache = bake(&scene, &bvh, &params)?;
+    let seconds = start.elapsed().as_secs_f64();
+    let bytes = cache::file::save(&cache, &scene, out)?;
+    print_bake(&cache, seconds, out, bytes);
+    Ok(())
+}
+
+fn info_command(file: &Path) -> Result<()> {
+    let info = cache::file::info(file)?;
+    let p = &info.params;
+    println!("{}: relume cache, format version {}", file.display(), info.version);
+    println!("  scene fingerprint {:016x} ({} triangles)", info.fingerprint, info.n_triangles);
+    println!("  cache points {}, hit records {} (N = {}), sample points {}, index entries {}", info.n_points, info.n_hits, p.gather_rays, info.n_samples, info.n_index_entries);
+    println!(
+        "  parameters: a_pre {}, a_render {}, gather offset {:?}, rotated pattern {}, seed points {} × {} rays, R in [{}, {}] × extent, sample spacing {} × extent, fill holes {}",
+        p.a_pre, p.a_render, p.gather_offset, p.rotate_pattern, p.seed_points, p.seed_rays, p.r_min_fraction, p.r_max_fraction, p.sample_spacing_fraction, p.fill_holes
+    );
+    let r = &info.report;
+    println!("  bake: {:.2} s, {} gathers, holes {:.2}%", r.bake_seconds, r.placement.gathers, 100.0 * r.holes_fraction);
+    let mb = |b: u64| b as f64 / 1e6;
+    println!(
+        "  size {:.2} MB: points {:.2} MB, hit records {:.2} MB, samples {:.2} MB, index {:.2} MB",
+        mb(info.file_bytes),
+        mb(info.blob_bytes[0]),
+        mb(info.blob_bytes[1]),
+        mb(info.blob_bytes[2]),
+        mb(info.blob_bytes[3])
+    );
+    Ok(())
+}
+
+fn initial_camera(scene: &Scene) -> Camera {
+    scene.cameras.first().cloned().unwrap_or_else(|| {
+        let b = scene.bounds();
+        let centre = b.center();
+        let eye = centre - glam::Vec3::Z * (1.5 * b.extent().max(1e-6));
+        Camera::look_at("default", eye, centre, glam::Vec3::Y, 40f32.to_radians()).expect("eye differs from centre")
+    })
+}
+
+fn settings(args: &RenderArgs) -> Result<RenderSettings> {
+    let (width, height) = parse_size(&args.size)?;
+    let mut s = RenderSettings { width, height, area_light_samples: args.area_samples, ..RenderSettings::default() };
+    s.photons.emitted = args.photons;
+    Ok(s)
+}
+
+fn exposure(args: &RenderArgs) -> Result<Exposure> {
+    match args.exposure {
+        None => Ok(Exposure::Auto),
+        Some(e) if e.is_finite() && e > 0.0 => Ok(Exposure::Fixed(e)),
+        Some(e) => bail!("--exposure must be a positive number, got {e}"),
+    }
+}
+
+fn create_dir(dir: &Path) -> Result<()> {
+    std::fs::create_dir_all(dir).with_context(|| format!("cannot create output directory {}", dir.display()))
+}
+
+/// Renders `shots` and writes `prefix-NNN.png` (and `.exr`) into `out`. The exposure of the
+/// first frame is kept for all, so brightness compares across frames.
+fn render_shots(renderer: &mut Renderer, shots: &Shots, out: &Path, prefix: &str, exr: bool, exposure: Exposure) -> Result<Vec<FrameStats>> {
+    let mut camera = initial_camera(renderer.scene());
+    let mut lights = renderer.scene().lights.clone();
+    let mut all = Vec::new();
+    let mut fixed = None;
+    for (i, shot) in shots.frames.iter().enumerate() {
+        shot.apply(i, &mut camera, &mut lights)?;
+        let stats = renderer.render(&camera, &lights)?;
+        let image = renderer.image();
+        let exposure = *fixed.get_or_insert(Exposure::Fixed(image.exposure_scale(exposure)));
+        let png = out.join(format!("{prefix}-{i:03}.png"));
+        image.save_png(&png, exposure).with_context(|| format!("writing {}", png.display()))?;
+        if exr {
+            let path = out.join(format!("{prefix}-{i:03}.exr"));
+            image.save_exr(&path).with_context(|| format!("writing {}", path.display()))?;
+        }
+        print_frame(&stats);
+        all.push(stats);
+    }
+    Ok(all)
+}
+
+fn print_frame_header() {
+    println!(
+        "{:>5} {:<14} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>7} {:>7} {:>6} {:>8}",
+        "frame", "change", "photons", "relight", "gbuffer", "direct", "indirect", "GI ms", "total ms", "used", "relit", "holes", "photons"
+    );
+}
+
+fn print_frame(s: &FrameStats) {
+    let change = s.change.map_or("-".to_owned(), |c| format!("{c:?}").to_lowercase());
+    println!(
+        "{:>5} {:<14} {:>9.1} {:>9.1} {:>9.1} {:>9.1} {:>9.1} {:>9.1} {:>9.1} {:>7} {:>7} {:>6} {:>8}",
+        s.frame, change, s.photons_ms, s.relight_ms, s.gbuffer_ms, s.direct_ms, s.indirect_ms, s.gi_ms, s.total_ms, s.cache_points_used, s.cache_points_relit, s.holes_filled, s.photons_stored
+    );
+}
+
+fn render_command(
+    spec: &str,
+    cache_path: &Path,
+    args: &RenderArgs,
+    shots_path: Option<&Path>,
+    orbit_camera: Option<usize>,
+    orbit_light: Option<usize>,
+    stats_path: Option<&Path>,
+) -> Result<()> {
+    let settings = settings(args)?;
+    let exposure = exposure(args)?;
+    let scene = load_scene(spec)?;
+    let shots = match (shots_path, orbit_camera, orbit_light) {
+        (Some(path), _, _) => {
+            let text = std::fs::read_to_string(path).with_context(|| format!("cannot read shots file {}", path.display()))?;
+            Shots::parse(&text).with_context(|| format!("shots file {}", path.display()))?
+        }
+        (None, Some(n), _) => Shots::orbit_camera(&scene, &initial_camera(&scene), n),
+        (None, None, Some(n)) => Shots::orbit_light(&scene, n),
+        (None, None, None) => Shots { frames: vec![render::Shot::default()] },
+    };
+    let start = Instant::now();
+    let cache = cache::file::load(cache_path, &scene)?;
+    println!("loaded {} cache points from {} in {:.1} ms", cache.n_points(), cache_path.display(), start.elapsed().as_secs_f64() * 1e3);
+    create_dir(&args.out)?;
+    if let Some(path) = stats_path {
+        // Fail before rendering if the statistics cannot be written.
+        geometry::fs::write_atomic(path, b"[]").with_context(|| format!("cannot write statistics to {}", path.display()))?;
+    }
+    let bvh = Bvh::build(&scene);
+    let mut renderer = Renderer::new(scene, bvh, cache, settings)?;
+    if renderer.scene().lights.is_empty() && renderer.scene().emitters().is_empty() && orbit_light.is_none() && shots.frames.iter().all(|s| s.lights.is_empty()) {
+        bail!("the scene has no light (add one in a shots file, or use --orbit-light)");
+    }
+    print_frame_header();
+    let stats = render_shots(&mut renderer, &shots, &args.out, "frame", args.exr, exposure)?;
+    if let Some(path) = stats_path {
+        let json = serde_json::to_vec_pretty(&stats)?;
+        geometry::fs::write_atomic(path, &json).with_context(|| format!("cannot write statistics to {}", path.display()))?;
+    }
+    println!("wrote {} frames to {}", stats.len(), args.out.display());
+    Ok(())
+}
+
+fn mean(values: impl Iterator<Item = f64>) -> f64 {
+    let v: Vec<f64> = values.collect();
+    if v.is_empty() { 0.0 } else { v.iter().sum::<f64>() / v.len() as f64 }
+}
+
+fn demo_command(spec: &str, out: &Path, frames: usize, size: &str) -> Result<()> {
+    let (width, height) = parse_size(size)?;
+    let frames = frames.max(2);
+    let scene = load_scene(spec)?;
+    let bvh = Bvh::build(&scene);
+    create_dir(out)?;
+    let name = spec.rsplit([':', '/']).next().unwrap_or("scene").trim_end_matches(".glb").trim_end_matches(".gltf");
+    let cache_path = out.join(format!("{name}.relume"));
+    let params = BakeParams::paper();
+    // Reuse an earlier bake of the same scene with the same parameters.
+    let cache = match cache::file::load(&cache_path, &scene) {
+        Ok(cache) if cache.params == params => {
+            println!("reusing {} ({} cache points)", cache_path.display(), cache.n_points());
+            cache
+        }
+        _ => {
+            let start = Instant::now();
+            let cache = bake(&scene, &bvh, &params)?;
+            let seconds = start.elapsed().as_secs_f64();
+            let bytes = cache::file::save(&cache, &scene, &cache_path)?;
+            print_bake(&cache, seconds, &cache_path, bytes);
+            cache
+        }
+    };
+    let settings = RenderSettings { width, height, ..RenderSettings::default() };
+    let mut renderer = Renderer::new(scene, bvh, cache, settings)?;
+
+    // A light to move: the scene's area light stays, a point light circles under it.
+    let camera = initial_camera(renderer.scene());
+    let light_moves = Shots::orbit_light(renderer.scene(), frames);
+    let mut shots = Shots { frames: vec![light_moves.frames[0].clone()] };
+    shots.frames.extend(Shots::orbit_camera(renderer.scene(), &camera, frames).frames);
+    // Back to the start camera, then move the light.
+    shots.frames.push(render::Shot { camera: Shots::orbit_camera(renderer.scene(), &camera, 1).frames[0].camera.clone().map(|mut c| {
+        c.eye = camera.eye.to_array();
+        c.target = (camera.eye + camera.forward).to_array();
+        c
+    }), lights: Vec::new() });
+    shots.frames.extend(light_moves.frames[1..].iter().cloned());
+    print_frame_header();
+    let stats = render_shots(&mut renderer, &shots, out, "demo", false, Exposure::Auto)?;
+
+    let camera_frames: Vec<&FrameStats> = stats.iter().filter(|s| s.change == Some(render::Change::Camera)).collect();
+    let light_frames: Vec<&FrameStats> = stats.iter().filter(|s| s.change == Some(render::Change::Lights)).collect();
+    let (cam_gi, cam_total) = (mean(camera_frames.iter().map(|s| s.gi_ms)), mean(camera_frames.iter().map(|s| s.total_ms)));
+    let (light_gi, light_total) = (mean(light_frames.iter().map(|s| s.gi_ms)), mean(light_frames.iter().map(|s| s.total_ms)));
+    let threads = rayon::current_num_threads();
+    println!();
+    println!("table 1 — mean global-illumination time per frame at {width}×{height} ({threads} threads; paper: 512×512 on a 2007 PC)");
+    println!("{:<22} {:>14} {:>14} {:>12} {:>12}", "", "camera moving", "light moving", "paper cam.", "paper light");
+    println!("{:<22} {:>11.1} ms {:>11.1} ms {:>9} s {:>9} s", format!("scene {name}, GI"), cam_gi, light_gi, "1.3", "2.7");
+    println!("{:<22} {:>11.1} ms {:>11.1} ms", "  whole frame", cam_total, light_total);
+    println!(
+        "cache: {} points (paper's scene a: 7,382), N = {}; photons stored per light move: {}",
+        renderer.cache().n_points(),
+        renderer.cache().gather_rays(),
+        stats.last().map_or(0, |s| s.photons_stored)
+    );
+    println!("wrote {} frames to {}", stats.len(), out.display());
     Ok(())
 }

@@ -625,8 +625,8 @@ impl Scene {
         for m in &self.materials {
             h.update(bytemuck::bytes_of(&m.albedo));
             h.update(&m.albedo_texture.map_or(u32::MAX, |t| t).to_le_bytes());
-            // Whether a surface emits is geometry of the light, kept; how much is not.
-            h.update(&[m.is_emissive() as u8, m.double_sided as u8]);
+            // Emission is light, not geometry: free to change after a bake.
+            h.update(&[m.double_sided as u8]);
             match m.specular {
                 Specular::None => h.update(&[0]),
                 Specular::Mirror => h.update(&[1]),

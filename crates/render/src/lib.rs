@@ -1,4 +1,343 @@
-//! relume's renderer: frames planned from what changed (camera, lights), direct light,
-//! indirect light interpolated from the cache, the reference path tracer, image output.
+//! relume's renderer: frames planned from what changed since the last one, direct light,
+//! indirect light interpolated from the extended irradiance cache, image output.
+//!
+//! The principal type is [`Renderer`]. [`Renderer::render`] takes the frame's camera and
+//! lights and does only the work the change needs (paper sec. 3.4):
+//! - camera moved → primary visibility (G-buffer), direct light, indirect interpolation;
+//! - a light changed → photon map rebuild, cache flags reset, lazy relight of the cache
+//!   points visible pixels use, direct light, interpolation; the G-buffer is reused;
+//! - nothing changed → the previous image.
+//!
+//! Every frame relights lazily: a cache point is recomputed the first time a pixel uses it
+//! after a light change. A pixel no cache point covers gets a new cache point gathered on the
+//! spot (never a black hole).
 //!
 //! Depends on `geometry`, `photons` and `cache`; the CLI and the harness sit on top of it.
+
+pub mod direct;
+pub mod gbuffer;
+pub mod image_out;
+pub mod shots;
+
+pub use gbuffer::{GBuffer, GPixel, Surface};
+pub use image_out::{Exposure, Image};
+pub use shots::{Shot, Shots, ShotsError};
+
+use cache::{Cache, GatherSite, Lighting};
+use direct::EmitterSampler;
+use geometry::{Bvh, Camera, Light, Scene};
+use glam::Vec3;
+use photons::{PhotonMap, PhotonParams};
+use rayon::prelude::*;
+use serde::Serialize;
+use std::f32::consts::PI;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Instant;
+
+/// How frames are rendered.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RenderSettings {
+    pub width: u32,
+    pub height: u32,
+    /// Shadow samples per pixel for area lights (stratified over the emitters).
+    pub area_light_samples: u32,
+    /// Mirror/glass bounces followed from the camera to the first diffuse surface.
+    pub max_specular_depth: u32,
+    pub photons: PhotonParams,
+    /// Ward threshold for interpolation; `None` uses the cache's a_render.
+    pub a_render: Option<f32>,
+}
+
+impl Default for RenderSettings {
+    fn default() -> Self {
+        RenderSettings {
+            width: 512,
+            height: 512,
+            area_light_samples: 16,
+            max_specular_depth: 8,
+            photons: PhotonParams { emitted: 50_000, ..PhotonParams::default() },
+            a_render: None,
+        }
+    }
+}
+
+/// What changed since the previous frame.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Change {
+    First,
+    Camera,
+    Lights,
+    CameraAndLights,
+    Nothing,
+}
+
+/// Per-frame figures: what changed, where the time went, what the cache did.
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct FrameStats {
+    pub frame: usize,
+    pub change: Option<Change>,
+    pub photons_ms: f64,
+    pub relight_ms: f64,
+    pub gbuffer_ms: f64,
+    pub direct_ms: f64,
+    pub indirect_ms: f64,
+    pub total_ms: f64,
+    /// photons + relight + indirect: the quantity of the paper's table 1.
+    pub gi_ms: f64,
+    pub photon_map_rebuilt: bool,
+    pub gbuffer_reused: bool,
+    pub photons_stored: usize,
+    pub caustic_photons_stored: usize,
+    pub cache_points: usize,
+    pub cache_points_used: usize,
+    pub cache_points_relit: usize,
+    pub samples_estimated: usize,
+    /// Cache points gathered this frame where no cached point was usable.
+    pub holes_filled: usize,
+    /// Pixels left without indirect light (only if hole filling failed; normally 0).
+    pub unfilled_pixels: usize,
+}
+
+/// Why a renderer cannot be made or a frame not rendered.
+#[derive(Debug, thiserror::Error)]
+pub enum RenderError {
+    #[error("the cache was baked for another scene (cache fingerprint {cache:016x}, scene {scene:016x})")]
+    SceneMismatch { cache: u64, scene: u64 },
+    #[error("image size {0}×{1} is invalid")]
+    BadSize(u32, u32),
+    #[error("photon map: {0}")]
+    Photons(#[from] photons::EmitError),
+}
+
+/// The state carried from frame to frame.
+pub struct Renderer {
+    scene: Scene,
+    bvh: Bvh,
+    cache: Cache,
+    lighting: Lighting,
+    settings: RenderSettings,
+    emitters: EmitterSampler,
+    photon_map: Option<PhotonMap>,
+    gbuffer: Option<GBuffer>,
+    /// The lights the photon map, direct and indirect light are for.
+    lights: Option<Vec<Light>>,
+    direct: Vec<Vec3>,
+    image: Image,
+    frame: usize,
+}
+
+/// Stream of the area-light shadow samples.
+const DIRECT_STREAM: u64 = 0xd12e_c7;
+
+impl Renderer {
+    /// A renderer for `scene` with a cache baked for it.
+    pub fn new(scene: Scene, bvh: Bvh, cache: Cache, settings: RenderSettings) -> Result<Renderer, RenderError> {
+        if cache.fingerprint != scene.fingerprint() {
+            return Err(RenderError::SceneMismatch { cache: cache.fingerprint, scene: scene.fingerprint() });
+        }
+        if settings.width == 0 || settings.height == 0 || settings.width as u64 * settings.height as u64 > 1 << 28 {
+            return Err(RenderError::BadSize(settings.width, settings.height));
+        }
+        let lighting = Lighting::new(&cache);
+        let emitters = EmitterSampler::new(&scene);
+        let image = Image::new(settings.width, settings.height);
+        Ok(Renderer { scene, bvh, cache, lighting, settings, emitters, photon_map: None, gbuffer: None, lights: None, direct: Vec::new(), image, frame: 0 })
+    }
+
+    pub fn scene(&self) -> &Scene {
+        &self.scene
+    }
+    pub fn bvh(&self) -> &Bvh {
+        &self.bvh
+    }
+    pub fn cache(&self) -> &Cache {
+        &self.cache
+    }
+    pub fn lighting(&self) -> &Lighting {
+        &self.lighting
+    }
+    pub fn photon_map(&self) -> Option<&PhotonMap> {
+        self.photon_map.as_ref()
+    }
+    pub fn gbuffer(&self) -> Option<&GBuffer> {
+        self.gbuffer.as_ref()
+    }
+    pub fn image(&self) -> &Image {
+        &self.image
+    }
+    pub fn settings(&self) -> &RenderSettings {
+        &self.settings
+    }
+
+    /// Renders a frame with `camera` and `lights`, doing only what the change needs.
+    pub fn render(&mut self, camera: &Camera, lights: &[Light]) -> Result<FrameStats, RenderError> {
+        let start = Instant::now();
+        let mut stats = FrameStats { frame: self.frame, ..Default::default() };
+        self.frame += 1;
+        let camera_changed = self.gbuffer.as_ref().is_none_or(|g| g.camera != *camera);
+        let lights_changed = self.lights.as_deref() != Some(lights);
+        stats.change = Some(match (self.gbuffer.is_none(), camera_changed, lights_changed) {
+            (true, _, _) => Change::First,
+            (false, true, true) => Change::CameraAndLights,
+            (false, true, false) => Change::Camera,
+            (false, false, true) => Change::Lights,
+            (false, false, false) => Change::Nothing,
+        });
+        stats.cache_points = self.cache.n_points();
+        if !camera_changed && !lights_changed {
+            stats.gbuffer_reused = true;
+            stats.total_ms = start.elapsed().as_secs_f64() * 1e3;
+            return Ok(stats);
+        }
+
+        if lights_changed {
+            let t = Instant::now();
+            self.scene.lights = lights.to_vec();
+            let map = PhotonMap::build(&self.scene, &self.bvh, &self.settings.photons)?;
+            self.lighting.invalidate();
+            self.photon_map = Some(map);
+            self.lights = Some(lights.to_vec());
+            stats.photons_ms = t.elapsed().as_secs_f64() * 1e3;
+            stats.photon_map_rebuilt = true;
+        }
+        let map = self.photon_map.as_ref().expect("built above or by an earlier frame");
+        stats.photons_stored = map.report.stored_global;
+        stats.caustic_photons_stored = map.report.stored_caustic;
+
+        if camera_changed {
+            let t = Instant::now();
+            let s = &self.settings;
+            self.gbuffer = Some(GBuffer::build(&self.scene, &self.bvh, camera, s.width, s.height, s.max_specular_depth));
+            stats.gbuffer_ms = t.elapsed().as_secs_f64() * 1e3;
+        } else {
+            stats.gbuffer_reused = true;
+        }
+        let gbuffer = self.gbuffer.as_ref().expect("built above or by an earlier frame");
+
+        // Direct light: both a camera and a light change invalidate it.
+        let t = Instant::now();
+        let (scene, bvh, emitters, samples) = (&self.scene, &self.bvh, &self.emitters, self.settings.area_light_samples);
+        self.direct = gbuffer
+            .pixels
+            .par_iter()
+            .enumerate()
+            .map(|(i, px)| px.surface.as_ref().map_or(Vec3::ZERO, |s| direct::direct_radiance(scene, bvh, emitters, s, samples, DIRECT_STREAM, i as u64)))
+            .collect();
+        stats.direct_ms = t.elapsed().as_secs_f64() * 1e3;
+
+        let indirect = self.indirect(&mut stats);
+
+        let gbuffer = self.gbuffer.as_ref().expect("built");
+        let map = self.photon_map.as_ref().expect("built");
+        let caustics = map.caustic.is_some();
+        self.image.pixels = gbuffer
+            .pixels
+            .par_iter()
+            .zip(&self.direct)
+            .zip(&indirect)
+            .map(|((px, &direct), &indirect)| {
+                let reflected = px.surface.as_ref().map_or(Vec3::ZERO, |s| {
+                    let caustic = if caustics { s.albedo / PI * map.caustic_irradiance(s.position, s.geometric_normal) } else { Vec3::ZERO };
+                    direct + indirect + caustic
+                });
+                let radiance = px.emitted + px.throughput * reflected;
+                if radiance.is_finite() { radiance } else { Vec3::ZERO }
+            })
+            .collect();
+        stats.gi_ms = stats.photons_ms + stats.relight_ms + stats.indirect_ms;
+        stats.total_ms = start.elapsed().as_secs_f64() * 1e3;
+        Ok(stats)
+    }
+
+    /// Indirect radiance per pixel, (ρ/π)·E from the cache: interpolate where every usable
+    /// point is fresh; relight the stale ones used; gather new points at holes; interpolate
+    /// the rest.
+    fn indirect(&mut self, stats: &mut FrameStats) -> Vec<Vec3> {
+        let t = Instant::now();
+        let a = self.settings.a_render.unwrap_or(self.cache.params.a_render);
+        let gbuffer = self.gbuffer.as_ref().expect("built");
+        let used: Vec<AtomicBool> = (0..self.cache.n_points()).map(|_| AtomicBool::new(false)).collect();
+
+        #[derive(Clone, Copy, PartialEq)]
+        enum Pass {
+            Done(Vec3),
+            Stale,
+            Hole,
+            Background,
+        }
+        let (cache, lighting) = (&self.cache, &self.lighting);
+        let first: Vec<Pass> = gbuffer
+            .pixels
+            .par_iter()
+            .map(|px| {
+                let Some(s) = px.surface.as_ref() else { return Pass::Background };
+                let (mut sum, mut weights, mut any, mut stale) = (Vec3::ZERO, 0.0f32, false, false);
+                cache.for_each_usable(s.position, s.shading_normal, a, |k, w| {
+                    any = true;
+                    used[k as usize].store(true, Ordering::Relaxed);
+                    if !lighting.is_fresh(k) {
+                        stale = true;
+                    }
+                    let w = w.min(1e30);
+                    sum += lighting.irradiance(k) * w;
+                    weights += w;
+                });
+                match (any, stale) {
+                    (false, _) => Pass::Hole,
+                    (true, true) => Pass::Stale,
+                    (true, false) => Pass::Done(s.albedo / PI * (sum / weights)),
+                }
+            })
+            .collect();
+        let first_ms = t.elapsed().as_secs_f64() * 1e3;
+
+        // Relight the stale points pixels use.
+        let t = Instant::now();
+        let used_ids: Vec<u32> = used.iter().enumerate().filter(|(_, u)| u.load(Ordering::Relaxed)).map(|(k, _)| k as u32).collect();
+        stats.cache_points_used = used_ids.len();
+        let map = self.photon_map.as_ref().expect("built");
+        let relit = self.lighting.relight(&self.cache, &self.scene, map, &used_ids);
+        stats.cache_points_relit += relit.points_relit;
+        stats.samples_estimated += relit.samples_estimated;
+
+        // Holes: gather new cache points there (in pixel order: deterministic).
+        let holes: Vec<GatherSite> = first
+            .iter()
+            .zip(&gbuffer.pixels)
+            .filter(|(p, _)| **p == Pass::Hole)
+            .filter_map(|(_, px)| px.surface.map(|s| GatherSite { position: s.position, geometric_normal: s.geometric_normal, shading_normal: s.shading_normal, triangle: s.triangle }))
+            .collect();
+        if !holes.is_empty() {
+            let before = self.cache.n_points();
+            stats.holes_filled = self.cache.add_points(&self.scene, &self.bvh, &holes);
+            self.lighting.grow(&self.cache);
+            let new: Vec<u32> = (before as u32..self.cache.n_points() as u32).collect();
+            let relit = self.lighting.relight(&self.cache, &self.scene, map, &new);
+            stats.cache_points_relit += relit.points_relit;
+            stats.samples_estimated += relit.samples_estimated;
+            stats.cache_points = self.cache.n_points();
+        }
+        stats.relight_ms = t.elapsed().as_secs_f64() * 1e3;
+
+        // Second pass over the pixels that had to wait.
+        let t = Instant::now();
+        let gbuffer = self.gbuffer.as_ref().expect("built");
+        let (cache, lighting) = (&self.cache, &self.lighting);
+        let result: Vec<(Vec3, bool)> = first
+            .par_iter()
+            .zip(&gbuffer.pixels)
+            .map(|(pass, px)| match (*pass, px.surface.as_ref()) {
+                (Pass::Done(l), _) => (l, false),
+                (Pass::Background, _) | (_, None) => (Vec3::ZERO, false),
+                (Pass::Stale | Pass::Hole, Some(s)) => match cache.interpolate(lighting, s.position, s.shading_normal, a) {
+                    Some(e) => (s.albedo / PI * e.irradiance, false),
+                    None => (Vec3::ZERO, true),
+                },
+            })
+            .collect();
+        stats.unfilled_pixels = result.iter().filter(|r| r.1).count();
+        stats.indirect_ms = first_ms + t.elapsed().as_secs_f64() * 1e3;
+        result.into_iter().map(|r| r.0).collect()
+    }
+}

@@ -1,0 +1,112 @@
+//! Direct light with shadows: one shadow ray per point, spot and directional light;
+//! stratified samples over the emissive triangles for area lights.
+
+use crate::gbuffer::Surface;
+use geometry::sampling::{Rng, uniform_triangle};
+use geometry::{Bvh, LightKind, Scene};
+use glam::Vec3;
+use std::f32::consts::PI;
+
+/// Power-proportional choice among the emissive triangles.
+#[derive(Clone, Debug, Default)]
+pub struct EmitterSampler {
+    cdf: Vec<f32>,
+    /// Probability of each emitter.
+    pdf: Vec<f32>,
+}
+
+impl EmitterSampler {
+    pub fn new(scene: &Scene) -> EmitterSampler {
+        let powers: Vec<f64> = scene.emitters().iter().map(|e| e.power().element_sum() as f64).collect();
+        let total: f64 = powers.iter().sum();
+        if total <= 0.0 {
+            return EmitterSampler::default();
+        }
+        let mut running = 0.0;
+        let cdf = powers
+            .iter()
+            .map(|p| {
+                running += p;
+                (running / total) as f32
+            })
+            .collect();
+        EmitterSampler { cdf, pdf: powers.iter().map(|p| (p / total) as f32).collect() }
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.cdf.is_empty()
+    }
+
+    fn pick(&self, u: f32) -> usize {
+        self.cdf.partition_point(|&c| c <= u).min(self.cdf.len() - 1)
+    }
+}
+
+/// Reflected direct radiance L_o at a diffuse surface (towards `surface.wo`),
+/// W/(m²·sr): (ρ/π) Σ_lights E_light, with visibility by shadow rays. `area_samples`
+/// stratified samples for the area lights, drawn from `Rng::for_index(seed, pixel)`.
+pub fn direct_radiance(scene: &Scene, bvh: &Bvh, emitters: &EmitterSampler, surface: &Surface, area_samples: u32, seed: u64, pixel: u64) -> Vec3 {
+    let p = surface.position;
+    let (ng, ns) = (surface.geometric_normal, surface.shading_normal);
+    let mut irradiance = Vec3::ZERO;
+    for light in &scene.lights {
+        let (towards, distance2, intensity) = match light.kind {
+            LightKind::Point { position } => {
+                let d = position - p;
+                (d, d.length_squared(), light.intensity)
+            }
+            LightKind::Spot { position, direction, cone } => {
+                let d = position - p;
+                let falloff = cone.falloff((-d).normalize_or_zero().dot(direction));
+                (d, d.length_squared(), light.intensity * falloff)
+            }
+            LightKind::Directional { direction } => (-direction, 1.0, light.intensity),
+        };
+        if intensity.max_element() <= 0.0 || distance2 <= 0.0 {
+            continue;
+        }
+        let Some(wi) = towards.try_normalize() else { continue };
+        let cos = ns.dot(wi);
+        if cos <= 0.0 || ng.dot(wi) <= 0.0 {
+            continue;
+        }
+        let visible = match light.kind {
+            LightKind::Directional { .. } => !bvh.occluded(&bvh.spawn_ray(p, ng, wi)),
+            _ => bvh.spawn_ray_to(p, ng, p + towards).is_some_and(|ray| !bvh.occluded(&ray)),
+        };
+        if visible {
+            // Point/spot: E = I cos θ / d². Directional: E = E_⊥ cos θ.
+            irradiance += intensity * (cos / distance2);
+        }
+    }
+    if area_samples > 0 && !emitters.is_empty() {
+        let mut rng = Rng::for_index(seed, pixel);
+        let mut sum = Vec3::ZERO;
+        for s in 0..area_samples {
+            // Stratified in the emitter choice, random on the triangle.
+            let u = (s as f32 + rng.next_f32()) / area_samples as f32;
+            let k = emitters.pick(u);
+            let emitter = &scene.emitters()[k];
+            let b = uniform_triangle(rng.next_vec2());
+            let q = scene.surface_point(emitter.triangle, b.x, b.y);
+            let d = q.position - p;
+            let distance2 = d.length_squared();
+            let Some(wi) = d.try_normalize() else { continue };
+            let cos = ns.dot(wi);
+            let cos_light = if emitter.double_sided { q.geometric_normal.dot(-wi).abs() } else { q.geometric_normal.dot(-wi) };
+            if cos <= 0.0 || cos_light <= 0.0 || ng.dot(wi) <= 0.0 || distance2 <= 0.0 {
+                continue;
+            }
+            let Some(ray) = bvh.spawn_ray_to(p, ng, q.position) else { continue };
+            if bvh.occluded(&ray) {
+                continue;
+            }
+            // pdf of q in area measure: p_k / A_k; E += L_e cos θ cos θ_l / d² / pdf.
+            let pdf_area = emitters.pdf[k] / emitter.area;
+            sum += emitter.radiance * (cos * cos_light / (distance2 * pdf_area));
+        }
+        irradiance += sum / area_samples as f32;
+    }
+    surface.albedo / PI * irradiance
+}
+

@@ -1,0 +1,97 @@
+//! Primary visibility: per pixel, the first diffuse surface seen (through up to
+//! `max_specular_depth` mirror/glass bounces), with what shading needs.
+
+use geometry::{Bvh, Camera, Ray, Scene, Specular};
+use glam::{Vec2, Vec3};
+use photons::trace::{fresnel_dielectric, reflect, refract};
+use rayon::prelude::*;
+
+/// The diffuse surface a pixel sees.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Surface {
+    pub position: Vec3,
+    /// Unit geometric normal, turned towards the viewer.
+    pub geometric_normal: Vec3,
+    /// Unit shading normal, turned towards the viewer.
+    pub shading_normal: Vec3,
+    pub triangle: u32,
+    /// Diffuse albedo ρ.
+    pub albedo: Vec3,
+    /// Unit direction from the surface towards the previous path vertex.
+    pub wo: Vec3,
+}
+
+/// What one pixel sees.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct GPixel {
+    pub surface: Option<Surface>,
+    /// Emitted radiance seen along the path (area lights seen directly or in a mirror),
+    /// W/(m²·sr), already weighted by `throughput`.
+    pub emitted: Vec3,
+    /// Product of the specular reflectances on the way to `surface`.
+    pub throughput: Vec3,
+}
+
+/// The G-buffer of one camera at one size.
+#[derive(Clone, Debug)]
+pub struct GBuffer {
+    pub camera: Camera,
+    pub width: u32,
+    pub height: u32,
+    pub pixels: Vec<GPixel>,
+}
+
+impl GBuffer {
+    pub fn build(scene: &Scene, bvh: &Bvh, camera: &Camera, width: u32, height: u32, max_specular_depth: u32) -> GBuffer {
+        let aspect = width as f32 / height as f32;
+        let pixels = (0..width * height)
+            .into_par_iter()
+            .map(|i| {
+                let (x, y) = (i % width, i / width);
+                let ndc = Vec2::new((x as f32 + 0.5) / width as f32, (y as f32 + 0.5) / height as f32);
+                trace_primary(scene, bvh, Ray::new(camera.eye, camera.direction(ndc, aspect), f32::INFINITY), max_specular_depth)
+            })
+            .collect();
+        GBuffer { camera: camera.clone(), width, height, pixels }
+    }
+}
+
+/// Follows a camera ray to its first diffuse surface. Glass follows the refracted ray
+/// weighted by 1 − F (the reflected branch is dropped: one path per pixel, deterministic).
+fn trace_primary(scene: &Scene, bvh: &Bvh, mut ray: Ray, max_specular_depth: u32) -> GPixel {
+    let mut throughput = Vec3::ONE;
+    let mut emitted = Vec3::ZERO;
+    for _ in 0..=max_specular_depth {
+        let Some(hit) = bvh.closest_hit(&ray) else { break };
+        let point = scene.surface_point(hit.triangle, hit.b1, hit.b2);
+        let wo = -ray.direction;
+        emitted += throughput * scene.emitted_radiance(hit.triangle, wo);
+        let front = point.geometric_normal.dot(wo) >= 0.0;
+        let (ng, ns) = if front { (point.geometric_normal, point.shading_normal) } else { (-point.geometric_normal, -point.shading_normal) };
+        let material = scene.material(hit.triangle);
+        let albedo = scene.albedo(&point);
+        let direction = match material.specular {
+            Specular::None => {
+                let surface = Surface { position: point.position, geometric_normal: ng, shading_normal: ns, triangle: hit.triangle, albedo, wo };
+                return GPixel { surface: Some(surface), emitted, throughput };
+            }
+            Specular::Mirror => {
+                throughput *= albedo;
+                reflect(ray.direction, ns)
+            }
+            Specular::Dielectric { ior } => {
+                let eta = if front { 1.0 / ior } else { ior };
+                match refract(ray.direction, ns, eta) {
+                    Some(t) => {
+                        throughput *= albedo * (1.0 - fresnel_dielectric(wo.dot(ns).clamp(0.0, 1.0), eta));
+                        t
+                    }
+                    None => reflect(ray.direction, ns),
+                }
+            }
+        };
+        let Some(direction) = direction.try_normalize() else { break };
+        ray = bvh.spawn_ray(point.position, point.geometric_normal, direction);
+    }
+    GPixel { surface: None, emitted, throughput }
+}

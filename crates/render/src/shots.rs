@@ -1,0 +1,293 @@
+//! Shots files: a sequence of frames, each a camera and per-light overrides (documented with
+//! an example in `docs/SHOTS.md`). Frames are cumulative: what a frame does not mention stays
+//! as the previous frame left it.
+
+use geometry::{Camera, Light, LightKind, SpotCone};
+use glam::Vec3;
+use serde::{Deserialize, Serialize};
+
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Shots {
+    pub frames: Vec<Shot>,
+}
+
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Shot {
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub camera: Option<CameraSpec>,
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub lights: Vec<LightSpec>,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CameraSpec {
+    pub eye: [f32; 3],
+    pub target: [f32; 3],
+    #[serde(default = "default_up")]
+    pub up: [f32; 3],
+    /// Vertical field of view, degrees; the previous camera's when omitted.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fov_deg: Option<f32>,
+}
+
+fn default_up() -> [f32; 3] {
+    [0.0, 1.0, 0.0]
+}
+
+/// A light to change (by `name` or `index`) or, with a `type` and a new name, to add.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LightSpec {
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub name: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub index: Option<usize>,
+    /// "point", "spot" or "directional" (needed to add a light; changes the kind otherwise).
+    #[serde(default, rename = "type", skip_serializing_if = "Option::is_none")]
+    pub kind: Option<String>,
+    /// m.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub position: Option<[f32; 3]>,
+    /// Unit direction the light shines along (spot, directional).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub direction: Option<[f32; 3]>,
+    /// W/sr (point, spot) or W/m² (directional), RGB.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub intensity: Option<[f32; 3]>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub inner_cone_deg: Option<f32>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub outer_cone_deg: Option<f32>,
+}
+
+/// A shots file or frame that cannot be used.
+#[derive(Debug, thiserror::Error)]
+pub enum ShotsError {
+    #[error("not a valid shots file: {0}")]
+    Parse(#[from] serde_json::Error),
+    #[error("frame {frame}: {message}")]
+    Frame { frame: usize, message: String },
+}
+
+/// Name of the point light the orbit shots add when a scene has no punctual light.
+pub const BULB: &str = "bulb";
+
+/// A bulb as powerful as the scene's area lights together (Φ = 4π·I), white; 0.05 W/sr in a
+/// scene without any.
+pub fn bulb_intensity(scene: &geometry::Scene) -> Vec3 {
+    let area: f32 = scene.emitters().iter().map(|e| e.power().element_sum() / 3.0).sum();
+    Vec3::splat(if area > 0.0 { area / (4.0 * std::f32::consts::PI) } else { 0.05 })
+}
+
+impl Shots {
+    pub fn parse(text: &str) -> Result<Shots, ShotsError> {
+        Ok(serde_json::from_str(text)?)
+    }
+
+    /// `n` frames of the camera swinging from −12° to +12° around the vertical axis through
+    /// the scene's centre (small enough to stay inside the open side of a Cornell box).
+    pub fn orbit_camera(scene: &geometry::Scene, start: &Camera, n: usize) -> Shots {
+        let centre = scene.bounds().center();
+        let offset = start.eye - centre;
+        let frames = (0..n)
+            .map(|i| {
+                let t = if n > 1 { i as f32 / (n - 1) as f32 } else { 0.5 };
+                let yaw = (-12.0 + 24.0 * t).to_radians();
+                let eye = centre + glam::Quat::from_rotation_y(yaw) * offset;
+                let target = eye + glam::Quat::from_rotation_y(yaw) * start.forward;
+                Shot { camera: Some(CameraSpec { eye: eye.to_array(), target: target.to_array(), up: start.up.to_array(), fov_deg: Some(start.yfov.to_degrees()) }), lights: Vec::new() }
+            })
+            .collect();
+        Shots { frames }
+    }
+
+    /// `n` frames of a point light circling (radius 27% of the scene's width) at 73% of the
+    /// scene's height around its vertical axis: the scene's first punctual light, or a
+    /// [`BULB`] added with the power of the scene's area lights ([`bulb_intensity`]).
+    pub fn orbit_light(scene: &geometry::Scene, n: usize) -> Shots {
+        let b = scene.bounds();
+        let centre = b.center();
+        let size = b.diagonal();
+        let radius = 0.27 * size.x.min(size.z);
+        let height = b.min.y + 0.73 * size.y;
+        let existing = scene.lights.iter().position(|l| l.position().is_some());
+        let frames = (0..n)
+            .map(|i| {
+                let angle = 2.0 * std::f32::consts::PI * i as f32 / n.max(1) as f32;
+                let position = Vec3::new(centre.x + radius * angle.cos(), height, centre.z + radius * angle.sin());
+                let spec = match existing {
+                    Some(index) => LightSpec { index: Some(index), position: Some(position.to_array()), ..Default::default() },
+                    None => LightSpec {
+                        name: Some(BULB.into()),
+                        kind: Some("point".into()),
+                        position: Some(position.to_array()),
+                        intensity: Some(bulb_intensity(scene).to_array()),
+                        ..Default::default()
+                    },
+                };
+                Shot { camera: None, lights: vec![spec] }
+            })
+            .collect();
+        Shots { frames }
+    }
+
+    pub fn to_json(&self) -> String {
+        serde_json::to_string_pretty(self).expect("shots serialise")
+    }
+}
+
+fn finite(v: [f32; 3]) -> Option<Vec3> {
+    let v = Vec3::from(v);
+    v.is_finite().then_some(v)
+}
+
+impl Shot {
+    /// Applies this frame's changes to the current camera and lights.
+    pub fn apply(&self, frame: usize, camera: &mut Camera, lights: &mut Vec<Light>) -> Result<(), ShotsError> {
+        let error = |message: String| ShotsError::Frame { frame, message };
+        if let Some(spec) = &self.camera {
+            let (Some(eye), Some(target), Some(up)) = (finite(spec.eye), finite(spec.target), finite(spec.up)) else {
+                return Err(error("camera has a non-finite eye, target or up".into()));
+            };
+            let yfov = spec.fov_deg.map_or(camera.yfov, f32::to_radians);
+            if !(yfov > 0.0 && yfov < std::f32::consts::PI) {
+                return Err(error(format!("camera fov_deg must be in (0, 180), got {:?}", spec.fov_deg)));
+            }
+            *camera = Camera::look_at(&camera.name, eye, target, up, yfov)
+                .ok_or_else(|| error("camera eye equals target, or up is parallel to the view".into()))?;
+        }
+        for spec in &self.lights {
+            let found = match (&spec.name, spec.index) {
+                (_, Some(i)) if i < lights.len() => Some(i),
+                (_, Some(i)) => return Err(error(format!("light index {i} does not exist (the scene has {} lights)", lights.len()))),
+                (Some(name), None) => lights.iter().position(|l| &l.name == name),
+                (None, None) => return Err(error("a light needs a name or an index".into())),
+            };
+            let light = match found {
+                Some(i) => &mut lights[i],
+                None => {
+                    let name = spec.name.clone().unwrap_or_default();
+                    let kind = spec.kind.as_deref().ok_or_else(|| error(format!("light \"{name}\" is not in the scene; give a type to add it")))?;
+                    let kind = match kind {
+                        "point" => LightKind::Point { position: Vec3::ZERO },
+                        "spot" => LightKind::Spot { position: Vec3::ZERO, direction: -Vec3::Y, cone: SpotCone { inner_cone: 0.3, outer_cone: 0.5 } },
+                        "directional" => LightKind::Directional { direction: -Vec3::Y },
+                        other => return Err(error(format!("unknown light type \"{other}\" (point, spot, directional)"))),
+                    };
+                    lights.push(Light { name, intensity: Vec3::ONE, kind });
+                    lights.last_mut().unwrap()
+                }
+            };
+            apply_light(spec, light).map_err(error)?;
+        }
+        Ok(())
+    }
+}
+
+fn apply_light(spec: &LightSpec, light: &mut Light) -> Result<(), String> {
+    let name = light.name.clone();
+    if let Some(i) = spec.intensity {
+        let i = finite(i).filter(|i| i.min_element() >= 0.0).ok_or(format!("light \"{name}\": intensity must be finite and non-negative"))?;
+        light.intensity = i;
+    }
+    let position = spec.position.map(|p| finite(p).ok_or(format!("light \"{name}\": position is not finite"))).transpose()?;
+    let direction = spec
+        .direction
+        .map(|d| finite(d).and_then(Vec3::try_normalize).ok_or(format!("light \"{name}\": direction must be finite and non-zero")))
+        .transpose()?;
+    if let Some(kind) = spec.kind.as_deref() {
+        let (p, d) = (light.position().unwrap_or(Vec3::ZERO), current_direction(&light.kind));
+        light.kind = match kind {
+            "point" => LightKind::Point { position: p },
+            "spot" => LightKind::Spot { position: p, direction: d, cone: SpotCone { inner_cone: 0.3, outer_cone: 0.5 } },
+            "directional" => LightKind::Directional { direction: d },
+            other => return Err(format!("unknown light type \"{other}\" (point, spot, directional)")),
+        };
+    }
+    match &mut light.kind {
+        LightKind::Point { position: p } => {
+            if let Some(q) = position {
+                *p = q;
+            }
+        }
+        LightKind::Spot { position: p, direction: d, cone } => {
+            if let Some(q) = position {
+                *p = q;
+            }
+            if let Some(e) = direction {
+                *d = e;
+            }
+            if let Some(inner) = spec.inner_cone_deg {
+                cone.inner_cone = inner.to_radians();
+            }
+            if let Some(outer) = spec.outer_cone_deg {
+                cone.outer_cone = outer.to_radians();
+            }
+            if !(cone.inner_cone.is_finite() && cone.outer_cone.is_finite() && 0.0 <= cone.inner_cone && cone.inner_cone <= cone.outer_cone && cone.outer_cone <= std::f32::consts::PI) {
+                return Err(format!("light \"{name}\": cone angles must satisfy 0 ≤ inner ≤ outer ≤ 180°"));
+            }
+        }
+        LightKind::Directional { direction: d } => {
+            if let Some(e) = direction {
+                *d = e;
+            }
+        }
+    }
+    Ok(())
+}
+
+fn current_direction(kind: &LightKind) -> Vec3 {
+    match *kind {
+        LightKind::Spot { direction, .. } | LightKind::Directional { direction } => direction,
+        LightKind::Point { .. } => -Vec3::Y,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn camera() -> Camera {
+        Camera::look_at("c", Vec3::new(0.0, 0.0, -1.0), Vec3::ZERO, Vec3::Y, 0.7).unwrap()
+    }
+
+    #[test]
+    fn frames_change_camera_and_lights() {
+        let shots = Shots::parse(
+            r#"{ "frames": [
+                { "camera": { "eye": [1, 2, 3], "target": [0, 0, 0] } },
+                { "lights": [ { "name": "bulb", "type": "point", "position": [0.1, 0.2, 0.3], "intensity": [1, 1, 1] } ] },
+                { "lights": [ { "name": "bulb", "position": [0.5, 0.2, 0.3] } ] }
+            ] }"#,
+        )
+        .unwrap();
+        let (mut cam, mut lights) = (camera(), Vec::new());
+        shots.frames[0].apply(0, &mut cam, &mut lights).unwrap();
+        assert_eq!(cam.eye, Vec3::new(1.0, 2.0, 3.0));
+        assert_eq!(cam.yfov, 0.7);
+        shots.frames[1].apply(1, &mut cam, &mut lights).unwrap();
+        shots.frames[2].apply(2, &mut cam, &mut lights).unwrap();
+        assert_eq!(lights.len(), 1);
+        assert_eq!(lights[0].position(), Some(Vec3::new(0.5, 0.2, 0.3)));
+        // Round trip through JSON.
+        assert_eq!(Shots::parse(&shots.to_json()).unwrap(), shots);
+    }
+
+    #[test]
+    fn bad_shots_are_clear_errors() {
+        assert!(Shots::parse("{ nope").unwrap_err().to_string().contains("not a valid shots file"));
+        assert!(Shots::parse(r#"{ "frames": [ { "camra": {} } ] }"#).unwrap_err().to_string().contains("camra"));
+        let bad = |json: &str| {
+            let shots = Shots::parse(json).unwrap();
+            shots.frames[0].apply(0, &mut camera(), &mut Vec::new()).unwrap_err().to_string()
+        };
+        assert!(bad(r#"{ "frames": [ { "camera": { "eye": [0,0,0], "target": [0,0,0] } } ] }"#).contains("frame 0"));
+        assert!(bad(r#"{ "frames": [ { "lights": [ { "name": "x" } ] } ] }"#).contains("give a type"));
+        assert!(bad(r#"{ "frames": [ { "lights": [ { "index": 3 } ] } ] }"#).contains("index 3"));
+        assert!(bad(r#"{ "frames": [ { "lights": [ { "name": "s", "type": "spot", "inner_cone_deg": 50, "outer_cone_deg": 20 } ] } ] }"#).contains("cone"));
+        assert!(bad(r#"{ "frames": [ { "lights": [ { "name": "p", "type": "point", "intensity": [-1, 0, 0] } ] } ] }"#).contains("intensity"));
+    }
+}

@@ -1,0 +1,47 @@
+//! relume's end-to-end tests live in `tests/` beside this file; this library holds what
+//! they share.
+
+use cache::{BakeParams, Cache};
+use geometry::{Bvh, Camera, Light, LightKind, Scene};
+use glam::Vec3;
+use render::{RenderSettings, Renderer};
+
+/// Scene a with a point light "bulb" added.
+pub fn scene_a_with_bulb(position: Vec3) -> Scene {
+    let mut scene = geometry::builtin_scene("cornell-spheres").unwrap();
+    scene.lights.push(Light { name: "bulb".into(), intensity: Vec3::splat(0.05), kind: LightKind::Point { position } });
+    scene
+}
+
+/// A small, quick bake.
+pub fn quick_params() -> BakeParams {
+    BakeParams { seed_rays: 512, coverage_samples: 4000, ..BakeParams::preview() }
+}
+
+pub fn quick_settings() -> RenderSettings {
+    let mut s = RenderSettings { width: 64, height: 64, area_light_samples: 2, ..RenderSettings::default() };
+    s.photons.emitted = 10_000;
+    s
+}
+
+pub fn bake(scene: &Scene) -> (Bvh, Cache) {
+    let bvh = Bvh::build(scene);
+    let cache = Cache::bake(scene, &bvh, &quick_params(), &|_, _, _| {}).unwrap();
+    (bvh, cache)
+}
+
+pub fn renderer(scene: &Scene, cache: Cache) -> Renderer {
+    Renderer::new(scene.clone(), Bvh::build(scene), cache, quick_settings()).unwrap()
+}
+
+pub fn camera(scene: &Scene) -> Camera {
+    scene.cameras[0].clone()
+}
+
+/// A temporary directory for one test.
+pub fn temp_dir(name: &str) -> std::path::PathBuf {
+    let dir = std::env::temp_dir().join(format!("relume-e2e-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}

@@ -1,1 +1,0 @@
-//! End-to-end tests across relume's crates live in `tests/`.

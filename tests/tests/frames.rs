@@ -1,0 +1,107 @@
+//! Frames end to end: the baked file, the relight identity through the renderer, and what
+//! each kind of frame does (checked through its statistics, not timings).
+
+use glam::Vec3;
+use render::Change;
+use tests::*;
+
+/// bake → write → load → render equals rendering from the in-memory cache, bit for bit.
+#[test]
+fn rendering_from_the_file_equals_rendering_from_memory() {
+    let scene = scene_a_with_bulb(Vec3::new(0.3, 0.4, 0.3));
+    let (_, cache) = bake(&scene);
+    let dir = temp_dir("file");
+    let path = dir.join("a.relume");
+    cache::file::save(&cache, &scene, &path).unwrap();
+    let loaded = cache::file::load(&path, &scene).unwrap();
+    let mut from_memory = renderer(&scene, cache);
+    let mut from_file = renderer(&scene, loaded);
+    let camera = camera(&scene);
+    from_memory.render(&camera, &scene.lights).unwrap();
+    from_file.render(&camera, &scene.lights).unwrap();
+    assert!(from_memory.image().is_finite());
+    assert_eq!(from_memory.image(), from_file.image());
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// Moving the light: the frame from the relit cache equals a frame rendered from the same
+/// placement with every gather ray traced anew under the moved light.
+#[test]
+fn relit_frame_equals_freshly_gathered_frame() {
+    let scene = scene_a_with_bulb(Vec3::new(0.3, 0.4, 0.3));
+    let (bvh, cache) = bake(&scene);
+    let fresh_cache = cache.regather(&scene, &bvh);
+    let camera = camera(&scene);
+    let mut moved = scene.lights.clone();
+    moved[0].kind = geometry::LightKind::Point { position: Vec3::new(0.1, 0.3, 0.45) };
+
+    let mut relit = renderer(&scene, cache);
+    relit.render(&camera, &scene.lights).unwrap();
+    let before = relit.image().clone();
+    let stats = relit.render(&camera, &moved).unwrap();
+    assert_eq!(stats.change, Some(Change::Lights));
+    assert!(stats.cache_points_relit > 0);
+
+    let mut fresh = renderer(&scene, fresh_cache);
+    fresh.render(&camera, &moved).unwrap();
+    assert_eq!(relit.image(), fresh.image());
+    assert_ne!(relit.image(), &before, "the light did move");
+}
+
+#[test]
+fn each_kind_of_frame_does_only_its_work() {
+    let scene = scene_a_with_bulb(Vec3::new(0.3, 0.4, 0.3));
+    let (_, cache) = bake(&scene);
+    let mut r = renderer(&scene, cache);
+    let a = camera(&scene);
+    let mut b = a.clone();
+    b.eye += Vec3::new(0.05, 0.02, 0.0);
+
+    let first = r.render(&a, &scene.lights).unwrap();
+    assert_eq!(first.change, Some(Change::First));
+    assert!(first.photon_map_rebuilt && !first.gbuffer_reused);
+
+    let camera_only = r.render(&b, &scene.lights).unwrap();
+    assert_eq!(camera_only.change, Some(Change::Camera));
+    assert!(!camera_only.photon_map_rebuilt, "a camera move does no photon work");
+    assert_eq!(camera_only.photons_ms, 0.0);
+
+    // Back to a view whose cache points are all lit: nothing to relight.
+    let back = r.render(&a, &scene.lights).unwrap();
+    assert_eq!(back.change, Some(Change::Camera));
+    assert!(!back.photon_map_rebuilt);
+    assert_eq!(back.cache_points_relit, 0);
+    assert_eq!(back.holes_filled, 0);
+
+    let mut moved = scene.lights.clone();
+    moved[0].kind = geometry::LightKind::Point { position: Vec3::new(0.2, 0.35, 0.2) };
+    let light_only = r.render(&a, &moved).unwrap();
+    assert_eq!(light_only.change, Some(Change::Lights));
+    assert!(light_only.photon_map_rebuilt && light_only.gbuffer_reused);
+    assert_eq!(light_only.gbuffer_ms, 0.0);
+    // Only what visible pixels use is relit.
+    assert_eq!(light_only.cache_points_relit, light_only.cache_points_used);
+    assert!(light_only.cache_points_used < r.cache().n_points());
+
+    let nothing = r.render(&a, &moved).unwrap();
+    assert_eq!(nothing.change, Some(Change::Nothing));
+    assert!(!nothing.photon_map_rebuilt && nothing.cache_points_relit == 0);
+    assert_eq!(nothing.unfilled_pixels, 0);
+}
+
+#[test]
+fn no_pixel_is_left_without_indirect_light() {
+    let scene = scene_a_with_bulb(Vec3::new(0.3, 0.4, 0.3));
+    let (_, cache) = bake(&scene);
+    let mut r = renderer(&scene, cache);
+    let stats = r.render(&camera(&scene), &scene.lights).unwrap();
+    assert_eq!(stats.unfilled_pixels, 0);
+    assert!(r.image().is_finite());
+    // Every pixel that sees a surface is lit; the only black pixels are those that see past
+    // the box's open front.
+    let gbuffer = r.gbuffer().unwrap();
+    let surfaces = gbuffer.pixels.iter().filter(|p| p.surface.is_some()).count();
+    assert!(surfaces > 64 * 64 * 9 / 10);
+    let dark = r.image().pixels.iter().zip(&gbuffer.pixels).filter(|(l, g)| g.surface.is_some() && l.max_element() <= 0.0).count();
+    assert_eq!(dark, 0, "{dark} black pixels on surfaces");
+}

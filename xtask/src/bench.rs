@@ -36,7 +36,8 @@ pub fn run(what: &str, options: &Options) -> Result<()> {
         "rays" => rays(options),
         "photons" => photons(options),
         "cache" => cache_bench(options),
-        other => bail!("unknown benchmark {other} (known: rays, photons, cache)"),
+        "frames" => frames_bench(options),
+        other => bail!("unknown benchmark {other} (known: rays, photons, cache, frames)"),
     })
 }
 
@@ -309,6 +310,113 @@ fn cache_bench(options: &Options) -> Result<()> {
                 c.candidates, c.gathers, c.discarded_gathers, c.clamped_min, c.clamped_max, 100.0 * baked.report.holes_before_fill, misses
             );
             println!("       per lookup: {mean_candidates:.1} candidates, {mean_usable:.1} usable; index {} entries", baked.index().entries.len());
+        }
+    }
+    Ok(())
+}
+
+fn percentile(values: &[f64], q: f64) -> f64 {
+    let mut v = values.to_vec();
+    v.sort_by(f64::total_cmp);
+    if v.is_empty() {
+        return 0.0;
+    }
+    v[((v.len() - 1) as f64 * q).round() as usize]
+}
+
+/// Median and (10th, 90th) percentiles of one stat over frames.
+struct Spread {
+    median: f64,
+    p10: f64,
+    p90: f64,
+}
+
+fn spread(frames: &[&render::FrameStats], f: impl Fn(&render::FrameStats) -> f64) -> Spread {
+    let v: Vec<f64> = frames.iter().map(|s| f(s)).collect();
+    Spread { median: median(v.clone()), p10: percentile(&v, 0.1), p90: percentile(&v, 0.9) }
+}
+
+/// Camera orbit then light orbit, at `size`², with the scene's area lights switched off
+/// (`point_only`) or kept, a moving point light in both.
+fn frame_run(scene: &Scene, bvh: &Bvh, baked: &cache::Cache, size: u32, point_only: bool, n: usize) -> Result<Vec<render::FrameStats>> {
+    let mut scene = scene.clone();
+    if point_only {
+        for m in 0..scene.materials().len() {
+            scene.set_emission(m, Vec3::ZERO)?;
+        }
+    }
+    let settings = render::RenderSettings { width: size, height: size, ..Default::default() };
+    let mut renderer = render::Renderer::new(scene.clone(), Bvh::build(&scene), baked.clone(), settings)?;
+    let _ = bvh;
+    let camera = scene.cameras[0].clone();
+    let mut shots = render::Shots::orbit_camera(&scene, &camera, n);
+    // The light is placed in the first frame, then the camera moves, then the light.
+    let lights = render::Shots::orbit_light(&scene, n);
+    shots.frames[0].lights = lights.frames[0].lights.clone();
+    shots.frames.extend(lights.frames[1..].iter().cloned());
+    let mut cam = camera;
+    let mut scene_lights = scene.lights.clone();
+    let mut all = Vec::new();
+    for (i, shot) in shots.frames.iter().enumerate() {
+        shot.apply(i, &mut cam, &mut scene_lights)?;
+        all.push(renderer.render(&cam, &scene_lights)?);
+    }
+    Ok(all)
+}
+
+fn frames_bench(options: &Options) -> Result<()> {
+    let paper = [("a", 1.3, 2.7), ("b", 1.7, 7.4)];
+    let size = 512;
+    let n = 9;
+    if !options.json {
+        println!("bench frames — {size}×{size}, {} threads, {n} camera-move and {} light-move frames, medians [p10–p90]", options.threads, n - 1);
+        println!("paper's table 1 (GI per frame): a 1.3 s camera / 2.7 s light; b 1.7 s / 7.4 s. Targets: camera GI ≤ 10 ms, camera total ≤ 50 ms (point light), light GI ≤ 100 ms.");
+    }
+    for (label, name) in crate::PAPER_SCENES {
+        let scene = load(name);
+        let bvh = Bvh::build(&scene);
+        let baked = cache::Cache::bake(&scene, &bvh, &cache::BakeParams::paper(), &|_, _, _| {})?;
+        for point_only in [true, false] {
+            let stats = frame_run(&scene, &bvh, &baked, size, point_only, n)?;
+            let camera: Vec<&render::FrameStats> = stats.iter().filter(|s| s.change == Some(render::Change::Camera)).collect();
+            let light: Vec<&render::FrameStats> = stats.iter().filter(|s| s.change == Some(render::Change::Lights)).collect();
+            let (cg, ct) = (spread(&camera, |s| s.gi_ms), spread(&camera, |s| s.total_ms));
+            let (lg, lt) = (spread(&light, |s| s.gi_ms), spread(&light, |s| s.total_ms));
+            let stage = |frames: &[&render::FrameStats], f: fn(&render::FrameStats) -> f64| spread(frames, f).median;
+            let lights = if point_only { "point" } else { "point+area" };
+            let (p_cam, p_light) = paper.iter().find(|p| p.0 == *label).map_or((0.0, 0.0), |p| (p.1, p.2));
+            if options.json {
+                println!(
+                    "{}",
+                    serde_json::json!({
+                        "scene": label, "name": name, "size": size, "threads": options.threads, "lights": lights,
+                        "cache_points": baked.n_points(),
+                        "camera_gi_ms": cg.median, "camera_total_ms": ct.median, "light_gi_ms": lg.median, "light_total_ms": lt.median,
+                        "camera_gi_p10_ms": cg.p10, "camera_gi_p90_ms": cg.p90, "light_gi_p10_ms": lg.p10, "light_gi_p90_ms": lg.p90,
+                        "camera_gbuffer_ms": stage(&camera, |s| s.gbuffer_ms), "camera_direct_ms": stage(&camera, |s| s.direct_ms),
+                        "camera_indirect_ms": stage(&camera, |s| s.indirect_ms), "camera_relight_ms": stage(&camera, |s| s.relight_ms),
+                        "light_photons_ms": stage(&light, |s| s.photons_ms), "light_relight_ms": stage(&light, |s| s.relight_ms),
+                        "light_indirect_ms": stage(&light, |s| s.indirect_ms), "light_direct_ms": stage(&light, |s| s.direct_ms),
+                        "paper_camera_s": p_cam, "paper_light_s": p_light,
+                    })
+                );
+            } else {
+                println!(
+                    "scene {label} ({lights}): camera GI {:.1} [{:.1}–{:.1}] ms, total {:.1} [{:.1}–{:.1}] ms | light GI {:.1} [{:.1}–{:.1}] ms, total {:.1} [{:.1}–{:.1}] ms | paper {p_cam} s / {p_light} s",
+                    cg.median, cg.p10, cg.p90, ct.median, ct.p10, ct.p90, lg.median, lg.p10, lg.p90, lt.median, lt.p10, lt.p90
+                );
+                println!(
+                    "    camera frame: gbuffer {:.1}, direct {:.1}, relight {:.1}, indirect {:.1} ms | light frame: photons {:.1}, relight {:.1}, indirect {:.1}, direct {:.1} ms",
+                    stage(&camera, |s| s.gbuffer_ms),
+                    stage(&camera, |s| s.direct_ms),
+                    stage(&camera, |s| s.relight_ms),
+                    stage(&camera, |s| s.indirect_ms),
+                    stage(&light, |s| s.photons_ms),
+                    stage(&light, |s| s.relight_ms),
+                    stage(&light, |s| s.indirect_ms),
+                    stage(&light, |s| s.direct_ms)
+                );
+            }
         }
     }
     Ok(())

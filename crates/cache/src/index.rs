@@ -90,6 +90,24 @@ pub fn surface_voxels(scene: &geometry::Scene, grid: &VoxelGrid) -> Vec<u32> {
     marked.iter().enumerate().filter(|(_, m)| **m).map(|(i, _)| i as u32).collect()
 }
 
+/// Calls `visit(slot)` for every surface voxel within `radius` of `p`.
+fn for_each_slot_within(grid: &VoxelGrid, slot_of: &[u32], p: Vec3, radius: f32, mut visit: impl FnMut(usize)) {
+    let lo = grid.coords(p - Vec3::splat(radius));
+    let hi = grid.coords(p + Vec3::splat(radius));
+    let r2 = radius * radius;
+    for z in lo.z..=hi.z {
+        for y in lo.y..=hi.y {
+            for x in lo.x..=hi.x {
+                let v = IVec3::new(x, y, z);
+                let slot = slot_of[grid.linear(v) as usize];
+                if slot != u32::MAX && box_distance_squared(p, grid.voxel_min(v), grid.voxel_size) <= r2 {
+                    visit(slot as usize);
+                }
+            }
+        }
+    }
+}
+
 /// Candidate lists being filled during placement.
 pub struct GrowingIndex {
     pub grid: VoxelGrid,
@@ -118,20 +136,8 @@ impl GrowingIndex {
 
     /// Adds cache point `id` at `p` to every surface voxel within `radius`.
     pub fn insert(&mut self, id: u32, p: Vec3, radius: f32) {
-        let lo = self.grid.coords(p - Vec3::splat(radius));
-        let hi = self.grid.coords(p + Vec3::splat(radius));
-        let r2 = radius * radius;
-        for z in lo.z..=hi.z {
-            for y in lo.y..=hi.y {
-                for x in lo.x..=hi.x {
-                    let v = IVec3::new(x, y, z);
-                    let slot = self.slot_of[self.grid.linear(v) as usize];
-                    if slot != u32::MAX && box_distance_squared(p, self.grid.voxel_min(v), self.grid.voxel_size) <= r2 {
-                        self.lists[slot as usize].push(id);
-                    }
-                }
-            }
-        }
+        let lists = &mut self.lists;
+        for_each_slot_within(&self.grid, &self.slot_of, p, radius, |slot| lists[slot].push(id));
     }
 
     /// The candidates for a point `p` (empty off the surface voxels).
@@ -209,24 +215,27 @@ impl CandidateIndex {
     /// The cache points that may be usable at `p` (a superset; Ward's test decides).
     #[inline]
     pub fn candidates(&self, p: Vec3) -> &[u32] {
-        &self.entries[self.candidate_range(p)]
+        self.slot(p).map_or(&[], |s| &self.entries[self.slot_range(s)])
     }
 
-    /// Where `p`'s candidates are in `entries` (empty off the surface voxels).
+    /// The surface voxel slot of `p` (`None` off the surface voxels).
     #[inline]
-    pub fn candidate_range(&self, p: Vec3) -> std::ops::Range<usize> {
+    pub fn slot(&self, p: Vec3) -> Option<usize> {
         match self.grid.voxel_of(p).map(|v| self.slot_of[v as usize]) {
-            Some(slot) if slot != u32::MAX => {
-                let s = slot as usize;
-                self.offsets[s] as usize..self.offsets[s + 1] as usize
-            }
-            _ => 0..0,
+            Some(slot) if slot != u32::MAX => Some(slot as usize),
+            _ => None,
         }
     }
 
-    /// Back to a growing index (to add points found at render time).
-    pub fn thaw(self) -> GrowingIndex {
-        let lists = (0..self.surface.len()).map(|s| self.entries[self.offsets[s] as usize..self.offsets[s + 1] as usize].to_vec()).collect();
-        GrowingIndex { grid: self.grid, surface: self.surface, slot_of: self.slot_of, lists }
+    /// Where slot `s`'s candidates are in `entries`.
+    #[inline]
+    pub fn slot_range(&self, s: usize) -> std::ops::Range<usize> {
+        self.offsets[s] as usize..self.offsets[s + 1] as usize
     }
+
+    /// Calls `visit(slot)` for every surface voxel within `radius` of `p`.
+    pub fn for_each_slot_within(&self, p: Vec3, radius: f32, visit: impl FnMut(usize)) {
+        for_each_slot_within(&self.grid, &self.slot_of, p, radius, visit);
+    }
+
 }

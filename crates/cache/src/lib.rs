@@ -94,7 +94,7 @@ impl BakeParams {
             r_min_fraction: 0.02,
             r_max_fraction: 0.2,
             sample_spacing_fraction: 0.01,
-            coverage_samples: 20_000,
+            coverage_samples: 100_000,
             fill_holes: true,
         }
     }
@@ -153,6 +153,12 @@ pub struct Cache {
     /// The index's entries with their points' data inline (derived, not stored): a lookup
     /// scans contiguous memory. Invariant: `packed[i]` is point `index.entries[i]`.
     packed: Vec<PackedCandidate>,
+    /// Per index slot, cache points added at render time ([`Cache::add_points`]) — the
+    /// frozen lists stay untouched. Empty until the first addition. Saved caches keep such
+    /// points but do not index them.
+    extra: Vec<Vec<PackedCandidate>>,
+    /// The samples' keys, built on the first [`Cache::add_points`].
+    sample_keys: Option<samples::SampleKeys>,
     pub report: BakeReport,
 }
 
@@ -272,7 +278,9 @@ impl Cache {
     /// Calls `visit(k, w_k)` for every cache point usable at (p, n) with threshold `a`.
     #[inline]
     pub fn for_each_usable(&self, p: Vec3, n: Vec3, a: f32, mut visit: impl FnMut(u32, f32)) {
-        for c in &self.packed[self.index.candidate_range(p)] {
+        let Some(slot) = self.index.slot(p) else { return };
+        let extra = self.extra.get(slot).map_or(&[][..], Vec::as_slice);
+        for c in self.packed[self.index.slot_range(slot)].iter().chain(extra) {
             if let Some(w) = ward::usable_weight_inv(p, n, c.position, c.normal, c.inv_r0, a) {
                 visit(c.id, w);
             }
@@ -327,38 +335,50 @@ impl Cache {
         Cache { hits, samples, ..self.clone() }
     }
 
-    /// Gathers new cache points at `sites` where no point is usable at `a_render` (render-
-    /// time hole filling), by the same deterministic batch procedure as the bake. Returns how
-    /// many were added; a [`Lighting`] must then [`Lighting::grow`].
+    /// Gathers new cache points at `sites` (render-time hole filling): every site is
+    /// gathered in parallel, then accepted in order unless a point is usable there at
+    /// a_render by then. Deterministic (seeds follow the site order and the point count);
+    /// the frozen candidate lists are not rebuilt — new points go to per-slot extra lists.
+    /// Returns how many were added; a [`Lighting`] must then [`Lighting::grow`].
     pub fn add_points(&mut self, scene: &Scene, bvh: &Bvh, sites: &[GatherSite]) -> usize {
         let before = self.points.len();
         let n = self.params.gather_rays as usize;
-        let mut params = self.placement_params();
-        // These are points a frame could not interpolate: accept against a_render.
-        params.a_pre = params.a_render;
-        let index = std::mem::replace(&mut self.index, CandidateIndex::empty());
-        self.packed.clear();
-        let mut placement = Placement::new(scene, bvh, params, index.thaw());
-        placement.points = std::mem::take(&mut self.points);
-        placement.hits = std::mem::take(&mut self.hits);
+        let params = self.placement_params();
+        let a = params.a_render;
         // Seeds past every bake candidate.
-        let first_seed = u32::MAX / 2 + before as u32;
-        let candidates: Vec<Candidate> = sites.iter().enumerate().map(|(i, &site)| Candidate { site, seed: first_seed.wrapping_add(i as u32) }).collect();
-        placement.run(&candidates, &|_, _| {});
-        let Placement { points, mut hits, index, .. } = placement;
-        // New hits get sample points of their own, appended, so existing samples keep their ids.
-        let mut new_hits = hits.split_off(before * n);
-        let mut extra = samples::assign_samples(scene, &points[before..], &mut new_hits, n, self.params.sample_spacing_fraction * self.extent);
-        let offset = self.samples.len() as u32;
-        for h in new_hits.iter_mut().filter(|h| h.sample != HitRecord::MISS) {
-            h.sample += offset;
+        let first_seed = (u32::MAX / 2).wrapping_add(before as u32);
+        let gathered: Vec<gather::Gathered> =
+            sites.par_iter().enumerate().map(|(i, site)| gather::gather(bvh, site, &params.pattern, first_seed.wrapping_add(i as u32))).collect();
+        if self.extra.is_empty() {
+            self.extra = vec![Vec::new(); self.index.surface.len()];
         }
-        self.samples.append(&mut extra);
-        hits.extend(new_hits);
-        self.points = points;
-        self.hits = hits;
-        self.index = index.freeze();
-        self.packed = pack(&self.points, &self.index);
+        let mut new_hits = Vec::new();
+        for ((i, site), g) in sites.iter().enumerate().zip(gathered) {
+            let mut covered = false;
+            self.for_each_usable(site.position, site.shading_normal, a, |_, _| covered = true);
+            if covered {
+                continue;
+            }
+            let r0 = g.harmonic_mean_distance.clamp(params.r_min, params.r_max);
+            let id = self.points.len() as u32;
+            let point = CachePoint {
+                position: site.position.to_array(),
+                normal: site.shading_normal.to_array(),
+                r0,
+                gather_seed: first_seed.wrapping_add(i as u32),
+                triangle: site.triangle,
+            };
+            self.points.push(point);
+            new_hits.extend(g.hits);
+            let packed = PackedCandidate { position: site.position, inv_r0: 1.0 / r0, normal: site.shading_normal, id };
+            let extra = &mut self.extra;
+            self.index.for_each_slot_within(site.position, a * r0, |slot| extra[slot].push(packed));
+        }
+        // New hits read existing samples where there are some, else new ones (appended).
+        let spacing = self.params.sample_spacing_fraction * self.extent;
+        let keys = self.sample_keys.get_or_insert_with(|| samples::sample_keys(&self.samples, spacing));
+        samples::assign_samples_to(scene, &self.points[before..], &mut new_hits, n, spacing, keys, &mut self.samples);
+        self.hits.extend(new_hits);
         self.points.len() - before
     }
 
@@ -411,7 +431,7 @@ impl Cache {
         report: BakeReport,
     ) -> Cache {
         let packed = pack(&points, &index);
-        Cache { params, fingerprint, extent, points, hits, samples, index, packed, report }
+        Cache { params, fingerprint, extent, points, hits, samples, index, packed, extra: Vec::new(), sample_keys: None, report }
     }
 }
 

@@ -11,6 +11,7 @@ use geometry::Scene;
 use glam::Vec3;
 use photons::PhotonMap;
 use rayon::prelude::*;
+use std::sync::atomic::{AtomicBool, Ordering};
 
 /// Where a hit record reads its irradiance from the photon map.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -120,15 +121,19 @@ impl Lighting {
         }
         let values: Vec<Vec3> = match self.lookup {
             HitLookup::Samples => {
-                // The samples these points read that are not estimated yet, each once.
-                let mut needed: Vec<u32> = stale
-                    .par_iter()
-                    .flat_map_iter(|&k| cache.hits_of(k).iter().map(|h| h.sample))
-                    .filter(|&s| s != HitRecord::MISS && !self.sample_fresh[s as usize])
-                    .collect();
-                needed.par_sort_unstable();
-                needed.dedup();
+                // The samples these points read that are not estimated yet, each once: marked
+                // in a flag array (no sort), then listed in ascending order.
+                let marks: Vec<AtomicBool> = (0..cache.samples().len()).map(|_| AtomicBool::new(false)).collect();
+                stale.par_iter().for_each(|&k| {
+                    for h in cache.hits_of(k) {
+                        if h.sample != HitRecord::MISS && !self.sample_fresh[h.sample as usize] {
+                            marks[h.sample as usize].store(true, Ordering::Relaxed);
+                        }
+                    }
+                });
+                let needed: Vec<u32> = marks.iter().enumerate().filter(|(_, m)| m.load(Ordering::Relaxed)).map(|(s, _)| s as u32).collect();
                 stats.samples_estimated = needed.len();
+                let t_est = std::time::Instant::now();
                 let estimates: Vec<Vec3> = needed
                     .par_iter()
                     .map(|&s| {
@@ -136,6 +141,7 @@ impl Lighting {
                         photons.irradiance(sample.position(), sample.normal())
                     })
                     .collect();
+                if std::env::var_os("RELUME_PROFILE").is_some() { eprintln!("relight: {} stale, {} samples estimated in {:.1} ms", stale.len(), needed.len(), t_est.elapsed().as_secs_f64() * 1e3); }
                 for (&s, e) in needed.iter().zip(estimates) {
                     self.sample_irradiance[s as usize] = e;
                     self.sample_fresh[s as usize] = true;

@@ -19,10 +19,37 @@ fn normal_bucket(n: Vec3) -> u8 {
     axis * 2 + (n[axis as usize] < 0.0) as u8
 }
 
-/// Assigns each hit record its sample (`hit.sample`) and returns the sample points.
+/// Which sample serves each (cube, normal direction) key.
+pub type SampleKeys = HashMap<(IVec3, u8), u32>;
+
+fn key(position: Vec3, normal: Vec3, spacing: f32) -> (IVec3, u8) {
+    ((position / spacing).floor().as_ivec3(), normal_bucket(normal))
+}
+
+/// The keys of existing samples (each sample is the first hit of its key, so its own
+/// position and normal give the key back).
+pub fn sample_keys(samples: &[SamplePoint], spacing: f32) -> SampleKeys {
+    samples.iter().enumerate().map(|(i, s)| (key(s.position(), s.normal(), spacing), i as u32)).collect()
+}
+
+/// Assigns each hit record its sample (`hit.sample`), creating samples for new keys.
 pub fn assign_samples(scene: &Scene, points: &[CachePoint], hits: &mut [HitRecord], gather_rays: usize, spacing: f32) -> Vec<SamplePoint> {
-    let mut keys: HashMap<(IVec3, u8), u32> = HashMap::new();
     let mut samples = Vec::new();
+    assign_samples_to(scene, points, hits, gather_rays, spacing, &mut SampleKeys::new(), &mut samples);
+    samples
+}
+
+/// [`assign_samples`] continuing existing `samples` with their `keys`: new hits read
+/// existing samples where their key has one.
+pub fn assign_samples_to(
+    scene: &Scene,
+    points: &[CachePoint],
+    hits: &mut [HitRecord],
+    gather_rays: usize,
+    spacing: f32,
+    keys: &mut SampleKeys,
+    samples: &mut Vec<SamplePoint>,
+) {
     for (point, point_hits) in points.iter().zip(hits.chunks_mut(gather_rays)) {
         for hit in point_hits.iter_mut() {
             if hit.is_miss() {
@@ -33,12 +60,10 @@ pub fn assign_samples(scene: &Scene, points: &[CachePoint], hits: &mut [HitRecor
             let at = scene.surface_point(hit.triangle, b1, b2);
             let towards = point.position() - at.position;
             let normal = if at.geometric_normal.dot(towards) >= 0.0 { at.geometric_normal } else { -at.geometric_normal };
-            let key = ((at.position / spacing).floor().as_ivec3(), normal_bucket(normal));
-            hit.sample = *keys.entry(key).or_insert_with(|| {
+            hit.sample = *keys.entry(key(at.position, normal, spacing)).or_insert_with(|| {
                 samples.push(SamplePoint { position: at.position.to_array(), normal: normal.to_array() });
                 samples.len() as u32 - 1
             });
         }
     }
-    samples
 }

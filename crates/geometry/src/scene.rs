@@ -496,17 +496,7 @@ impl Scene {
             cameras,
             bounds,
         };
-        scene.emitters = (0..scene.triangles.len() as u32)
-            .filter_map(|t| {
-                let m = scene.material(t);
-                m.is_emissive().then(|| Emitter {
-                    triangle: t,
-                    radiance: m.emission,
-                    area: scene.triangle_area(t),
-                    double_sided: m.double_sided,
-                })
-            })
-            .collect();
+        scene.emitters = scene.find_emitters();
         Ok((scene, report))
     }
 
@@ -543,6 +533,27 @@ impl Scene {
     }
     pub fn bounds(&self) -> Bounds {
         self.bounds
+    }
+
+    /// Changes the emitted radiance of material `material` (W/(m²·sr)): area lights are
+    /// lights, free to change like punctual ones. Negative or non-finite values are refused.
+    pub fn set_emission(&mut self, material: usize, emission: Vec3) -> Result<(), SceneError> {
+        let name = self.materials.get(material).map(|m| m.name.clone()).unwrap_or_default();
+        if material >= self.materials.len() || !emission.is_finite() || emission.min_element() < 0.0 {
+            return Err(SceneError::BadMaterial { material, name });
+        }
+        self.materials[material].emission = emission;
+        self.emitters = self.find_emitters();
+        Ok(())
+    }
+
+    fn find_emitters(&self) -> Vec<Emitter> {
+        (0..self.triangles.len() as u32)
+            .filter_map(|t| {
+                let m = self.material(t);
+                m.is_emissive().then(|| Emitter { triangle: t, radiance: m.emission, area: self.triangle_area(t), double_sided: m.double_sided })
+            })
+            .collect()
     }
 
     pub fn material(&self, t: TriangleId) -> &Material {

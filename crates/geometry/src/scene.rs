@@ -332,6 +332,9 @@ pub struct Scene {
     pub lights: Vec<Light>,
     pub cameras: Vec<Camera>,
     bounds: Bounds,
+    /// Unit geometric normal per triangle (derived from the vertices; cached because every
+    /// hit needs it).
+    face_normals: Vec<Vec3>,
 }
 
 /// An axis-aligned box.
@@ -495,7 +498,9 @@ impl Scene {
             lights,
             cameras,
             bounds,
+            face_normals: Vec::new(),
         };
+        scene.face_normals = scene.compute_face_normals();
         scene.emitters = scene.find_emitters();
         Ok((scene, report))
     }
@@ -547,6 +552,15 @@ impl Scene {
         Ok(())
     }
 
+    fn compute_face_normals(&self) -> Vec<Vec3> {
+        (0..self.triangles.len() as u32)
+            .map(|t| {
+                let [a, b, c] = self.vertices(t);
+                (b - a).cross(c - a).normalize_or_zero()
+            })
+            .collect()
+    }
+
     fn find_emitters(&self) -> Vec<Emitter> {
         (0..self.triangles.len() as u32)
             .filter_map(|t| {
@@ -570,9 +584,9 @@ impl Scene {
     }
 
     /// The unit geometric normal of the counter-clockwise winding (the front face).
+    #[inline]
     pub fn geometric_normal(&self, t: TriangleId) -> Vec3 {
-        let [a, b, c] = self.vertices(t);
-        (b - a).cross(c - a).normalize_or_zero()
+        self.face_normals[t as usize]
     }
 
     /// Whether any material is specular: the scene then needs a caustic map.

@@ -271,6 +271,7 @@ fn cache_bench(options: &Options) -> Result<()> {
         let lookup_512_ms = median_seconds(5, || {
             misses = sites.par_iter().filter(|s| baked.interpolate(&lighting, s.position, s.shading_normal, a).is_none()).count();
         }) * 1e3;
+        let variants = gather_variant_errors(&scene, &bvh, &baked, &map);
         let holes = baked.report.holes_fraction;
         let mean_candidates = sites.iter().map(|s| baked.index().candidates(s.position).len()).sum::<usize>() as f64 / sites.len() as f64;
         let mean_usable = sites.iter().map(|s| { let mut n = 0; baked.for_each_usable(s.position, s.shading_normal, a, |_, _| n += 1); n }).sum::<usize>() as f64 / sites.len() as f64;
@@ -285,6 +286,7 @@ fn cache_bench(options: &Options) -> Result<()> {
                     "lookup_512_ms": lookup_512_ms, "lookup_misses": misses, "relight_all_ms": relight_all_ms,
                     "holes_fraction": holes, "holes_before_fill": baked.report.holes_before_fill,
                     "mean_candidates": mean_candidates, "mean_usable": mean_usable, "index_entries": baked.index().entries.len(),
+                    "gather_variant_rel_rms": variants.iter().map(|(name, e)| (name.to_string(), serde_json::json!(e))).collect::<serde_json::Map<_, _>>(),
                     "gathers": baked.report.placement.gathers, "discarded_gathers": baked.report.placement.discarded_gathers,
                     "clamped_min": baked.report.placement.clamped_min, "clamped_max": baked.report.placement.clamped_max,
                 })
@@ -310,6 +312,8 @@ fn cache_bench(options: &Options) -> Result<()> {
                 c.candidates, c.gathers, c.discarded_gathers, c.clamped_min, c.clamped_max, 100.0 * baked.report.holes_before_fill, misses
             );
             println!("       per lookup: {mean_candidates:.1} candidates, {mean_usable:.1} usable; index {} entries", baked.index().entries.len());
+            let listed: Vec<String> = variants.iter().map(|(name, e)| format!("{name} {:.2}%", 100.0 * e)).collect();
+            println!("       gather pattern, relative RMS error of E_k at N = 200 against N = 2048: {}", listed.join(", "));
         }
     }
     Ok(())
@@ -420,4 +424,36 @@ fn frames_bench(options: &Options) -> Result<()> {
         }
     }
     Ok(())
+}
+
+/// The relative RMS error of the cache points' irradiance with each gather pattern at the
+/// bake's N, against the same points gathered with N = 2048 (midpoint, rotated), all lit by
+/// the same photon map with direct lookups: the measurement behind the default pattern.
+fn gather_variant_errors(scene: &Scene, bvh: &Bvh, baked: &cache::Cache, map: &photons::PhotonMap) -> Vec<(&'static str, f64)> {
+    use geometry::sampling::GatherOffset;
+    let irradiance = |offset: GatherOffset, rotate: bool, n: u32| -> Vec<Vec3> {
+        let mut c = baked.clone();
+        c.params.gather_offset = offset;
+        c.params.rotate_pattern = rotate;
+        c.params.gather_rays = n;
+        let c = c.regather(scene, bvh);
+        let mut lighting = cache::Lighting::new(&c);
+        lighting.lookup = cache::HitLookup::Direct;
+        lighting.relight_all(&c, scene, map);
+        (0..c.n_points() as u32).map(|k| lighting.irradiance(k)).collect()
+    };
+    let reference = irradiance(GatherOffset::Midpoint, true, 2048);
+    let n = baked.gather_rays();
+    [("paper i/N", GatherOffset::Paper, false), ("paper i/N rotated", GatherOffset::Paper, true), ("midpoint", GatherOffset::Midpoint, false), ("midpoint rotated", GatherOffset::Midpoint, true)]
+        .into_iter()
+        .map(|(name, offset, rotate)| {
+            let e = irradiance(offset, rotate, n);
+            let (num, den): (f64, f64) = e
+                .iter()
+                .zip(&reference)
+                .map(|(a, r)| (((a - *r).element_sum() as f64).powi(2), (r.element_sum() as f64).powi(2)))
+                .fold((0.0, 0.0), |acc, x| (acc.0 + x.0, acc.1 + x.1));
+            (name, (num / den.max(1e-30)).sqrt())
+        })
+        .collect()
 }

@@ -57,6 +57,11 @@ pub struct BakeParams {
     pub gather_offset: GatherOffset,
     /// Rotate each point's gather pattern by a per-point random turn.
     pub rotate_pattern: bool,
+    // The defaults (midpoint, not rotated) measured best: `cargo xtask bench cache` prints
+    // the relative RMS error of E_k at N = 200 against N = 2048 for the four patterns
+    // (scene a: i/N 1.45%, i/N rotated 1.45%, midpoint 1.41%, midpoint rotated 1.42%;
+    // scene b: 1.61 / 1.63 / 1.59 / 1.61%). The paper's i/N is kept as an option; its ray 0
+    // grazes the surface (handled, but it contributes nothing).
     /// Ward's threshold in the preprocess (smaller → more cache points).
     pub a_pre: f32,
     /// Ward's threshold when rendering (larger than `a_pre`, so every visible point finds
@@ -85,7 +90,7 @@ impl BakeParams {
         BakeParams {
             gather_rays: 200,
             gather_offset: GatherOffset::Midpoint,
-            rotate_pattern: true,
+            rotate_pattern: false,
             a_pre: 0.15,
             a_render: 0.3,
             seed_points: 8,
@@ -174,7 +179,7 @@ struct PackedCandidate {
 fn pack(points: &[CachePoint], index: &CandidateIndex) -> Vec<PackedCandidate> {
     index
         .entries
-        .iter()
+        .par_iter()
         .map(|&id| {
             let p = &points[id as usize];
             PackedCandidate { position: p.position(), inv_r0: 1.0 / p.r0, normal: p.normal(), id }

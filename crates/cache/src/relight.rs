@@ -133,7 +133,6 @@ impl Lighting {
                 });
                 let needed: Vec<u32> = marks.iter().enumerate().filter(|(_, m)| m.load(Ordering::Relaxed)).map(|(s, _)| s as u32).collect();
                 stats.samples_estimated = needed.len();
-                let t_est = std::time::Instant::now();
                 let estimates: Vec<Vec3> = needed
                     .par_iter()
                     .map(|&s| {
@@ -141,7 +140,6 @@ impl Lighting {
                         photons.irradiance(sample.position(), sample.normal())
                     })
                     .collect();
-                if std::env::var_os("RELUME_PROFILE").is_some() { eprintln!("relight: {} stale, {} samples estimated in {:.1} ms", stale.len(), needed.len(), t_est.elapsed().as_secs_f64() * 1e3); }
                 for (&s, e) in needed.iter().zip(estimates) {
                     self.sample_irradiance[s as usize] = e;
                     self.sample_fresh[s as usize] = true;

@@ -37,7 +37,8 @@ pub fn run(what: &str, options: &Options) -> Result<()> {
         "photons" => photons(options),
         "cache" => cache_bench(options),
         "frames" => frames_bench(options),
-        other => bail!("unknown benchmark {other} (known: rays, photons, cache, frames)"),
+        "lookups" => lookups_bench(options),
+        other => bail!("unknown benchmark {other} (known: rays, photons, cache, frames, lookups)"),
     })
 }
 
@@ -456,4 +457,28 @@ fn gather_variant_errors(scene: &Scene, bvh: &Bvh, baked: &cache::Cache, map: &p
             (name, (num / den.max(1e-30)).sqrt())
         })
         .collect()
+}
+
+/// Only the 512² cache lookups of scene b, repeated (a target for a profiler).
+fn lookups_bench(options: &Options) -> Result<()> {
+    let scene = load("cornell-dragon");
+    let bvh = Bvh::build(&scene);
+    let baked = cache::Cache::bake(&scene, &bvh, &cache::BakeParams::paper(), &|_, _, _| {})?;
+    let map = photons::PhotonMap::build(&scene, &bvh, &photons::PhotonParams::default()).unwrap();
+    let mut lighting = cache::Lighting::new(&baked);
+    lighting.relight_all(&baked, &scene, &map);
+    let all = visible_sites(&scene, &bvh, 512);
+    let tiled: Vec<usize> = if std::env::var_os("TILED").is_some() { render::tile_order(512, 512, 16) } else { (0..all.len()).collect() };
+    let sites: Vec<cache::GatherSite> = tiled.iter().filter_map(|&i| all[i]).collect();
+    let a = baked.params.a_render;
+    let ms = median_seconds(41, || {
+        let n = sites.par_iter().filter(|s| baked.interpolate(&lighting, s.position, s.shading_normal, a).is_some()).count();
+        assert!(n > 0);
+    }) * 1e3;
+    if options.json {
+        println!("{}", serde_json::json!({ "scene": "b", "lookup_512_ms": ms, "threads": options.threads }));
+    } else {
+        println!("scene b: 512² lookups {ms:.2} ms (median of 41)");
+    }
+    Ok(())
 }

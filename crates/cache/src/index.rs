@@ -45,6 +45,7 @@ impl VoxelGrid {
     }
 
     /// The voxel containing `p`, or `None` outside the grid.
+    #[inline]
     pub fn voxel_of(&self, p: Vec3) -> Option<u32> {
         let c = (p - Vec3::from(self.origin)) / self.voxel_size;
         if !c.is_finite() || c.cmplt(Vec3::ZERO).any() || c.cmpge(UVec3::from(self.dims).as_vec3()).any() {

@@ -297,12 +297,11 @@ impl Cache {
     pub fn interpolate(&self, lighting: &Lighting, p: Vec3, n: Vec3, a: f32) -> Option<Interpolated> {
         let (mut sum, mut weight_sum, mut n_used, mut stale) = (Vec3::ZERO, 0.0f32, 0u32, false);
         self.for_each_usable(p, n, a, |k, w| {
-            if !lighting.is_fresh(k) {
-                stale = true;
-            }
+            let state = lighting.state(k);
+            stale |= state.w == 0.0;
             // An exact hit on a cache point has w = MAX; keep the sum finite.
             let w = w.min(1e30);
-            sum += lighting.irradiance(k) * w;
+            sum += state.truncate() * w;
             weight_sum += w;
             n_used += 1;
         });

@@ -8,7 +8,7 @@
 use crate::Cache;
 use crate::point::HitRecord;
 use geometry::Scene;
-use glam::Vec3;
+use glam::{Vec3, Vec4};
 use photons::PhotonMap;
 use rayon::prelude::*;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -40,8 +40,9 @@ pub struct RelightStats {
 /// emission of area lights is direct light, computed by the renderer) and its flag.
 #[derive(Clone, Debug)]
 pub struct Lighting {
-    irradiance: Vec<Vec3>,
-    fresh: Vec<bool>,
+    /// Per cache point: irradiance (xyz) and the flag (w = 1 when fresh), one load for the
+    /// interpolation loop.
+    state: Vec<Vec4>,
     sample_irradiance: Vec<Vec3>,
     sample_fresh: Vec<bool>,
     pub lookup: HitLookup,
@@ -64,8 +65,7 @@ impl Lighting {
     /// All flags 0: nothing computed yet.
     pub fn new(cache: &Cache) -> Lighting {
         Lighting {
-            irradiance: vec![Vec3::ZERO; cache.n_points()],
-            fresh: vec![false; cache.n_points()],
+            state: vec![Vec4::ZERO; cache.n_points()],
             sample_irradiance: vec![Vec3::ZERO; cache.samples().len()],
             sample_fresh: vec![false; cache.samples().len()],
             lookup: HitLookup::default(),
@@ -74,31 +74,38 @@ impl Lighting {
 
     /// The photon map changed: every cache point and sample must be recomputed before use.
     pub fn invalidate(&mut self) {
-        self.fresh.fill(false);
+        for s in &mut self.state {
+            s.w = 0.0;
+        }
         self.sample_fresh.fill(false);
     }
 
     /// Makes room for cache points added after this lighting was created (flag 0).
     pub fn grow(&mut self, cache: &Cache) {
-        self.irradiance.resize(cache.n_points(), Vec3::ZERO);
-        self.fresh.resize(cache.n_points(), false);
+        self.state.resize(cache.n_points(), Vec4::ZERO);
         self.sample_irradiance.resize(cache.samples().len(), Vec3::ZERO);
         self.sample_fresh.resize(cache.samples().len(), false);
     }
 
     #[inline]
     pub fn is_fresh(&self, point: u32) -> bool {
-        self.fresh[point as usize]
+        self.state[point as usize].w != 0.0
     }
 
     /// Irradiance of a cache point, W/m² (meaningful when fresh).
     #[inline]
     pub fn irradiance(&self, point: u32) -> Vec3 {
-        self.irradiance[point as usize]
+        self.state[point as usize].truncate()
+    }
+
+    /// Irradiance (xyz, W/m²) and flag (w: 1 fresh, 0 stale) of a cache point.
+    #[inline]
+    pub fn state(&self, point: u32) -> Vec4 {
+        self.state[point as usize]
     }
 
     pub fn n_fresh(&self) -> usize {
-        self.fresh.iter().filter(|&&f| f).count()
+        self.state.iter().filter(|s| s.w != 0.0).count()
     }
 
     /// Recomputes every cache point.
@@ -111,7 +118,7 @@ impl Lighting {
     /// flags. Traces no ray.
     pub fn relight(&mut self, cache: &Cache, scene: &Scene, photons: &PhotonMap, points: &[u32]) -> RelightStats {
         // The stale points, each once, in ascending order.
-        let mut stale: Vec<u32> = points.iter().copied().filter(|&k| !self.fresh[k as usize]).collect();
+        let mut stale: Vec<u32> = points.iter().copied().filter(|&k| !self.is_fresh(k)).collect();
         stale.sort_unstable();
         stale.dedup();
         let n = cache.gather_rays() as usize;
@@ -179,8 +186,8 @@ impl Lighting {
         };
         // E = (π/N) Σ L_i with L_i = (ρ_i/π) E_i, i.e. (1/N) Σ ρ_i E_i.
         for (&k, e) in stale.iter().zip(values) {
-            self.irradiance[k as usize] = if e.is_finite() { e } else { Vec3::ZERO };
-            self.fresh[k as usize] = true;
+            let e = if e.is_finite() { e } else { Vec3::ZERO };
+            self.state[k as usize] = e.extend(1.0);
         }
         stats
     }

@@ -127,6 +127,22 @@ pub struct Renderer {
     frame: usize,
 }
 
+/// Pixel indices of a `width`×`height` image in `tile`×`tile` tiles (row-major tiles, each
+/// row-major): consecutive pixels stay close, so cache lookups reuse the same voxel lists.
+pub fn tile_order(width: u32, height: u32, tile: u32) -> Vec<usize> {
+    let mut order = Vec::with_capacity((width * height) as usize);
+    for ty in (0..height).step_by(tile as usize) {
+        for tx in (0..width).step_by(tile as usize) {
+            for y in ty..(ty + tile).min(height) {
+                for x in tx..(tx + tile).min(width) {
+                    order.push((y * width + x) as usize);
+                }
+            }
+        }
+    }
+    order
+}
+
 /// Stream of the area-light shadow samples.
 const DIRECT_STREAM: u64 = 0xd12e_c7;
 
@@ -275,12 +291,15 @@ impl Renderer {
                 let (mut sum, mut weights, mut any, mut stale) = (Vec3::ZERO, 0.0f32, false, false);
                 cache.for_each_usable(s.position, s.shading_normal, a, |k, w| {
                     any = true;
-                    used[k as usize].store(true, Ordering::Relaxed);
-                    if !lighting.is_fresh(k) {
-                        stale = true;
+                    // Read before writing: most points are marked already by a neighbour.
+                    let mark = &used[k as usize];
+                    if !mark.load(Ordering::Relaxed) {
+                        mark.store(true, Ordering::Relaxed);
                     }
+                    let state = lighting.state(k);
+                    stale |= state.w == 0.0;
                     let w = w.min(1e30);
-                    sum += lighting.irradiance(k) * w;
+                    sum += state.truncate() * w;
                     weights += w;
                 });
                 match (any, stale) {

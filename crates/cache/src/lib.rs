@@ -43,7 +43,7 @@ pub use ward::{harmonic_mean_distance, usable_weight, ward_weight};
 
 use geometry::sampling::GatherOffset;
 use geometry::{Bvh, Scene};
-use glam::Vec3;
+use glam::{Vec3, Vec4};
 use placement::{Candidate, Placement, PlacementCounts, PlacementParams};
 use rayon::prelude::*;
 use std::time::Instant;
@@ -155,9 +155,11 @@ pub struct Cache {
     hits: Vec<HitRecord>,
     samples: Vec<SamplePoint>,
     index: CandidateIndex,
-    /// The index's entries with their points' data inline (derived, not stored): a lookup
-    /// scans contiguous memory. Invariant: `packed[i]` is point `index.entries[i]`.
-    packed: Vec<PackedCandidate>,
+    /// The index's candidate lists with their points' data inline, in blocks of four
+    /// (structure of arrays, so Ward's test runs on four candidates at once; derived, not
+    /// stored). Slot s's blocks are `blocks[block_offsets[s]..block_offsets[s + 1]]`.
+    blocks: Vec<Block4>,
+    block_offsets: Vec<u32>,
     /// Per index slot, cache points added at render time ([`Cache::add_points`]) — the
     /// frozen lists stay untouched. Empty until the first addition. Saved caches keep such
     /// points but do not index them.
@@ -167,7 +169,7 @@ pub struct Cache {
     pub report: BakeReport,
 }
 
-/// A candidate list entry with what Ward's test needs.
+/// A candidate added at render time, with what Ward's test needs.
 #[derive(Clone, Copy, Debug, PartialEq)]
 struct PackedCandidate {
     position: Vec3,
@@ -176,15 +178,81 @@ struct PackedCandidate {
     id: u32,
 }
 
-fn pack(points: &[CachePoint], index: &CandidateIndex) -> Vec<PackedCandidate> {
-    index
-        .entries
-        .par_iter()
-        .map(|&id| {
-            let p = &points[id as usize];
-            PackedCandidate { position: p.position(), inv_r0: 1.0 / p.r0, normal: p.normal(), id }
+/// Four candidates, field by field. Unused lanes have `id = u32::MAX` and a position at
+/// infinity, which fails every test.
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[repr(C, align(16))]
+struct Block4 {
+    x: [f32; 4],
+    y: [f32; 4],
+    z: [f32; 4],
+    nx: [f32; 4],
+    ny: [f32; 4],
+    nz: [f32; 4],
+    inv_r0: [f32; 4],
+    id: [u32; 4],
+}
+
+const EMPTY_LANE: u32 = u32::MAX;
+
+fn pack(points: &[CachePoint], index: &CandidateIndex) -> (Vec<Block4>, Vec<u32>) {
+    let n_slots = index.surface.len();
+    let per_slot: Vec<Vec<Block4>> = (0..n_slots)
+        .into_par_iter()
+        .map(|s| {
+            index.entries[index.slot_range(s)]
+                .chunks(4)
+                .map(|chunk| {
+                    let mut b = Block4 {
+                        x: [f32::INFINITY; 4],
+                        y: [f32::INFINITY; 4],
+                        z: [f32::INFINITY; 4],
+                        nx: [0.0; 4],
+                        ny: [0.0; 4],
+                        nz: [0.0; 4],
+                        inv_r0: [1.0; 4],
+                        id: [EMPTY_LANE; 4],
+                    };
+                    for (j, &id) in chunk.iter().enumerate() {
+                        let p = &points[id as usize];
+                        (b.x[j], b.y[j], b.z[j]) = (p.position[0], p.position[1], p.position[2]);
+                        (b.nx[j], b.ny[j], b.nz[j]) = (p.normal[0], p.normal[1], p.normal[2]);
+                        b.inv_r0[j] = 1.0 / p.r0;
+                        b.id[j] = id;
+                    }
+                    b
+                })
+                .collect()
         })
-        .collect()
+        .collect();
+    let mut offsets = Vec::with_capacity(n_slots + 1);
+    offsets.push(0u32);
+    let mut blocks = Vec::with_capacity(per_slot.iter().map(Vec::len).sum());
+    for list in per_slot {
+        blocks.extend(list);
+        offsets.push(blocks.len() as u32);
+    }
+    (blocks, offsets)
+}
+
+/// Ward's test (`ward::usable_weight_inv`) on the four candidates of a block at once, in
+/// SIMD lanes (glam's `Vec4`). Returns the weights, 0 for lanes not usable.
+#[inline(always)]
+fn block_weights(b: &Block4, p: Vec3, n: Vec3, a: f32) -> Vec4 {
+    let (bx, by, bz) = (Vec4::from_array(b.x), Vec4::from_array(b.y), Vec4::from_array(b.z));
+    let (bnx, bny, bnz) = (Vec4::from_array(b.nx), Vec4::from_array(b.ny), Vec4::from_array(b.nz));
+    let ir = Vec4::from_array(b.inv_r0);
+    let (dx, dy, dz) = (Vec4::splat(p.x) - bx, Vec4::splat(p.y) - by, Vec4::splat(p.z) - bz);
+    let scaled2 = (dx * dx + dy * dy + dz * dz) * (ir * ir);
+    let c = Vec4::ONE - (bnx * n.x + bny * n.y + bnz * n.z);
+    // √(1 − n·n_k), with the rounding of equal normals taken as zero (as `ward::normal_term`).
+    let normal_term = Vec4::select(c.cmplt(Vec4::splat(1e-6)), Vec4::ZERO, c.max(Vec4::ZERO).sqrt());
+    let error = scaled2.sqrt() + normal_term;
+    let front = (dx * (bnx + n.x) + dy * (bny + n.y) + dz * (bnz + n.z)) * ir * 0.5;
+    let usable = scaled2.cmplt(Vec4::splat(a * a)) & error.cmplt(Vec4::splat(a)) & front.cmpge(Vec4::splat(-0.01));
+    // Zero error (a query exactly at a cache point) weighs f32::MAX, as the scalar test.
+    let weight = Vec4::select(error.cmpgt(Vec4::ZERO), error.recip(), Vec4::splat(f32::MAX));
+    Vec4::select(usable, weight, Vec4::ZERO)
 }
 
 /// The result of interpolating at a point.
@@ -284,8 +352,20 @@ impl Cache {
     #[inline]
     pub fn for_each_usable(&self, p: Vec3, n: Vec3, a: f32, mut visit: impl FnMut(u32, f32)) {
         let Some(slot) = self.index.slot(p) else { return };
-        let extra = self.extra.get(slot).map_or(&[][..], Vec::as_slice);
-        for c in self.packed[self.index.slot_range(slot)].iter().chain(extra) {
+        let blocks = &self.blocks[self.block_offsets[slot] as usize..self.block_offsets[slot + 1] as usize];
+        for b in blocks {
+            let w = block_weights(b, p, n, a);
+            let mask = w.cmpgt(Vec4::ZERO).bitmask();
+            if mask != 0 {
+                let w = w.to_array();
+                for j in 0..4 {
+                    if mask & (1 << j) != 0 {
+                        visit(b.id[j], w[j]);
+                    }
+                }
+            }
+        }
+        for c in self.extra.get(slot).map_or(&[][..], Vec::as_slice) {
             if let Some(w) = ward::usable_weight_inv(p, n, c.position, c.normal, c.inv_r0, a) {
                 visit(c.id, w);
             }
@@ -434,8 +514,8 @@ impl Cache {
         index: CandidateIndex,
         report: BakeReport,
     ) -> Cache {
-        let packed = pack(&points, &index);
-        Cache { params, fingerprint, extent, points, hits, samples, index, packed, extra: Vec::new(), sample_keys: None, report }
+        let (blocks, block_offsets) = pack(&points, &index);
+        Cache { params, fingerprint, extent, points, hits, samples, index, blocks, block_offsets, extra: Vec::new(), sample_keys: None, report }
     }
 }
 

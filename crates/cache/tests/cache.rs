@@ -274,3 +274,30 @@ fn render_time_hole_filling_adds_usable_points() {
     lighting.relight_all(&cache, &f.scene, &map);
     assert!(cache.interpolate(&lighting, site.position, site.shading_normal, cache.params.a_render).is_some());
 }
+
+/// The candidate index and the four-wide Ward test find exactly the points a brute-force
+/// scan of every cache point with `usable_weight` finds, with the same weights.
+#[test]
+fn index_lookup_equals_brute_force() {
+    let f = fixture();
+    let c = &f.cache;
+    let sites = cache::placement::area_samples(&f.scene, 3000, 77);
+    for a in [c.params.a_pre, c.params.a_render] {
+        for site in &sites {
+            let mut found: Vec<(u32, f32)> = Vec::new();
+            c.for_each_usable(site.position, site.shading_normal, a, |k, w| found.push((k, w)));
+            found.sort_by_key(|x| x.0);
+            let expected: Vec<(u32, f32)> = c
+                .points()
+                .iter()
+                .enumerate()
+                .filter_map(|(k, p)| cache::usable_weight(site.position, site.shading_normal, p.position(), p.normal(), p.r0, a).map(|w| (k as u32, w)))
+                .collect();
+            assert_eq!(found.len(), expected.len(), "at {}", site.position);
+            for ((k1, w1), (k2, w2)) in found.iter().zip(&expected) {
+                assert_eq!(k1, k2);
+                assert!((w1 - w2).abs() <= 1e-4 * w2.abs().max(1.0), "weights {w1} vs {w2}");
+            }
+        }
+    }
+}

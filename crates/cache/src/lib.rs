@@ -280,17 +280,7 @@ impl Cache {
             return Err(BakeError::BadParams(format!("{params:?}")));
         }
         let extent = scene.bounds().extent();
-        let placement_params = PlacementParams {
-            pattern: GatherPattern { n: params.gather_rays, offset: params.gather_offset, rotate: params.rotate_pattern },
-            a_pre: params.a_pre,
-            a_render: params.a_render.max(params.a_pre),
-            r_min: params.r_min_fraction * extent,
-            r_max: params.r_max_fraction * extent,
-        };
-        let b = scene.bounds();
-        let grid = index::VoxelGrid::new(b.min, b.max, placement_params.a_render * placement_params.r_min);
-        let surface = index::surface_voxels(scene, &grid);
-        let mut placement = Placement::new(scene, bvh, placement_params, index::GrowingIndex::new(grid, surface));
+        let mut placement = empty_placement(scene, bvh, placement_params(params, extent));
 
         let seeds = if params.seeds.is_empty() { placement::automatic_seed_points(scene, bvh, params.seed_points as usize) } else { params.seeds.clone() };
         if seeds.is_empty() {
@@ -357,10 +347,9 @@ impl Cache {
             let w = block_weights(b, p, n, a);
             let mask = w.cmpgt(Vec4::ZERO).bitmask();
             if mask != 0 {
-                let w = w.to_array();
-                for j in 0..4 {
+                for (j, (&id, w)) in b.id.iter().zip(w.to_array()).enumerate() {
                     if mask & (1 << j) != 0 {
-                        visit(b.id[j], w[j]);
+                        visit(id, w);
                     }
                 }
             }
@@ -406,7 +395,7 @@ impl Cache {
     /// The same cache points with their gather rays traced again (what Ward's method must do
     /// after a light move, and the reference of the relight identity).
     pub fn regather(&self, scene: &Scene, bvh: &Bvh) -> Cache {
-        let pattern = GatherPattern { n: self.params.gather_rays, offset: self.params.gather_offset, rotate: self.params.rotate_pattern };
+        let pattern = self.placement_params().pattern;
         let mut hits: Vec<HitRecord> = self
             .points
             .par_iter()
@@ -467,13 +456,7 @@ impl Cache {
     }
 
     fn placement_params(&self) -> PlacementParams {
-        PlacementParams {
-            pattern: GatherPattern { n: self.params.gather_rays, offset: self.params.gather_offset, rotate: self.params.rotate_pattern },
-            a_pre: self.params.a_pre,
-            a_render: self.params.a_render.max(self.params.a_pre),
-            r_min: self.params.r_min_fraction * self.extent,
-            r_max: self.params.r_max_fraction * self.extent,
-        }
+        placement_params(&self.params, self.extent)
     }
 
     /// Ward's own method, the baseline: a cache filled from one view's visible points
@@ -482,23 +465,15 @@ impl Cache {
     pub fn ward_screen_space(scene: &Scene, bvh: &Bvh, params: &BakeParams, sites: &[GatherSite]) -> Cache {
         let start = Instant::now();
         let extent = scene.bounds().extent();
-        let placement_params = PlacementParams {
-            pattern: GatherPattern { n: params.gather_rays, offset: params.gather_offset, rotate: params.rotate_pattern },
-            a_pre: params.a_render,
-            a_render: params.a_render,
-            r_min: params.r_min_fraction * extent,
-            r_max: params.r_max_fraction * extent,
-        };
-        let b = scene.bounds();
-        let grid = index::VoxelGrid::new(b.min, b.max, placement_params.a_render * placement_params.r_min);
-        let surface = index::surface_voxels(scene, &grid);
-        let mut placement = Placement::new(scene, bvh, placement_params, index::GrowingIndex::new(grid, surface));
+        // Ward's method has one threshold.
+        let single = BakeParams { a_pre: params.a_render, ..params.clone() };
+        let mut placement = empty_placement(scene, bvh, placement_params(&single, extent));
         let candidates: Vec<Candidate> = sites.iter().enumerate().map(|(i, &site)| Candidate { site, seed: i as u32 }).collect();
         placement.run(&candidates, &|_, _| {});
         let Placement { points, mut hits, index, counts, .. } = placement;
         let samples = samples::assign_samples(scene, &points, &mut hits, params.gather_rays as usize, params.sample_spacing_fraction * extent);
         let report = BakeReport { placement: counts, bake_seconds: start.elapsed().as_secs_f64(), ..Default::default() };
-        Cache::from_parts(BakeParams { a_pre: params.a_render, ..params.clone() }, scene.fingerprint(), extent, points, hits, samples, index.freeze(), report)
+        Cache::from_parts(single, scene.fingerprint(), extent, points, hits, samples, index.freeze(), report)
     }
 
     /// Builds a cache from its parts (the bake, the file loader); the parts' invariants are
@@ -517,6 +492,25 @@ impl Cache {
         let (blocks, block_offsets) = pack(&points, &index);
         Cache { params, fingerprint, extent, points, hits, samples, index, blocks, block_offsets, extra: Vec::new(), sample_keys: None, report }
     }
+}
+
+/// What placement needs from the bake parameters, for a scene of `extent` m.
+fn placement_params(params: &BakeParams, extent: f32) -> PlacementParams {
+    PlacementParams {
+        pattern: GatherPattern { n: params.gather_rays, offset: params.gather_offset, rotate: params.rotate_pattern },
+        a_pre: params.a_pre,
+        a_render: params.a_render.max(params.a_pre),
+        r_min: params.r_min_fraction * extent,
+        r_max: params.r_max_fraction * extent,
+    }
+}
+
+/// A placement with no points yet, over the scene's surface voxels.
+fn empty_placement<'a>(scene: &'a Scene, bvh: &'a Bvh, params: PlacementParams) -> Placement<'a> {
+    let b = scene.bounds();
+    let grid = index::VoxelGrid::new(b.min, b.max, params.a_render * params.r_min);
+    let surface = index::surface_voxels(scene, &grid);
+    Placement::new(scene, bvh, params, index::GrowingIndex::new(grid, surface))
 }
 
 /// The gather site of an existing cache point: its position and normal, with the geometric

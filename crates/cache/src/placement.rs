@@ -11,6 +11,7 @@
 //! 2. in parallel, final-gather at every candidate not covered;
 //! 3. in order, accept a gathered candidate unless a point accepted earlier in the batch now
 //!    covers it.
+//!
 //! Batch boundaries are fixed, so the result does not depend on the thread count; the
 //! price is the occasional gather thrown away in step 3 (counted in the report).
 

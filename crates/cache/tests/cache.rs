@@ -193,7 +193,7 @@ fn file_round_trip() {
 fn file_errors_are_clear() {
     let f = fixture();
     let bytes = file::to_bytes(&f.cache, f.scene.n_triangles());
-    let message = |b: &[u8], scene: &Scene| file::load_bytes(b, "x.relume", scene).err().expect("must not load").to_string();
+    let message = |b: &[u8], scene: &Scene| file::load_bytes(b, "x.relume", scene).expect_err("must not load").to_string();
     assert!(message(b"hello, world, not a cache at all", &f.scene).contains("not a relume cache"));
     let mut v = bytes.clone();
     v[8] = 9;

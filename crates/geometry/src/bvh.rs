@@ -381,7 +381,7 @@ mod tests {
             parts.triangles.push([i - 3, i - 2, i - 1]);
             parts.material_ids.push(0);
         }
-        add_grid(&mut parts, 8, -1.0 * scale, 2.0 * scale);
+        add_grid(&mut parts, 8, -scale, 2.0 * scale);
         Scene::from_parts(parts, NonFinitePolicy::Reject).unwrap().0
     }
 
@@ -482,7 +482,7 @@ mod tests {
                 let n = p.geometric_normal;
                 let frame = crate::sampling::Frame::from_normal(n);
                 let mut local = uniform_sphere(rng.next_vec2());
-                if rng.next_u32() % 4 == 0 { local.z = 0.0; local = local.normalize(); }
+                if rng.next_u32().is_multiple_of(4) { local.z = 0.0; local = local.normalize(); }
                 let d = frame.to_world(local).normalize();
                 let ray = bvh.spawn_ray(p.position, n, d);
                 if let Some(hit) = bvh.closest_hit(&ray) {

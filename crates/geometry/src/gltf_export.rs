@@ -14,7 +14,7 @@ pub fn export_glb(scene: &Scene) -> Vec<u8> {
     let mut views: Vec<Value> = Vec::new();
     let mut accessors: Vec<Value> = Vec::new();
     let mut push_view = |bin: &mut Vec<u8>, bytes: &[u8], target: Option<u32>| -> usize {
-        while bin.len() % 4 != 0 {
+        while !bin.len().is_multiple_of(4) {
             bin.push(0);
         }
         let mut view = json!({ "buffer": 0, "byteOffset": bin.len(), "byteLength": bytes.len() });
@@ -144,7 +144,7 @@ pub fn export_glb(scene: &Scene) -> Vec<u8> {
         nodes.push(json!({ "name": camera.name, "camera": i, "translation": camera.eye.to_array(), "rotation": rotation.to_array() }));
     }
 
-    while bin.len() % 4 != 0 {
+    while !bin.len().is_multiple_of(4) {
         bin.push(0);
     }
     let mut document = json!({

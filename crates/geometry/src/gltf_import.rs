@@ -88,14 +88,13 @@ fn import_document(gltf: gltf::Gltf, base: Option<&Path>, options: ImportOptions
     // Name a missing external buffer precisely before the generic import reads them.
     if let Some(base) = base {
         for buffer in document.buffers() {
-            if let gltf::buffer::Source::Uri(uri) = buffer.source() {
-                if !uri.starts_with("data:") {
+            if let gltf::buffer::Source::Uri(uri) = buffer.source()
+                && !uri.starts_with("data:") {
                     let file = base.join(uri);
                     if let Err(e) = std::fs::metadata(&file) {
                         return Err(ImportErrorKind::MissingBuffer { buffer: buffer.index(), uri: uri.to_owned(), reason: e.to_string() });
                     }
                 }
-            }
         }
     }
     let buffers = gltf::import_buffers(&document, base, blob)?;
@@ -329,11 +328,10 @@ fn add_primitive(
                 .ok_or_else(|| ImportErrorKind::MissingPositions { mesh: mesh.to_owned(), primitive: p })?
                 .map(Vec3::from)
                 .collect();
-            if options.non_finite == NonFinitePolicy::Reject {
-                if let Some(vertex) = positions.iter().position(|v| !v.is_finite()) {
+            if options.non_finite == NonFinitePolicy::Reject
+                && let Some(vertex) = positions.iter().position(|v| !v.is_finite()) {
                     return Err(ImportErrorKind::NonFiniteVertex { mesh: mesh.to_owned(), primitive: p, vertex, position: positions[vertex] });
                 }
-            }
             let normals: Option<Vec<Vec3>> = reader.read_normals().map(|n| n.map(Vec3::from).collect());
             let uvs: Option<Vec<Vec2>> = reader.read_tex_coords(0).map(|t| t.into_f32().map(Vec2::from).collect());
             // The identity is applied by not applying it, so that a file relume wrote reads

@@ -215,8 +215,8 @@ impl Camera {
     /// From a glTF-style transform: the camera looks along its local −Z with +Y up.
     pub fn from_transform(name: &str, world_from_camera: Affine3A, yfov: f32) -> Option<Camera> {
         let eye = Vec3::from(world_from_camera.translation);
-        let forward = Vec3::from(world_from_camera.transform_vector3(-Vec3::Z)).try_normalize()?;
-        let up = Vec3::from(world_from_camera.transform_vector3(Vec3::Y));
+        let forward = world_from_camera.transform_vector3(-Vec3::Z).try_normalize()?;
+        let up = world_from_camera.transform_vector3(Vec3::Y);
         Camera::look_at(name, eye, eye + forward, up, yfov)
     }
 

@@ -195,8 +195,8 @@ fn lights_and_cameras_follow_node_transforms() {
             { "mesh": 0 },
             { "translation": [1.0, 2.0, 3.0], "children": [2, 3, 4] },
             // Rotated 90° about +X: local −Z becomes world +Y... then the parent's translation.
-            { "rotation": [0.70710678, 0.0, 0.0, 0.70710678], "extensions": { "KHR_lights_punctual": { "light": 0 } } },
-            { "rotation": [0.70710678, 0.0, 0.0, 0.70710678], "extensions": { "KHR_lights_punctual": { "light": 1 } } },
+            { "rotation": [std::f32::consts::FRAC_1_SQRT_2, 0.0, 0.0, std::f32::consts::FRAC_1_SQRT_2], "extensions": { "KHR_lights_punctual": { "light": 0 } } },
+            { "rotation": [std::f32::consts::FRAC_1_SQRT_2, 0.0, 0.0, std::f32::consts::FRAC_1_SQRT_2], "extensions": { "KHR_lights_punctual": { "light": 1 } } },
             { "translation": [0.0, 0.0, 5.0], "camera": 0 }
         ]
     });

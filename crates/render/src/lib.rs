@@ -144,7 +144,7 @@ pub fn tile_order(width: u32, height: u32, tile: u32) -> Vec<usize> {
 }
 
 /// Stream of the area-light shadow samples.
-const DIRECT_STREAM: u64 = 0xd12e_c7;
+const DIRECT_STREAM: u64 = 0x00d1_2ec7;
 
 impl Renderer {
     /// A renderer for `scene` with a cache baked for it.

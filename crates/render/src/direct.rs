@@ -42,23 +42,28 @@ impl EmitterSampler {
     }
 }
 
-/// Reflected direct radiance L_o at a diffuse surface (towards `surface.wo`),
-/// W/(m²·sr): (ρ/π) Σ_lights E_light, with visibility by shadow rays. `area_samples`
-/// stratified samples for the area lights, drawn from `Rng::for_index(seed, pixel)`.
-pub fn direct_radiance(scene: &Scene, bvh: &Bvh, emitters: &EmitterSampler, surface: &Surface, area_samples: u32, seed: u64, pixel: u64) -> Vec3 {
-    let p = surface.position;
-    let (ng, ns) = (surface.geometric_normal, surface.shading_normal);
+impl EmitterSampler {
+    /// An emitter for a uniform `u` in [0, 1), with its probability; `None` without emitters.
+    pub fn sample(&self, u: f32) -> Option<(usize, f32)> {
+        if self.is_empty() {
+            return None;
+        }
+        let k = self.pick(u);
+        Some((k, self.pdf[k]))
+    }
+}
+
+/// Irradiance at a diffuse point (position `p`, geometric and shading normals on the lit
+/// side) from the punctual and directional lights, W/m², with one shadow ray each:
+/// E = I·cos θ/d² (× the spot falloff) or E_⊥·cos θ.
+pub fn punctual_irradiance(scene: &Scene, bvh: &Bvh, p: Vec3, ng: Vec3, ns: Vec3) -> Vec3 {
     let mut irradiance = Vec3::ZERO;
     for light in &scene.lights {
         let (towards, distance2, intensity) = match light.kind {
-            LightKind::Point { position } => {
-                let d = position - p;
-                (d, d.length_squared(), light.intensity)
-            }
+            LightKind::Point { position } => (position - p, (position - p).length_squared(), light.intensity),
             LightKind::Spot { position, direction, cone } => {
                 let d = position - p;
-                let falloff = cone.falloff((-d).normalize_or_zero().dot(direction));
-                (d, d.length_squared(), light.intensity * falloff)
+                (d, d.length_squared(), light.intensity * cone.falloff((-d).normalize_or_zero().dot(direction)))
             }
             LightKind::Directional { direction } => (-direction, 1.0, light.intensity),
         };
@@ -75,38 +80,49 @@ pub fn direct_radiance(scene: &Scene, bvh: &Bvh, emitters: &EmitterSampler, surf
             _ => bvh.spawn_ray_to(p, ng, p + towards).is_some_and(|ray| !bvh.occluded(&ray)),
         };
         if visible {
-            // Point/spot: E = I cos θ / d². Directional: E = E_⊥ cos θ.
             irradiance += intensity * (cos / distance2);
         }
     }
+    irradiance
+}
+
+/// One sample of the irradiance from the area lights at a diffuse point, W/m²: the emitter
+/// picked by power with `u_pick`, a uniform point on it with `u_point`;
+/// E ≈ L_e cos θ cos θ_l / d² / pdf_area, pdf_area = p_k / A_k.
+pub fn area_irradiance_sample(scene: &Scene, bvh: &Bvh, emitters: &EmitterSampler, p: Vec3, ng: Vec3, ns: Vec3, u_pick: f32, u_point: glam::Vec2) -> Vec3 {
+    let Some((k, pdf)) = emitters.sample(u_pick) else { return Vec3::ZERO };
+    let emitter = &scene.emitters()[k];
+    let b = uniform_triangle(u_point);
+    let q = scene.surface_point(emitter.triangle, b.x, b.y);
+    let d = q.position - p;
+    let distance2 = d.length_squared();
+    let Some(wi) = d.try_normalize() else { return Vec3::ZERO };
+    let cos = ns.dot(wi);
+    let cos_light = if emitter.double_sided { q.geometric_normal.dot(-wi).abs() } else { q.geometric_normal.dot(-wi) };
+    if cos <= 0.0 || cos_light <= 0.0 || ng.dot(wi) <= 0.0 || distance2 <= 0.0 {
+        return Vec3::ZERO;
+    }
+    match bvh.spawn_ray_to(p, ng, q.position) {
+        Some(ray) if !bvh.occluded(&ray) => emitter.radiance * (cos * cos_light * emitter.area / (distance2 * pdf)),
+        _ => Vec3::ZERO,
+    }
+}
+
+/// Reflected direct radiance L_o at a diffuse surface (towards `surface.wo`),
+/// W/(m²·sr): (ρ/π)·E with E from every punctual light and `area_samples` stratified
+/// samples of the area lights, drawn from `Rng::for_index(seed, pixel)`.
+pub fn direct_radiance(scene: &Scene, bvh: &Bvh, emitters: &EmitterSampler, surface: &Surface, area_samples: u32, seed: u64, pixel: u64) -> Vec3 {
+    let (p, ng, ns) = (surface.position, surface.geometric_normal, surface.shading_normal);
+    let mut irradiance = punctual_irradiance(scene, bvh, p, ng, ns);
     if area_samples > 0 && !emitters.is_empty() {
         let mut rng = Rng::for_index(seed, pixel);
         let mut sum = Vec3::ZERO;
         for s in 0..area_samples {
             // Stratified in the emitter choice, random on the triangle.
             let u = (s as f32 + rng.next_f32()) / area_samples as f32;
-            let k = emitters.pick(u);
-            let emitter = &scene.emitters()[k];
-            let b = uniform_triangle(rng.next_vec2());
-            let q = scene.surface_point(emitter.triangle, b.x, b.y);
-            let d = q.position - p;
-            let distance2 = d.length_squared();
-            let Some(wi) = d.try_normalize() else { continue };
-            let cos = ns.dot(wi);
-            let cos_light = if emitter.double_sided { q.geometric_normal.dot(-wi).abs() } else { q.geometric_normal.dot(-wi) };
-            if cos <= 0.0 || cos_light <= 0.0 || ng.dot(wi) <= 0.0 || distance2 <= 0.0 {
-                continue;
-            }
-            let Some(ray) = bvh.spawn_ray_to(p, ng, q.position) else { continue };
-            if bvh.occluded(&ray) {
-                continue;
-            }
-            // pdf of q in area measure: p_k / A_k; E += L_e cos θ cos θ_l / d² / pdf.
-            let pdf_area = emitters.pdf[k] / emitter.area;
-            sum += emitter.radiance * (cos * cos_light / (distance2 * pdf_area));
+            sum += area_irradiance_sample(scene, bvh, emitters, p, ng, ns, u.min(1.0 - f32::EPSILON), rng.next_vec2());
         }
         irradiance += sum / area_samples as f32;
     }
     surface.albedo / PI * irradiance
 }
-

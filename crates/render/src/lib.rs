@@ -17,6 +17,7 @@
 pub mod direct;
 pub mod gbuffer;
 pub mod image_out;
+pub mod pathtracer;
 pub mod shots;
 
 pub use gbuffer::{GBuffer, GPixel, Surface};

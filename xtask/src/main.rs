@@ -2,7 +2,10 @@
 //!
 //! - `assets` — regenerates `assets/cornell-spheres.glb` and `assets/cornell-dragon.glb` from
 //!   the source data in `assets/source/`;
-//! - `bench rays [--json]` — BVH build time and ray throughput on the paper's scenes.
+//! - `bench rays|photons|cache|frames|lookups [--json]` — measured figures on the paper's
+//!   scenes (see `bench.rs`);
+//! - `stiff` — the stiff and extreme cases (`tests/stiff.rs`), pass/fail with the measured
+//!   error; exits non-zero if any fails.
 //!
 //! Every `bench` prints a table for people and, with `--json`, one JSON object per scene a
 //! line, so figures can be compared across commits.
@@ -24,6 +27,7 @@ fn run() -> Result<()> {
     let words: Vec<&str> = args.iter().map(String::as_str).collect();
     match words.as_slice() {
         ["assets"] => assets(),
+        ["stiff"] => stiff(),
         ["bench", what, rest @ ..] => {
             let options = bench::Options::parse(rest)?;
             bench::run(what, &options)
@@ -31,7 +35,8 @@ fn run() -> Result<()> {
         _ => bail!(
             "usage: cargo xtask <command>\n\
              commands:\n  assets                 regenerate assets/*.glb from assets/source\n  \
-             bench rays [--json]    BVH build and ray throughput on scenes a and b"
+             bench rays|photons|cache|frames|lookups [--json]   measured figures on scenes a and b\n  \
+             stiff                  the stiff and extreme cases, pass/fail with what was measured"
         ),
     }
 }
@@ -60,5 +65,22 @@ fn assets() -> Result<()> {
             bytes.len()
         );
     }
+    Ok(())
+}
+
+fn stiff() -> Result<()> {
+    println!("{:<30} {:<5} {:>7}  {}", "case", "", "time", "measured (requirement below)");
+    let mut failed = 0;
+    for case in tests::stiff::cases() {
+        let start = std::time::Instant::now();
+        let outcome = (case.run)();
+        failed += !outcome.pass as usize;
+        println!("{:<30} {:<5} {:>6.1}s  {}", case.name, if outcome.pass { "pass" } else { "FAIL" }, start.elapsed().as_secs_f64(), outcome.measured);
+        println!("{:<30} {:<5} {:>7}  must hold: {}", "", "", "", case.requirement);
+    }
+    if failed > 0 {
+        bail!("{failed} stiff case(s) failed");
+    }
+    println!("all {} stiff cases pass", tests::stiff::cases().len());
     Ok(())
 }

@@ -89,6 +89,7 @@ pub fn punctual_irradiance(scene: &Scene, bvh: &Bvh, p: Vec3, ng: Vec3, ns: Vec3
 /// One sample of the irradiance from the area lights at a diffuse point, W/m²: the emitter
 /// picked by power with `u_pick`, a uniform point on it with `u_point`;
 /// E ≈ L_e cos θ cos θ_l / d² / pdf_area, pdf_area = p_k / A_k.
+#[allow(clippy::too_many_arguments)]
 pub fn area_irradiance_sample(scene: &Scene, bvh: &Bvh, emitters: &EmitterSampler, p: Vec3, ng: Vec3, ns: Vec3, u_pick: f32, u_point: glam::Vec2) -> Vec3 {
     let Some((k, pdf)) = emitters.sample(u_pick) else { return Vec3::ZERO };
     let emitter = &scene.emitters()[k];

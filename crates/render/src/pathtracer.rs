@@ -28,7 +28,8 @@ pub struct PathSettings {
 
 impl Default for PathSettings {
     fn default() -> Self {
-        PathSettings { max_depth: 256, roulette_depth: 4, seed: 0x7a7e }
+        // 4096 segments: even at albedo 0.99 the energy past the cap is 0.99^4096 ≈ 1e-18.
+        PathSettings { max_depth: 4096, roulette_depth: 4, seed: 0x7a7e }
     }
 }
 
@@ -118,7 +119,9 @@ pub fn radiance(scene: &Scene, bvh: &Bvh, emitters: &EmitterSampler, mut ray: Ra
             }
         };
         if depth >= settings.roulette_depth {
-            let survive = throughput.max_element().min(0.95);
+            // Survive with the throughput's largest channel and divide by it: the weight stays
+            // ≈ 1, so roulette adds no variance where albedo is grey (the furnace).
+            let survive = throughput.max_element().min(1.0);
             if survive <= 0.0 || rng.next_f32() >= survive {
                 break;
             }

@@ -47,3 +47,4 @@ pub fn temp_dir(name: &str) -> std::path::PathBuf {
 }
 
 pub mod stiff;
+pub mod regress;

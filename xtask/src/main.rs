@@ -4,6 +4,7 @@
 //!   the source data in `assets/source/`;
 //! - `bench rays|photons|cache|frames|lookups [--json]` — measured figures on the paper's
 //!   scenes (see `bench.rs`);
+//! - `refs [--full] [--spp N]`, `regress [--full]` — the regression suite (`tests/regress.rs`);
 //! - `stiff` — the stiff and extreme cases (`tests/stiff.rs`), pass/fail with the measured
 //!   error; exits non-zero if any fails.
 //!
@@ -11,6 +12,7 @@
 //! line, so figures can be compared across commits.
 
 mod bench;
+mod regress;
 
 use anyhow::{Context, Result, bail};
 use std::path::{Path, PathBuf};
@@ -28,6 +30,12 @@ fn run() -> Result<()> {
     match words.as_slice() {
         ["assets"] => assets(),
         ["stiff"] => stiff(),
+        ["refs", rest @ ..] => {
+            let full = rest.contains(&"--full");
+            let spp = rest.iter().position(|a| *a == "--spp").and_then(|i| rest.get(i + 1)).map_or(Ok(1024), |s| s.parse()).map_err(|_| anyhow::anyhow!("--spp needs a number"))?;
+            regress::refs(full, spp)
+        }
+        ["regress", rest @ ..] => regress::regress(rest.contains(&"--full")),
         ["bench", what, rest @ ..] => {
             let options = bench::Options::parse(rest)?;
             bench::run(what, &options)
@@ -36,7 +44,9 @@ fn run() -> Result<()> {
             "usage: cargo xtask <command>\n\
              commands:\n  assets                 regenerate assets/*.glb from assets/source\n  \
              bench rays|photons|cache|frames|lookups [--json]   measured figures on scenes a and b\n  \
-             stiff                  the stiff and extreme cases, pass/fail with what was measured"
+             stiff                  the stiff and extreme cases, pass/fail with what was measured\n  \
+             refs [--full] [--spp N]   path-traced references for the regression suite (assets/refs)\n  \
+             regress [--full]       the regression suite against the references; report in target/regress"
         ),
     }
 }

@@ -5,6 +5,7 @@
 //! - `bench rays|photons|cache|frames|lookups [--json]` — measured figures on the paper's
 //!   scenes (see `bench.rs`);
 //! - `refs [--full] [--spp N]`, `regress [--full]` — the regression suite (`tests/regress.rs`);
+//! - `report [--size N] [--ref-spp N]` — error against run time (`report.rs`), docs/REPORT.md;
 //! - `stiff` — the stiff and extreme cases (`tests/stiff.rs`), pass/fail with the measured
 //!   error; exits non-zero if any fails.
 //!
@@ -13,6 +14,7 @@
 
 mod bench;
 mod regress;
+mod report;
 
 use anyhow::{Context, Result, bail};
 use std::path::{Path, PathBuf};
@@ -36,6 +38,16 @@ fn run() -> Result<()> {
             regress::refs(full, spp)
         }
         ["regress", rest @ ..] => regress::regress(rest.contains(&"--full")),
+        ["report", rest @ ..] => {
+            let number = |flag: &str, default: u32| -> Result<u32> {
+                match rest.iter().position(|a| *a == flag) {
+                    Some(i) => rest.get(i + 1).and_then(|s| s.parse().ok()).ok_or_else(|| anyhow::anyhow!("{flag} needs a number")),
+                    None => Ok(default),
+                }
+            };
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build()?;
+            pool.install(|| report::report(number("--size", 512)?, number("--ref-spp", 1024)?))
+        }
         ["bench", what, rest @ ..] => {
             let options = bench::Options::parse(rest)?;
             bench::run(what, &options)
@@ -46,7 +58,8 @@ fn run() -> Result<()> {
              bench rays|photons|cache|frames|lookups [--json]   measured figures on scenes a and b\n  \
              stiff                  the stiff and extreme cases, pass/fail with what was measured\n  \
              refs [--full] [--spp N]   path-traced references for the regression suite (assets/refs)\n  \
-             regress [--full]       the regression suite against the references; report in target/regress"
+             regress [--full]       the regression suite against the references; report in target/regress\n  \
+             report [--size N] [--ref-spp N]   error against run time, docs/REPORT.md"
         ),
     }
 }

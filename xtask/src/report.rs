@@ -1,0 +1,364 @@
+//! `cargo xtask report [--size N] [--ref-spp N]`: error against run time for scenes a and b.
+//!
+//! Each point is a measured (time, relMSE) pair against a path-traced reference of the same
+//! view: this method (sweeping N, the thresholds and the photon count; camera-move and
+//! light-move frames), Ward's screen-space irradiance caching (re-gathered after a light
+//! move), final gathering at every pixel without a cache, and the path tracer at increasing
+//! samples per pixel. Writes `docs/REPORT.md`, `docs/report/*.svg` (log–log plots),
+//! `docs/report/points.csv` and the figs. 5/6 analog `docs/report/*-points.png`.
+
+use anyhow::Result;
+use cache::{BakeParams, Cache, GatherSite, Lighting};
+use geometry::{Bvh, Light, LightKind, Scene};
+use glam::Vec3;
+use render::pathtracer::{PathSettings, Progressive};
+use render::{Exposure, Image, RenderSettings, Renderer};
+use std::fmt::Write as _;
+use std::time::Instant;
+
+const REST: Vec3 = Vec3::new(0.278, 0.40, 0.28);
+const AWAY: Vec3 = Vec3::new(0.15, 0.35, 0.40);
+
+struct Point {
+    scene: &'static str,
+    method: &'static str,
+    setting: String,
+    seconds: f64,
+    rel_mse: f64,
+}
+
+fn with_bulb(name: &str, position: Vec3) -> Scene {
+    let mut scene = geometry::builtin_scene(name).expect("built-in scene");
+    scene.lights.push(Light { name: "bulb".into(), intensity: Vec3::splat(0.05), kind: LightKind::Point { position } });
+    scene
+}
+
+fn rel_mse(a: &Image, r: &Image) -> f64 {
+    a.pixels.iter().zip(&r.pixels).map(|(x, y)| ((*x - *y).powf(2.0) / (*y * *y + Vec3::splat(1e-2))).element_sum() as f64 / 3.0).sum::<f64>()
+        / a.pixels.len() as f64
+}
+
+fn median3(mut f: impl FnMut() -> f64) -> f64 {
+    let mut v = [f(), f(), f()];
+    v.sort_by(f64::total_cmp);
+    v[1]
+}
+
+/// Our method at one setting: (bake s, camera-move frame s, light-move frame s, error of
+/// each frame). The camera frame returns to the reference view from another; the light
+/// frame moves the bulb back to its reference position.
+fn ours(scene: &Scene, bvh: &Bvh, params: &BakeParams, photons: usize, size: u32, reference: &Image) -> (f64, f64, f64, f64, f64, Cache) {
+    let start = Instant::now();
+    let cache = Cache::bake(scene, bvh, params, &|_, _, _| {}).expect("bake");
+    let bake = start.elapsed().as_secs_f64();
+    let mut settings = RenderSettings { width: size, height: size, ..Default::default() };
+    settings.photons.emitted = photons;
+    let camera = scene.cameras[0].clone();
+    let mut other = camera.clone();
+    other.eye += Vec3::new(0.04, 0.0, 0.0);
+    let mut renderer = Renderer::new(scene.clone(), bvh_clone(scene), cache.clone(), settings).expect("renderer");
+    let lights = scene.lights.clone();
+    renderer.render(&camera, &lights).unwrap();
+    let camera_s = median3(|| {
+        renderer.render(&other, &lights).unwrap();
+        renderer.render(&camera, &lights).unwrap().total_ms / 1e3
+    });
+    let camera_error = rel_mse(renderer.image(), reference);
+    let mut away = lights.clone();
+    away.last_mut().unwrap().kind = LightKind::Point { position: AWAY };
+    let light_s = median3(|| {
+        renderer.render(&camera, &away).unwrap();
+        renderer.render(&camera, &lights).unwrap().total_ms / 1e3
+    });
+    let light_error = rel_mse(renderer.image(), reference);
+    let _ = bvh;
+    (bake, camera_s, light_s, camera_error, light_error, renderer.cache().clone())
+}
+
+fn bvh_clone(scene: &Scene) -> Bvh {
+    Bvh::build(scene)
+}
+
+/// The camera's visible surface points in pixel order.
+fn view_sites(scene: &Scene, bvh: &Bvh, size: u32) -> Vec<Option<GatherSite>> {
+    let g = render::GBuffer::build(scene, bvh, &scene.cameras[0], size, size, 8);
+    g.pixels
+        .iter()
+        .map(|px| px.surface.map(|s| GatherSite { position: s.position, geometric_normal: s.geometric_normal, shading_normal: s.shading_normal, triangle: s.triangle }))
+        .collect()
+}
+
+/// An image from a given cache and lighting: the renderer's direct light plus (ρ/π)·E.
+fn image_from_cache(scene: &Scene, bvh: &Bvh, cache: &Cache, lighting: &Lighting, size: u32) -> Image {
+    use rayon::prelude::*;
+    let g = render::GBuffer::build(scene, bvh, &scene.cameras[0], size, size, 8);
+    let emitters = render::direct::EmitterSampler::new(scene);
+    let a = cache.params.a_render;
+    let pixels = g
+        .pixels
+        .par_iter()
+        .enumerate()
+        .map(|(i, px)| {
+            let reflected = px.surface.map_or(Vec3::ZERO, |s| {
+                let direct = render::direct::direct_radiance(scene, bvh, &emitters, &s, 16, 0x00d1_2ec7, i as u64);
+                let e = cache.interpolate(lighting, s.position, s.shading_normal, a).map_or(Vec3::ZERO, |e| e.irradiance);
+                direct + s.albedo / std::f32::consts::PI * e
+            });
+            px.emitted + px.throughput * reflected
+        })
+        .collect();
+    Image { width: size, height: size, pixels }
+}
+
+/// Final gathering at every pixel, no cache: N gather rays per pixel, radiance at the hits
+/// from the photon map (direct density estimates).
+fn final_gather_image(scene: &Scene, bvh: &Bvh, map: &photons::PhotonMap, n: u32, size: u32) -> Image {
+    use rayon::prelude::*;
+    let g = render::GBuffer::build(scene, bvh, &scene.cameras[0], size, size, 8);
+    let emitters = render::direct::EmitterSampler::new(scene);
+    let pattern = cache::GatherPattern { n, offset: geometry::sampling::GatherOffset::Midpoint, rotate: true };
+    let pixels = g
+        .pixels
+        .par_iter()
+        .enumerate()
+        .map(|(i, px)| {
+            let reflected = px.surface.map_or(Vec3::ZERO, |s| {
+                let site = GatherSite { position: s.position, geometric_normal: s.geometric_normal, shading_normal: s.shading_normal, triangle: s.triangle };
+                let gathered = cache::gather::gather(bvh, &site, &pattern, i as u32);
+                let sum: Vec3 = gathered
+                    .hits
+                    .iter()
+                    .filter(|h| !h.is_miss())
+                    .map(|h| {
+                        let (b1, b2) = h.barycentrics();
+                        let at = scene.surface_point(h.triangle, b1, b2);
+                        let ng = if at.geometric_normal.dot(s.position - at.position) >= 0.0 { at.geometric_normal } else { -at.geometric_normal };
+                        scene.albedo(&at) * map.irradiance(at.position, ng)
+                    })
+                    .sum();
+                let e = sum / n as f32;
+                render::direct::direct_radiance(scene, bvh, &emitters, &s, 16, 0x00d1_2ec7, i as u64) + s.albedo / std::f32::consts::PI * e
+            });
+            px.emitted + px.throughput * reflected
+        })
+        .collect();
+    Image { width: size, height: size, pixels }
+}
+
+/// Cache points visible from the camera drawn as dots on the image (the paper's figs. 5/6).
+fn overlay_points(scene: &Scene, bvh: &Bvh, cache: &Cache, image: &Image, exposure: Exposure) -> Vec<u8> {
+    let mut rgb = image.to_srgb8(exposure);
+    let camera = &scene.cameras[0];
+    let (w, h) = (image.width as i32, image.height as i32);
+    let tan_half = (0.5 * camera.yfov).tan();
+    for p in cache.points() {
+        let pos = p.position();
+        let d = pos - camera.eye;
+        let z = d.dot(camera.forward);
+        if z <= 0.0 || p.normal().dot(-d) <= 0.0 {
+            continue;
+        }
+        let Some(ray) = bvh.spawn_ray_to(camera.eye, camera.forward, pos) else { continue };
+        if bvh.occluded(&geometry::Ray::new(camera.eye, ray.direction, d.length() * 0.999)) {
+            continue;
+        }
+        let x = ((d.dot(camera.right()) / z / tan_half) * 0.5 + 0.5) * w as f32;
+        let y = ((-d.dot(camera.up) / z / tan_half) * 0.5 + 0.5) * h as f32;
+        let (x, y) = (x as i32, y as i32);
+        if (0..w).contains(&x) && (0..h).contains(&y) {
+            let i = ((y * w + x) * 3) as usize;
+            rgb[i..i + 3].copy_from_slice(&[20, 40, 255]);
+        }
+    }
+    rgb
+}
+
+fn save_png(path: &std::path::Path, width: u32, height: u32, rgb: &[u8]) -> Result<()> {
+    let mut bytes = Vec::new();
+    image::write_buffer_with_format(&mut std::io::Cursor::new(&mut bytes), rgb, width, height, image::ExtendedColorType::Rgb8, image::ImageFormat::Png)?;
+    geometry::fs::write_atomic(path, &bytes)?;
+    Ok(())
+}
+
+/// A log–log plot of error against time, one polyline per method, as SVG.
+fn svg_plot(title: &str, points: &[&Point]) -> String {
+    let (w, h, margin) = (720.0, 480.0, 70.0);
+    let lx = |s: f64| s.max(1e-4).log10();
+    let ly = |e: f64| e.max(1e-6).log10();
+    let (x0, x1) = points.iter().fold((f64::MAX, f64::MIN), |(a, b), p| (a.min(lx(p.seconds)), b.max(lx(p.seconds))));
+    let (y0, y1) = points.iter().fold((f64::MAX, f64::MIN), |(a, b), p| (a.min(ly(p.rel_mse)), b.max(ly(p.rel_mse))));
+    let (x0, x1, y0, y1) = (x0.floor(), x1.ceil().max(x0.floor() + 1.0), y0.floor(), y1.ceil().max(y0.floor() + 1.0));
+    let px = |s: f64| margin + (lx(s) - x0) / (x1 - x0) * (w - 2.0 * margin);
+    let py = |e: f64| h - margin - (ly(e) - y0) / (y1 - y0) * (h - 2.0 * margin);
+    let mut svg = format!("<svg xmlns='http://www.w3.org/2000/svg' width='{w}' height='{h}' font-family='sans-serif' font-size='13'>\n<rect width='100%' height='100%' fill='white'/>\n");
+    let _ = writeln!(svg, "<text x='{}' y='24' text-anchor='middle' font-size='16'>{title}</text>", w / 2.0);
+    for k in x0 as i32..=x1 as i32 {
+        let x = margin + (k as f64 - x0) / (x1 - x0) * (w - 2.0 * margin);
+        let _ = writeln!(svg, "<line x1='{x}' y1='{}' x2='{x}' y2='{}' stroke='#ddd'/><text x='{x}' y='{}' text-anchor='middle'>1e{k} s</text>", margin, h - margin, h - margin + 18.0);
+    }
+    for k in y0 as i32..=y1 as i32 {
+        let y = h - margin - (k as f64 - y0) / (y1 - y0) * (h - 2.0 * margin);
+        let _ = writeln!(svg, "<line x1='{margin}' y1='{y}' x2='{}' y2='{y}' stroke='#ddd'/><text x='{}' y='{}' text-anchor='end'>1e{k}</text>", w - margin, margin - 6.0, y + 4.0);
+    }
+    let _ = writeln!(svg, "<text x='{}' y='{}' text-anchor='middle'>time per frame (s)</text><text x='16' y='{}' transform='rotate(-90 16 {})' text-anchor='middle'>relMSE</text>", w / 2.0, h - 20.0, h / 2.0, h / 2.0);
+    let colours = ["#d62728", "#1f77b4", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b"];
+    let mut methods: Vec<&str> = points.iter().map(|p| p.method).collect();
+    methods.dedup();
+    methods.sort();
+    methods.dedup();
+    for (m, method) in methods.iter().enumerate() {
+        let c = colours[m % colours.len()];
+        let mut series: Vec<&&Point> = points.iter().filter(|p| p.method == *method).collect();
+        series.sort_by(|a, b| a.seconds.total_cmp(&b.seconds));
+        let path: Vec<String> = series.iter().map(|p| format!("{:.1},{:.1}", px(p.seconds), py(p.rel_mse))).collect();
+        let _ = writeln!(svg, "<polyline fill='none' stroke='{c}' stroke-width='2' points='{}'/>", path.join(" "));
+        for p in &series {
+            let _ = writeln!(svg, "<circle cx='{:.1}' cy='{:.1}' r='4' fill='{c}'><title>{} {}: {:.3} s, {:.2e}</title></circle>", px(p.seconds), py(p.rel_mse), p.method, p.setting, p.seconds, p.rel_mse);
+        }
+        let _ = writeln!(svg, "<rect x='{}' y='{}' width='12' height='12' fill='{c}'/><text x='{}' y='{}'>{method}</text>", w - margin - 230.0, margin + 18.0 * m as f64, w - margin - 212.0, margin + 18.0 * m as f64 + 11.0);
+    }
+    svg.push_str("</svg>\n");
+    svg
+}
+
+pub fn report(size: u32, ref_spp: u32) -> Result<()> {
+    let root = crate::workspace_root();
+    let dir = root.join("docs/report");
+    std::fs::create_dir_all(&dir)?;
+    let mut points: Vec<Point> = Vec::new();
+    let mut md = String::new();
+    let cpu = std::fs::read_to_string("/proc/cpuinfo").ok().and_then(|c| c.lines().find(|l| l.starts_with("model name")).map(|l| l.split(':').nth(1).unwrap_or("").trim().to_owned())).unwrap_or_default();
+    let threads = rayon::current_num_threads();
+    let _ = writeln!(md, "# Error against run time\n\nMeasured by `cargo xtask report --size {size} --ref-spp {ref_spp}` on {cpu}, {threads} threads. Times are wall-clock medians of 3 runs per frame; errors are relMSE (ε = 1e-2) against a path-traced reference of the same view ({ref_spp} spp). Scenes: the paper's a and b with the Cornell area light and a point light (`bulb`, 0.05 W/sr); the light-move frame moves the bulb back to its reference position.\n");
+    let mut table1 = String::new();
+    let mut table2 = String::new();
+    let mut left_out = String::new();
+    for (label, name) in crate::PAPER_SCENES {
+        let scene = with_bulb(name, REST);
+        let bvh = Bvh::build(&scene);
+        let start = Instant::now();
+        let reference = {
+            let mut p = Progressive::new(size, size);
+            p.refine(&scene, &bvh, &scene.cameras[0], &PathSettings::default(), ref_spp);
+            p.image()
+        };
+        println!("scene {label}: reference {ref_spp} spp in {:.1} s", start.elapsed().as_secs_f64());
+        reference.save_exr(&root.join(format!("target/report-{label}-reference.exr")))?;
+        let exposure = Exposure::Fixed(reference.exposure_scale(Exposure::Auto));
+
+        // This method: N, thresholds, photons.
+        let mut paper_run = None;
+        for (n, a_pre, a_render, photons) in [(50, 0.15, 0.3, 50_000), (100, 0.15, 0.3, 50_000), (200, 0.15, 0.3, 50_000), (400, 0.15, 0.3, 50_000), (200, 0.3, 0.5, 50_000), (200, 0.1, 0.2, 50_000), (200, 0.15, 0.3, 25_000), (200, 0.15, 0.3, 100_000)] {
+            let params = BakeParams { gather_rays: n, a_pre, a_render, ..BakeParams::paper() };
+            let (bake, cam_s, light_s, cam_e, light_e, cache) = ours(&scene, &bvh, &params, photons, size, &reference);
+            let setting = format!("N={n} a={a_pre}/{a_render} photons={photons}");
+            println!("scene {label} ours {setting}: bake {bake:.2} s, camera {cam_s:.3} s ({cam_e:.2e}), light {light_s:.3} s ({light_e:.2e})");
+            points.push(Point { scene: label, method: "ours, camera move", setting: setting.clone(), seconds: cam_s, rel_mse: cam_e });
+            points.push(Point { scene: label, method: "ours, light move", setting: setting.clone(), seconds: light_s, rel_mse: light_e });
+            points.push(Point { scene: label, method: "ours, bake", setting, seconds: bake, rel_mse: cam_e });
+            if n == 200 && a_pre == 0.15 && photons == 50_000 {
+                paper_run = Some((bake, cam_s, light_s, cam_e, cache));
+            }
+        }
+        let (bake, cam_s, light_s, cam_e, cache) = paper_run.expect("the paper's setting ran");
+
+        // Ward's screen-space cache; after a light move every gather ray is traced again.
+        let sites: Vec<GatherSite> = view_sites(&scene, &bvh, size).into_iter().flatten().collect();
+        let map = photons::PhotonMap::build(&scene, &bvh, &photons::PhotonParams { emitted: 50_000, ..Default::default() }).unwrap();
+        let mut ward_cache = None;
+        for n in [50u32, 100, 200] {
+            let params = BakeParams { gather_rays: n, ..BakeParams::paper() };
+            let start = Instant::now();
+            let ward = Cache::ward_screen_space(&scene, &bvh, &params, &sites);
+            let mut lighting = Lighting::new(&ward);
+            lighting.lookup = cache::HitLookup::Direct;
+            lighting.relight_all(&ward, &scene, &map);
+            let image = image_from_cache(&scene, &bvh, &ward, &lighting, size);
+            let first = start.elapsed().as_secs_f64();
+            let start = Instant::now();
+            let again = ward.regather(&scene, &bvh);
+            let mut lighting = Lighting::new(&again);
+            lighting.lookup = cache::HitLookup::Direct;
+            lighting.relight_all(&again, &scene, &map);
+            let _ = image_from_cache(&scene, &bvh, &again, &lighting, size);
+            let light_s = start.elapsed().as_secs_f64() + map.report.trace_ms / 1e3 + map.report.build_ms / 1e3;
+            let e = rel_mse(&image, &reference);
+            println!("scene {label} Ward N={n}: first frame {first:.2} s, light move {light_s:.2} s, error {e:.2e}, {} points", ward.n_points());
+            points.push(Point { scene: label, method: "Ward, light move (re-gather)", setting: format!("N={n}"), seconds: light_s, rel_mse: e });
+            if n == 200 {
+                ward_cache = Some((ward, image));
+            }
+        }
+
+        // Final gathering at every pixel.
+        for n in [16u32, 64, 200] {
+            let start = Instant::now();
+            let image = final_gather_image(&scene, &bvh, &map, n, size);
+            let s = start.elapsed().as_secs_f64();
+            let e = rel_mse(&image, &reference);
+            println!("scene {label} final gathering N={n}: {s:.2} s, error {e:.2e}");
+            points.push(Point { scene: label, method: "final gathering, no cache", setting: format!("N={n}"), seconds: s, rel_mse: e });
+        }
+
+        // The path tracer at increasing spp.
+        let mut progressive = Progressive::new(size, size);
+        let mut spent = 0.0;
+        let mut pt_at_15s = None;
+        for spp in [1u32, 2, 4, 8, 16, 32, 64, 128] {
+            let start = Instant::now();
+            progressive.refine(&scene, &bvh, &scene.cameras[0], &PathSettings { seed: 0x5eed_0f_a11, ..Default::default() }, spp - progressive.spp);
+            spent += start.elapsed().as_secs_f64();
+            let e = rel_mse(&progressive.image(), &reference);
+            println!("scene {label} path tracer {spp} spp: {spent:.2} s, error {e:.2e}");
+            points.push(Point { scene: label, method: "path tracer", setting: format!("{spp} spp"), seconds: spent, rel_mse: e });
+            if spent <= 15.0 {
+                pt_at_15s = Some((spp, spent, e));
+            }
+        }
+
+        // Figures.
+        let ours_image = {
+            let mut settings = RenderSettings { width: size, height: size, ..Default::default() };
+            settings.photons.emitted = 50_000;
+            let mut r = Renderer::new(scene.clone(), Bvh::build(&scene), cache.clone(), settings).unwrap();
+            r.render(&scene.cameras[0], &scene.lights).unwrap();
+            r.image().clone()
+        };
+        save_png(&dir.join(format!("{label}-reference.png")), size, size, &reference.to_srgb8(exposure))?;
+        save_png(&dir.join(format!("{label}-ours.png")), size, size, &ours_image.to_srgb8(exposure))?;
+        save_png(&dir.join(format!("{label}-ours-points.png")), size, size, &overlay_points(&scene, &bvh, &cache, &ours_image, exposure))?;
+        let (ward, ward_image) = ward_cache.expect("Ward's N = 200 ran");
+        save_png(&dir.join(format!("{label}-ward-points.png")), size, size, &overlay_points(&scene, &bvh, &ward, &ward_image, exposure))?;
+        let scene_points: Vec<&Point> = points.iter().filter(|p| p.scene == *label && p.method != "ours, bake").collect();
+        geometry::fs::write_atomic(&dir.join(format!("{label}-error-vs-time.svg")), svg_plot(&format!("scene {label} ({name}), {size}²: relMSE against time"), &scene_points).as_bytes())?;
+
+        let paper = if *label == "a" { ("1.3 s", "2.7 s", "7,382") } else { ("1.7 s", "7.4 s", "13,092") };
+        let _ = writeln!(table1, "| {label} | {:.1} ms | {:.1} ms | {} | {} |", cam_s * 1e3, light_s * 1e3, paper.0, paper.1);
+        let _ = writeln!(table2, "| {label} | {} | {} | {} | {:.2} s | {:.2}% |", cache.gather_rays(), cache.n_points(), paper.2, bake, 100.0 * cache.report.holes_fraction);
+        let _ = writeln!(
+            left_out,
+            "- scene {label}: caustic map {} (no specular material); camera-move frames trace no photon and relight only newly seen cache points; light-move frames reuse the G-buffer and relight only the {} cache points the view uses (of {}).",
+            if scene.has_specular() { "built" } else { "left out" },
+            "visible",
+            cache.n_points()
+        );
+        if let Some((spp, s, e)) = pt_at_15s {
+            let _ = writeln!(left_out, "  - the path tracer reaches relMSE {e:.2e} in {s:.1} s ({spp} spp); our camera-move frame has {cam_e:.2e} in {:.0} ms.", cam_s * 1e3);
+        }
+    }
+
+    let mut csv = String::from("scene,method,setting,seconds,rel_mse\n");
+    for p in &points {
+        let _ = writeln!(csv, "{},{},\"{}\",{:.6},{:.6e}", p.scene, p.method, p.setting, p.seconds, p.rel_mse);
+    }
+    geometry::fs::write_atomic(&dir.join("points.csv"), csv.as_bytes())?;
+
+    let _ = writeln!(md, "## Error against time\n\n![scene a](report/a-error-vs-time.svg)\n\n![scene b](report/b-error-vs-time.svg)\n\nEvery point is in `report/points.csv`.\n");
+    let _ = writeln!(md, "## Table 1: time per frame ({size}², point + area light, whole frame)\n\n| scene | camera moving | light moving | paper, camera | paper, light |\n| --- | --- | --- | --- | --- |\n{table1}\nThe paper's times are GI only on a 2007 PC; ours are whole frames (G-buffer, direct light with 16 area-light samples, GI). `cargo xtask bench frames` splits GI from the rest.\n");
+    let _ = writeln!(md, "## Table 2: cache size\n\n| scene | N | cache points | paper | bake | holes |\n| --- | --- | --- | --- | --- | --- |\n{table2}");
+    let _ = writeln!(md, "## Figs. 5 and 6: cache points on the image\n\n| scene | this method | Ward's (screen space) | reference |\n| --- | --- | --- | --- |\n| a | ![](report/a-ours-points.png) | ![](report/a-ward-points.png) | ![](report/a-reference.png) |\n| b | ![](report/b-ours-points.png) | ![](report/b-ward-points.png) | ![](report/b-reference.png) |\n\nBlue dots: cache points visible from the camera. Coverage (holes: surface points with no usable cache point at a_render, after filling) is in table 2.\n");
+    let _ = writeln!(md, "## What each scene left out\n\n{left_out}");
+    geometry::fs::write_atomic(&root.join("docs/REPORT.md"), md.as_bytes())?;
+    println!("wrote docs/REPORT.md and docs/report/");
+    Ok(())
+}

@@ -38,6 +38,7 @@ fn run() -> Result<()> {
             regress::refs(full, spp)
         }
         ["regress", rest @ ..] => regress::regress(rest.contains(&"--full")),
+        ["report", "--replot"] => report::replot(512),
         ["report", rest @ ..] => {
             let number = |flag: &str, default: u32| -> Result<u32> {
                 match rest.iter().position(|a| *a == flag) {

@@ -221,6 +221,50 @@ fn svg_plot(title: &str, points: &[&Point]) -> String {
     svg
 }
 
+/// The SVG rasterised to PNG (resvg), with the system's fonts for the labels (without any,
+/// the plot is drawn without text).
+fn svg_to_png(svg: &str) -> Result<Vec<u8>> {
+    let mut options = resvg::usvg::Options::default();
+    options.fontdb_mut().load_system_fonts();
+    let tree = resvg::usvg::Tree::from_str(svg, &options)?;
+    let size = tree.size().to_int_size();
+    let mut pixmap = resvg::tiny_skia::Pixmap::new(size.width(), size.height()).ok_or_else(|| anyhow::anyhow!("empty plot"))?;
+    resvg::render(&tree, resvg::tiny_skia::Transform::default(), &mut pixmap.as_mut());
+    Ok(pixmap.encode_png()?)
+}
+
+/// Writes `docs/report/{scene}-error-vs-time.svg` and `.png` from the points.
+fn write_plots(dir: &std::path::Path, points: &[Point], size: u32) -> Result<()> {
+    for (label, name) in crate::PAPER_SCENES {
+        let scene_points: Vec<&Point> = points.iter().filter(|p| p.scene == *label && p.method != "ours, bake").collect();
+        if scene_points.is_empty() {
+            continue;
+        }
+        let svg = svg_plot(&format!("scene {label} ({name}), {size}²: relMSE against time per frame"), &scene_points);
+        geometry::fs::write_atomic(&dir.join(format!("{label}-error-vs-time.svg")), svg.as_bytes())?;
+        geometry::fs::write_atomic(&dir.join(format!("{label}-error-vs-time.png")), &svg_to_png(&svg)?)?;
+    }
+    Ok(())
+}
+
+/// Redraws the plots from `docs/report/points.csv` (no rendering); `size` is for the titles.
+pub fn replot(size: u32) -> Result<()> {
+    let dir = crate::workspace_root().join("docs/report");
+    let text = std::fs::read_to_string(dir.join("points.csv"))?;
+    let mut points = Vec::new();
+    for line in text.lines().skip(1) {
+        // scene,method,"setting",seconds,rel_mse
+        let (head, rest) = line.split_once(",\"").ok_or_else(|| anyhow::anyhow!("bad CSV line {line}"))?;
+        let (setting, tail) = rest.split_once("\",").ok_or_else(|| anyhow::anyhow!("bad CSV line {line}"))?;
+        let (scene, method) = head.split_once(',').ok_or_else(|| anyhow::anyhow!("bad CSV line {line}"))?;
+        let (seconds, rel_mse) = tail.split_once(',').ok_or_else(|| anyhow::anyhow!("bad CSV line {line}"))?;
+        let scene: &'static str = if scene == "a" { "a" } else { "b" };
+        let method: &'static str = Box::leak(method.to_owned().into_boxed_str());
+        points.push(Point { scene, method, setting: setting.to_owned(), seconds: seconds.parse()?, rel_mse: rel_mse.parse()? });
+    }
+    write_plots(&dir, &points, size)
+}
+
 pub fn report(size: u32, ref_spp: u32) -> Result<()> {
     let root = crate::workspace_root();
     let dir = root.join("docs/report");
@@ -329,8 +373,6 @@ pub fn report(size: u32, ref_spp: u32) -> Result<()> {
         save_png(&dir.join(format!("{label}-ours-points.png")), size, size, &overlay_points(&scene, &bvh, &cache, &ours_image, exposure))?;
         let (ward, ward_image) = ward_cache.expect("Ward's N = 200 ran");
         save_png(&dir.join(format!("{label}-ward-points.png")), size, size, &overlay_points(&scene, &bvh, &ward, &ward_image, exposure))?;
-        let scene_points: Vec<&Point> = points.iter().filter(|p| p.scene == *label && p.method != "ours, bake").collect();
-        geometry::fs::write_atomic(&dir.join(format!("{label}-error-vs-time.svg")), svg_plot(&format!("scene {label} ({name}), {size}²: relMSE against time"), &scene_points).as_bytes())?;
 
         let paper = if *label == "a" { ("1.3 s", "2.7 s", "7,382") } else { ("1.7 s", "7.4 s", "13,092") };
         let _ = writeln!(table1, "| {label} | {:.1} ms | {:.1} ms | {} | {} |", cam_s * 1e3, light_s * 1e3, paper.0, paper.1);
@@ -352,8 +394,9 @@ pub fn report(size: u32, ref_spp: u32) -> Result<()> {
         let _ = writeln!(csv, "{},{},\"{}\",{:.6},{:.6e}", p.scene, p.method, p.setting, p.seconds, p.rel_mse);
     }
     geometry::fs::write_atomic(&dir.join("points.csv"), csv.as_bytes())?;
+    write_plots(&dir, &points, size)?;
 
-    let _ = writeln!(md, "## Error against time\n\n![scene a](report/a-error-vs-time.svg)\n\n![scene b](report/b-error-vs-time.svg)\n\nEvery point is in `report/points.csv`.\n");
+    let _ = writeln!(md, "## Error against time\n\n![scene a](report/a-error-vs-time.png)\n\n![scene b](report/b-error-vs-time.png)\n\n(Also as SVG, with each point's setting as a tooltip: `report/a-error-vs-time.svg`, `report/b-error-vs-time.svg`.)\n\nEvery point is in `report/points.csv`.\n");
     let _ = writeln!(md, "## Table 1: time per frame ({size}², point + area light, whole frame)\n\n| scene | camera moving | light moving | paper, camera | paper, light |\n| --- | --- | --- | --- | --- |\n{table1}\nThe paper's times are GI only on a 2007 PC; ours are whole frames (G-buffer, direct light with 16 area-light samples, GI). `cargo xtask bench frames` splits GI from the rest.\n");
     let _ = writeln!(md, "## Table 2: cache size\n\n| scene | N | cache points | paper | bake | holes |\n| --- | --- | --- | --- | --- | --- |\n{table2}");
     let _ = writeln!(md, "## Figs. 5 and 6: cache points on the image\n\n| scene | this method | Ward's (screen space) | reference |\n| --- | --- | --- | --- |\n| a | ![](report/a-ours-points.png) | ![](report/a-ward-points.png) | ![](report/a-reference.png) |\n| b | ![](report/b-ours-points.png) | ![](report/b-ward-points.png) | ![](report/b-reference.png) |\n\nBlue dots: cache points visible from the camera. Coverage (holes: surface points with no usable cache point at a_render, after filling) is in table 2.\n");

@@ -343,7 +343,7 @@ fn spread(frames: &[&render::FrameStats], f: impl Fn(&render::FrameStats) -> f64
 
 /// Camera orbit then light orbit, at `size`², with the scene's area lights switched off
 /// (`point_only`) or kept, a moving point light in both.
-fn frame_run(scene: &Scene, bvh: &Bvh, baked: &cache::Cache, size: u32, point_only: bool, n: usize) -> Result<Vec<render::FrameStats>> {
+fn frame_run(scene: &Scene, baked: &cache::Cache, size: u32, point_only: bool, n: usize) -> Result<Vec<render::FrameStats>> {
     let mut scene = scene.clone();
     if point_only {
         for m in 0..scene.materials().len() {
@@ -352,7 +352,6 @@ fn frame_run(scene: &Scene, bvh: &Bvh, baked: &cache::Cache, size: u32, point_on
     }
     let settings = render::RenderSettings { width: size, height: size, ..Default::default() };
     let mut renderer = render::Renderer::new(scene.clone(), Bvh::build(&scene), baked.clone(), settings)?;
-    let _ = bvh;
     let camera = scene.cameras[0].clone();
     let mut shots = render::Shots::orbit_camera(&scene, &camera, n);
     // The light is placed in the first frame, then the camera moves, then the light.
@@ -382,7 +381,7 @@ fn frames_bench(options: &Options) -> Result<()> {
         let bvh = Bvh::build(&scene);
         let baked = cache::Cache::bake(&scene, &bvh, &cache::BakeParams::paper(), &|_, _, _| {})?;
         for point_only in [true, false] {
-            let stats = frame_run(&scene, &bvh, &baked, size, point_only, n)?;
+            let stats = frame_run(&scene, &baked, size, point_only, n)?;
             let camera: Vec<&render::FrameStats> = stats.iter().filter(|s| s.change == Some(render::Change::Camera)).collect();
             let light: Vec<&render::FrameStats> = stats.iter().filter(|s| s.change == Some(render::Change::Lights)).collect();
             let (cg, ct) = (spread(&camera, |s| s.gi_ms), spread(&camera, |s| s.total_ms));

@@ -56,7 +56,8 @@ fn ours(scene: &Scene, bvh: &Bvh, params: &BakeParams, photons: usize, size: u32
     let camera = scene.cameras[0].clone();
     let mut other = camera.clone();
     other.eye += Vec3::new(0.04, 0.0, 0.0);
-    let mut renderer = Renderer::new(scene.clone(), bvh_clone(scene), cache.clone(), settings).expect("renderer");
+    // The renderer owns its BVH.
+    let mut renderer = Renderer::new(scene.clone(), Bvh::build(scene), cache.clone(), settings).expect("renderer");
     let lights = scene.lights.clone();
     renderer.render(&camera, &lights).unwrap();
     let camera_s = median3(|| {
@@ -71,12 +72,7 @@ fn ours(scene: &Scene, bvh: &Bvh, params: &BakeParams, photons: usize, size: u32
         renderer.render(&camera, &lights).unwrap().total_ms / 1e3
     });
     let light_error = rel_mse(renderer.image(), reference);
-    let _ = bvh;
     (bake, camera_s, light_s, camera_error, light_error, renderer.cache().clone())
-}
-
-fn bvh_clone(scene: &Scene) -> Bvh {
-    Bvh::build(scene)
 }
 
 /// The camera's visible surface points in pixel order.
@@ -225,7 +221,13 @@ fn svg_plot(title: &str, points: &[&Point]) -> String {
 /// the plot is drawn without text).
 fn svg_to_png(svg: &str) -> Result<Vec<u8>> {
     let mut options = resvg::usvg::Options::default();
-    options.fontdb_mut().load_system_fonts();
+    let fonts = options.fontdb_mut();
+    fonts.load_system_fonts();
+    // The generic "sans-serif" maps to Arial by default; use a sans face that is there.
+    let families: Vec<String> = fonts.faces().flat_map(|f| f.families.iter().map(|(name, _)| name.clone())).collect();
+    if let Some(family) = families.iter().find(|f| f.contains("Sans") && !f.contains("Mono")).or(families.first()) {
+        fonts.set_sans_serif_family(family.clone());
+    }
     let tree = resvg::usvg::Tree::from_str(svg, &options)?;
     let size = tree.size().to_int_size();
     let mut pixmap = resvg::tiny_skia::Pixmap::new(size.width(), size.height()).ok_or_else(|| anyhow::anyhow!("empty plot"))?;

@@ -196,42 +196,43 @@ struct Block4 {
 const EMPTY_LANE: u32 = u32::MAX;
 
 fn pack(points: &[CachePoint], index: &CandidateIndex) -> (Vec<Block4>, Vec<u32>) {
+    const EMPTY: Block4 = Block4 {
+        x: [f32::INFINITY; 4],
+        y: [f32::INFINITY; 4],
+        z: [f32::INFINITY; 4],
+        nx: [0.0; 4],
+        ny: [0.0; 4],
+        nz: [0.0; 4],
+        inv_r0: [1.0; 4],
+        id: [EMPTY_LANE; 4],
+    };
     let n_slots = index.surface.len();
-    let per_slot: Vec<Vec<Block4>> = (0..n_slots)
-        .into_par_iter()
-        .map(|s| {
-            index.entries[index.slot_range(s)]
-                .chunks(4)
-                .map(|chunk| {
-                    let mut b = Block4 {
-                        x: [f32::INFINITY; 4],
-                        y: [f32::INFINITY; 4],
-                        z: [f32::INFINITY; 4],
-                        nx: [0.0; 4],
-                        ny: [0.0; 4],
-                        nz: [0.0; 4],
-                        inv_r0: [1.0; 4],
-                        id: [EMPTY_LANE; 4],
-                    };
-                    for (j, &id) in chunk.iter().enumerate() {
-                        let p = &points[id as usize];
-                        (b.x[j], b.y[j], b.z[j]) = (p.position[0], p.position[1], p.position[2]);
-                        (b.nx[j], b.ny[j], b.nz[j]) = (p.normal[0], p.normal[1], p.normal[2]);
-                        b.inv_r0[j] = 1.0 / p.r0;
-                        b.id[j] = id;
-                    }
-                    b
-                })
-                .collect()
-        })
-        .collect();
+    // One allocation: block offsets first, then every slot fills its own blocks in parallel.
     let mut offsets = Vec::with_capacity(n_slots + 1);
     offsets.push(0u32);
-    let mut blocks = Vec::with_capacity(per_slot.iter().map(Vec::len).sum());
-    for list in per_slot {
-        blocks.extend(list);
-        offsets.push(blocks.len() as u32);
+    for s in 0..n_slots {
+        let blocks = index.slot_range(s).len().div_ceil(4) as u32;
+        offsets.push(offsets[s] + blocks);
     }
+    let mut blocks = vec![EMPTY; *offsets.last().unwrap() as usize];
+    let mut per_slot: Vec<(usize, &mut [Block4])> = Vec::with_capacity(n_slots);
+    let mut rest = blocks.as_mut_slice();
+    for s in 0..n_slots {
+        let (mine, tail) = rest.split_at_mut((offsets[s + 1] - offsets[s]) as usize);
+        per_slot.push((s, mine));
+        rest = tail;
+    }
+    per_slot.into_par_iter().for_each(|(s, out)| {
+        for (b, chunk) in out.iter_mut().zip(index.entries[index.slot_range(s)].chunks(4)) {
+            for (j, &id) in chunk.iter().enumerate() {
+                let p = &points[id as usize];
+                (b.x[j], b.y[j], b.z[j]) = (p.position[0], p.position[1], p.position[2]);
+                (b.nx[j], b.ny[j], b.nz[j]) = (p.normal[0], p.normal[1], p.normal[2]);
+                b.inv_r0[j] = 1.0 / p.r0;
+                b.id[j] = id;
+            }
+        }
+    });
     (blocks, offsets)
 }
 

@@ -124,6 +124,9 @@ pub struct Renderer {
     /// The lights the photon map, direct and indirect light are for.
     lights: Option<Vec<Light>>,
     direct: Vec<Vec3>,
+    /// The cache points the last frame's pixels used: when only the lights change, the same
+    /// pixels use the same points, so they are relit up front and one pass interpolates.
+    last_used: Option<Vec<u32>>,
     image: Image,
     frame: usize,
 }
@@ -159,7 +162,7 @@ impl Renderer {
         let lighting = Lighting::new(&cache);
         let emitters = EmitterSampler::new(&scene);
         let image = Image::new(settings.width, settings.height);
-        Ok(Renderer { scene, bvh, cache, lighting, settings, emitters, photon_map: None, gbuffer: None, lights: None, direct: Vec::new(), image, frame: 0 })
+        Ok(Renderer { scene, bvh, cache, lighting, settings, emitters, photon_map: None, gbuffer: None, lights: None, direct: Vec::new(), last_used: None, image, frame: 0 })
     }
 
     pub fn scene(&self) -> &Scene {
@@ -243,6 +246,9 @@ impl Renderer {
             .collect();
         stats.direct_ms = t.elapsed().as_secs_f64() * 1e3;
 
+        if camera_changed {
+            self.last_used = None;
+        }
         let indirect = self.indirect(&mut stats);
 
         let gbuffer = self.gbuffer.as_ref().expect("built");
@@ -271,6 +277,16 @@ impl Renderer {
     /// point is fresh; relight the stale ones used; gather new points at holes; interpolate
     /// the rest.
     fn indirect(&mut self, stats: &mut FrameStats) -> Vec<Vec3> {
+        // Same view as the last frame: relight the points it used before the pass, so the
+        // pass finds them fresh and no pixel waits for a second pass.
+        let mut early_relight_ms = 0.0;
+        if let (Some(ids), Some(map)) = (&self.last_used, &self.photon_map) {
+            let t = Instant::now();
+            let relit = self.lighting.relight(&self.cache, &self.scene, map, ids);
+            stats.cache_points_relit += relit.points_relit;
+            stats.samples_estimated += relit.samples_estimated;
+            early_relight_ms = t.elapsed().as_secs_f64() * 1e3;
+        }
         let t = Instant::now();
         let a = self.settings.a_render.unwrap_or(self.cache.params.a_render);
         let gbuffer = self.gbuffer.as_ref().expect("built");
@@ -314,7 +330,7 @@ impl Renderer {
 
         // Relight the stale points pixels use.
         let t = Instant::now();
-        let used_ids: Vec<u32> = used.iter().enumerate().filter(|(_, u)| u.load(Ordering::Relaxed)).map(|(k, _)| k as u32).collect();
+        let mut used_ids: Vec<u32> = used.iter().enumerate().filter(|(_, u)| u.load(Ordering::Relaxed)).map(|(k, _)| k as u32).collect();
         stats.cache_points_used = used_ids.len();
         let map = self.photon_map.as_ref().expect("built");
         let relit = self.lighting.relight(&self.cache, &self.scene, map, &used_ids);
@@ -334,11 +350,12 @@ impl Renderer {
             self.lighting.grow(&self.cache);
             let new: Vec<u32> = (before as u32..self.cache.n_points() as u32).collect();
             let relit = self.lighting.relight(&self.cache, &self.scene, map, &new);
+            used_ids.extend(&new);
             stats.cache_points_relit += relit.points_relit;
             stats.samples_estimated += relit.samples_estimated;
             stats.cache_points = self.cache.n_points();
         }
-        stats.relight_ms = t.elapsed().as_secs_f64() * 1e3;
+        stats.relight_ms = early_relight_ms + t.elapsed().as_secs_f64() * 1e3;
 
         // Second pass over the pixels that had to wait.
         let t = Instant::now();
@@ -357,6 +374,7 @@ impl Renderer {
             })
             .collect();
         stats.unfilled_pixels = result.iter().filter(|r| r.1).count();
+        self.last_used = Some(used_ids);
         stats.indirect_ms = first_ms + t.elapsed().as_secs_f64() * 1e3;
         result.into_iter().map(|r| r.0).collect()
     }

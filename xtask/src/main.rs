@@ -93,7 +93,7 @@ fn assets() -> Result<()> {
 }
 
 fn stiff() -> Result<()> {
-    println!("{:<30} {:<5} {:>7}  {}", "case", "", "time", "measured (requirement below)");
+    println!("{:<30} {:<5} {:>7}  measured (requirement below)", "case", "", "time");
     let mut failed = 0;
     for case in tests::stiff::cases() {
         let start = std::time::Instant::now();

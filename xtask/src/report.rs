@@ -352,7 +352,7 @@ pub fn report(size: u32, ref_spp: u32) -> Result<()> {
         let mut pt_at_15s = None;
         for spp in [1u32, 2, 4, 8, 16, 32, 64, 128] {
             let start = Instant::now();
-            progressive.refine(&scene, &bvh, &scene.cameras[0], &PathSettings { seed: 0x5eed_0f_a11, ..Default::default() }, spp - progressive.spp);
+            progressive.refine(&scene, &bvh, &scene.cameras[0], &PathSettings { seed: 0x0005_eed0_fa11, ..Default::default() }, spp - progressive.spp);
             spent += start.elapsed().as_secs_f64();
             let e = rel_mse(&progressive.image(), &reference);
             println!("scene {label} path tracer {spp} spp: {spent:.2} s, error {e:.2e}");
@@ -381,9 +381,8 @@ pub fn report(size: u32, ref_spp: u32) -> Result<()> {
         let _ = writeln!(table2, "| {label} | {} | {} | {} | {:.2} s | {:.2}% |", cache.gather_rays(), cache.n_points(), paper.2, bake, 100.0 * cache.report.holes_fraction);
         let _ = writeln!(
             left_out,
-            "- scene {label}: caustic map {} (no specular material); camera-move frames trace no photon and relight only newly seen cache points; light-move frames reuse the G-buffer and relight only the {} cache points the view uses (of {}).",
+            "- scene {label}: caustic map {} (no specular material); camera-move frames trace no photon and relight only newly seen cache points; light-move frames reuse the G-buffer and relight only the visible cache points the view uses (of {}).",
             if scene.has_specular() { "built" } else { "left out" },
-            "visible",
             cache.n_points()
         );
         if let Some((spp, s, e)) = pt_at_15s {

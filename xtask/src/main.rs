@@ -108,3 +108,11 @@ fn stiff() -> Result<()> {
     println!("all {} stiff cases pass", tests::stiff::cases().len());
     Ok(())
 }
+
+/// Writes 8-bit RGB pixels as a PNG, atomically.
+pub fn save_png(path: &Path, width: u32, height: u32, rgb: &[u8]) -> Result<()> {
+    let mut bytes = Vec::new();
+    image::write_buffer_with_format(&mut std::io::Cursor::new(&mut bytes), rgb, width, height, image::ExtendedColorType::Rgb8, image::ImageFormat::Png)?;
+    geometry::fs::write_atomic(path, &bytes)?;
+    Ok(())
+}

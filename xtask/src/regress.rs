@@ -26,12 +26,6 @@ pub fn refs(full: bool, spp: u32) -> Result<()> {
     Ok(())
 }
 
-fn save_png(path: &std::path::Path, width: u32, height: u32, rgb: &[u8]) -> Result<()> {
-    let mut bytes = Vec::new();
-    image::write_buffer_with_format(&mut std::io::Cursor::new(&mut bytes), rgb, width, height, image::ExtendedColorType::Rgb8, image::ImageFormat::Png)?;
-    geometry::fs::write_atomic(path, &bytes)?;
-    Ok(())
-}
 
 /// Compares every case with its reference, checks the identities, writes
 /// `target/regress/report.md` with the images side by side; fails on any failure.
@@ -51,9 +45,9 @@ pub fn regress(full: bool) -> Result<()> {
                 writeln!(report, "| {} | {:.5} | {:.4} | pass |", case.name, m.rel_mse, m.flip)?;
                 let reference = Image::load_exr(&regress::reference_path(&case, size)).map_err(anyhow::Error::msg)?;
                 let exposure = Exposure::Fixed(reference.exposure_scale(Exposure::Auto));
-                save_png(&out.join(format!("{}-ref.png", case.name)), size, size, &reference.to_srgb8(exposure))?;
-                save_png(&out.join(format!("{}-ours.png", case.name)), size, size, &ours.to_srgb8(exposure))?;
-                save_png(&out.join(format!("{}-flip.png", case.name)), size, size, &map)?;
+                crate::save_png(&out.join(format!("{}-ref.png", case.name)), size, size, &reference.to_srgb8(exposure))?;
+                crate::save_png(&out.join(format!("{}-ours.png", case.name)), size, size, &ours.to_srgb8(exposure))?;
+                crate::save_png(&out.join(format!("{}-flip.png", case.name)), size, size, &map)?;
                 writeln!(images, "### {}\n\n| reference | ours | FLIP error |\n| --- | --- | --- |\n| ![]({0}-ref.png) | ![]({0}-ours.png) | ![]({0}-flip.png) |\n", case.name)?;
             }
             Err(reason) => {

@@ -169,12 +169,6 @@ fn overlay_points(scene: &Scene, bvh: &Bvh, cache: &Cache, image: &Image, exposu
     rgb
 }
 
-fn save_png(path: &std::path::Path, width: u32, height: u32, rgb: &[u8]) -> Result<()> {
-    let mut bytes = Vec::new();
-    image::write_buffer_with_format(&mut std::io::Cursor::new(&mut bytes), rgb, width, height, image::ExtendedColorType::Rgb8, image::ImageFormat::Png)?;
-    geometry::fs::write_atomic(path, &bytes)?;
-    Ok(())
-}
 
 /// A log–log plot of error against time, one polyline per method, as SVG.
 fn svg_plot(title: &str, points: &[&Point]) -> String {
@@ -370,11 +364,11 @@ pub fn report(size: u32, ref_spp: u32) -> Result<()> {
             r.render(&scene.cameras[0], &scene.lights).unwrap();
             r.image().clone()
         };
-        save_png(&dir.join(format!("{label}-reference.png")), size, size, &reference.to_srgb8(exposure))?;
-        save_png(&dir.join(format!("{label}-ours.png")), size, size, &ours_image.to_srgb8(exposure))?;
-        save_png(&dir.join(format!("{label}-ours-points.png")), size, size, &overlay_points(&scene, &bvh, &cache, &ours_image, exposure))?;
+        crate::save_png(&dir.join(format!("{label}-reference.png")), size, size, &reference.to_srgb8(exposure))?;
+        crate::save_png(&dir.join(format!("{label}-ours.png")), size, size, &ours_image.to_srgb8(exposure))?;
+        crate::save_png(&dir.join(format!("{label}-ours-points.png")), size, size, &overlay_points(&scene, &bvh, &cache, &ours_image, exposure))?;
         let (ward, ward_image) = ward_cache.expect("Ward's N = 200 ran");
-        save_png(&dir.join(format!("{label}-ward-points.png")), size, size, &overlay_points(&scene, &bvh, &ward, &ward_image, exposure))?;
+        crate::save_png(&dir.join(format!("{label}-ward-points.png")), size, size, &overlay_points(&scene, &bvh, &ward, &ward_image, exposure))?;
 
         let paper = if *label == "a" { ("1.3 s", "2.7 s", "7,382") } else { ("1.7 s", "7.4 s", "13,092") };
         let _ = writeln!(table1, "| {label} | {:.1} ms | {:.1} ms | {} | {} |", cam_s * 1e3, light_s * 1e3, paper.0, paper.1);

@@ -269,7 +269,7 @@ pub fn report(size: u32, ref_spp: u32) -> Result<()> {
     let mut md = String::new();
     let cpu = std::fs::read_to_string("/proc/cpuinfo").ok().and_then(|c| c.lines().find(|l| l.starts_with("model name")).map(|l| l.split(':').nth(1).unwrap_or("").trim().to_owned())).unwrap_or_default();
     let threads = rayon::current_num_threads();
-    let _ = writeln!(md, "# Error against run time\n\nMeasured by `cargo xtask report --size {size} --ref-spp {ref_spp}` on {cpu}, {threads} threads. Times are wall-clock medians of 3 runs per frame; errors are relMSE (ε = 1e-2) against a path-traced reference of the same view ({ref_spp} spp). Scenes: the paper's a and b with the Cornell area light and a point light (`bulb`, 0.05 W/sr); the light-move frame moves the bulb back to its reference position.\n");
+    let _ = writeln!(md, "# Error against run time\n\nMeasured by `cargo xtask report --size {size} --ref-spp {ref_spp}` on {cpu}, {threads} threads. Times are wall-clock: this method's frames are medians of 3 runs; Ward's, per-pixel final gathering and the path tracer are single runs (seconds long); errors are relMSE (ε = 1e-2) against a path-traced reference of the same view ({ref_spp} spp). Scenes: the paper's a and b with the Cornell area light and a point light (`bulb`, 0.05 W/sr); the light-move frame moves the bulb back to its reference position.\n");
     let mut table1 = String::new();
     let mut table2 = String::new();
     let mut left_out = String::new();

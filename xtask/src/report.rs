@@ -84,12 +84,12 @@ fn view_sites(scene: &Scene, bvh: &Bvh, size: u32) -> Vec<Option<GatherSite>> {
         .collect()
 }
 
-/// An image from a given cache and lighting: the renderer's direct light plus (ρ/π)·E.
-fn image_from_cache(scene: &Scene, bvh: &Bvh, cache: &Cache, lighting: &Lighting, size: u32) -> Image {
+/// The reference view shaded like the renderer — emission, direct light (16 area samples),
+/// and (ρ/π)·E with E from `irradiance(pixel, surface)` — for the baselines.
+fn shade_view(scene: &Scene, bvh: &Bvh, size: u32, irradiance: impl Fn(usize, &render::Surface) -> Vec3 + Sync) -> Image {
     use rayon::prelude::*;
     let g = render::GBuffer::build(scene, bvh, &scene.cameras[0], size, size, 8);
     let emitters = render::direct::EmitterSampler::new(scene);
-    let a = cache.params.a_render;
     let pixels = g
         .pixels
         .par_iter()
@@ -97,8 +97,7 @@ fn image_from_cache(scene: &Scene, bvh: &Bvh, cache: &Cache, lighting: &Lighting
         .map(|(i, px)| {
             let reflected = px.surface.map_or(Vec3::ZERO, |s| {
                 let direct = render::direct::direct_radiance(scene, bvh, &emitters, &s, 16, 0x00d1_2ec7, i as u64);
-                let e = cache.interpolate(lighting, s.position, s.shading_normal, a).map_or(Vec3::ZERO, |e| e.irradiance);
-                direct + s.albedo / std::f32::consts::PI * e
+                direct + s.albedo / std::f32::consts::PI * irradiance(i, &s)
             });
             px.emitted + px.throughput * reflected
         })
@@ -106,39 +105,22 @@ fn image_from_cache(scene: &Scene, bvh: &Bvh, cache: &Cache, lighting: &Lighting
     Image { width: size, height: size, pixels }
 }
 
+/// An image from a given cache and lighting.
+fn image_from_cache(scene: &Scene, bvh: &Bvh, cache: &Cache, lighting: &Lighting, size: u32) -> Image {
+    let a = cache.params.a_render;
+    shade_view(scene, bvh, size, |_, s| cache.interpolate(lighting, s.position, s.shading_normal, a).map_or(Vec3::ZERO, |e| e.irradiance))
+}
+
 /// Final gathering at every pixel, no cache: N gather rays per pixel, radiance at the hits
 /// from the photon map (direct density estimates).
 fn final_gather_image(scene: &Scene, bvh: &Bvh, map: &photons::PhotonMap, n: u32, size: u32) -> Image {
-    use rayon::prelude::*;
-    let g = render::GBuffer::build(scene, bvh, &scene.cameras[0], size, size, 8);
-    let emitters = render::direct::EmitterSampler::new(scene);
     let pattern = cache::GatherPattern { n, offset: geometry::sampling::GatherOffset::Midpoint, rotate: true };
-    let pixels = g
-        .pixels
-        .par_iter()
-        .enumerate()
-        .map(|(i, px)| {
-            let reflected = px.surface.map_or(Vec3::ZERO, |s| {
-                let site = GatherSite { position: s.position, geometric_normal: s.geometric_normal, shading_normal: s.shading_normal, triangle: s.triangle };
-                let gathered = cache::gather::gather(bvh, &site, &pattern, i as u32);
-                let sum: Vec3 = gathered
-                    .hits
-                    .iter()
-                    .filter(|h| !h.is_miss())
-                    .map(|h| {
-                        let (b1, b2) = h.barycentrics();
-                        let at = scene.surface_point(h.triangle, b1, b2);
-                        let ng = if at.geometric_normal.dot(s.position - at.position) >= 0.0 { at.geometric_normal } else { -at.geometric_normal };
-                        scene.albedo(&at) * map.irradiance(at.position, ng)
-                    })
-                    .sum();
-                let e = sum / n as f32;
-                render::direct::direct_radiance(scene, bvh, &emitters, &s, 16, 0x00d1_2ec7, i as u64) + s.albedo / std::f32::consts::PI * e
-            });
-            px.emitted + px.throughput * reflected
-        })
-        .collect();
-    Image { width: size, height: size, pixels }
+    shade_view(scene, bvh, size, |i, s| {
+        let site = GatherSite { position: s.position, geometric_normal: s.geometric_normal, shading_normal: s.shading_normal, triangle: s.triangle };
+        let gathered = cache::gather::gather(bvh, &site, &pattern, i as u32);
+        let sum: Vec3 = gathered.hits.iter().filter(|h| !h.is_miss()).map(|h| cache::relight::hit_albedo_irradiance(scene, map, s.position, h)).sum();
+        sum / n as f32
+    })
 }
 
 /// Cache points visible from the camera drawn as dots on the image (the paper's figs. 5/6).

@@ -61,6 +61,15 @@ pub fn hit_albedo(scene: &Scene, hit: &HitRecord) -> Vec3 {
     }
 }
 
+/// ρ·E at a hit record, the photon map's density estimate at the hit point itself on the
+/// side facing `from` (the point that gathered); (ρ/π)·E is the radiance towards `from`.
+pub fn hit_albedo_irradiance(scene: &Scene, photons: &PhotonMap, from: Vec3, hit: &HitRecord) -> Vec3 {
+    let (b1, b2) = hit.barycentrics();
+    let at = scene.surface_point(hit.triangle, b1, b2);
+    let ng = if at.geometric_normal.dot(from - at.position) >= 0.0 { at.geometric_normal } else { -at.geometric_normal };
+    scene.albedo(&at) * photons.irradiance(at.position, ng)
+}
+
 impl Lighting {
     /// All flags 0: nothing computed yet.
     pub fn new(cache: &Cache) -> Lighting {
@@ -173,12 +182,7 @@ impl Lighting {
                         .hits_of(k)
                         .iter()
                         .filter(|h| !h.is_miss())
-                        .map(|h| {
-                            let (b1, b2) = h.barycentrics();
-                            let at = scene.surface_point(h.triangle, b1, b2);
-                            let ng = if at.geometric_normal.dot(point - at.position) >= 0.0 { at.geometric_normal } else { -at.geometric_normal };
-                            scene.albedo(&at) * photons.irradiance(at.position, ng)
-                        })
+                        .map(|h| hit_albedo_irradiance(scene, photons, point, h))
                         .sum();
                     sum / n as f32
                 })

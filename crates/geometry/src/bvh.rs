@@ -387,12 +387,15 @@ mod tests {
 
     /// A k×k grid of quads in the plane y = `y`, spanning [-size/2, size/2]² in x and z.
     fn add_grid(parts: &mut SceneParts, k: u32, y: f32, size: f32) {
+        add_quad_grid(parts, k, |u, v| Vec3::new((u - 0.5) * size, y, (v - 0.5) * size));
+    }
+
+    /// A k×k grid of quads whose vertex (u, v) ∈ [0, 1]² is at `at(u, v)`.
+    fn add_quad_grid(parts: &mut SceneParts, k: u32, at: impl Fn(f32, f32) -> Vec3) {
         let base = parts.positions.len() as u32;
         for j in 0..=k {
             for i in 0..=k {
-                let x = (i as f32 / k as f32 - 0.5) * size;
-                let z = (j as f32 / k as f32 - 0.5) * size;
-                parts.positions.push(Vec3::new(x, y, z));
+                parts.positions.push(at(i as f32 / k as f32, j as f32 / k as f32));
             }
         }
         for j in 0..k {
@@ -521,25 +524,11 @@ mod tests {
         let mut parts = SceneParts { materials: vec![Material::diffuse("m", Vec3::ONE)], ..Default::default() };
         for axis in 0..3 {
             for side in [0.0f32, 1.0] {
-                let base = parts.positions.len() as u32;
-                for j in 0..=k {
-                    for i in 0..=k {
-                        let (u, v) = (i as f32 / k as f32, j as f32 / k as f32);
-                        parts.positions.push(match axis {
-                            0 => Vec3::new(side, u, v),
-                            1 => Vec3::new(u, side, v),
-                            _ => Vec3::new(u, v, side),
-                        });
-                    }
-                }
-                for j in 0..k {
-                    for i in 0..k {
-                        let v = base + j * (k + 1) + i;
-                        parts.triangles.push([v, v + k + 1, v + 1]);
-                        parts.triangles.push([v + 1, v + k + 1, v + k + 2]);
-                        parts.material_ids.extend([0, 0]);
-                    }
-                }
+                add_quad_grid(&mut parts, k, |u, v| match axis {
+                    0 => Vec3::new(side, u, v),
+                    1 => Vec3::new(u, side, v),
+                    _ => Vec3::new(u, v, side),
+                });
             }
         }
         let scene = Scene::from_parts(parts, NonFinitePolicy::Reject).unwrap().0;

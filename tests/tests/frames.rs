@@ -105,3 +105,43 @@ fn no_pixel_is_left_without_indirect_light() {
     let dark = r.image().pixels.iter().zip(&gbuffer.pixels).filter(|(l, g)| g.surface.is_some() && l.max_element() <= 0.0).count();
     assert_eq!(dark, 0, "{dark} black pixels on surfaces");
 }
+
+/// Refinement at rest averages independent area-light passes: the direct light approaches
+/// a many-sample render, a raised cancel flag changes nothing, and a new frame starts over.
+#[test]
+fn refinement_converges_and_is_cancellable() {
+    let scene = scene_a_with_bulb(Vec3::new(0.0, 1.5, 0.0));
+    let (_, cache) = bake(&scene);
+    let camera = camera(&scene);
+    let mut renderer = renderer(&scene, cache.clone());
+    renderer.render(&camera, &scene.lights).unwrap();
+    let samples = renderer.settings().area_light_samples;
+    assert_eq!(renderer.area_samples_per_pixel(), samples);
+    let one_pass = renderer.direct().to_vec();
+
+    let cancel = std::sync::atomic::AtomicBool::new(true);
+    assert!(renderer.refine(&cancel).is_none());
+    assert_eq!(renderer.direct(), &one_pass[..], "a cancelled pass must change nothing");
+    cancel.store(false, std::sync::atomic::Ordering::Relaxed);
+    for pass in 2..=16 {
+        let r = renderer.refine(&cancel).expect("the scene has an area light");
+        assert_eq!(r.area_samples_per_pixel, pass * samples);
+    }
+    let refined = renderer.direct().to_vec();
+    assert!(renderer.image().is_finite());
+
+    // Reference direct light: one pass with 32× the samples.
+    let mut settings = renderer.settings().clone();
+    settings.area_light_samples = 32 * samples;
+    let mut reference = render::Renderer::new(scene.clone(), geometry::Bvh::build(&scene), cache, settings).unwrap();
+    reference.render(&camera, &scene.lights).unwrap();
+    let error = |d: &[Vec3]| d.iter().zip(reference.direct()).map(|(a, b)| (*a - *b).length_squared() as f64).sum::<f64>();
+    let (e1, e16) = (error(&one_pass), error(&refined));
+    assert!(e16 < 0.2 * e1, "16 passes should cut the squared error ~16×: {e1} → {e16}");
+
+    // A camera move starts the direct light over at one pass.
+    let mut moved = camera.clone();
+    moved.eye += Vec3::new(0.05, 0.0, 0.0);
+    renderer.render(&moved, &scene.lights).unwrap();
+    assert_eq!(renderer.area_samples_per_pixel(), samples);
+}

@@ -126,31 +126,12 @@ fn final_gather_image(scene: &Scene, bvh: &Bvh, map: &photons::PhotonMap, n: u32
 /// Cache points visible from the camera drawn as dots on the image (the paper's figs. 5/6).
 fn overlay_points(scene: &Scene, bvh: &Bvh, cache: &Cache, image: &Image, exposure: Exposure) -> Vec<u8> {
     let mut rgb = image.to_srgb8(exposure);
-    let camera = &scene.cameras[0];
-    let (w, h) = (image.width as i32, image.height as i32);
-    let tan_half = (0.5 * camera.yfov).tan();
-    for p in cache.points() {
-        let pos = p.position();
-        let d = pos - camera.eye;
-        let z = d.dot(camera.forward);
-        if z <= 0.0 || p.normal().dot(-d) <= 0.0 {
-            continue;
-        }
-        let Some(ray) = bvh.spawn_ray_to(camera.eye, camera.forward, pos) else { continue };
-        if bvh.occluded(&geometry::Ray::new(camera.eye, ray.direction, d.length() * 0.999)) {
-            continue;
-        }
-        let x = ((d.dot(camera.right()) / z / tan_half) * 0.5 + 0.5) * w as f32;
-        let y = ((-d.dot(camera.up) / z / tan_half) * 0.5 + 0.5) * h as f32;
-        let (x, y) = (x as i32, y as i32);
-        if (0..w).contains(&x) && (0..h).contains(&y) {
-            let i = ((y * w + x) * 3) as usize;
-            rgb[i..i + 3].copy_from_slice(&[20, 40, 255]);
-        }
+    for (x, y) in render::figures::visible_cache_points(bvh, cache, &scene.cameras[0], image.width, image.height) {
+        let i = ((y * image.width + x) * 3) as usize;
+        rgb[i..i + 3].copy_from_slice(&[20, 40, 255]);
     }
     rgb
 }
-
 
 /// A log–log plot of error against time, one polyline per method, as SVG.
 fn svg_plot(title: &str, points: &[&Point]) -> String {

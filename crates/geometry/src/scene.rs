@@ -232,6 +232,20 @@ impl Camera {
         let y = (1.0 - 2.0 * ndc.y) * tan_half;
         (self.forward + self.right() * x + self.up * y).normalize()
     }
+
+    /// The image-plane point ([0, 1]², (0, 0) = top-left) where `p` appears, the inverse of
+    /// [`Camera::direction`]; `None` for points not in front of the camera.
+    pub fn project(&self, p: Vec3, aspect: f32) -> Option<Vec2> {
+        let d = p - self.eye;
+        let z = d.dot(self.forward);
+        if !(z > 0.0) {
+            return None;
+        }
+        let tan_half = (0.5 * self.yfov).tan();
+        let x = d.dot(self.right()) / (z * tan_half * aspect);
+        let y = d.dot(self.up) / (z * tan_half);
+        Some(Vec2::new(0.5 * (x + 1.0), 0.5 * (1.0 - y)))
+    }
 }
 
 /// An emissive triangle: one piece of an area light.
@@ -745,6 +759,17 @@ mod tests {
             materials: vec![Material::diffuse("white", Vec3::splat(0.5))],
             ..Default::default()
         }
+    }
+
+    #[test]
+    fn project_inverts_direction() {
+        let camera = Camera::look_at("c", Vec3::new(1.0, 2.0, 3.0), Vec3::new(-0.5, 1.0, -2.0), Vec3::Y, 0.7).unwrap();
+        for (ndc, aspect) in [(Vec2::new(0.5, 0.5), 1.0), (Vec2::new(0.1, 0.9), 1.5), (Vec2::new(0.97, 0.02), 0.75)] {
+            let p = camera.eye + camera.direction(ndc, aspect) * 4.2;
+            let back = camera.project(p, aspect).unwrap();
+            assert!((back - ndc).length() < 1e-5, "{ndc} → {back}");
+        }
+        assert_eq!(camera.project(camera.eye - camera.forward, 1.0), None);
     }
 
     #[test]

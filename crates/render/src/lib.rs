@@ -15,6 +15,7 @@
 //! Depends on `geometry`, `photons` and `cache`; the CLI and the harness sit on top of it.
 
 pub mod direct;
+pub mod figures;
 pub mod gbuffer;
 pub mod image_out;
 pub mod pathtracer;
@@ -111,6 +112,14 @@ pub enum RenderError {
     Photons(#[from] photons::EmitError),
 }
 
+/// What one [`Renderer::refine`] pass did.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Refinement {
+    /// Area-light shadow samples per pixel now averaged in the direct light.
+    pub area_samples_per_pixel: u32,
+    pub ms: f64,
+}
+
 /// The state carried from frame to frame.
 pub struct Renderer {
     scene: Scene,
@@ -123,7 +132,12 @@ pub struct Renderer {
     gbuffer: Option<GBuffer>,
     /// The lights the photon map, direct and indirect light are for.
     lights: Option<Vec<Light>>,
+    /// Reflected direct radiance per pixel at the first diffuse surface, W/(m²·sr): the
+    /// mean of `direct_passes` independent passes of `area_light_samples` samples each.
     direct: Vec<Vec3>,
+    direct_passes: u32,
+    /// Reflected indirect radiance per pixel (cache interpolation + caustic map), W/(m²·sr).
+    indirect: Vec<Vec3>,
     /// The cache points the last frame's pixels used: when only the lights change, the same
     /// pixels use the same points, so they are relit up front and one pass interpolates.
     last_used: Option<Vec<u32>>,
@@ -162,7 +176,7 @@ impl Renderer {
         let lighting = Lighting::new(&cache);
         let emitters = EmitterSampler::new(&scene);
         let image = Image::new(settings.width, settings.height);
-        Ok(Renderer { scene, bvh, cache, lighting, settings, emitters, photon_map: None, gbuffer: None, lights: None, direct: Vec::new(), last_used: None, image, frame: 0 })
+        Ok(Renderer { scene, bvh, cache, lighting, settings, emitters, photon_map: None, gbuffer: None, lights: None, direct: Vec::new(), direct_passes: 0, indirect: Vec::new(), last_used: None, image, frame: 0 })
     }
 
     pub fn scene(&self) -> &Scene {
@@ -233,44 +247,130 @@ impl Renderer {
         } else {
             stats.gbuffer_reused = true;
         }
-        let gbuffer = self.gbuffer.as_ref().expect("built above or by an earlier frame");
-
         // Direct light: both a camera and a light change invalidate it.
         let t = Instant::now();
-        let (scene, bvh, emitters, samples) = (&self.scene, &self.bvh, &self.emitters, self.settings.area_light_samples);
-        self.direct = gbuffer
-            .pixels
-            .par_iter()
-            .enumerate()
-            .map(|(i, px)| px.surface.as_ref().map_or(Vec3::ZERO, |s| direct::direct_radiance(scene, bvh, emitters, s, samples, DIRECT_STREAM, i as u64)))
-            .collect();
+        self.direct = self.direct_pass(DIRECT_STREAM, None).expect("not cancellable");
+        self.direct_passes = 1;
         stats.direct_ms = t.elapsed().as_secs_f64() * 1e3;
 
         if camera_changed {
             self.last_used = None;
         }
-        let indirect = self.indirect(&mut stats);
-
+        let mut indirect = self.indirect(&mut stats);
         let gbuffer = self.gbuffer.as_ref().expect("built");
         let map = self.photon_map.as_ref().expect("built");
-        let caustics = map.caustic.is_some();
+        if map.caustic.is_some() {
+            indirect.par_iter_mut().zip(&gbuffer.pixels).for_each(|(l, px)| {
+                if let Some(s) = px.surface.as_ref() {
+                    *l += s.albedo / PI * map.caustic_irradiance(s.position, s.geometric_normal);
+                }
+            });
+        }
+        self.indirect = indirect;
+        self.compose();
+        stats.gi_ms = stats.photons_ms + stats.relight_ms + stats.indirect_ms;
+        stats.total_ms = start.elapsed().as_secs_f64() * 1e3;
+        Ok(stats)
+    }
+
+    /// One pass of direct light over the G-buffer with the area-light samples of stream
+    /// `seed`; `None` when `cancel` was raised before every row was done.
+    fn direct_pass(&self, seed: u64, cancel: Option<&AtomicBool>) -> Option<Vec<Vec3>> {
+        let gbuffer = self.gbuffer.as_ref().expect("built");
+        let (scene, bvh, emitters, samples) = (&self.scene, &self.bvh, &self.emitters, self.settings.area_light_samples);
+        let width = gbuffer.width as usize;
+        let mut direct = vec![Vec3::ZERO; gbuffer.pixels.len()];
+        let rows_done = direct
+            .par_chunks_mut(width)
+            .zip(gbuffer.pixels.par_chunks(width))
+            .enumerate()
+            .map(|(y, (out, row))| {
+                if cancel.is_some_and(|c| c.load(Ordering::Relaxed)) {
+                    return false;
+                }
+                for (x, (o, px)) in out.iter_mut().zip(row).enumerate() {
+                    if let Some(s) = px.surface.as_ref() {
+                        *o = direct::direct_radiance(scene, bvh, emitters, s, samples, seed, (y * width + x) as u64);
+                    }
+                }
+                true
+            })
+            .filter(|done| *done)
+            .count();
+        (rows_done == gbuffer.height as usize).then_some(direct)
+    }
+
+    /// The image from the G-buffer and the direct and indirect buffers.
+    fn compose(&mut self) {
+        let gbuffer = self.gbuffer.as_ref().expect("built");
         self.image.pixels = gbuffer
             .pixels
             .par_iter()
             .zip(&self.direct)
-            .zip(&indirect)
+            .zip(&self.indirect)
             .map(|((px, &direct), &indirect)| {
-                let reflected = px.surface.as_ref().map_or(Vec3::ZERO, |s| {
-                    let caustic = if caustics { s.albedo / PI * map.caustic_irradiance(s.position, s.geometric_normal) } else { Vec3::ZERO };
-                    direct + indirect + caustic
-                });
+                let reflected = if px.surface.is_some() { direct + indirect } else { Vec3::ZERO };
                 let radiance = px.emitted + px.throughput * reflected;
                 if radiance.is_finite() { radiance } else { Vec3::ZERO }
             })
             .collect();
-        stats.gi_ms = stats.photons_ms + stats.relight_ms + stats.indirect_ms;
-        stats.total_ms = start.elapsed().as_secs_f64() * 1e3;
-        Ok(stats)
+    }
+
+    /// Progressive refinement while nothing moves: one more independent pass of
+    /// `area_light_samples` area-light shadow samples per pixel, averaged into the direct
+    /// light, and the image recomposed. Returns `None` (and changes nothing) when there is
+    /// nothing to refine — no frame yet, or no area light — or when `cancel` was raised
+    /// during the pass, so a new frame never waits for a whole refinement pass.
+    pub fn refine(&mut self, cancel: &AtomicBool) -> Option<Refinement> {
+        if self.gbuffer.is_none() || self.emitters.is_empty() || self.settings.area_light_samples == 0 {
+            return None;
+        }
+        let t = Instant::now();
+        let pass = self.direct_pass(DIRECT_STREAM.wrapping_add(self.direct_passes as u64), Some(cancel))?;
+        let n = self.direct_passes as f32;
+        self.direct.par_iter_mut().zip(&pass).for_each(|(d, p)| *d = (*d * n + *p) / (n + 1.0));
+        self.direct_passes += 1;
+        self.compose();
+        Some(Refinement { area_samples_per_pixel: self.area_samples_per_pixel(), ms: t.elapsed().as_secs_f64() * 1e3 })
+    }
+
+    /// Area-light shadow samples per pixel in the current direct light.
+    pub fn area_samples_per_pixel(&self) -> u32 {
+        if self.emitters.is_empty() { 0 } else { self.direct_passes * self.settings.area_light_samples }
+    }
+
+    /// Reflected direct radiance per pixel of the last frame, W/(m²·sr), before the
+    /// specular throughput of the camera path; empty before the first frame.
+    pub fn direct(&self) -> &[Vec3] {
+        &self.direct
+    }
+
+    /// Reflected indirect radiance per pixel of the last frame (cache + caustics),
+    /// W/(m²·sr), before the specular throughput; empty before the first frame.
+    pub fn indirect_radiance(&self) -> &[Vec3] {
+        &self.indirect
+    }
+
+    /// The cache points the last frame's pixels used (sorted), if a frame was rendered.
+    pub fn cache_points_used(&self) -> Option<&[u32]> {
+        self.last_used.as_deref()
+    }
+
+    /// Per pixel of the last frame, the sum of the Ward weights of the usable cache points
+    /// at a_render (0 for the background, or where no point is usable).
+    pub fn ward_weight_sums(&self) -> Vec<f32> {
+        let Some(gbuffer) = self.gbuffer.as_ref() else { return Vec::new() };
+        let a = self.settings.a_render.unwrap_or(self.cache.params.a_render);
+        gbuffer
+            .pixels
+            .par_iter()
+            .map(|px| {
+                let Some(s) = px.surface.as_ref() else { return 0.0 };
+                let mut sum = 0.0f32;
+                self.cache.for_each_usable(s.position, s.shading_normal, a, |_, w| sum += w.min(1e30));
+                sum
+            })
+            .collect()
     }
 
     /// Indirect radiance per pixel, (ρ/π)·E from the cache: interpolate where every usable

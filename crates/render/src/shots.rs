@@ -144,7 +144,46 @@ fn finite(v: [f32; 3]) -> Option<Vec3> {
     v.is_finite().then_some(v)
 }
 
+impl LightSpec {
+    /// Everything about `light`: its kind, position, direction, intensity and cone.
+    pub fn describe(light: &Light) -> LightSpec {
+        let (kind, position, direction, cone) = match light.kind {
+            LightKind::Point { position } => ("point", Some(position), None, None),
+            LightKind::Spot { position, direction, cone } => ("spot", Some(position), Some(direction), Some(cone)),
+            LightKind::Directional { direction } => ("directional", None, Some(direction), None),
+        };
+        LightSpec {
+            name: Some(light.name.clone()),
+            index: None,
+            kind: Some(kind.into()),
+            position: position.map(|p| p.to_array()),
+            direction: direction.map(|d| d.to_array()),
+            intensity: Some(light.intensity.to_array()),
+            inner_cone_deg: cone.map(|c| c.inner_cone.to_degrees()),
+            outer_cone_deg: cone.map(|c| c.outer_cone.to_degrees()),
+        }
+    }
+}
+
 impl Shot {
+    /// A frame that sets `camera` and every one of `lights`, so that applied to the scene as
+    /// loaded it reproduces this view: the first `n_scene_lights` lights (the scene's own) are
+    /// named by index, the others by name and type, so they are added.
+    pub fn from_view(camera: &Camera, lights: &[Light], n_scene_lights: usize) -> Shot {
+        let camera = CameraSpec {
+            eye: camera.eye.to_array(),
+            target: (camera.eye + camera.forward).to_array(),
+            up: camera.up.to_array(),
+            fov_deg: Some(camera.yfov.to_degrees()),
+        };
+        let lights = lights
+            .iter()
+            .enumerate()
+            .map(|(i, light)| LightSpec { index: (i < n_scene_lights).then_some(i), ..LightSpec::describe(light) })
+            .collect();
+        Shot { camera: Some(camera), lights }
+    }
+
     /// Applies this frame's changes to the current camera and lights.
     pub fn apply(&self, frame: usize, camera: &mut Camera, lights: &mut Vec<Light>) -> Result<(), ShotsError> {
         let error = |message: String| ShotsError::Frame { frame, message };
@@ -274,6 +313,34 @@ mod tests {
         assert_eq!(lights[0].position(), Some(Vec3::new(0.5, 0.2, 0.3)));
         // Round trip through JSON.
         assert_eq!(Shots::parse(&shots.to_json()).unwrap(), shots);
+    }
+
+    #[test]
+    fn a_view_written_as_a_shot_reproduces_itself() {
+        let scene_lights = vec![Light { name: "key".into(), intensity: Vec3::new(1.0, 2.0, 3.0), kind: LightKind::Point { position: Vec3::new(0.1, 0.9, 0.2) } }];
+        let mut lights = scene_lights.clone();
+        lights[0].kind = LightKind::Spot { position: Vec3::new(0.3, 0.8, 0.1), direction: Vec3::new(0.0, -0.6, 0.8), cone: SpotCone { inner_cone: 0.2, outer_cone: 0.6 } };
+        lights.push(Light { name: "sun".into(), intensity: Vec3::splat(5.0), kind: LightKind::Directional { direction: Vec3::new(0.6, -0.8, 0.0) } });
+        let view = Camera::look_at("c", Vec3::new(0.2, 0.5, -2.0), Vec3::new(0.1, 0.4, 0.0), Vec3::Y, 0.9).unwrap();
+        let shot = Shot::from_view(&view, &lights, scene_lights.len());
+        let json = Shots { frames: vec![shot] }.to_json();
+        let (mut cam, mut got) = (camera(), scene_lights);
+        Shots::parse(&json).unwrap().frames[0].apply(0, &mut cam, &mut got).unwrap();
+        assert!((cam.eye - view.eye).length() < 1e-6 && (cam.forward - view.forward).length() < 1e-6 && (cam.up - view.up).length() < 1e-6);
+        assert!((cam.yfov - view.yfov).abs() < 1e-6);
+        assert_eq!(got.len(), 2);
+        for (a, b) in got.iter().zip(&lights) {
+            assert_eq!(a.name, b.name);
+            assert_eq!(a.intensity, b.intensity);
+            match (a.kind, b.kind) {
+                (LightKind::Spot { position: p, direction: d, cone: c }, LightKind::Spot { position: q, direction: e, cone: f }) => {
+                    assert!((p - q).length() < 1e-6 && (d - e).length() < 1e-6);
+                    assert!((c.inner_cone - f.inner_cone).abs() < 1e-6 && (c.outer_cone - f.outer_cone).abs() < 1e-6);
+                }
+                (LightKind::Directional { direction: d }, LightKind::Directional { direction: e }) => assert!((d - e).length() < 1e-6),
+                (x, y) => panic!("{x:?} ≠ {y:?}"),
+            }
+        }
     }
 
     #[test]

@@ -48,3 +48,4 @@ pub fn temp_dir(name: &str) -> std::path::PathBuf {
 
 pub mod stiff;
 pub mod regress;
+pub mod xvfb;

@@ -38,7 +38,8 @@ pub fn run(what: &str, options: &Options) -> Result<()> {
         "cache" => cache_bench(options),
         "frames" => frames_bench(options),
         "lookups" => lookups_bench(options),
-        other => bail!("unknown benchmark {other} (known: rays, photons, cache, frames, lookups)"),
+        "view" => crate::viewer::bench(options),
+        other => bail!("unknown benchmark {other} (known: rays, photons, cache, frames, lookups, view)"),
     })
 }
 

@@ -2,10 +2,12 @@
 //!
 //! - `assets` — regenerates `assets/cornell-spheres.glb` and `assets/cornell-dragon.glb` from
 //!   the source data in `assets/source/`;
-//! - `bench rays|photons|cache|frames|lookups [--json]` — measured figures on the paper's
-//!   scenes (see `bench.rs`);
+//! - `bench rays|photons|cache|frames|lookups|view [--json]` — measured figures on the paper's
+//!   scenes (see `bench.rs`; `view` in `viewer.rs`);
 //! - `refs [--full] [--spp N]`, `regress [--full]` — the regression suite (`tests/regress.rs`);
 //! - `report [--size N] [--ref-spp N]` — error against run time (`report.rs`), docs/REPORT.md;
+//! - `screenshot` — runs `relume view` on a virtual display (Xvfb) and writes the
+//!   screenshots in docs/ (`viewer.rs`);
 //! - `stiff` — the stiff and extreme cases (`tests/stiff.rs`), pass/fail with the measured
 //!   error; exits non-zero if any fails.
 //!
@@ -15,6 +17,7 @@
 mod bench;
 mod regress;
 mod report;
+mod viewer;
 
 use anyhow::{Context, Result, bail};
 use std::path::{Path, PathBuf};
@@ -49,6 +52,7 @@ fn run() -> Result<()> {
             let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build()?;
             pool.install(|| report::report(number("--size", 512)?, number("--ref-spp", 1024)?))
         }
+        ["screenshot"] => viewer::screenshots(),
         ["bench", what, rest @ ..] => {
             let options = bench::Options::parse(rest)?;
             bench::run(what, &options)
@@ -56,11 +60,12 @@ fn run() -> Result<()> {
         _ => bail!(
             "usage: cargo xtask <command>\n\
              commands:\n  assets                 regenerate assets/*.glb from assets/source\n  \
-             bench rays|photons|cache|frames|lookups [--json]   measured figures on scenes a and b\n  \
+             bench rays|photons|cache|frames|lookups|view [--json]   measured figures on scenes a and b\n  \
              stiff                  the stiff and extreme cases, pass/fail with what was measured\n  \
              refs [--full] [--spp N]   path-traced references for the regression suite (assets/refs)\n  \
              regress [--full]       the regression suite against the references; report in target/regress\n  \
-             report [--size N] [--ref-spp N]   error against run time, docs/REPORT.md"
+             report [--size N] [--ref-spp N]   error against run time, docs/REPORT.md\n  \
+             screenshot             the viewer under Xvfb: docs/viewer*.png"
         ),
     }
 }
@@ -111,8 +116,6 @@ fn stiff() -> Result<()> {
 
 /// Writes 8-bit RGB pixels as a PNG, atomically.
 pub fn save_png(path: &Path, width: u32, height: u32, rgb: &[u8]) -> Result<()> {
-    let mut bytes = Vec::new();
-    image::write_buffer_with_format(&mut std::io::Cursor::new(&mut bytes), rgb, width, height, image::ExtendedColorType::Rgb8, image::ImageFormat::Png)?;
-    geometry::fs::write_atomic(path, &bytes)?;
+    geometry::fs::write_atomic(path, &render::image_out::encode_png_rgb8(width, height, rgb))?;
     Ok(())
 }

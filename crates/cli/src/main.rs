@@ -49,6 +49,15 @@ enum Command {
         #[arg(long)]
         stats: Option<PathBuf>,
     },
+    /// Opens a window: move the camera and the lights and watch global illumination follow
+    /// (press F1 in the window for the keys; see docs/VIEWER.md).
+    View {
+        scene: String,
+        #[arg(long)]
+        cache: PathBuf,
+        #[command(flatten)]
+        view: ViewArgs,
+    },
     /// Prints the header, parameters, counts and sizes of a cache file.
     Info { file: PathBuf },
     /// The README's main job: bakes (or reuses) a cache of the built-in scene a, renders a
@@ -118,6 +127,32 @@ impl BakeArgs {
 }
 
 #[derive(Args)]
+struct ViewArgs {
+    /// Image size WxH (the window opens at this size).
+    #[arg(long, default_value = "512x512")]
+    size: String,
+    /// Where P (picture) and C (shots entry) write.
+    #[arg(long, default_value = "out")]
+    out: PathBuf,
+    /// Exposure multiplier (default: automatic from the first frame, then kept).
+    #[arg(long)]
+    exposure: Option<f32>,
+    /// Photons emitted per photon map build.
+    #[arg(long, default_value_t = 50_000)]
+    photons: usize,
+    /// Area-light shadow samples per pixel in a frame while things move (each refinement
+    /// pass at rest adds as many).
+    #[arg(long, default_value_t = 1)]
+    area_samples: u32,
+    /// Refinement at rest stops at this many area-light samples per pixel.
+    #[arg(long, default_value_t = 256)]
+    max_area_samples: u32,
+    /// Start with the overlay hidden (H toggles it).
+    #[arg(long)]
+    no_overlay: bool,
+}
+
+#[derive(Args)]
 struct RenderArgs {
     /// Image size WxH.
     #[arg(long, default_value = "512x512")]
@@ -146,6 +181,7 @@ fn main() {
         Command::Render { scene, cache, render, shots, orbit_camera, orbit_light, stats } => {
             render_command(&scene, &cache, &render, shots.as_deref(), orbit_camera, orbit_light, stats.as_deref())
         }
+        Command::View { scene, cache, view } => view_command(&scene, &cache, &view),
         Command::Info { file } => info_command(&file),
         Command::Demo { scene, out, frames, size } => demo_command(&scene, &out, frames, &size),
     };
@@ -273,7 +309,11 @@ fn settings(args: &RenderArgs) -> Result<RenderSettings> {
 }
 
 fn exposure(args: &RenderArgs) -> Result<Exposure> {
-    match args.exposure {
+    parse_exposure(args.exposure)
+}
+
+fn parse_exposure(exposure: Option<f32>) -> Result<Exposure> {
+    match exposure {
         None => Ok(Exposure::Auto),
         Some(e) if e.is_finite() && e > 0.0 => Ok(Exposure::Fixed(e)),
         Some(e) => bail!("--exposure must be a positive number, got {e}"),
@@ -364,6 +404,38 @@ fn render_command(
         geometry::fs::write_atomic(path, &json).with_context(|| format!("cannot write statistics to {}", path.display()))?;
     }
     println!("wrote {} frames to {}", stats.len(), args.out.display());
+    Ok(())
+}
+
+fn view_command(spec: &str, cache_path: &Path, args: &ViewArgs) -> Result<()> {
+    let display = view::connect()?;
+    let (width, height) = parse_size(&args.size)?;
+    let exposure = match parse_exposure(args.exposure)? {
+        Exposure::Fixed(e) => Some(e),
+        Exposure::Auto => None,
+    };
+    if args.area_samples == 0 && args.max_area_samples > 0 {
+        bail!("--area-samples must be at least 1 (refinement adds passes of that many)");
+    }
+    let scene = load_scene(spec)?;
+    let cache = cache::file::load(cache_path, &scene)?;
+    let mut settings = RenderSettings { width, height, area_light_samples: args.area_samples, ..RenderSettings::default() };
+    settings.photons.emitted = args.photons;
+    let camera = initial_camera(&scene);
+    let n_scene_lights = scene.lights.len();
+    let bvh = Bvh::build(&scene);
+    let renderer = Renderer::new(scene, bvh, cache, settings)?;
+    let options = view::ViewOptions {
+        scene_name: spec.to_owned(),
+        width,
+        height,
+        out: args.out.clone(),
+        exposure,
+        overlay: !args.no_overlay,
+        max_area_samples: args.max_area_samples,
+        n_scene_lights,
+    };
+    view::run(display, renderer, &camera, options)?;
     Ok(())
 }
 

@@ -238,7 +238,7 @@ impl Camera {
     pub fn project(&self, p: Vec3, aspect: f32) -> Option<Vec2> {
         let d = p - self.eye;
         let z = d.dot(self.forward);
-        if !(z > 0.0) {
+        if z.is_nan() || z <= 0.0 {
             return None;
         }
         let tan_half = (0.5 * self.yfov).tan();

@@ -35,7 +35,7 @@ pub fn visible_cache_points(bvh: &Bvh, cache: &Cache, camera: &Camera, width: u3
 /// white), through purple and orange; black where no weight was gathered. Interpolation is
 /// well supported where the sum is large; a small sum means one point barely reached.
 pub fn weight_false_colour(weight_sum: f32) -> Vec3 {
-    if !(weight_sum > 0.0) {
+    if weight_sum.is_nan() || weight_sum <= 0.0 {
         return Vec3::ZERO;
     }
     let t = (weight_sum.log10() / WEIGHT_DECADES).clamp(0.0, 1.0);

@@ -72,17 +72,7 @@ impl Image {
     }
 
     pub fn encode_png(&self, exposure: Exposure) -> Vec<u8> {
-        let mut bytes = Vec::new();
-        image::write_buffer_with_format(
-            &mut std::io::Cursor::new(&mut bytes),
-            &self.to_srgb8(exposure),
-            self.width,
-            self.height,
-            image::ExtendedColorType::Rgb8,
-            image::ImageFormat::Png,
-        )
-        .expect("encoding a PNG to memory cannot fail");
-        bytes
+        encode_png_rgb8(self.width, self.height, &self.to_srgb8(exposure))
     }
 
     /// Linear radiance as 32-bit float OpenEXR.
@@ -111,4 +101,12 @@ impl Image {
         let pixels = image.pixels().map(|p| Vec3::new(p[0], p[1], p[2])).collect();
         Ok(Image { width, height, pixels })
     }
+}
+
+/// An 8-bit sRGB picture (`rgb`: 3 bytes a pixel, row-major) as PNG.
+pub fn encode_png_rgb8(width: u32, height: u32, rgb: &[u8]) -> Vec<u8> {
+    let mut bytes = Vec::new();
+    image::write_buffer_with_format(&mut std::io::Cursor::new(&mut bytes), rgb, width, height, image::ExtendedColorType::Rgb8, image::ImageFormat::Png)
+        .expect("encoding a PNG to memory cannot fail");
+    bytes
 }

@@ -506,10 +506,17 @@ fn placement_params(params: &BakeParams, extent: f32) -> PlacementParams {
     }
 }
 
+/// Edge of the index's voxels in units of the smallest sphere of influence.
+const VOXEL_PER_MIN_INFLUENCE: f32 = 2.0;
+
 /// A placement with no points yet, over the scene's surface voxels.
 fn empty_placement<'a>(scene: &'a Scene, bvh: &'a Bvh, params: PlacementParams) -> Placement<'a> {
     let b = scene.bounds();
-    let grid = index::VoxelGrid::new(b.min, b.max, params.a_render * params.r_min);
+    // Voxels of twice the smallest sphere of influence (a_render · r_min): measured on scene
+    // b's 512² lookups (2 threads), ×1 15.6 ms, ×1.5 13.5, ×2 13.1, ×3 13.5, ×4 14.3 — finer
+    // voxels mean fewer candidates per lookup but a larger index (each point listed in more
+    // voxels) that the processor's caches hold less of.
+    let grid = index::VoxelGrid::new(b.min, b.max, VOXEL_PER_MIN_INFLUENCE * params.a_render * params.r_min);
     let surface = index::surface_voxels(scene, &grid);
     Placement::new(scene, bvh, params, index::GrowingIndex::new(grid, surface))
 }

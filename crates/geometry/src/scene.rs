@@ -227,10 +227,14 @@ impl Camera {
     /// The unit direction through image-plane point `ndc` ∈ [0, 1]² ((0, 0) = top-left) for
     /// an image of `aspect` = width / height.
     pub fn direction(&self, ndc: Vec2, aspect: f32) -> Vec3 {
+        self.image_plane(aspect).direction(ndc)
+    }
+
+    /// The image plane at distance 1 for an image of `aspect` = width / height: computed once
+    /// per frame, it makes [`Camera::direction`] a few multiply-adds per pixel.
+    pub fn image_plane(&self, aspect: f32) -> ImagePlane {
         let tan_half = (0.5 * self.yfov).tan();
-        let x = (2.0 * ndc.x - 1.0) * tan_half * aspect;
-        let y = (1.0 - 2.0 * ndc.y) * tan_half;
-        (self.forward + self.right() * x + self.up * y).normalize()
+        ImagePlane { forward: self.forward, right: self.right() * (tan_half * aspect), up: self.up * tan_half }
     }
 
     /// The image-plane point ([0, 1]², (0, 0) = top-left) where `p` appears, the inverse of
@@ -245,6 +249,24 @@ impl Camera {
         let x = d.dot(self.right()) / (z * tan_half * aspect);
         let y = d.dot(self.up) / (z * tan_half);
         Some(Vec2::new(0.5 * (x + 1.0), 0.5 * (1.0 - y)))
+    }
+}
+
+/// A camera's image plane: the view direction and the half-extents of the plane at distance 1.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ImagePlane {
+    pub forward: Vec3,
+    /// Camera right × tan(yfov/2) × aspect.
+    pub right: Vec3,
+    /// Camera up × tan(yfov/2).
+    pub up: Vec3,
+}
+
+impl ImagePlane {
+    /// The unit direction through `ndc` ∈ [0, 1]² ((0, 0) = top-left).
+    #[inline]
+    pub fn direction(&self, ndc: Vec2) -> Vec3 {
+        (self.forward + self.right * (2.0 * ndc.x - 1.0) + self.up * (1.0 - 2.0 * ndc.y)).normalize()
     }
 }
 

@@ -4,7 +4,6 @@
 use geometry::{Bvh, Camera, Ray, Scene, Specular};
 use glam::{Vec2, Vec3};
 use photons::trace::{fresnel_dielectric, reflect, refract};
-use rayon::prelude::*;
 
 /// The diffuse surface a pixel sees.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -43,15 +42,13 @@ pub struct GBuffer {
 
 impl GBuffer {
     pub fn build(scene: &Scene, bvh: &Bvh, camera: &Camera, width: u32, height: u32, max_specular_depth: u32) -> GBuffer {
-        let aspect = width as f32 / height as f32;
-        let pixels = (0..width * height)
-            .into_par_iter()
-            .map(|i| {
-                let (x, y) = (i % width, i / width);
-                let ndc = Vec2::new((x as f32 + 0.5) / width as f32, (y as f32 + 0.5) / height as f32);
-                trace_primary(scene, bvh, Ray::new(camera.eye, camera.direction(ndc, aspect), f32::INFINITY), max_specular_depth)
-            })
-            .collect();
+        let plane = camera.image_plane(width as f32 / height as f32);
+        let mut pixels = vec![GPixel { surface: None, emitted: Vec3::ZERO, throughput: Vec3::ONE }; (width * height) as usize];
+        crate::fill_tiled(&mut pixels, width as usize, None, |i| {
+            let (x, y) = (i as u32 % width, i as u32 / width);
+            let ndc = Vec2::new((x as f32 + 0.5) / width as f32, (y as f32 + 0.5) / height as f32);
+            trace_primary(scene, bvh, Ray::new(camera.eye, plane.direction(ndc), f32::INFINITY), max_specular_depth)
+        });
         GBuffer { camera: camera.clone(), width, height, pixels }
     }
 }

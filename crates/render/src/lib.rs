@@ -145,6 +145,9 @@ pub struct Renderer {
     frame: usize,
 }
 
+/// Side of the square tiles pixels are computed in.
+pub const TILE: usize = 16;
+
 /// Pixel indices of a `width`×`height` image in `tile`×`tile` tiles (row-major tiles, each
 /// row-major): consecutive pixels stay close, so cache lookups reuse the same voxel lists.
 pub fn tile_order(width: u32, height: u32, tile: u32) -> Vec<usize> {
@@ -159,6 +162,29 @@ pub fn tile_order(width: u32, height: u32, tile: u32) -> Vec<usize> {
         }
     }
     order
+}
+
+/// Sets `out[i] = f(i)` for every pixel i of a row-major image `width` pixels wide, in
+/// parallel over bands of [`TILE`] rows and, within a band, tile by tile, so that pixels
+/// computed together are neighbours in both directions: their rays and cache lookups reuse
+/// what the processor's caches hold. The order of evaluation never changes a value (each
+/// pixel depends only on its index). Returns `false`, with `out` partly written, when
+/// `cancel` was raised (checked before each band).
+pub(crate) fn fill_tiled<T: Send>(out: &mut [T], width: usize, cancel: Option<&AtomicBool>, f: impl Fn(usize) -> T + Sync) -> bool {
+    out.par_chunks_mut(width * TILE).enumerate().all(|(band, rows)| {
+        if cancel.is_some_and(|c| c.load(Ordering::Relaxed)) {
+            return false;
+        }
+        let first = band * TILE * width;
+        for x0 in (0..width).step_by(TILE) {
+            for y in 0..rows.len() / width {
+                for x in x0..(x0 + TILE).min(width) {
+                    rows[y * width + x] = f(first + y * width + x);
+                }
+            }
+        }
+        true
+    })
 }
 
 /// Stream of the area-light shadow samples.
@@ -278,26 +304,11 @@ impl Renderer {
     fn direct_pass(&self, seed: u64, cancel: Option<&AtomicBool>) -> Option<Vec<Vec3>> {
         let gbuffer = self.gbuffer.as_ref().expect("built");
         let (scene, bvh, emitters, samples) = (&self.scene, &self.bvh, &self.emitters, self.settings.area_light_samples);
-        let width = gbuffer.width as usize;
         let mut direct = vec![Vec3::ZERO; gbuffer.pixels.len()];
-        let rows_done = direct
-            .par_chunks_mut(width)
-            .zip(gbuffer.pixels.par_chunks(width))
-            .enumerate()
-            .map(|(y, (out, row))| {
-                if cancel.is_some_and(|c| c.load(Ordering::Relaxed)) {
-                    return false;
-                }
-                for (x, (o, px)) in out.iter_mut().zip(row).enumerate() {
-                    if let Some(s) = px.surface.as_ref() {
-                        *o = direct::direct_radiance(scene, bvh, emitters, s, samples, seed, (y * width + x) as u64);
-                    }
-                }
-                true
-            })
-            .filter(|done| *done)
-            .count();
-        (rows_done == gbuffer.height as usize).then_some(direct)
+        let done = fill_tiled(&mut direct, gbuffer.width as usize, cancel, |i| {
+            gbuffer.pixels[i].surface.as_ref().map_or(Vec3::ZERO, |s| direct::direct_radiance(scene, bvh, emitters, s, samples, seed, i as u64))
+        });
+        done.then_some(direct)
     }
 
     /// The image from the G-buffer and the direct and indirect buffers.
@@ -400,32 +411,29 @@ impl Renderer {
             Background,
         }
         let (cache, lighting) = (&self.cache, &self.lighting);
-        let first: Vec<Pass> = gbuffer
-            .pixels
-            .par_iter()
-            .map(|px| {
-                let Some(s) = px.surface.as_ref() else { return Pass::Background };
-                let (mut sum, mut weights, mut any, mut stale) = (Vec3::ZERO, 0.0f32, false, false);
-                cache.for_each_usable(s.position, s.shading_normal, a, |k, w| {
-                    any = true;
-                    // Read before writing: most points are marked already by a neighbour.
-                    let mark = &used[k as usize];
-                    if !mark.load(Ordering::Relaxed) {
-                        mark.store(true, Ordering::Relaxed);
-                    }
-                    let state = lighting.state(k);
-                    stale |= state.w == 0.0;
-                    let w = w.min(1e30);
-                    sum += state.truncate() * w;
-                    weights += w;
-                });
-                match (any, stale) {
-                    (false, _) => Pass::Hole,
-                    (true, true) => Pass::Stale,
-                    (true, false) => Pass::Done(s.albedo / PI * (sum / weights)),
+        let mut first = vec![Pass::Background; gbuffer.pixels.len()];
+        fill_tiled(&mut first, gbuffer.width as usize, None, |i| {
+            let Some(s) = gbuffer.pixels[i].surface.as_ref() else { return Pass::Background };
+            let (mut sum, mut weights, mut any, mut stale) = (Vec3::ZERO, 0.0f32, false, false);
+            cache.for_each_usable(s.position, s.shading_normal, a, |k, w| {
+                any = true;
+                // Read before writing: most points are marked already by a neighbour.
+                let mark = &used[k as usize];
+                if !mark.load(Ordering::Relaxed) {
+                    mark.store(true, Ordering::Relaxed);
                 }
-            })
-            .collect();
+                let state = lighting.state(k);
+                stale |= state.w == 0.0;
+                let w = w.min(1e30);
+                sum += state.truncate() * w;
+                weights += w;
+            });
+            match (any, stale) {
+                (false, _) => Pass::Hole,
+                (true, true) => Pass::Stale,
+                (true, false) => Pass::Done(s.albedo / PI * (sum / weights)),
+            }
+        });
         let first_ms = t.elapsed().as_secs_f64() * 1e3;
 
         // Relight the stale points pixels use.
@@ -457,25 +465,25 @@ impl Renderer {
         }
         stats.relight_ms = early_relight_ms + t.elapsed().as_secs_f64() * 1e3;
 
-        // Second pass over the pixels that had to wait.
+        // Second pass, over the pixels that had to wait only.
         let t = Instant::now();
         let gbuffer = self.gbuffer.as_ref().expect("built");
         let (cache, lighting) = (&self.cache, &self.lighting);
-        let result: Vec<(Vec3, bool)> = first
+        let waiting: Vec<usize> = first.par_iter().enumerate().filter(|(_, p)| matches!(p, Pass::Stale | Pass::Hole)).map(|(i, _)| i).collect();
+        let late: Vec<Option<Vec3>> = waiting
             .par_iter()
-            .zip(&gbuffer.pixels)
-            .map(|(pass, px)| match (*pass, px.surface.as_ref()) {
-                (Pass::Done(l), _) => (l, false),
-                (Pass::Background, _) | (_, None) => (Vec3::ZERO, false),
-                (Pass::Stale | Pass::Hole, Some(s)) => match cache.interpolate(lighting, s.position, s.shading_normal, a) {
-                    Some(e) => (s.albedo / PI * e.irradiance, false),
-                    None => (Vec3::ZERO, true),
-                },
+            .map(|&i| {
+                let s = gbuffer.pixels[i].surface.as_ref().expect("waiting pixels see a surface");
+                cache.interpolate(lighting, s.position, s.shading_normal, a).map(|e| s.albedo / PI * e.irradiance)
             })
             .collect();
-        stats.unfilled_pixels = result.iter().filter(|r| r.1).count();
+        let mut indirect: Vec<Vec3> = first.par_iter().map(|p| if let Pass::Done(l) = p { *l } else { Vec3::ZERO }).collect();
+        for (&i, l) in waiting.iter().zip(&late) {
+            indirect[i] = l.unwrap_or(Vec3::ZERO);
+        }
+        stats.unfilled_pixels = late.iter().filter(|l| l.is_none()).count();
         self.last_used = Some(used_ids);
         stats.indirect_ms = first_ms + t.elapsed().as_secs_f64() * 1e3;
-        result.into_iter().map(|r| r.0).collect()
+        indirect
     }
 }

@@ -22,7 +22,7 @@
 //!    origin is culled; triangles are still tested against the real ray.
 
 use crate::scene::{Scene, TriangleId};
-use glam::{UVec2, Vec3, Vec3A};
+use glam::{UVec2, Vec3, Vec3A, Vec3Swizzles};
 use obvhs::{Boundable, BvhBuildParams, aabb::Aabb, cwbvh::CwBvh, ploc::PlocSearchDistance};
 use std::time::Duration;
 
@@ -274,10 +274,48 @@ impl Bvh {
 #[derive(Clone, Copy)]
 pub struct WatertightRay {
     origin: Vec3A,
-    kx: usize,
-    ky: usize,
-    kz: usize,
+    /// Which of the six axis permutations (kx, ky, kz) the ray uses: kz is the dominant axis.
+    permutation: Permutation,
     shear: Vec3A,
+}
+
+/// An axis permutation (kx, ky, kz) as a swizzle, so the test reads vertex components by
+/// field instead of by a run-time index.
+#[derive(Clone, Copy, PartialEq, Eq, Debug)]
+enum Permutation {
+    Yzx,
+    Zyx,
+    Zxy,
+    Xzy,
+    Xyz,
+    Yxz,
+}
+
+impl Permutation {
+    fn new(kx: usize, ky: usize, kz: usize) -> Permutation {
+        match (kx, ky, kz) {
+            (1, 2, 0) => Permutation::Yzx,
+            (2, 1, 0) => Permutation::Zyx,
+            (2, 0, 1) => Permutation::Zxy,
+            (0, 2, 1) => Permutation::Xzy,
+            (0, 1, 2) => Permutation::Xyz,
+            (1, 0, 2) => Permutation::Yxz,
+            other => unreachable!("not a permutation of the axes: {other:?}"),
+        }
+    }
+
+    /// (v[kx], v[ky], v[kz]).
+    #[inline(always)]
+    fn apply(self, v: Vec3A) -> Vec3A {
+        match self {
+            Permutation::Yzx => v.yzx(),
+            Permutation::Zyx => v.zyx(),
+            Permutation::Zxy => v.zxy(),
+            Permutation::Xzy => v.xzy(),
+            Permutation::Xyz => v,
+            Permutation::Yxz => v.yxz(),
+        }
+    }
 }
 
 impl WatertightRay {
@@ -292,23 +330,22 @@ impl WatertightRay {
             std::mem::swap(&mut kx, &mut ky);
         }
         let shear = Vec3A::new(d[kx] / d[kz], d[ky] / d[kz], 1.0 / d[kz]);
-        WatertightRay { origin: Vec3A::from(ray.origin), kx, ky, kz, shear }
+        WatertightRay { origin: Vec3A::from(ray.origin), permutation: Permutation::new(kx, ky, kz), shear }
     }
 
     /// Returns (t, b1, b2) for a hit with `0 < t < t_max`.
     #[inline]
     pub fn intersect(&self, triangle: &TriangleVertices, t_max: f32) -> Option<(f32, f32, f32)> {
-        let (kx, ky, kz) = (self.kx, self.ky, self.kz);
-        let a = triangle[0] - self.origin;
-        let b = triangle[1] - self.origin;
-        let c = triangle[2] - self.origin;
+        let a = self.permutation.apply(triangle[0] - self.origin);
+        let b = self.permutation.apply(triangle[1] - self.origin);
+        let c = self.permutation.apply(triangle[2] - self.origin);
         let (sx, sy, sz) = (self.shear.x, self.shear.y, self.shear.z);
-        let ax = a[kx] - sx * a[kz];
-        let ay = a[ky] - sy * a[kz];
-        let bx = b[kx] - sx * b[kz];
-        let by = b[ky] - sy * b[kz];
-        let cx = c[kx] - sx * c[kz];
-        let cy = c[ky] - sy * c[kz];
+        let ax = a.x - sx * a.z;
+        let ay = a.y - sy * a.z;
+        let bx = b.x - sx * b.z;
+        let by = b.y - sy * b.z;
+        let cx = c.x - sx * c.z;
+        let cy = c.y - sy * c.z;
         let mut u = cx * by - cy * bx;
         let mut v = ax * cy - ay * cx;
         let mut w = bx * ay - by * ax;
@@ -327,9 +364,9 @@ impl WatertightRay {
         if det == 0.0 {
             return None;
         }
-        let az = sz * a[kz];
-        let bz = sz * b[kz];
-        let cz = sz * c[kz];
+        let az = sz * a.z;
+        let bz = sz * b.z;
+        let cz = sz * c.z;
         let t_scaled = u * az + v * bz + w * cz;
         // t = t_scaled / det must lie in (0, t_max); compare without dividing.
         let sign = det.signum();

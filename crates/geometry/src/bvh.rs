@@ -383,6 +383,14 @@ impl WatertightRay {
     }
 }
 
+/// The hit of `ray` on scene triangle `triangle` alone (the watertight test the BVH uses),
+/// with `0 < t < ray.t_max`.
+#[inline]
+pub fn intersect_triangle(scene: &Scene, ray: &Ray, triangle: TriangleId) -> Option<Hit> {
+    let vertices = scene.vertices(triangle).map(Vec3A::from);
+    WatertightRay::new(ray).intersect(&vertices, ray.t_max).map(|(t, b1, b2)| Hit { triangle, t, b1, b2 })
+}
+
 /// Brute force over all triangles: the reference the BVH is tested against.
 pub fn brute_force_closest_hit(scene: &Scene, ray: &Ray) -> Option<Hit> {
     let test = WatertightRay::new(ray);

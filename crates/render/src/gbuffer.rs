@@ -1,7 +1,7 @@
 //! Primary visibility: per pixel, the first diffuse surface seen (through up to
 //! `max_specular_depth` mirror/glass bounces), with what shading needs.
 
-use geometry::{Bvh, Camera, Ray, Scene, Specular};
+use geometry::{Bvh, Camera, Hit, Ray, Scene, Specular};
 use glam::{Vec2, Vec3};
 use photons::trace::{fresnel_dielectric, reflect, refract};
 
@@ -43,11 +43,16 @@ pub struct GBuffer {
 impl GBuffer {
     pub fn build(scene: &Scene, bvh: &Bvh, camera: &Camera, width: u32, height: u32, max_specular_depth: u32) -> GBuffer {
         let plane = camera.image_plane(width as f32 / height as f32);
+        // The first hit of each camera ray: the rasteriser's candidate triangle, verified with
+        // the exact ray/triangle test, or the BVH where it has none or the test fails.
+        let candidates = geometry::raster::visible_triangles(scene, camera, width, height);
         let mut pixels = vec![GPixel { surface: None, emitted: Vec3::ZERO, throughput: Vec3::ONE }; (width * height) as usize];
         crate::fill_tiled(&mut pixels, width as usize, None, |i| {
             let (x, y) = (i as u32 % width, i as u32 / width);
             let ndc = Vec2::new((x as f32 + 0.5) / width as f32, (y as f32 + 0.5) / height as f32);
-            trace_primary(scene, bvh, Ray::new(camera.eye, plane.direction(ndc), f32::INFINITY), max_specular_depth)
+            let ray = Ray::new(camera.eye, plane.direction(ndc), f32::INFINITY);
+            let (first, _) = geometry::raster::primary_hit(scene, bvh, &ray, candidates[i]);
+            trace_primary(scene, bvh, ray, first, max_specular_depth)
         });
         GBuffer { camera: camera.clone(), width, height, pixels }
     }
@@ -55,11 +60,16 @@ impl GBuffer {
 
 /// Follows a camera ray to its first diffuse surface. Glass follows the refracted ray
 /// weighted by 1 − F (the reflected branch is dropped: one path per pixel, deterministic).
-fn trace_primary(scene: &Scene, bvh: &Bvh, mut ray: Ray, max_specular_depth: u32) -> GPixel {
+/// `first` is the camera ray's closest hit, already found.
+fn trace_primary(scene: &Scene, bvh: &Bvh, mut ray: Ray, first: Option<Hit>, max_specular_depth: u32) -> GPixel {
     let mut throughput = Vec3::ONE;
     let mut emitted = Vec3::ZERO;
-    for _ in 0..=max_specular_depth {
-        let Some(hit) = bvh.closest_hit(&ray) else { break };
+    let mut next = first;
+    for bounce in 0..=max_specular_depth {
+        if bounce > 0 {
+            next = bvh.closest_hit(&ray);
+        }
+        let Some(hit) = next else { break };
         let point = scene.surface_point(hit.triangle, hit.b1, hit.b2);
         let wo = -ray.direction;
         emitted += throughput * scene.emitted_radiance(hit.triangle, wo);

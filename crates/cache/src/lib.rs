@@ -256,6 +256,36 @@ fn block_weights(b: &Block4, p: Vec3, n: Vec3, a: f32) -> Vec4 {
     Vec4::select(usable, weight, Vec4::ZERO)
 }
 
+/// What [`Cache::gather_usable`] summed at a point.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Gathered {
+    /// Σ w_k E_k over the usable points, W/m² (weighted).
+    pub weighted_irradiance: Vec3,
+    pub weight_sum: f32,
+    pub n_used: u32,
+    /// Some usable point's irradiance is not fresh (it needs a relight).
+    pub stale: bool,
+}
+
+/// Where [`Cache::gather_usable`] records the cache points it used.
+pub trait UsedPoints {
+    fn mark(&mut self, point: u32, used: bool);
+}
+
+/// Records nothing.
+impl UsedPoints for () {
+    #[inline(always)]
+    fn mark(&mut self, _: u32, _: bool) {}
+}
+
+/// One bit per cache point (`point / 64`, bit `point % 64`); the slice must cover every point.
+impl UsedPoints for [u64] {
+    #[inline(always)]
+    fn mark(&mut self, point: u32, used: bool) {
+        self[(point >> 6) as usize] |= (used as u64) << (point & 63);
+    }
+}
+
 /// The result of interpolating at a point.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Interpolated {
@@ -365,17 +395,57 @@ impl Cache {
     /// Ward interpolation of the irradiance at (p, n) from the usable, fresh cache points;
     /// `None` where no point is usable (a hole) or a usable point is not fresh.
     pub fn interpolate(&self, lighting: &Lighting, p: Vec3, n: Vec3, a: f32) -> Option<Interpolated> {
-        let (mut sum, mut weight_sum, mut n_used, mut stale) = (Vec3::ZERO, 0.0f32, 0u32, false);
-        self.for_each_usable(p, n, a, |k, w| {
-            let state = lighting.state(k);
-            stale |= state.w == 0.0;
+        let g = self.gather_usable(lighting, p, n, a, &mut ());
+        (g.n_used > 0 && !g.stale).then(|| Interpolated { irradiance: g.weighted_irradiance / g.weight_sum, weight_sum: g.weight_sum, n_used: g.n_used })
+    }
+
+    /// Σ w_k E_k and Σ w_k over the cache points usable at (p, n) with threshold `a`, marking
+    /// each in `used` (see [`UsedPoints`]). The inner loop over a block's four lanes has no
+    /// data-dependent branch: unusable lanes weigh 0.
+    #[inline]
+    pub fn gather_usable(&self, lighting: &Lighting, p: Vec3, n: Vec3, a: f32, used: &mut (impl UsedPoints + ?Sized)) -> Gathered {
+        let mut g = Gathered::default();
+        let Some(slot) = self.index.slot(p) else { return g };
+        let blocks = &self.blocks[self.block_offsets[slot] as usize..self.block_offsets[slot + 1] as usize];
+        let last = lighting.n_points().saturating_sub(1) as u32;
+        let (mut sum, mut weights, mut count, mut stale) = (Vec4::ZERO, Vec4::ZERO, 0u32, false);
+        for b in blocks {
+            let w = block_weights(b, p, n, a);
+            let usable = w.cmpgt(Vec4::ZERO);
+            let mask = usable.bitmask();
+            if mask == 0 {
+                continue;
+            }
             // An exact hit on a cache point has w = MAX; keep the sum finite.
-            let w = w.min(1e30);
-            sum += state.truncate() * w;
-            weight_sum += w;
-            n_used += 1;
-        });
-        (n_used > 0 && !stale).then(|| Interpolated { irradiance: sum / weight_sum, weight_sum, n_used })
+            let w = w.min(Vec4::splat(1e30));
+            for j in 0..4 {
+                // Empty lanes (id u32::MAX) read a valid state and weigh 0.
+                let id = b.id[j].min(last);
+                let state = lighting.state(id);
+                let lane_usable = mask & (1 << j) != 0;
+                used.mark(id, lane_usable);
+                stale |= lane_usable & (state.w == 0.0);
+                sum += state * w[j];
+            }
+            weights += w;
+            count += mask.count_ones();
+        }
+        g.weighted_irradiance = sum.truncate();
+        g.weight_sum = weights.element_sum();
+        g.n_used = count;
+        g.stale = stale;
+        for c in self.extra.get(slot).map_or(&[][..], Vec::as_slice) {
+            if let Some(w) = ward::usable_weight_inv(p, n, c.position, c.normal, c.inv_r0, a) {
+                let state = lighting.state(c.id);
+                used.mark(c.id, true);
+                g.stale |= state.w == 0.0;
+                let w = w.min(1e30);
+                g.weighted_irradiance += state.truncate() * w;
+                g.weight_sum += w;
+                g.n_used += 1;
+            }
+        }
+        g
     }
 
     /// Fraction of `n_samples` surface points (uniform by area, fixed stream) with no usable

@@ -113,6 +113,11 @@ impl Lighting {
         self.state[point as usize]
     }
 
+    /// Cache points this lighting has a state for.
+    pub fn n_points(&self) -> usize {
+        self.state.len()
+    }
+
     pub fn n_fresh(&self) -> usize {
         self.state.iter().filter(|s| s.w != 0.0).count()
     }

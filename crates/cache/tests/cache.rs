@@ -301,3 +301,38 @@ fn index_lookup_equals_brute_force() {
         }
     }
 }
+
+/// The branch-free gather of the renderer's first pass sums exactly what a scan of every
+/// cache point sums, reports staleness of the usable points only, and marks exactly the
+/// usable points.
+#[test]
+fn gather_usable_equals_brute_force() {
+    let f = fixture();
+    let c = &f.cache;
+    let map = photon_map(&f.scene, &f.bvh);
+    let mut lighting = Lighting::new(c);
+    lighting.relight_all(c, &f.scene, &map);
+    // Leave every third point stale.
+    lighting.invalidate();
+    let ids: Vec<u32> = (0..c.n_points() as u32).filter(|k| k % 3 != 0).collect();
+    lighting.relight(c, &f.scene, &map, &ids);
+    let a = c.params.a_render;
+    for site in cache::placement::area_samples(&f.scene, 2000, 78) {
+        let mut marks = vec![0u64; c.n_points().div_ceil(64)];
+        let g = c.gather_usable(&lighting, site.position, site.shading_normal, a, marks.as_mut_slice());
+        let usable: Vec<(u32, f32)> = c
+            .points()
+            .iter()
+            .enumerate()
+            .filter_map(|(k, p)| cache::usable_weight(site.position, site.shading_normal, p.position(), p.normal(), p.r0, a).map(|w| (k as u32, w.min(1e30))))
+            .collect();
+        assert_eq!(g.n_used as usize, usable.len());
+        let marked: Vec<u32> = (0..c.n_points() as u32).filter(|&k| marks[(k >> 6) as usize] >> (k & 63) & 1 == 1).collect();
+        assert_eq!(marked, usable.iter().map(|u| u.0).collect::<Vec<_>>());
+        assert_eq!(g.stale, usable.iter().any(|(k, _)| !lighting.is_fresh(*k)));
+        let weight: f32 = usable.iter().map(|u| u.1).sum();
+        let sum: Vec3 = usable.iter().map(|&(k, w)| lighting.irradiance(k) * w).sum();
+        assert!((g.weight_sum - weight).abs() <= 1e-4 * weight.max(1.0), "{} vs {weight}", g.weight_sum);
+        assert!((g.weighted_irradiance - sum).length() <= 1e-4 * sum.length().max(1e-6), "{} vs {sum}", g.weighted_irradiance);
+    }
+}

@@ -171,20 +171,36 @@ pub fn tile_order(width: u32, height: u32, tile: u32) -> Vec<usize> {
 /// pixel depends only on its index). Returns `false`, with `out` partly written, when
 /// `cancel` was raised (checked before each band).
 pub(crate) fn fill_tiled<T: Send>(out: &mut [T], width: usize, cancel: Option<&AtomicBool>, f: impl Fn(usize) -> T + Sync) -> bool {
-    out.par_chunks_mut(width * TILE).enumerate().all(|(band, rows)| {
-        if cancel.is_some_and(|c| c.load(Ordering::Relaxed)) {
-            return false;
-        }
-        let first = band * TILE * width;
-        for x0 in (0..width).step_by(TILE) {
-            for y in 0..rows.len() / width {
-                for x in x0..(x0 + TILE).min(width) {
-                    rows[y * width + x] = f(first + y * width + x);
+    fill_tiled_with(out, width, cancel, || (), |_, i| f(i)).is_some()
+}
+
+/// [`fill_tiled`] where each band also has a state of its own (`init()`, passed to `f`):
+/// returns the bands' states, or `None` when cancelled.
+pub(crate) fn fill_tiled_with<T: Send, S: Send>(
+    out: &mut [T],
+    width: usize,
+    cancel: Option<&AtomicBool>,
+    init: impl Fn() -> S + Sync,
+    f: impl Fn(&mut S, usize) -> T + Sync,
+) -> Option<Vec<S>> {
+    out.par_chunks_mut(width * TILE)
+        .enumerate()
+        .map(|(band, rows)| {
+            if cancel.is_some_and(|c| c.load(Ordering::Relaxed)) {
+                return None;
+            }
+            let mut state = init();
+            let first = band * TILE * width;
+            for x0 in (0..width).step_by(TILE) {
+                for y in 0..rows.len() / width {
+                    for x in x0..(x0 + TILE).min(width) {
+                        rows[y * width + x] = f(&mut state, first + y * width + x);
+                    }
                 }
             }
-        }
-        true
-    })
+            Some(state)
+        })
+        .collect()
 }
 
 /// Stream of the area-light shadow samples.
@@ -401,7 +417,7 @@ impl Renderer {
         let t = Instant::now();
         let a = self.settings.a_render.unwrap_or(self.cache.params.a_render);
         let gbuffer = self.gbuffer.as_ref().expect("built");
-        let used: Vec<AtomicBool> = (0..self.cache.n_points()).map(|_| AtomicBool::new(false)).collect();
+        let words = self.cache.n_points().div_ceil(64);
 
         #[derive(Clone, Copy, PartialEq)]
         enum Pass {
@@ -412,33 +428,26 @@ impl Renderer {
         }
         let (cache, lighting) = (&self.cache, &self.lighting);
         let mut first = vec![Pass::Background; gbuffer.pixels.len()];
-        fill_tiled(&mut first, gbuffer.width as usize, None, |i| {
+        // Each band marks the cache points its pixels use in a bitset of its own.
+        let marks = fill_tiled_with(&mut first, gbuffer.width as usize, None, || vec![0u64; words], |used, i| {
             let Some(s) = gbuffer.pixels[i].surface.as_ref() else { return Pass::Background };
-            let (mut sum, mut weights, mut any, mut stale) = (Vec3::ZERO, 0.0f32, false, false);
-            cache.for_each_usable(s.position, s.shading_normal, a, |k, w| {
-                any = true;
-                // Read before writing: most points are marked already by a neighbour.
-                let mark = &used[k as usize];
-                if !mark.load(Ordering::Relaxed) {
-                    mark.store(true, Ordering::Relaxed);
-                }
-                let state = lighting.state(k);
-                stale |= state.w == 0.0;
-                let w = w.min(1e30);
-                sum += state.truncate() * w;
-                weights += w;
-            });
-            match (any, stale) {
+            let g = cache.gather_usable(lighting, s.position, s.shading_normal, a, used.as_mut_slice());
+            match (g.n_used > 0, g.stale) {
                 (false, _) => Pass::Hole,
                 (true, true) => Pass::Stale,
-                (true, false) => Pass::Done(s.albedo / PI * (sum / weights)),
+                (true, false) => Pass::Done(s.albedo / PI * (g.weighted_irradiance / g.weight_sum)),
             }
-        });
+        })
+        .expect("not cancellable");
+        let mut used = vec![0u64; words];
+        for band in &marks {
+            used.iter_mut().zip(band).for_each(|(u, b)| *u |= b);
+        }
         let first_ms = t.elapsed().as_secs_f64() * 1e3;
 
         // Relight the stale points pixels use.
         let t = Instant::now();
-        let mut used_ids: Vec<u32> = used.iter().enumerate().filter(|(_, u)| u.load(Ordering::Relaxed)).map(|(k, _)| k as u32).collect();
+        let mut used_ids: Vec<u32> = (0..self.cache.n_points() as u32).filter(|&k| used[(k >> 6) as usize] >> (k & 63) & 1 == 1).collect();
         stats.cache_points_used = used_ids.len();
         let map = self.photon_map.as_ref().expect("built");
         let relit = self.lighting.relight(&self.cache, &self.scene, map, &used_ids);

@@ -90,13 +90,14 @@ fn shade_view(scene: &Scene, bvh: &Bvh, size: u32, irradiance: impl Fn(usize, &r
     use rayon::prelude::*;
     let g = render::GBuffer::build(scene, bvh, &scene.cameras[0], size, size, 8);
     let emitters = render::direct::EmitterSampler::new(scene);
+    let shadows = render::direct::Shadows::build(scene);
     let pixels = g
         .pixels
         .par_iter()
         .enumerate()
         .map(|(i, px)| {
             let reflected = px.surface.map_or(Vec3::ZERO, |s| {
-                let direct = render::direct::direct_radiance(scene, bvh, &emitters, &s, 16, 0x00d1_2ec7, i as u64);
+                let direct = render::direct::direct_radiance(scene, bvh, &shadows, &emitters, &s, 16, 0x00d1_2ec7, i as u64);
                 direct + s.albedo / std::f32::consts::PI * irradiance(i, &s)
             });
             px.emitted + px.throughput * reflected

@@ -27,6 +27,7 @@ pub mod bvh;
 pub mod fs;
 pub mod gltf_export;
 pub mod gltf_import;
+pub mod light_grid;
 pub mod raster;
 pub mod sampling;
 pub mod scene;

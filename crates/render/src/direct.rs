@@ -3,7 +3,8 @@
 
 use crate::gbuffer::Surface;
 use geometry::sampling::{Rng, uniform_triangle};
-use geometry::{Bvh, LightKind, Scene};
+use geometry::light_grid::LightGrid;
+use geometry::{Bvh, LightKind, Ray, Scene};
 use glam::Vec3;
 use std::f32::consts::PI;
 
@@ -53,12 +54,52 @@ impl EmitterSampler {
     }
 }
 
+/// How shadow rays towards the scene's punctual lights are answered: by the BVH, or for
+/// point and spot lights by a [`LightGrid`] built for the light's position — the same
+/// answers (the grid runs the same exact test on fewer triangles), several times faster,
+/// and reusable while only the camera moves.
+pub struct Shadows {
+    /// Per light of the scene (same order), its grid if it has one.
+    grids: Vec<Option<LightGrid>>,
+}
+
+/// Texels per cube face of the shadow grids.
+pub const SHADOW_GRID_RESOLUTION: u32 = 256;
+
+impl Shadows {
+    /// Every shadow ray through the BVH.
+    pub fn bvh_only() -> Shadows {
+        Shadows { grids: Vec::new() }
+    }
+
+    /// Grids for the scene's point and spot lights (directional lights use the BVH).
+    pub fn build(scene: &Scene) -> Shadows {
+        let grids = scene
+            .lights
+            .iter()
+            .map(|l| match l.kind {
+                LightKind::Point { position } | LightKind::Spot { position, .. } => Some(LightGrid::build(scene, position, SHADOW_GRID_RESOLUTION)),
+                LightKind::Directional { .. } => None,
+            })
+            .collect();
+        Shadows { grids }
+    }
+
+    #[inline]
+    fn occluded(&self, bvh: &Bvh, light: usize, ray: &Ray) -> bool {
+        match self.grids.get(light) {
+            Some(Some(grid)) => grid.occluded(ray),
+            _ => bvh.occluded(ray),
+        }
+    }
+}
+
 /// Irradiance at a diffuse point (position `p`, geometric and shading normals on the lit
 /// side) from the punctual and directional lights, W/m², with one shadow ray each:
 /// E = I·cos θ/d² (× the spot falloff) or E_⊥·cos θ.
-pub fn punctual_irradiance(scene: &Scene, bvh: &Bvh, p: Vec3, ng: Vec3, ns: Vec3) -> Vec3 {
+pub fn punctual_irradiance(scene: &Scene, bvh: &Bvh, shadows: &Shadows, p: Vec3, ng: Vec3, ns: Vec3) -> Vec3 {
     let mut irradiance = Vec3::ZERO;
-    for light in &scene.lights {
+    for (index, light) in scene.lights.iter().enumerate() {
         let (towards, distance2, intensity) = match light.kind {
             LightKind::Point { position } => (position - p, (position - p).length_squared(), light.intensity),
             LightKind::Spot { position, direction, cone } => {
@@ -77,7 +118,7 @@ pub fn punctual_irradiance(scene: &Scene, bvh: &Bvh, p: Vec3, ng: Vec3, ns: Vec3
         }
         let visible = match light.kind {
             LightKind::Directional { .. } => !bvh.occluded(&bvh.spawn_ray(p, ng, wi)),
-            _ => bvh.spawn_ray_to(p, ng, p + towards).is_some_and(|ray| !bvh.occluded(&ray)),
+            _ => bvh.spawn_ray_to(p, ng, p + towards).is_some_and(|ray| !shadows.occluded(bvh, index, &ray)),
         };
         if visible {
             irradiance += intensity * (cos / distance2);
@@ -112,9 +153,10 @@ pub fn area_irradiance_sample(scene: &Scene, bvh: &Bvh, emitters: &EmitterSample
 /// Reflected direct radiance L_o at a diffuse surface (towards `surface.wo`),
 /// W/(m²·sr): (ρ/π)·E with E from every punctual light and `area_samples` stratified
 /// samples of the area lights, drawn from `Rng::for_index(seed, pixel)`.
-pub fn direct_radiance(scene: &Scene, bvh: &Bvh, emitters: &EmitterSampler, surface: &Surface, area_samples: u32, seed: u64, pixel: u64) -> Vec3 {
+#[allow(clippy::too_many_arguments)]
+pub fn direct_radiance(scene: &Scene, bvh: &Bvh, shadows: &Shadows, emitters: &EmitterSampler, surface: &Surface, area_samples: u32, seed: u64, pixel: u64) -> Vec3 {
     let (p, ng, ns) = (surface.position, surface.geometric_normal, surface.shading_normal);
-    let mut irradiance = punctual_irradiance(scene, bvh, p, ng, ns);
+    let mut irradiance = punctual_irradiance(scene, bvh, shadows, p, ng, ns);
     if area_samples > 0 && !emitters.is_empty() {
         let mut rng = Rng::for_index(seed, pixel);
         let mut sum = Vec3::ZERO;

@@ -128,6 +128,11 @@ pub struct Renderer {
     lighting: Lighting,
     settings: RenderSettings,
     emitters: EmitterSampler,
+    /// Shadow grids: built for the current lights on the first frame after the frame that
+    /// changed them (a light being dragged changes every frame, and a grid would not pay
+    /// for itself; a camera moving under resting lights reuses it frame after frame).
+    shadows: direct::Shadows,
+    shadows_ready: bool,
     photon_map: Option<PhotonMap>,
     gbuffer: Option<GBuffer>,
     /// The lights the photon map, direct and indirect light are for.
@@ -218,7 +223,7 @@ impl Renderer {
         let lighting = Lighting::new(&cache);
         let emitters = EmitterSampler::new(&scene);
         let image = Image::new(settings.width, settings.height);
-        Ok(Renderer { scene, bvh, cache, lighting, settings, emitters, photon_map: None, gbuffer: None, lights: None, direct: Vec::new(), direct_passes: 0, indirect: Vec::new(), last_used: None, image, frame: 0 })
+        Ok(Renderer { scene, bvh, cache, lighting, settings, emitters, shadows: direct::Shadows::bvh_only(), shadows_ready: false, photon_map: None, gbuffer: None, lights: None, direct: Vec::new(), direct_passes: 0, indirect: Vec::new(), last_used: None, image, frame: 0 })
     }
 
     pub fn scene(&self) -> &Scene {
@@ -291,6 +296,12 @@ impl Renderer {
         }
         // Direct light: both a camera and a light change invalidate it.
         let t = Instant::now();
+        if lights_changed {
+            self.shadows = direct::Shadows::bvh_only();
+            self.shadows_ready = false;
+        } else {
+            self.prepare_shadows();
+        }
         self.direct = self.direct_pass(DIRECT_STREAM, None).expect("not cancellable");
         self.direct_passes = 1;
         stats.direct_ms = t.elapsed().as_secs_f64() * 1e3;
@@ -315,14 +326,22 @@ impl Renderer {
         Ok(stats)
     }
 
+    /// Builds the shadow grids of the current lights if they are not built yet.
+    fn prepare_shadows(&mut self) {
+        if !self.shadows_ready {
+            self.shadows = direct::Shadows::build(&self.scene);
+            self.shadows_ready = true;
+        }
+    }
+
     /// One pass of direct light over the G-buffer with the area-light samples of stream
     /// `seed`; `None` when `cancel` was raised before every row was done.
     fn direct_pass(&self, seed: u64, cancel: Option<&AtomicBool>) -> Option<Vec<Vec3>> {
         let gbuffer = self.gbuffer.as_ref().expect("built");
-        let (scene, bvh, emitters, samples) = (&self.scene, &self.bvh, &self.emitters, self.settings.area_light_samples);
+        let (scene, bvh, shadows, emitters, samples) = (&self.scene, &self.bvh, &self.shadows, &self.emitters, self.settings.area_light_samples);
         let mut direct = vec![Vec3::ZERO; gbuffer.pixels.len()];
         let done = fill_tiled(&mut direct, gbuffer.width as usize, cancel, |i| {
-            gbuffer.pixels[i].surface.as_ref().map_or(Vec3::ZERO, |s| direct::direct_radiance(scene, bvh, emitters, s, samples, seed, i as u64))
+            gbuffer.pixels[i].surface.as_ref().map_or(Vec3::ZERO, |s| direct::direct_radiance(scene, bvh, shadows, emitters, s, samples, seed, i as u64))
         });
         done.then_some(direct)
     }
@@ -353,6 +372,7 @@ impl Renderer {
             return None;
         }
         let t = Instant::now();
+        self.prepare_shadows();
         let pass = self.direct_pass(DIRECT_STREAM.wrapping_add(self.direct_passes as u64), Some(cancel))?;
         let n = self.direct_passes as f32;
         self.direct.par_iter_mut().zip(&pass).for_each(|(d, p)| *d = (*d * n + *p) / (n + 1.0));

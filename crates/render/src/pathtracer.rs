@@ -141,5 +141,5 @@ pub fn radiance(scene: &Scene, bvh: &Bvh, emitters: &EmitterSampler, mut ray: Ra
 /// ray each), area lights by one power-proportional sample.
 fn direct_irradiance(scene: &Scene, bvh: &Bvh, emitters: &EmitterSampler, p: Vec3, ng: Vec3, ns: Vec3, rng: &mut Rng) -> Vec3 {
     let (u_pick, u_point) = (rng.next_f32(), rng.next_vec2());
-    direct::punctual_irradiance(scene, bvh, p, ng, ns) + direct::area_irradiance_sample(scene, bvh, emitters, p, ng, ns, u_pick, u_point)
+    direct::punctual_irradiance(scene, bvh, &direct::Shadows::bvh_only(), p, ng, ns) + direct::area_irradiance_sample(scene, bvh, emitters, p, ng, ns, u_pick, u_point)
 }

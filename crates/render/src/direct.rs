@@ -156,16 +156,23 @@ pub fn area_irradiance_sample(scene: &Scene, bvh: &Bvh, emitters: &EmitterSample
 #[allow(clippy::too_many_arguments)]
 pub fn direct_radiance(scene: &Scene, bvh: &Bvh, shadows: &Shadows, emitters: &EmitterSampler, surface: &Surface, area_samples: u32, seed: u64, pixel: u64) -> Vec3 {
     let (p, ng, ns) = (surface.position, surface.geometric_normal, surface.shading_normal);
-    let mut irradiance = punctual_irradiance(scene, bvh, shadows, p, ng, ns);
-    if area_samples > 0 && !emitters.is_empty() {
-        let mut rng = Rng::for_index(seed, pixel);
-        let mut sum = Vec3::ZERO;
-        for s in 0..area_samples {
-            // Stratified in the emitter choice, random on the triangle.
-            let u = (s as f32 + rng.next_f32()) / area_samples as f32;
-            sum += area_irradiance_sample(scene, bvh, emitters, p, ng, ns, u.min(1.0 - f32::EPSILON), rng.next_vec2());
-        }
-        irradiance += sum / area_samples as f32;
-    }
+    let irradiance = punctual_irradiance(scene, bvh, shadows, p, ng, ns) + area_irradiance(scene, bvh, emitters, surface, area_samples, seed, pixel);
     surface.albedo / PI * irradiance
+}
+
+/// The area lights' irradiance at a diffuse surface, W/m²: the mean of `area_samples`
+/// samples stratified in the emitter choice (random on the triangle), drawn from
+/// `Rng::for_index(seed, pixel)`; zero without samples or emitters.
+pub fn area_irradiance(scene: &Scene, bvh: &Bvh, emitters: &EmitterSampler, surface: &Surface, area_samples: u32, seed: u64, pixel: u64) -> Vec3 {
+    if area_samples == 0 || emitters.is_empty() {
+        return Vec3::ZERO;
+    }
+    let (p, ng, ns) = (surface.position, surface.geometric_normal, surface.shading_normal);
+    let mut rng = Rng::for_index(seed, pixel);
+    let mut sum = Vec3::ZERO;
+    for s in 0..area_samples {
+        let u = (s as f32 + rng.next_f32()) / area_samples as f32;
+        sum += area_irradiance_sample(scene, bvh, emitters, p, ng, ns, u.min(1.0 - f32::EPSILON), rng.next_vec2());
+    }
+    sum / area_samples as f32
 }

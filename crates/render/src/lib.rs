@@ -137,9 +137,14 @@ pub struct Renderer {
     gbuffer: Option<GBuffer>,
     /// The lights the photon map, direct and indirect light are for.
     lights: Option<Vec<Light>>,
-    /// Reflected direct radiance per pixel at the first diffuse surface, W/(m²·sr): the
-    /// mean of `direct_passes` independent passes of `area_light_samples` samples each.
+    /// Reflected direct radiance per pixel at the first diffuse surface, W/(m²·sr):
+    /// `punctual` + `area`.
     direct: Vec<Vec3>,
+    /// Of the punctual and directional lights (exact, computed once per frame).
+    punctual: Vec<Vec3>,
+    /// Of the area lights: the mean of `direct_passes` independent passes of
+    /// `area_light_samples` samples each.
+    area: Vec<Vec3>,
     direct_passes: u32,
     /// Reflected indirect radiance per pixel (cache interpolation + caustic map), W/(m²·sr).
     indirect: Vec<Vec3>,
@@ -223,7 +228,7 @@ impl Renderer {
         let lighting = Lighting::new(&cache);
         let emitters = EmitterSampler::new(&scene);
         let image = Image::new(settings.width, settings.height);
-        Ok(Renderer { scene, bvh, cache, lighting, settings, emitters, shadows: direct::Shadows::bvh_only(), shadows_ready: false, photon_map: None, gbuffer: None, lights: None, direct: Vec::new(), direct_passes: 0, indirect: Vec::new(), last_used: None, image, frame: 0 })
+        Ok(Renderer { scene, bvh, cache, lighting, settings, emitters, shadows: direct::Shadows::bvh_only(), shadows_ready: false, photon_map: None, gbuffer: None, lights: None, direct: Vec::new(), punctual: Vec::new(), area: Vec::new(), direct_passes: 0, indirect: Vec::new(), last_used: None, image, frame: 0 })
     }
 
     pub fn scene(&self) -> &Scene {
@@ -302,8 +307,10 @@ impl Renderer {
         } else {
             self.prepare_shadows();
         }
-        self.direct = self.direct_pass(DIRECT_STREAM, None).expect("not cancellable");
+        let pass = self.direct_pass(DIRECT_STREAM, true, None).expect("not cancellable");
+        (self.punctual, self.area) = pass.into_iter().unzip();
         self.direct_passes = 1;
+        self.sum_direct();
         stats.direct_ms = t.elapsed().as_secs_f64() * 1e3;
 
         if camera_changed {
@@ -334,16 +341,26 @@ impl Renderer {
         }
     }
 
-    /// One pass of direct light over the G-buffer with the area-light samples of stream
-    /// `seed`; `None` when `cancel` was raised before every row was done.
-    fn direct_pass(&self, seed: u64, cancel: Option<&AtomicBool>) -> Option<Vec<Vec3>> {
+    /// One pass of direct light over the G-buffer: per pixel, the reflected radiance of the
+    /// punctual lights (if `punctual`, else zero) and of the area lights with the samples of
+    /// stream `seed`; `None` when `cancel` was raised before every band was done.
+    fn direct_pass(&self, seed: u64, punctual: bool, cancel: Option<&AtomicBool>) -> Option<Vec<(Vec3, Vec3)>> {
         let gbuffer = self.gbuffer.as_ref().expect("built");
         let (scene, bvh, shadows, emitters, samples) = (&self.scene, &self.bvh, &self.shadows, &self.emitters, self.settings.area_light_samples);
-        let mut direct = vec![Vec3::ZERO; gbuffer.pixels.len()];
+        let mut direct = vec![(Vec3::ZERO, Vec3::ZERO); gbuffer.pixels.len()];
         let done = fill_tiled(&mut direct, gbuffer.width as usize, cancel, |i| {
-            gbuffer.pixels[i].surface.as_ref().map_or(Vec3::ZERO, |s| direct::direct_radiance(scene, bvh, shadows, emitters, s, samples, seed, i as u64))
+            let Some(s) = gbuffer.pixels[i].surface.as_ref() else { return (Vec3::ZERO, Vec3::ZERO) };
+            let to_radiance = s.albedo / PI;
+            let from_punctual = if punctual { direct::punctual_irradiance(scene, bvh, shadows, s.position, s.geometric_normal, s.shading_normal) } else { Vec3::ZERO };
+            let from_area = direct::area_irradiance(scene, bvh, emitters, s, samples, seed, i as u64);
+            (to_radiance * from_punctual, to_radiance * from_area)
         });
         done.then_some(direct)
+    }
+
+    /// direct = punctual + area.
+    fn sum_direct(&mut self) {
+        self.direct = self.punctual.par_iter().zip(&self.area).map(|(p, a)| *p + *a).collect();
     }
 
     /// The image from the G-buffer and the direct and indirect buffers.
@@ -373,10 +390,12 @@ impl Renderer {
         }
         let t = Instant::now();
         self.prepare_shadows();
-        let pass = self.direct_pass(DIRECT_STREAM.wrapping_add(self.direct_passes as u64), Some(cancel))?;
+        // Only the area lights: the punctual part is exact already.
+        let pass = self.direct_pass(DIRECT_STREAM.wrapping_add(self.direct_passes as u64), false, Some(cancel))?;
         let n = self.direct_passes as f32;
-        self.direct.par_iter_mut().zip(&pass).for_each(|(d, p)| *d = (*d * n + *p) / (n + 1.0));
+        self.area.par_iter_mut().zip(&pass).for_each(|(a, p)| *a = (*a * n + p.1) / (n + 1.0));
         self.direct_passes += 1;
+        self.sum_direct();
         self.compose();
         Some(Refinement { area_samples_per_pixel: self.area_samples_per_pixel(), ms: t.elapsed().as_secs_f64() * 1e3 })
     }

@@ -308,7 +308,7 @@ impl Renderer {
             self.prepare_shadows();
         }
         let pass = self.direct_pass(DIRECT_STREAM, true, None).expect("not cancellable");
-        (self.punctual, self.area) = pass.into_iter().unzip();
+        (self.punctual, self.area) = pass.into_par_iter().unzip();
         self.direct_passes = 1;
         self.sum_direct();
         stats.direct_ms = t.elapsed().as_secs_f64() * 1e3;

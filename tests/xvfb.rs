@@ -251,6 +251,16 @@ impl Viewer {
         Ok(screen.crop(x, y, w, h))
     }
 
+    /// Waits for a frame whose log line contains `change` (e.g. " lights:") and for the
+    /// refinement after it to end, then photographs the window.
+    pub fn settled_screenshot(&mut self, display: &Display, change: &str, timeout: Duration) -> Result<Screenshot, String> {
+        self.wait_for(change, timeout)?;
+        self.wait_for("converged", timeout)?;
+        // The window presents the last picture just after the render thread logs it.
+        std::thread::sleep(Duration::from_millis(500));
+        self.screenshot(display)
+    }
+
     /// Whether the process is still running.
     pub fn running(&mut self) -> bool {
         matches!(self.process.try_wait(), Ok(None))

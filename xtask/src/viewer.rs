@@ -44,19 +44,14 @@ pub fn screenshots() -> Result<()> {
     let out_arg = work.to_string_lossy().into_owned();
     let args = ["view", "builtin:cornell-spheres", "--cache", &cache_arg, "--size", "512x512", "--out", &out_arg, "--max-area-samples", "64"];
     let mut viewer = Viewer::start(&exe, &args, &[], &display, Duration::from_secs(60)).map_err(|e| anyhow!(e))?;
-    let timeout = Duration::from_secs(120);
-    let settle = || std::thread::sleep(Duration::from_millis(400));
-    viewer.wait_for("converged", timeout).map_err(|e| anyhow!(e))?;
-    settle();
     let docs = root.join("docs");
-    let save = |viewer: &Viewer, name: &str| -> Result<()> {
-        let shot = viewer.screenshot(&display).map_err(|e| anyhow!(e))?;
+    let save = |shot: tests::xvfb::Screenshot, name: &str| -> Result<()> {
         let path = docs.join(name);
         geometry::fs::write_atomic(&path, &shot.encode_png()).with_context(|| format!("writing {}", path.display()))?;
         println!("wrote {} ({}×{})", path.display(), shot.width, shot.height);
         Ok(())
     };
-    save(&viewer, "viewer.png")?;
+    save(viewer.settled_screenshot(&display, " first:", Duration::from_secs(120)).map_err(|e| anyhow!(e))?, "viewer.png")?;
     // The cache points (fig. 5) and the Ward weight sums: V three and four times.
     // Keys go to the focused window through XTEST (synthetic events sent to a window are
     // ignored by winit, as by most programs).
@@ -65,8 +60,9 @@ pub fn screenshots() -> Result<()> {
         for _ in 0..presses {
             display.xdotool(&["key", "v"]).map_err(|e| anyhow!(e))?;
         }
+        // Switching views logs nothing: give the redisplay time.
         std::thread::sleep(Duration::from_millis(1500));
-        save(&viewer, name)?;
+        save(viewer.screenshot(&display).map_err(|e| anyhow!(e))?, name)?;
     }
     Ok(())
 }

@@ -79,10 +79,7 @@ fn the_viewer_follows_keys_and_mouse() {
     let (cache_arg, out_arg) = (cache.to_string_lossy().into_owned(), dir.to_string_lossy().into_owned());
     let args = ["view", "builtin:cornell-spheres", "--cache", &cache_arg, "--size", "256x256", "--no-overlay", "--max-area-samples", "8", "--photons", "20000", "--out", &out_arg];
     let mut viewer = Viewer::start(&exe(), &args, &[], &display, TIMEOUT).unwrap();
-    viewer.wait_for("converged", TIMEOUT).unwrap();
-    let settle = || std::thread::sleep(Duration::from_millis(500));
-    settle();
-    let at_rest = viewer.screenshot(&display).unwrap();
+    let at_rest = viewer.settled_screenshot(&display, " first:", TIMEOUT).unwrap();
     assert_eq!((at_rest.width, at_rest.height), (256, 256));
     let mean = at_rest.luminance().iter().sum::<f32>() / (256.0 * 256.0);
     assert!(mean > 20.0, "the window shows the scene, not a black frame (mean luminance {mean})");
@@ -95,10 +92,7 @@ fn the_viewer_follows_keys_and_mouse() {
     display.xdotool(&["keydown", "Right"]).unwrap();
     std::thread::sleep(Duration::from_millis(700));
     display.xdotool(&["keyup", "Right"]).unwrap();
-    viewer.wait_for(" lights:", TIMEOUT).unwrap();
-    viewer.wait_for("converged", TIMEOUT).unwrap();
-    settle();
-    let light_moved = viewer.screenshot(&display).unwrap();
+    let light_moved = viewer.settled_screenshot(&display, " lights:", TIMEOUT).unwrap();
     let (brighter, darker, change) = centroids_of_change(&at_rest, &light_moved);
     eprintln!("light moved: mean |Δ| {change:.2}, brighter at x = {brighter:.1}, darker at x = {darker:.1}");
     assert!(change > 1.0, "moving the light changed the picture (mean |Δ| {change:.2} of 255)");
@@ -115,10 +109,7 @@ fn the_viewer_follows_keys_and_mouse() {
         std::thread::sleep(Duration::from_millis(30));
     }
     display.xdotool(&["mouseup", "3"]).unwrap();
-    viewer.wait_for(" camera:", TIMEOUT).unwrap();
-    viewer.wait_for("converged", TIMEOUT).unwrap();
-    settle();
-    let panned = viewer.screenshot(&display).unwrap();
+    let panned = viewer.settled_screenshot(&display, " camera:", TIMEOUT).unwrap();
     let shift = horizontal_shift(&light_moved, &panned);
     eprintln!("panned: picture moved {shift} px");
     assert!((15..=60).contains(&shift), "a 30-pixel drag right moves the picture right by about that much: measured {shift} px");

@@ -21,8 +21,9 @@ const POINT_COLOUR: u32 = 0x0014_28ff;
 
 /// The picture of the renderer's last frame in `mode`, tone-mapped with `exposure` (a
 /// multiplier on radiance). `cache_points` are the pixels where a cache point is visible
-/// (see `render::figures::visible_cache_points`); only the cache-point view uses them.
-pub fn picture(renderer: &Renderer, mode: ViewMode, exposure: f32, cache_points: &[(u32, u32)]) -> Picture {
+/// (see `render::figures::visible_cache_points`), `weight_sums` the frame's
+/// `Renderer::ward_weight_sums`; only the cache-point and the weight view use them.
+pub fn picture(renderer: &Renderer, mode: ViewMode, exposure: f32, cache_points: &[(u32, u32)], weight_sums: &[f32]) -> Picture {
     let full = renderer.image();
     let (width, height) = (full.width, full.height);
     let gbuffer = renderer.gbuffer().expect("a frame was rendered");
@@ -34,7 +35,7 @@ pub fn picture(renderer: &Renderer, mode: ViewMode, exposure: f32, cache_points:
         ViewMode::IndirectOnly => gbuffer.pixels.iter().zip(renderer.indirect_radiance()).map(|(px, &l)| if px.surface.is_some() { px.throughput * l } else { Vec3::ZERO }).collect(),
         ViewMode::WardWeights => {
             weights = true;
-            renderer.ward_weight_sums().into_iter().map(Vec3::splat).collect()
+            weight_sums.iter().map(|&w| Vec3::splat(w)).collect()
         }
     };
     let pixels: Vec<u32> = if weights {

@@ -143,6 +143,9 @@ fn render_loop(mut renderer: Renderer, settings: WorkerSettings, shared: &Shared
     let mut refining = false;
     // Visible cache points, for the camera they were found from.
     let mut points: Option<(Camera, Vec<(u32, u32)>)> = None;
+    // Ward weight sums, for the renderer frame they were summed for (refinement passes
+    // do not change them).
+    let mut weights: Option<(usize, Vec<f32>)> = None;
     loop {
         let next = {
             let mut state = shared.lock();
@@ -206,8 +209,12 @@ fn render_loop(mut renderer: Renderer, settings: WorkerSettings, shared: &Shared
             let (w, h) = (renderer.settings().width, renderer.settings().height);
             points = Some((request.camera.clone(), render::figures::visible_cache_points(renderer.bvh(), renderer.cache(), &request.camera, w, h)));
         }
+        if request.mode == crate::controls::ViewMode::WardWeights && weights.as_ref().is_none_or(|(f, _)| *f != stats.frame) {
+            weights = Some((stats.frame, renderer.ward_weight_sums()));
+        }
         let dots = points.as_ref().map_or(&[][..], |(_, p)| &p[..]);
-        let picture = picture(&renderer, request.mode, exposure, dots);
+        let sums = weights.as_ref().map_or(&[][..], |(_, w)| &w[..]);
+        let picture = picture(&renderer, request.mode, exposure, dots, sums);
         let shown = Shown { picture, origin, stats: stats.clone(), area_samples_per_pixel: renderer.area_samples_per_pixel(), converged: !refining, exposure, ms, request: request.clone() };
         shared.lock().shown = Some(shown);
         current = Some(request);

@@ -112,7 +112,7 @@ fn mrays_per_second(rays: &[Ray], mut trace: impl FnMut(&[Ray]) -> usize) -> (f6
 fn rays(options: &Options) -> Result<()> {
     if !options.json {
         println!("bench rays — {} threads, medians of 5 runs", options.threads);
-        println!("{:<6} {:>9} {:>9} {:>9} {:>12} {:>12} {:>12} {:>11}", "scene", "triangles", "nodes", "build ms", "closest Mr/s", "occl. Mr/s", "primary Mr/s", "visits/ray");
+        println!("{:<6} {:>9} {:>9} {:>9} {:>12} {:>12} {:>12} {:>11} {:>12} {:>9}", "scene", "triangles", "nodes", "build ms", "closest Mr/s", "occl. Mr/s", "primary Mr/s", "visits/ray", "occl. visits", "occluded");
     }
     for (label, name) in crate::PAPER_SCENES {
         let scene = load(name);
@@ -127,6 +127,9 @@ fn rays(options: &Options) -> Result<()> {
         let (primary_mrays, primary_hits) = mrays_per_second(&primary, closest);
         let visits: u64 = incoherent.par_iter().map(|r| bvh.closest_hit_counting(r).1 as u64).sum();
         let node_visits_per_ray = visits as f64 / incoherent.len() as f64;
+        let (occluded, occlusion_visits) = shadow.par_iter().map(|r| bvh.occluded_counting(r)).map(|(o, v)| (o as u64, v as u64)).reduce(|| (0, 0), |a, b| (a.0 + b.0, a.1 + b.1));
+        let occlusion_visits_per_ray = occlusion_visits as f64 / shadow.len() as f64;
+        let occluded_fraction = occluded as f64 / shadow.len() as f64;
         // Sanity: rays from inside a closed box all hit something.
         debug_assert!(closest_hits > incoherent.len() * 9 / 10 && primary_hits > 0);
         if options.json {
@@ -136,12 +139,13 @@ fn rays(options: &Options) -> Result<()> {
                     "scene": label, "name": name, "triangles": scene.n_triangles(), "threads": options.threads,
                     "nodes": bvh.n_nodes(), "build_ms": build_ms, "closest_mrays": closest_mrays,
                     "occlusion_mrays": occlusion_mrays, "primary_mrays": primary_mrays,
-                    "node_visits_per_ray": node_visits_per_ray,
+                    "node_visits_per_ray": node_visits_per_ray, "occlusion_visits_per_ray": occlusion_visits_per_ray,
+                    "occluded_fraction": occluded_fraction,
                 })
             );
         } else {
             println!(
-                "{:<6} {:>9} {:>9} {:>9.1} {:>12.2} {:>12.2} {:>12.2} {:>11.1}",
+                "{:<6} {:>9} {:>9} {:>9.1} {:>12.2} {:>12.2} {:>12.2} {:>11.1} {:>12.1} {:>9.3}",
                 label,
                 scene.n_triangles(),
                 bvh.n_nodes(),
@@ -149,7 +153,9 @@ fn rays(options: &Options) -> Result<()> {
                 closest_mrays,
                 occlusion_mrays,
                 primary_mrays,
-                node_visits_per_ray
+                node_visits_per_ray,
+                occlusion_visits_per_ray,
+                occluded_fraction
             );
         }
     }

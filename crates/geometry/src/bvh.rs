@@ -11,7 +11,7 @@
 //!    slip between two triangles). We intersect with the watertight test of Woop, Benthin and
 //!    Wald (JCGT 2013) instead, on our own copy of the triangles in BVH order.
 //!
-//! Two more, found here while testing the above:
+//! Three more, found here while testing the above:
 //! 4. The node slab test is not robust for flat boxes (every axis-aligned wall has them): a
 //!    ray through the corner where two flat leaf boxes meet can miss both. The BVH is built
 //!    over triangle boxes padded by a few ulps ([`padded_aabb`]), so no box is flat and
@@ -20,6 +20,10 @@
 //!    which would blind every query in a scene 1e-4 m in size. The ray handed to obvhs
 //!    starts [`TRAVERSAL_BACKOFF`] behind the real origin, so nothing in front of the real
 //!    origin is culled; triangles are still tested against the real ray.
+//! 6. A `break` in the primitive block of obvhs' `traverse!` macro leaves only its loop over
+//!    the leaf's primitives, not the traversal: an occlusion query that breaks on its first
+//!    hit goes on visiting every node the segment crosses. [`Bvh::occluded`] empties the
+//!    traversal stack before breaking; `occlusion_stops_at_the_first_hit` counts the visits.
 
 use crate::scene::{Scene, TriangleId};
 use glam::{UVec2, Vec3, Vec3A, Vec3Swizzles};
@@ -179,21 +183,47 @@ impl Bvh {
     /// Whether anything lies on the ray with `0 < t < ray.t_max`.
     #[inline]
     pub fn occluded(&self, ray: &Ray) -> bool {
+        self.traverse_occluded::<false>(ray).0
+    }
+
+    /// Whether the ray is occluded, and the number of BVH nodes visited (for benchmarks).
+    pub fn occluded_counting(&self, ray: &Ray) -> (bool, u32) {
+        self.traverse_occluded::<true>(ray)
+    }
+
+    fn traverse_occluded<const COUNT: bool>(&self, ray: &Ray) -> (bool, u32) {
         if self.cwbvh.nodes.is_empty() {
-            return false;
+            return (false, 0);
         }
         let test = WatertightRay::new(ray);
         let bvh_ray = self.obvhs_ray(ray);
         let mut state = self.cwbvh.new_traversal(bvh_ray.direction);
         let mut node;
         let mut occluded = false;
-        obvhs::traverse!(self.cwbvh, node, state, node.intersect_ray(&bvh_ray, state.oct_inv4), {
-            if test.intersect(&self.triangles[state.primitive_id as usize], ray.t_max).is_some() {
-                occluded = true;
-                break;
+        let mut visits = 0u32;
+        obvhs::traverse!(
+            self.cwbvh,
+            node,
+            state,
+            {
+                if COUNT {
+                    visits += 1;
+                }
+                node.intersect_ray(&bvh_ray, state.oct_inv4)
+            },
+            {
+                if test.intersect(&self.triangles[state.primitive_id as usize], ray.t_max).is_some() {
+                    occluded = true;
+                    // `break` here leaves only the macro's loop over the leaf's primitives;
+                    // with the stack and the current node group emptied, the traversal ends
+                    // too (pitfall 6 in the module doc).
+                    state.stack.clear();
+                    state.current_group = UVec2::ZERO;
+                    break;
+                }
             }
-        });
-        occluded
+        );
+        (occluded, visits)
     }
 
     fn traverse_closest<const COUNT: bool>(&self, ray: &Ray) -> (Option<Hit>, u32) {
@@ -625,6 +655,24 @@ mod tests {
         assert!(Bvh::build(&scene).closest_hit(&ray).is_some());
         // Unpadded boxes lose it (documenting that the padding is what keeps it).
         assert!(Bvh::build_inner(&scene, build_params(), false).closest_hit(&ray).is_none());
+    }
+
+    /// Pitfall 6: an occlusion query ends at its first hit. A segment through 64 stacked
+    /// floors is occluded by the first; without the workaround it visits every floor's nodes
+    /// (measured: 4 visits with it, 18 without, and 10 for the closest hit).
+    #[test]
+    fn occlusion_stops_at_the_first_hit() {
+        let mut parts = SceneParts { materials: vec![Material::diffuse("m", Vec3::ONE)], ..Default::default() };
+        for layer in 0..64 {
+            add_grid(&mut parts, 4, layer as f32 * 0.1, 2.0);
+        }
+        let scene = Scene::from_parts(parts, NonFinitePolicy::Reject).unwrap().0;
+        let bvh = Bvh::build(&scene);
+        let through_all = Ray::new(Vec3::new(0.13, -0.05, 0.21), Vec3::Y, 7.0);
+        let (occluded, visits) = bvh.occluded_counting(&through_all);
+        let (_, closest_visits) = bvh.closest_hit_counting(&through_all);
+        assert!(occluded);
+        assert!(visits <= closest_visits && visits < 16, "{visits} visits for an occlusion query ended by its first triangle (closest hit: {closest_visits})");
     }
 
     #[test]

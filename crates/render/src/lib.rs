@@ -14,6 +14,7 @@
 //!
 //! Depends on `geometry`, `photons` and `cache`; the CLI and the harness sit on top of it.
 
+pub mod area;
 pub mod direct;
 pub mod figures;
 pub mod gbuffer;

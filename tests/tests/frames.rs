@@ -106,8 +106,10 @@ fn no_pixel_is_left_without_indirect_light() {
     assert_eq!(dark, 0, "{dark} black pixels on surfaces");
 }
 
-/// Refinement at rest averages independent area-light passes: the direct light approaches
-/// a many-sample render, a raised cancel flag changes nothing, and a new frame starts over.
+/// Refinement at rest adds shadow samples and narrows the ratio filter: a raised cancel
+/// flag changes nothing; passes accumulate to exactly what one pass of as many samples per
+/// pixel gives (the same low-discrepancy samples), the filter narrows to the pixel itself,
+/// and the direct light converges to a many-sample render; a new frame starts over.
 #[test]
 fn refinement_converges_and_is_cancellable() {
     let scene = scene_a_with_bulb(Vec3::new(0.0, 1.5, 0.0));
@@ -115,33 +117,54 @@ fn refinement_converges_and_is_cancellable() {
     let camera = camera(&scene);
     let mut renderer = renderer(&scene, cache.clone());
     renderer.render(&camera, &scene.lights).unwrap();
-    let samples = renderer.settings().area_light_samples;
-    assert_eq!(renderer.area_samples_per_pixel(), samples);
+    let settings = renderer.settings().clone();
+    let samples = settings.area_light_samples;
+    let first = samples as f32 / (settings.moving_shadow_block * settings.moving_shadow_block) as f32;
+    assert_eq!(renderer.area_samples_per_pixel(), first);
     let one_pass = renderer.direct().to_vec();
 
     let cancel = std::sync::atomic::AtomicBool::new(true);
     assert!(renderer.refine(&cancel).is_none());
     assert_eq!(renderer.direct(), &one_pass[..], "a cancelled pass must change nothing");
     cancel.store(false, std::sync::atomic::Ordering::Relaxed);
-    for pass in 2..=16 {
+    let mut errors = Vec::new();
+    // The reference: every pixel's own ratio from 4096 samples (filter radius 0).
+    let exact = {
+        let s = render::RenderSettings { area_light_samples: 4096, moving_shadow_block: 1, ..settings.clone() };
+        let mut r = render::Renderer::new(scene.clone(), geometry::Bvh::build(&scene), cache.clone(), s).unwrap();
+        r.render(&camera, &scene.lights).unwrap();
+        assert_eq!(r.shadow_filter_radius(), 0);
+        r.direct().to_vec()
+    };
+    let error = |d: &[Vec3]| d.iter().zip(&exact).map(|(a, b)| (*a - *b).length_squared() as f64).sum::<f64>();
+    errors.push(error(&one_pass));
+    for pass in 1..=256u32 {
         let r = renderer.refine(&cancel).expect("the scene has an area light");
-        assert_eq!(r.area_samples_per_pixel, pass * samples);
+        assert_eq!(r.area_samples_per_pixel, first + (pass * samples) as f32);
+        if pass.is_power_of_two() {
+            errors.push(error(renderer.direct()));
+        }
     }
-    let refined = renderer.direct().to_vec();
     assert!(renderer.image().is_finite());
+    assert_eq!(renderer.shadow_filter_radius(), 0);
+    // The error falls as samples accumulate and the filter narrows (1 … 256 passes).
+    assert!(errors.windows(2).all(|w| w[1] < 1.05 * w[0]), "the error must keep falling: {errors:?}");
+    assert!(errors[errors.len() - 1] < 0.02 * errors[0], "256 passes should be near the 4096-sample reference: {errors:?}");
 
-    // Reference direct light: one pass with 32× the samples.
-    let mut settings = renderer.settings().clone();
-    settings.area_light_samples = 32 * samples;
-    let mut reference = render::Renderer::new(scene.clone(), geometry::Bvh::build(&scene), cache, settings).unwrap();
-    reference.render(&camera, &scene.lights).unwrap();
-    let error = |d: &[Vec3]| d.iter().zip(reference.direct()).map(|(a, b)| (*a - *b).length_squared() as f64).sum::<f64>();
-    let (e1, e16) = (error(&one_pass), error(&refined));
-    assert!(e16 < 0.2 * e1, "16 passes should cut the squared error ~16×: {e1} → {e16}");
+    // Accumulated passes are one pass of as many samples: the same samples (sample j of a
+    // pixel is the same point whichever pass draws it), summed in another order.
+    let mut one_go = render::Renderer::new(scene.clone(), geometry::Bvh::build(&scene), cache, render::RenderSettings { area_light_samples: 256, moving_shadow_block: 1, ..settings.clone() }).unwrap();
+    one_go.render(&camera, &scene.lights).unwrap();
+    let fresh = render::RenderSettings { moving_shadow_block: 1, ..settings };
+    let mut passes = render::Renderer::new(scene.clone(), geometry::Bvh::build(&scene), one_go.cache().clone(), fresh).unwrap();
+    passes.render(&camera, &scene.lights).unwrap();
+    passes.refine_to(256);
+    let largest = one_go.direct().iter().zip(passes.direct()).map(|(a, b)| ((*a - *b).abs().max_element() / a.max_element().max(1e-6)) as f64).fold(0.0, f64::max);
+    assert!(largest < 1e-4, "256 passes of one sample differ from one pass of 256 by {largest}");
 
-    // A camera move starts the direct light over at one pass.
+    // A camera move starts the shadows over.
     let mut moved = camera.clone();
     moved.eye += Vec3::new(0.05, 0.0, 0.0);
     renderer.render(&moved, &scene.lights).unwrap();
-    assert_eq!(renderer.area_samples_per_pixel(), samples);
+    assert_eq!(renderer.area_samples_per_pixel(), first);
 }

@@ -408,6 +408,8 @@ fn frames_bench(options: &Options) -> Result<()> {
                         "camera_indirect_ms": stage(&camera, |s| s.indirect_ms), "camera_relight_ms": stage(&camera, |s| s.relight_ms),
                         "light_photons_ms": stage(&light, |s| s.photons_ms), "light_relight_ms": stage(&light, |s| s.relight_ms),
                         "light_indirect_ms": stage(&light, |s| s.indirect_ms), "light_direct_ms": stage(&light, |s| s.direct_ms),
+                        "camera_area_direct_ms": stage(&camera, |s| s.area_direct_ms), "light_area_direct_ms": stage(&light, |s| s.area_direct_ms),
+                        "camera_punctual_ms": stage(&camera, |s| s.punctual_ms), "light_punctual_ms": stage(&light, |s| s.punctual_ms),
                         "paper_camera_s": p_cam, "paper_light_s": p_light,
                     })
                 );
@@ -417,9 +419,10 @@ fn frames_bench(options: &Options) -> Result<()> {
                     cg.median, cg.p10, cg.p90, ct.median, ct.p10, ct.p90, lg.median, lg.p10, lg.p90, lt.median, lt.p10, lt.p90
                 );
                 println!(
-                    "    camera frame: gbuffer {:.1}, direct {:.1}, relight {:.1}, indirect {:.1} ms | light frame: photons {:.1}, relight {:.1}, indirect {:.1}, direct {:.1} ms",
+                    "    camera frame: gbuffer {:.1}, direct {:.1} (area {:.1}), relight {:.1}, indirect {:.1} ms | light frame: photons {:.1}, relight {:.1}, indirect {:.1}, direct {:.1} ms",
                     stage(&camera, |s| s.gbuffer_ms),
                     stage(&camera, |s| s.direct_ms),
+                    stage(&camera, |s| s.area_direct_ms),
                     stage(&camera, |s| s.relight_ms),
                     stage(&camera, |s| s.indirect_ms),
                     stage(&light, |s| s.photons_ms),

@@ -169,7 +169,8 @@ struct RenderArgs {
     /// Photons emitted per photon map build.
     #[arg(long, default_value_t = 50_000)]
     photons: usize,
-    /// Shadow samples per pixel for area lights.
+    /// Area-light shadow samples per pixel of each frame written (the frame refines at
+    /// rest until it has them; area light itself is exact, the samples estimate shadows).
     #[arg(long, default_value_t = 16)]
     area_samples: u32,
 }
@@ -303,7 +304,7 @@ fn initial_camera(scene: &Scene) -> Camera {
 
 fn settings(args: &RenderArgs) -> Result<RenderSettings> {
     let (width, height) = parse_size(&args.size)?;
-    let mut s = RenderSettings { width, height, area_light_samples: args.area_samples, ..RenderSettings::default() };
+    let mut s = RenderSettings { width, height, ..RenderSettings::default() };
     s.photons.emitted = args.photons;
     Ok(s)
 }
@@ -324,16 +325,21 @@ fn create_dir(dir: &Path) -> Result<()> {
     std::fs::create_dir_all(dir).with_context(|| format!("cannot create output directory {}", dir.display()))
 }
 
-/// Renders `shots` and writes `prefix-NNN.png` (and `.exr`) into `out`. The exposure of the
-/// first frame is kept for all, so brightness compares across frames.
-fn render_shots(renderer: &mut Renderer, shots: &Shots, out: &Path, prefix: &str, exr: bool, exposure: Exposure) -> Result<Vec<FrameStats>> {
+/// Renders `shots` and writes `prefix-NNN.png` (and `.exr`) into `out`, each frame refined
+/// to `area_samples` shadow samples per pixel first if given (otherwise as an interactive
+/// frame right after the move). The exposure of the first frame is kept for all, so
+/// brightness compares across frames.
+fn render_shots(renderer: &mut Renderer, shots: &Shots, out: &Path, prefix: &str, exr: bool, exposure: Exposure, area_samples: Option<u32>) -> Result<Vec<FrameStats>> {
     let mut camera = initial_camera(renderer.scene());
     let mut lights = renderer.scene().lights.clone();
     let mut all = Vec::new();
     let mut fixed = None;
     for (i, shot) in shots.frames.iter().enumerate() {
         shot.apply(i, &mut camera, &mut lights)?;
-        let stats = renderer.render(&camera, &lights)?;
+        let mut stats = renderer.render(&camera, &lights)?;
+        if let Some(samples) = area_samples {
+            stats.refine_ms = renderer.refine_to(samples);
+        }
         let image = renderer.image();
         let exposure = *fixed.get_or_insert(Exposure::Fixed(image.exposure_scale(exposure)));
         let png = out.join(format!("{prefix}-{i:03}.png"));
@@ -398,7 +404,7 @@ fn render_command(
         bail!("the scene has no light (add one in a shots file, or use --orbit-light)");
     }
     print_frame_header();
-    let stats = render_shots(&mut renderer, &shots, &args.out, "frame", args.exr, exposure)?;
+    let stats = render_shots(&mut renderer, &shots, &args.out, "frame", args.exr, exposure, Some(args.area_samples))?;
     if let Some(path) = stats_path {
         let json = serde_json::to_vec_pretty(&stats)?;
         geometry::fs::write_atomic(path, &json).with_context(|| format!("cannot write statistics to {}", path.display()))?;
@@ -484,7 +490,7 @@ fn demo_command(spec: &str, out: &Path, frames: usize, size: &str) -> Result<()>
     }), lights: Vec::new() });
     shots.frames.extend(light_moves.frames[1..].iter().cloned());
     print_frame_header();
-    let stats = render_shots(&mut renderer, &shots, out, "demo", false, Exposure::Auto)?;
+    let stats = render_shots(&mut renderer, &shots, out, "demo", false, Exposure::Auto, None)?;
 
     let camera_frames: Vec<&FrameStats> = stats.iter().filter(|s| s.change == Some(render::Change::Camera)).collect();
     let light_frames: Vec<&FrameStats> = stats.iter().filter(|s| s.change == Some(render::Change::Lights)).collect();

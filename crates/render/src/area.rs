@@ -152,29 +152,33 @@ impl AreaLights {
             return 0.0;
         }
         let mut sum = 0.0;
-        // Where the boundary leaves (+) and re-enters (−) the upper hemisphere.
+        // Where the boundary leaves (true) and re-enters (false) the upper hemisphere.
         let mut crossings: Vec<(DVec3, bool)> = Vec::new();
         for &(first, len, closed) in &g.chains {
             let chain = &self.vertices[first as usize..(first + len) as usize];
+            // The previous vertex relative to the receiver, its height over the tangent
+            // plane and its direction (each vertex is normalised once).
+            let start = chain[0] - p;
+            let mut a = (start, start.dot(n), start.normalize_or_zero());
             let edges = if closed { len } else { len - 1 } as usize;
-            for i in 0..edges {
-                let (a, b) = (chain[i] - p, chain[(i + 1) % chain.len()] - p);
-                let (da, db) = (a.dot(n), b.dot(n));
-                match (da > 0.0, db > 0.0) {
-                    (true, true) => sum += edge_term(a, b, n),
+            for i in 1..=edges {
+                let v = if i == chain.len() { start } else { chain[i] - p };
+                let b = (v, v.dot(n), v.normalize_or_zero());
+                match (a.1 > 0.0, b.1 > 0.0) {
+                    (true, true) => sum += edge_term(a.2, b.2, n),
                     (false, false) => {}
                     (inside_a, _) => {
-                        let x = a + (b - a) * (da / (da - db));
-                        let x = x - n * x.dot(n);
+                        let x = a.0 + (b.0 - a.0) * (a.1 / (a.1 - b.1));
+                        let x = (x - n * x.dot(n)).normalize_or_zero();
                         if inside_a {
-                            sum += edge_term(a, x, n);
-                            crossings.push((x, true));
+                            sum += edge_term(a.2, x, n);
                         } else {
-                            sum += edge_term(x, b, n);
-                            crossings.push((x, false));
+                            sum += edge_term(x, b.2, n);
                         }
+                        crossings.push((x, inside_a));
                     }
                 }
+                a = b;
             }
         }
         if !crossings.is_empty() {
@@ -236,12 +240,11 @@ impl AreaLights {
     }
 }
 
-/// One edge of Lambert's sum, from `a` to `b` (relative to the receiver): the angle the edge
-/// subtends times the cosine between `n` and the normal of the plane through the receiver and
-/// the edge: Θ · (n · (â × b̂)/|â × b̂|).
+/// One edge of Lambert's sum, between the unit directions `ua` and `ub` from the receiver to
+/// its ends: the angle the edge subtends times the cosine between `n` and the normal of the
+/// plane through the receiver and the edge: Θ · (n · (â × b̂)/|â × b̂|).
 #[inline]
-fn edge_term(a: DVec3, b: DVec3, n: DVec3) -> f64 {
-    let (ua, ub) = (a.normalize_or_zero(), b.normalize_or_zero());
+fn edge_term(ua: DVec3, ub: DVec3, n: DVec3) -> f64 {
     let c = ua.cross(ub);
     let s = c.length();
     if s < 1e-300 {

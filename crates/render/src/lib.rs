@@ -20,6 +20,7 @@ pub mod figures;
 pub mod gbuffer;
 pub mod image_out;
 pub mod pathtracer;
+pub mod shadow;
 pub mod shots;
 
 pub use gbuffer::{GBuffer, GPixel, Surface};
@@ -27,7 +28,8 @@ pub use image_out::{Exposure, Image};
 pub use shots::{Shot, Shots, ShotsError};
 
 use cache::{Cache, GatherSite, Lighting};
-use direct::EmitterSampler;
+use area::AreaLights;
+use shadow::{Guide, ShadowSums};
 use geometry::{Bvh, Camera, Light, Scene};
 use glam::Vec3;
 use photons::{PhotonMap, PhotonParams};
@@ -42,8 +44,14 @@ use std::time::Instant;
 pub struct RenderSettings {
     pub width: u32,
     pub height: u32,
-    /// Shadow samples per pixel for area lights (stratified over the emitters).
+    /// Area-light shadow samples per pixel in a frame after a camera move, and added by each
+    /// [`Renderer::refine`] pass (0: area lights unshadowed). Area light itself is exact
+    /// ([`area`]); the samples only estimate the shadows' visibility ratio ([`shadow`]).
     pub area_light_samples: u32,
+    /// The frame after a camera move traces the shadow samples of one pixel in each block of
+    /// `moving_shadow_block`² pixels (1: of every pixel); refinement passes sample every
+    /// pixel.
+    pub moving_shadow_block: u32,
     /// Mirror/glass bounces followed from the camera to the first diffuse surface.
     pub max_specular_depth: u32,
     pub photons: PhotonParams,
@@ -56,7 +64,8 @@ impl Default for RenderSettings {
         RenderSettings {
             width: 512,
             height: 512,
-            area_light_samples: 16,
+            area_light_samples: 1,
+            moving_shadow_block: 2,
             max_specular_depth: 8,
             photons: PhotonParams { emitted: 50_000, ..PhotonParams::default() },
             a_render: None,
@@ -83,9 +92,18 @@ pub struct FrameStats {
     pub photons_ms: f64,
     pub relight_ms: f64,
     pub gbuffer_ms: f64,
+    /// Direct light: `punctual_ms` + `area_direct_ms`.
     pub direct_ms: f64,
+    /// Of which the punctual and directional lights' (with their shadow rays).
+    pub punctual_ms: f64,
+    /// Of which the area lights' (unshadowed in closed form, shadow samples, the ratio
+    /// filter); zero on light-only frames, which keep it.
+    pub area_direct_ms: f64,
     pub indirect_ms: f64,
     pub total_ms: f64,
+    /// Refinement after the frame (not in `total_ms`): `relume render`'s passes to its
+    /// shadow samples per pixel.
+    pub refine_ms: f64,
     /// photons + relight + indirect: the quantity of the paper's table 1.
     pub gi_ms: f64,
     pub photon_map_rebuilt: bool,
@@ -116,8 +134,8 @@ pub enum RenderError {
 /// What one [`Renderer::refine`] pass did.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Refinement {
-    /// Area-light shadow samples per pixel now averaged in the direct light.
-    pub area_samples_per_pixel: u32,
+    /// Area-light shadow samples per pixel now in the direct light, on average.
+    pub area_samples_per_pixel: f32,
     pub ms: f64,
 }
 
@@ -128,7 +146,7 @@ pub struct Renderer {
     cache: Cache,
     lighting: Lighting,
     settings: RenderSettings,
-    emitters: EmitterSampler,
+    area_lights: AreaLights,
     /// Shadow grids: built for the current lights on the first frame after the frame that
     /// changed them (a light being dragged changes every frame, and a grid would not pay
     /// for itself; a camera moving under resting lights reuses it frame after frame).
@@ -136,6 +154,8 @@ pub struct Renderer {
     shadows_ready: bool,
     photon_map: Option<PhotonMap>,
     gbuffer: Option<GBuffer>,
+    /// The filter guide of the G-buffer's pixels.
+    guides: Vec<Guide>,
     /// The lights the photon map, direct and indirect light are for.
     lights: Option<Vec<Light>>,
     /// Reflected direct radiance per pixel at the first diffuse surface, W/(m²·sr):
@@ -143,10 +163,15 @@ pub struct Renderer {
     direct: Vec<Vec3>,
     /// Of the punctual and directional lights (exact, computed once per frame).
     punctual: Vec<Vec3>,
-    /// Of the area lights: the mean of `direct_passes` independent passes of
-    /// `area_light_samples` samples each.
+    /// Of the area lights: (ρ/π) · unshadowed irradiance · visibility ratio.
     area: Vec<Vec3>,
-    direct_passes: u32,
+    /// The area lights' unshadowed irradiance per pixel, W/m² (exact; depends only on the
+    /// G-buffer, so light-only frames keep it).
+    area_unshadowed: Vec<Vec3>,
+    /// Per pixel, the sums of its shadow-ray estimates.
+    shadow_sums: Vec<ShadowSums>,
+    /// Shadow samples per pixel in `shadow_sums`, on average.
+    shadow_samples: f32,
     /// Reflected indirect radiance per pixel (cache interpolation + caustic map), W/(m²·sr).
     indirect: Vec<Vec3>,
     /// The cache points the last frame's pixels used: when only the lights change, the same
@@ -214,9 +239,6 @@ pub(crate) fn fill_tiled_with<T: Send, S: Send>(
         .collect()
 }
 
-/// Stream of the area-light shadow samples.
-const DIRECT_STREAM: u64 = 0x00d1_2ec7;
-
 impl Renderer {
     /// A renderer for `scene` with a cache baked for it.
     pub fn new(scene: Scene, bvh: Bvh, cache: Cache, settings: RenderSettings) -> Result<Renderer, RenderError> {
@@ -227,9 +249,32 @@ impl Renderer {
             return Err(RenderError::BadSize(settings.width, settings.height));
         }
         let lighting = Lighting::new(&cache);
-        let emitters = EmitterSampler::new(&scene);
+        let area_lights = AreaLights::new(&scene);
         let image = Image::new(settings.width, settings.height);
-        Ok(Renderer { scene, bvh, cache, lighting, settings, emitters, shadows: direct::Shadows::bvh_only(), shadows_ready: false, photon_map: None, gbuffer: None, lights: None, direct: Vec::new(), punctual: Vec::new(), area: Vec::new(), direct_passes: 0, indirect: Vec::new(), last_used: None, image, frame: 0 })
+        Ok(Renderer {
+            scene,
+            bvh,
+            cache,
+            lighting,
+            settings,
+            area_lights,
+            shadows: direct::Shadows::bvh_only(),
+            shadows_ready: false,
+            photon_map: None,
+            gbuffer: None,
+            guides: Vec::new(),
+            lights: None,
+            direct: Vec::new(),
+            punctual: Vec::new(),
+            area: Vec::new(),
+            area_unshadowed: Vec::new(),
+            shadow_sums: Vec::new(),
+            shadow_samples: 0.0,
+            indirect: Vec::new(),
+            last_used: None,
+            image,
+            frame: 0,
+        })
     }
 
     pub fn scene(&self) -> &Scene {
@@ -300,7 +345,8 @@ impl Renderer {
         } else {
             stats.gbuffer_reused = true;
         }
-        // Direct light: both a camera and a light change invalidate it.
+        // Direct light: the punctual lights' after either change; the area lights' (which
+        // depends on the visible surfaces only) after a camera change.
         let t = Instant::now();
         if lights_changed {
             self.shadows = direct::Shadows::bvh_only();
@@ -308,9 +354,16 @@ impl Renderer {
         } else {
             self.prepare_shadows();
         }
-        let pass = self.direct_pass(DIRECT_STREAM, true, None).expect("not cancellable");
-        (self.punctual, self.area) = pass.into_par_iter().unzip();
-        self.direct_passes = 1;
+        self.punctual = self.punctual_pass();
+        stats.punctual_ms = t.elapsed().as_secs_f64() * 1e3;
+        if camera_changed {
+            let t = Instant::now();
+            if !self.area_lights.is_empty() {
+                self.guides = shadow::guides(&self.scene, self.gbuffer.as_ref().expect("built above"));
+            }
+            self.area_pass();
+            stats.area_direct_ms = t.elapsed().as_secs_f64() * 1e3;
+        }
         self.sum_direct();
         stats.direct_ms = t.elapsed().as_secs_f64() * 1e3;
 
@@ -342,21 +395,67 @@ impl Renderer {
         }
     }
 
-    /// One pass of direct light over the G-buffer: per pixel, the reflected radiance of the
-    /// punctual lights (if `punctual`, else zero) and of the area lights with the samples of
-    /// stream `seed`; `None` when `cancel` was raised before every band was done.
-    fn direct_pass(&self, seed: u64, punctual: bool, cancel: Option<&AtomicBool>) -> Option<Vec<(Vec3, Vec3)>> {
+    /// Reflected radiance of the punctual and directional lights per pixel, W/(m²·sr).
+    fn punctual_pass(&self) -> Vec<Vec3> {
         let gbuffer = self.gbuffer.as_ref().expect("built");
-        let (scene, bvh, shadows, emitters, samples) = (&self.scene, &self.bvh, &self.shadows, &self.emitters, self.settings.area_light_samples);
-        let mut direct = vec![(Vec3::ZERO, Vec3::ZERO); gbuffer.pixels.len()];
-        let done = fill_tiled(&mut direct, gbuffer.width as usize, cancel, |i| {
-            let Some(s) = gbuffer.pixels[i].surface.as_ref() else { return (Vec3::ZERO, Vec3::ZERO) };
-            let to_radiance = s.albedo / PI;
-            let from_punctual = if punctual { direct::punctual_irradiance(scene, bvh, shadows, s.position, s.geometric_normal, s.shading_normal) } else { Vec3::ZERO };
-            let from_area = direct::area_irradiance(scene, bvh, emitters, s, samples, seed, i as u64);
-            (to_radiance * from_punctual, to_radiance * from_area)
+        let (scene, bvh, shadows) = (&self.scene, &self.bvh, &self.shadows);
+        let mut punctual = vec![Vec3::ZERO; gbuffer.pixels.len()];
+        if !scene.lights.is_empty() {
+            fill_tiled(&mut punctual, gbuffer.width as usize, None, |i| {
+                let Some(s) = gbuffer.pixels[i].surface.as_ref() else { return Vec3::ZERO };
+                s.albedo / PI * direct::punctual_irradiance(scene, bvh, shadows, s.position, s.geometric_normal, s.shading_normal)
+            });
+        }
+        punctual
+    }
+
+    /// The area lights after a camera move: per pixel the exact unshadowed irradiance and
+    /// the first `area_light_samples` shadow samples, then the filtered visibility ratio.
+    fn area_pass(&mut self) {
+        let gbuffer = self.gbuffer.as_ref().expect("built");
+        let n = gbuffer.pixels.len();
+        self.shadow_samples = 0.0;
+        if self.area_lights.is_empty() {
+            self.area_unshadowed = vec![Vec3::ZERO; n];
+            self.shadow_sums = vec![ShadowSums::default(); n];
+            self.area = vec![Vec3::ZERO; n];
+            return;
+        }
+        let (lights, bvh, samples, block) = (&self.area_lights, &self.bvh, self.settings.area_light_samples, self.settings.moving_shadow_block as usize);
+        let width = gbuffer.width as usize;
+        let mut pass = vec![(Vec3::ZERO, ShadowSums::default()); n];
+        fill_tiled_with(&mut pass, gbuffer.width as usize, None, || (Vec::new(), Vec::new()), |(by_group, weights), i| {
+            let Some(s) = gbuffer.pixels[i].surface.as_ref() else { return (Vec3::ZERO, ShadowSums::default()) };
+            lights.irradiance_by_group(s.position, s.shading_normal, by_group);
+            let unshadowed: Vec3 = by_group.iter().sum();
+            if unshadowed == Vec3::ZERO {
+                return (Vec3::ZERO, ShadowSums::default());
+            }
+            let count = if shadow::samples_in_block_pass(i, width, block) { samples } else { 0 };
+            (unshadowed, shadow::shadow_samples(lights, bvh, s, by_group, weights, i as u64, 0, count))
+        })
+        .expect("not cancellable");
+        (self.area_unshadowed, self.shadow_sums) = pass.into_par_iter().unzip();
+        self.shadow_samples = samples as f32 / (block * block).max(1) as f32;
+        self.area = vec![Vec3::ZERO; n];
+        self.resolve_area(None);
+    }
+
+    /// `area` from the unshadowed irradiance and the filtered visibility ratio of the samples
+    /// so far; `false` (and `area` unchanged) when cancelled.
+    fn resolve_area(&mut self, cancel: Option<&AtomicBool>) -> bool {
+        let gbuffer = self.gbuffer.as_ref().expect("built");
+        let mut ratio = vec![Vec3::ONE; gbuffer.pixels.len()];
+        if self.shadow_samples > 0.0 {
+            let radius = shadow::filter_radius(self.shadow_samples);
+            if !shadow::visibility_ratio(&self.shadow_sums, &self.guides, gbuffer.width as usize, radius, &mut ratio, cancel) {
+                return false;
+            }
+        }
+        self.area.par_iter_mut().zip(&gbuffer.pixels).zip(self.area_unshadowed.par_iter().zip(&ratio)).for_each(|((a, px), (e, r))| {
+            *a = px.surface.map_or(Vec3::ZERO, |s| s.albedo / PI * *e * *r);
         });
-        done.then_some(direct)
+        true
     }
 
     /// direct = punctual + area.
@@ -380,30 +479,65 @@ impl Renderer {
             .collect();
     }
 
-    /// Progressive refinement while nothing moves: one more independent pass of
-    /// `area_light_samples` area-light shadow samples per pixel, averaged into the direct
-    /// light, and the image recomposed. Returns `None` (and changes nothing) when there is
-    /// nothing to refine — no frame yet, or no area light — or when `cancel` was raised
-    /// during the pass, so a new frame never waits for a whole refinement pass.
+    /// Progressive refinement while nothing moves: `area_light_samples` more area-light
+    /// shadow samples per pixel, added to the sums, the visibility ratio filtered again with
+    /// the narrower radius, and the image recomposed. Returns `None` (and changes nothing)
+    /// when there is nothing to refine — no frame yet, no area light, no samples asked — or
+    /// when `cancel` was raised during the pass, so a new frame never waits for a whole
+    /// refinement pass.
     pub fn refine(&mut self, cancel: &AtomicBool) -> Option<Refinement> {
-        if self.gbuffer.is_none() || self.emitters.is_empty() || self.settings.area_light_samples == 0 {
+        let samples = self.settings.area_light_samples;
+        if self.gbuffer.is_none() || self.area_lights.is_empty() || samples == 0 {
             return None;
         }
         let t = Instant::now();
-        self.prepare_shadows();
-        // Only the area lights: the punctual part is exact already.
-        let pass = self.direct_pass(DIRECT_STREAM.wrapping_add(self.direct_passes as u64), false, Some(cancel))?;
-        let n = self.direct_passes as f32;
-        self.area.par_iter_mut().zip(&pass).for_each(|(a, p)| *a = (*a * n + p.1) / (n + 1.0));
-        self.direct_passes += 1;
+        let gbuffer = self.gbuffer.as_ref().expect("checked");
+        let (lights, bvh, sums) = (&self.area_lights, &self.bvh, &self.shadow_sums);
+        let unshadowed = &self.area_unshadowed;
+        let mut pass = vec![ShadowSums::default(); gbuffer.pixels.len()];
+        fill_tiled_with(&mut pass, gbuffer.width as usize, Some(cancel), || (Vec::new(), Vec::new()), |(by_group, weights), i| {
+            let Some(s) = gbuffer.pixels[i].surface.as_ref() else { return ShadowSums::default() };
+            if unshadowed[i] == Vec3::ZERO {
+                return ShadowSums::default();
+            }
+            lights.irradiance_by_group(s.position, s.shading_normal, by_group);
+            shadow::shadow_samples(lights, bvh, s, by_group, weights, i as u64, sums[i].count as u64, samples)
+        })?;
+        let before = (self.shadow_sums.clone(), self.shadow_samples);
+        self.shadow_sums.par_iter_mut().zip(&pass).for_each(|(sum, p)| *sum += *p);
+        self.shadow_samples += samples as f32;
+        if !self.resolve_area(Some(cancel)) {
+            (self.shadow_sums, self.shadow_samples) = before;
+            return None;
+        }
         self.sum_direct();
         self.compose();
         Some(Refinement { area_samples_per_pixel: self.area_samples_per_pixel(), ms: t.elapsed().as_secs_f64() * 1e3 })
     }
 
-    /// Area-light shadow samples per pixel in the current direct light.
-    pub fn area_samples_per_pixel(&self) -> u32 {
-        if self.emitters.is_empty() { 0 } else { self.direct_passes * self.settings.area_light_samples }
+    /// Refines (without cancellation) until the area lights' shadows hold at least
+    /// `samples_per_pixel` samples per pixel: the rested frame `relume render` writes.
+    /// Returns the time the passes took, ms.
+    pub fn refine_to(&mut self, samples_per_pixel: u32) -> f64 {
+        let never = AtomicBool::new(false);
+        let mut ms = 0.0;
+        while self.area_samples_per_pixel() < samples_per_pixel as f32 {
+            match self.refine(&never) {
+                Some(r) => ms += r.ms,
+                None => break,
+            }
+        }
+        ms
+    }
+
+    /// Area-light shadow samples per pixel in the current direct light, on average.
+    pub fn area_samples_per_pixel(&self) -> f32 {
+        if self.area_lights.is_empty() { 0.0 } else { self.shadow_samples }
+    }
+
+    /// The visibility-ratio filter's radius in pixels for the current samples.
+    pub fn shadow_filter_radius(&self) -> usize {
+        shadow::filter_radius(self.shadow_samples)
     }
 
     /// Reflected direct radiance per pixel of the last frame, W/(m²·sr), before the

@@ -39,7 +39,10 @@ pub struct Shown {
     pub origin: Origin,
     /// Of the last rendered frame.
     pub stats: FrameStats,
-    pub area_samples_per_pixel: u32,
+    /// Area-light shadow samples per pixel in the picture, on average.
+    pub area_samples_per_pixel: f32,
+    /// The radius of the shadows' visibility-ratio filter, pixels.
+    pub shadow_filter_radius: usize,
     /// No more refinement will come for this frame.
     pub converged: bool,
     /// The base exposure multiplier × 2^ev this picture was tone-mapped with.
@@ -190,7 +193,7 @@ fn render_loop(mut renderer: Renderer, settings: WorkerSettings, shared: &Shared
             }
             None => {
                 let request = current.clone().expect("refining follows a frame");
-                if renderer.area_samples_per_pixel() >= settings.max_area_samples || renderer.refine(&shared.cancel).is_none() {
+                if renderer.area_samples_per_pixel() >= settings.max_area_samples as f32 || renderer.refine(&shared.cancel).is_none() {
                     if shared.cancel.load(Ordering::Relaxed) {
                         continue; // interrupted by a new request
                     }
@@ -215,7 +218,7 @@ fn render_loop(mut renderer: Renderer, settings: WorkerSettings, shared: &Shared
         let dots = points.as_ref().map_or(&[][..], |(_, p)| &p[..]);
         let sums = weights.as_ref().map_or(&[][..], |(_, w)| &w[..]);
         let picture = picture(&renderer, request.mode, exposure, dots, sums);
-        let shown = Shown { picture, origin, stats: stats.clone(), area_samples_per_pixel: renderer.area_samples_per_pixel(), converged: !refining, exposure, ms, request: request.clone() };
+        let shown = Shown { picture, origin, stats: stats.clone(), area_samples_per_pixel: renderer.area_samples_per_pixel(), shadow_filter_radius: renderer.shadow_filter_radius(), converged: !refining, exposure, ms, request: request.clone() };
         shared.lock().shown = Some(shown);
         current = Some(request);
         notify();

@@ -1,0 +1,210 @@
+//! Shadows of area lights as a ratio (Heitz, Hill, McGuire 2018, *Combining analytic direct
+//! illumination and stochastic shadows*): the exact unshadowed irradiance
+//! ([`crate::area`]) times the visibility ratio ⟨S⟩/⟨U⟩, where S and U are the shadowed
+//! and unshadowed one-sample estimates from the same light samples, both summed over the
+//! pixel's samples and filtered with the same edge-aware weights (guided by the G-buffer:
+//! plane distance, normal, material). Noise in the estimates cancels in the ratio where
+//! nothing is shadowed, so lit regions are exact; in penumbrae the filter averages
+//! neighbours on the same surface. As samples accumulate the filter narrows
+//! ([`filter_radius`]) down to the pixel itself, so the frame converges to the per-pixel
+//! ratio estimate, which is consistent: ΣS/ΣU → E_shadowed / E_unshadowed.
+//!
+//! Samples are low-discrepancy across passes: sample j of pixel i is the Halton point j in
+//! bases 2, 3, 5, rotated by a per-pixel offset (Cranley–Patterson), so a pixel's samples
+//! stratify the light over the frames of a rest.
+
+use crate::area::AreaLights;
+use crate::gbuffer::{GBuffer, Surface};
+use geometry::sampling::{Rng, radical_inverse};
+use geometry::{Bvh, Scene};
+use glam::Vec3;
+use rayon::prelude::*;
+use std::sync::atomic::AtomicBool;
+
+/// Per pixel, the sums of the shadowed and unshadowed one-sample estimates, W/m², and how
+/// many samples they hold.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct ShadowSums {
+    pub shadowed: Vec3,
+    pub unshadowed: Vec3,
+    pub count: u32,
+}
+
+impl std::ops::AddAssign for ShadowSums {
+    fn add_assign(&mut self, other: ShadowSums) {
+        self.shadowed += other.shadowed;
+        self.unshadowed += other.unshadowed;
+        self.count += other.count;
+    }
+}
+
+/// Whether `pixel` of a `width`-wide image takes a sample in a pass that samples one pixel
+/// of each `block`×`block` block (which one is hashed from the block, so the pattern has no
+/// grid structure).
+pub fn samples_in_block_pass(pixel: usize, width: usize, block: usize) -> bool {
+    if block <= 1 {
+        return true;
+    }
+    let (x, y) = (pixel % width, pixel / width);
+    let index = (y / block) as u64 * width.div_ceil(block) as u64 + (x / block) as u64;
+    let chosen = Rng::for_index(ROTATION_STREAM ^ 0xb10c, index).next_u32() as usize % (block * block);
+    (y % block) * block + x % block == chosen
+}
+
+/// Stream of the per-pixel sample rotations.
+const ROTATION_STREAM: u64 = 0x5ad0_7e57;
+
+/// The light-sample coordinates of sample `j` of `pixel`: Halton (2, 3, 5) rotated per pixel.
+pub fn sample_point(pixel: u64, j: u64) -> [f32; 3] {
+    let mut rng = Rng::for_index(ROTATION_STREAM, pixel);
+    let rotation = [rng.next_f32(), rng.next_f32(), rng.next_f32()];
+    let halton = [radical_inverse(2, j), radical_inverse(3, j), radical_inverse(5, j)];
+    std::array::from_fn(|d| {
+        let u = halton[d] as f32 + rotation[d];
+        let u = if u >= 1.0 { u - 1.0 } else { u };
+        u.min(1.0 - f32::EPSILON)
+    })
+}
+
+/// Shadow samples `first .. first + count` of pixel `pixel` whose surface is `s`, with the
+/// per-group unshadowed irradiance `by_group` (W/m², the sampling weights): the sums of the
+/// unshadowed estimates and of those whose shadow ray reaches the light.
+#[allow(clippy::too_many_arguments)]
+pub fn shadow_samples(lights: &AreaLights, bvh: &Bvh, s: &Surface, by_group: &[Vec3], weights: &mut Vec<f32>, pixel: u64, first: u64, count: u32) -> ShadowSums {
+    weights.clear();
+    weights.extend(by_group.iter().map(|e| e.element_sum()));
+    let (p, ng, ns) = (s.position, s.geometric_normal, s.shading_normal);
+    let mut sums = ShadowSums { count, ..Default::default() };
+    for j in first..first + count as u64 {
+        let Some(sample) = lights.sample(p, ns, weights, sample_point(pixel, j)) else { break };
+        sums.unshadowed += sample.irradiance;
+        if sample.irradiance == Vec3::ZERO || ng.dot(sample.position - p) <= 0.0 {
+            continue;
+        }
+        if bvh.spawn_ray_to(p, ng, sample.position).is_some_and(|ray| !bvh.occluded(&ray)) {
+            sums.shadowed += sample.irradiance;
+        }
+    }
+    sums
+}
+
+/// What the filter compares: per pixel, the surface's plane, normal, material and the size
+/// of a pixel there.
+#[derive(Clone, Copy, Debug)]
+pub struct Guide {
+    position: Vec3,
+    normal: Vec3,
+    material: u32,
+    /// Width of a pixel at the surface, m (the plane-distance tolerance scales with it);
+    /// negative for pixels without a surface.
+    footprint: f32,
+}
+
+impl Guide {
+    const NONE: Guide = Guide { position: Vec3::ZERO, normal: Vec3::ZERO, material: u32::MAX, footprint: -1.0 };
+}
+
+/// The filter guide of a G-buffer.
+pub fn guides(scene: &Scene, gbuffer: &GBuffer) -> Vec<Guide> {
+    let camera = &gbuffer.camera;
+    let pixel_angle = 2.0 * (camera.yfov * 0.5).tan() / gbuffer.height as f32;
+    gbuffer
+        .pixels
+        .par_iter()
+        .map(|px| match px.surface {
+            Some(s) => Guide {
+                position: s.position,
+                normal: s.shading_normal,
+                material: scene.material_ids()[s.triangle as usize],
+                footprint: (s.position - camera.eye).length() * pixel_angle,
+            },
+            None => Guide::NONE,
+        })
+        .collect()
+}
+
+/// The filter's radius in pixels after `samples_per_pixel` samples on average: 8 from one
+/// sample down (a sparser first pass has no wider filter: it is as wide as the frame after
+/// a move can afford), shrinking as 1/√n above (the noise of the per-pixel ratio falls as
+/// 1/√n too), 0 from 256 on.
+pub fn filter_radius(samples_per_pixel: f32) -> usize {
+    if !(samples_per_pixel > 0.0) {
+        return 0;
+    }
+    let r = 8.0 / samples_per_pixel.max(1.0).sqrt();
+    if r < 0.5 { 0 } else { r.round() as usize }
+}
+
+/// The edge-stopping weight of tap `j` for pixel `i`, `offset` pixels apart: same material,
+/// normals within ~25°, and `j` on `i`'s tangent plane to within a pixel footprint per pixel
+/// of distance.
+#[inline(always)]
+fn edge_weight(i: &Guide, j: &Guide, offset: f32) -> f32 {
+    let cos = i.normal.dot(j.normal);
+    let plane = i.normal.dot(j.position - i.position) / (i.footprint * (0.5 + offset));
+    let normal_weight = ((cos - 0.9) * 10.0).max(0.0);
+    let plane_weight = (1.0 - plane * plane).max(0.0);
+    let same = (i.material == j.material && j.footprint >= 0.0) as u32 as f32;
+    same * normal_weight * plane_weight
+}
+
+/// Taps on each side of a pixel in the column pass: radii above it space the taps
+/// `radius / COLUMN_TAPS` pixels apart. After the row pass every pixel holds an average of
+/// independent samples, so a sparser kernel of the same reach averages as many of them at
+/// half the cost. (The row pass keeps every tap: a first pass after a move samples only one
+/// pixel per block, and sparse taps could miss all of them.)
+const COLUMN_TAPS: usize = 4;
+
+/// The visibility ratio per pixel, ⟨S⟩/⟨U⟩ per colour channel, from the pixels' sums
+/// filtered separably (rows, then columns) with Gaussian spatial weights of radius `radius`
+/// and the edge-stopping weights of the guide; 1 where nothing was sampled (no light
+/// reaches the pixel's hemisphere, so the ratio multiplies zero). With `radius` 0 it is
+/// each pixel's own ΣS/ΣU. `false` when `cancel` was raised.
+pub fn visibility_ratio(sums: &[ShadowSums], guides: &[Guide], width: usize, radius: usize, out: &mut [Vec3], cancel: Option<&AtomicBool>) -> bool {
+    // (offset in pixels, Gaussian weight with σ = radius / 2).
+    let kernel = |step: usize| -> Vec<(usize, f32)> { (1..=radius / step).map(|d| (d * step, (-2.0 * ((d * step) as f32 / radius as f32).powi(2)).exp())).collect() };
+    let (row_kernel, column_kernel) = (kernel(1), kernel(radius.div_ceil(COLUMN_TAPS).max(1)));
+    let height = sums.len() / width.max(1);
+    let filter = |input: &[ShadowSums], output: &mut [ShadowSums], horizontal: bool| {
+        let kernel = if horizontal { &row_kernel } else { &column_kernel };
+        crate::fill_tiled(output, width, cancel, |i| {
+            let g = &guides[i];
+            if g.footprint < 0.0 {
+                return ShadowSums::default();
+            }
+            let (x, y) = (i % width, i / width);
+            let (position, limit, stride) = if horizontal { (x, width, 1) } else { (y, height, width) };
+            let mut sum = input[i];
+            for &(d, k) in kernel {
+                if position >= d {
+                    let j = i - d * stride;
+                    let w = k * edge_weight(g, &guides[j], d as f32);
+                    sum.shadowed += input[j].shadowed * w;
+                    sum.unshadowed += input[j].unshadowed * w;
+                }
+                if position + d < limit {
+                    let j = i + d * stride;
+                    let w = k * edge_weight(g, &guides[j], d as f32);
+                    sum.shadowed += input[j].shadowed * w;
+                    sum.unshadowed += input[j].unshadowed * w;
+                }
+            }
+            sum
+        })
+    };
+    let mut rows = vec![ShadowSums::default(); sums.len()];
+    let mut both = vec![ShadowSums::default(); sums.len()];
+    let filtered: &[ShadowSums] = if radius == 0 {
+        sums
+    } else {
+        if !filter(sums, &mut rows, true) || !filter(&rows, &mut both, false) {
+            return false;
+        }
+        &both
+    };
+    out.par_iter_mut().zip(filtered).for_each(|(r, s)| {
+        let ratio = |sh: f32, un: f32| if un > 0.0 { (sh / un).clamp(0.0, 1.0) } else { 1.0 };
+        *r = Vec3::new(ratio(s.shadowed.x, s.unshadowed.x), ratio(s.shadowed.y, s.unshadowed.y), ratio(s.shadowed.z, s.unshadowed.z));
+    });
+    true
+}

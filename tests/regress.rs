@@ -61,34 +61,128 @@ pub fn render_reference(case: &RegressCase, size: u32, spp: u32) -> Image {
     estimate.image()
 }
 
+/// Which frame of a case is compared.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Rest {
+    /// The frame right after the move (the camera arriving, or the light moved): what a
+    /// user sees while moving.
+    Moving,
+    /// Refined at rest to this many area-light shadow samples per pixel (deterministic).
+    Samples(u32),
+    /// Refined at rest for this long, s (what `cargo xtask regress` reports: the figure
+    /// depends on the machine).
+    Seconds(f64),
+}
+
+impl Rest {
+    /// The label in reports and threshold keys.
+    pub fn label(self) -> String {
+        match self {
+            Rest::Moving => "moving".into(),
+            Rest::Samples(n) => format!("{n}spp"),
+            Rest::Seconds(s) => format!("rest{s}s"),
+        }
+    }
+}
+
+/// Our frame of a case and what the metrics need of it.
+pub struct Frame {
+    pub image: Image,
+    /// Pixels that see an emitter (directly or through mirrors), grown by
+    /// [`EMITTER_MARGIN`] pixels: left out of the masked metrics.
+    pub emitter_mask: Vec<bool>,
+    /// Area-light shadow samples per pixel in the image.
+    pub samples_per_pixel: f32,
+    /// The frame's own time (render + refinement), ms.
+    pub ms: f64,
+}
+
+/// Pixels around an emitter left out of the masked metrics (the reference's box-filtered
+/// emitter edge against our point-sampled one).
+pub const EMITTER_MARGIN: usize = 4;
+
 /// Our frame of a case: bake (the paper's parameters), render; a moved case renders at
-/// the rest position first, then relights.
-pub fn render_ours(case: &RegressCase, size: u32) -> Image {
+/// the rest position first, then relights; then refines as `rest` says.
+pub fn render_ours(case: &RegressCase, size: u32, rest: Rest) -> Frame {
     let scene = case_scene(case, case.moved_from.unwrap_or(case.bulb));
     let bvh = Bvh::build(&scene);
     let cache = Cache::bake(&scene, &bvh, &BakeParams::paper(), &|_, _, _| {}).expect("bake");
-    let settings = RenderSettings { width: size, height: size, area_light_samples: 16, ..Default::default() };
+    let settings = RenderSettings { width: size, height: size, ..Default::default() };
     let camera = scene.cameras[0].clone();
     let mut renderer = Renderer::new(scene.clone(), bvh, cache, settings).expect("renderer");
-    renderer.render(&camera, &scene.lights).expect("frame");
+    let mut stats = renderer.render(&camera, &scene.lights).expect("frame");
     if case.moved_from.is_some() {
+        // At rest before the light moves (the shadows of the area light are kept).
+        if let Rest::Samples(n) = rest {
+            renderer.refine_to(n);
+        }
         let moved = case_scene(case, case.bulb);
-        renderer.render(&camera, &moved.lights).expect("frame");
+        stats = renderer.render(&camera, &moved.lights).expect("frame");
     }
-    renderer.image().clone()
+    let mut ms = stats.total_ms;
+    match rest {
+        Rest::Moving => {}
+        Rest::Samples(n) => ms += renderer.refine_to(n),
+        Rest::Seconds(seconds) => {
+            let never = std::sync::atomic::AtomicBool::new(false);
+            let start = std::time::Instant::now();
+            while start.elapsed().as_secs_f64() < seconds {
+                if renderer.refine(&never).is_none() {
+                    break;
+                }
+            }
+            ms += start.elapsed().as_secs_f64() * 1e3;
+        }
+    }
+    let gbuffer = renderer.gbuffer().expect("rendered");
+    let sees_emitter: Vec<bool> = gbuffer.pixels.iter().map(|p| p.emitted != Vec3::ZERO).collect();
+    Frame { image: renderer.image().clone(), emitter_mask: grow(&sees_emitter, size as usize, EMITTER_MARGIN), samples_per_pixel: renderer.area_samples_per_pixel(), ms }
+}
+
+/// `mask` grown by `margin` pixels (a square neighbourhood).
+pub fn grow(mask: &[bool], width: usize, margin: usize) -> Vec<bool> {
+    let height = mask.len() / width;
+    let mut out = vec![false; mask.len()];
+    for (i, _) in mask.iter().enumerate().filter(|(_, m)| **m) {
+        let (x, y) = (i % width, i / width);
+        for yy in y.saturating_sub(margin)..(y + margin + 1).min(height) {
+            for xx in x.saturating_sub(margin)..(x + margin + 1).min(width) {
+                out[yy * width + xx] = true;
+            }
+        }
+    }
+    out
 }
 
 /// How far an image is from its reference.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
 pub struct Metrics {
     /// Mean over pixels and channels of (x − r)² / (r² + ε), ε = 1e-2.
     pub rel_mse: f64,
     /// Mean FLIP error of the tone-mapped images (both with the reference's exposure).
     pub flip: f64,
+    /// sqrt(mean((x − r)²)) / mean(r) over the channels of pixels outside the emitter mask.
+    pub rrmse_masked: f64,
+    /// RMS over 16×16-pixel blocks of the relative difference of their mean luminance
+    /// (blocks touching the emitter mask, or black in the reference, left out): the
+    /// structured error that noise does not explain.
+    pub block_bias_rms: f64,
+    /// 99th percentile of the blocks' |relative difference|.
+    pub block_bias_p99: f64,
+    /// Mean luminance over the pixels outside the mask, ours / the reference's.
+    pub mean_ratio: f64,
 }
 
-/// The metrics, and the FLIP error map (magma colours) as sRGB bytes.
-pub fn compare(ours: &Image, reference: &Image) -> (Metrics, Vec<u8>) {
+/// Side of the blocks of [`Metrics::block_bias_rms`].
+pub const BIAS_BLOCK: usize = 16;
+
+fn luminance(c: Vec3) -> f64 {
+    (0.2126 * c.x + 0.7152 * c.y + 0.0722 * c.z) as f64
+}
+
+/// The metrics, and the FLIP error map (magma colours) as sRGB bytes. `emitter_mask` marks
+/// the pixels the masked metrics leave out (empty: none).
+pub fn compare(ours: &Image, reference: &Image, emitter_mask: &[bool]) -> (Metrics, Vec<u8>) {
     let rel_mse = ours
         .pixels
         .iter()
@@ -96,40 +190,86 @@ pub fn compare(ours: &Image, reference: &Image) -> (Metrics, Vec<u8>) {
         .map(|(a, b)| ((*a - *b).powf(2.0) / (*b * *b + Vec3::splat(1e-2))).element_sum() as f64 / 3.0)
         .sum::<f64>()
         / ours.pixels.len() as f64;
+    let masked = |i: usize| emitter_mask.get(i).copied().unwrap_or(false);
+    let (mut squared, mut sum_ref, mut lum_ours, mut lum_ref, mut n) = (0.0f64, 0.0f64, 0.0f64, 0.0f64, 0usize);
+    for (i, (a, b)) in ours.pixels.iter().zip(&reference.pixels).enumerate().filter(|(i, _)| !masked(*i)) {
+        let _ = i;
+        squared += (*a - *b).powf(2.0).element_sum() as f64;
+        sum_ref += b.element_sum() as f64;
+        lum_ours += luminance(*a);
+        lum_ref += luminance(*b);
+        n += 3;
+    }
+    let rrmse_masked = if sum_ref > 0.0 { (squared / n as f64).sqrt() / (sum_ref / n as f64) } else { 0.0 };
+    let (width, height) = (ours.width as usize, ours.height as usize);
+    let mut biases = Vec::new();
+    for by in (0..height).step_by(BIAS_BLOCK) {
+        for bx in (0..width).step_by(BIAS_BLOCK) {
+            let pixels: Vec<usize> = (by..(by + BIAS_BLOCK).min(height)).flat_map(|y| (bx..(bx + BIAS_BLOCK).min(width)).map(move |x| y * width + x)).collect();
+            if pixels.iter().any(|&i| masked(i)) {
+                continue;
+            }
+            let (o, r): (f64, f64) = pixels.iter().map(|&i| (luminance(ours.pixels[i]), luminance(reference.pixels[i]))).fold((0.0, 0.0), |s, x| (s.0 + x.0, s.1 + x.1));
+            if r > 1e-6 * pixels.len() as f64 {
+                biases.push((o - r) / r);
+            }
+        }
+    }
+    let block_bias_rms = if biases.is_empty() { 0.0 } else { (biases.iter().map(|b| b * b).sum::<f64>() / biases.len() as f64).sqrt() };
+    let mut magnitudes: Vec<f64> = biases.iter().map(|b| b.abs()).collect();
+    magnitudes.sort_by(f64::total_cmp);
+    let block_bias_p99 = magnitudes.get(((magnitudes.len() as f64 * 0.99).ceil() as usize).saturating_sub(1)).copied().unwrap_or(0.0);
+    let mean_ratio = if lum_ref > 0.0 { lum_ours / lum_ref } else { 1.0 };
     let exposure = Exposure::Fixed(reference.exposure_scale(Exposure::Auto));
     let to_flip = |img: &Image| nv_flip::FlipImageRgb8::with_data(img.width, img.height, &img.to_srgb8(exposure));
     let error = nv_flip::flip(to_flip(reference), to_flip(ours), nv_flip::DEFAULT_PIXELS_PER_DEGREE);
     let flip = nv_flip::FlipPool::from_image(&error).mean() as f64;
     let map = error.apply_color_lut(&nv_flip::magma_lut()).to_vec();
-    (Metrics { rel_mse, flip }, map)
+    (Metrics { rel_mse, flip, rrmse_masked, block_bias_rms, block_bias_p99, mean_ratio }, map)
 }
 
-/// Thresholds per case and size, from `assets/refs/thresholds.json`:
-/// `{ "a-rest-128": { "rel_mse": …, "flip": … }, … }`.
+/// Thresholds per case, frame and size, from `assets/refs/thresholds.json`:
+/// `{ "a-rest-16spp-128": { "rel_mse": …, "flip": … }, … }`.
 pub fn thresholds() -> Result<serde_json::Value, String> {
     let path = refs_dir().join("thresholds.json");
     let text = std::fs::read_to_string(&path).map_err(|e| format!("{}: {e}", path.display()))?;
     serde_json::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))
 }
 
-/// Checks one case against its reference and thresholds: Ok((metrics, error map)) or a
-/// reason.
-pub fn check(case: &RegressCase, size: u32, ours: &Image) -> Result<(Metrics, Vec<u8>), String> {
+/// The reference image of a case.
+pub fn load_reference(case: &RegressCase, size: u32) -> Result<Image, String> {
     let path = reference_path(case, size);
     let reference = Image::load_exr(&path).map_err(|e| format!("no reference ({e}); run `cargo xtask refs`"))?;
-    if (reference.width, reference.height) != (ours.width, ours.height) {
+    if (reference.width, reference.height) != (size, size) {
         return Err(format!("{} is {}×{}, expected {size}²", path.display(), reference.width, reference.height));
     }
-    if !ours.is_finite() {
+    Ok(reference)
+}
+
+/// Compares one frame of a case with its reference: Ok((metrics, error map)) or a reason.
+pub fn measure(case: &RegressCase, size: u32, ours: &Frame) -> Result<(Metrics, Vec<u8>), String> {
+    let reference = load_reference(case, size)?;
+    if !ours.image.is_finite() {
         return Err("the image has a NaN or Inf pixel".into());
     }
-    let (metrics, map) = compare(ours, &reference);
+    Ok(compare(&ours.image, &reference, &ours.emitter_mask))
+}
+
+/// Checks metrics of a case's frame against the thresholds of `{case}-{rest}-{size}` in
+/// `assets/refs/thresholds.json` (the fields present there, each an upper bound).
+pub fn within_thresholds(case: &RegressCase, size: u32, rest: Rest, metrics: &Metrics) -> Result<(), String> {
     let all = thresholds()?;
-    let key = format!("{}-{size}", case.name);
-    let limit = |field: &str| all.get(&key).and_then(|t| t.get(field)).and_then(|v| v.as_f64()).ok_or(format!("thresholds.json has no {key}.{field}"));
-    let (max_rel_mse, max_flip) = (limit("rel_mse")?, limit("flip")?);
-    if metrics.rel_mse > max_rel_mse || metrics.flip > max_flip {
-        return Err(format!("relMSE {:.5} (limit {max_rel_mse}), FLIP {:.4} (limit {max_flip})", metrics.rel_mse, metrics.flip));
+    let key = format!("{}-{}-{size}", case.name, rest.label());
+    let limits = all.get(&key).and_then(|t| t.as_object()).ok_or(format!("thresholds.json has no {key}"))?;
+    let value = serde_json::to_value(metrics).map_err(|e| e.to_string())?;
+    let mut over = Vec::new();
+    for (field, limit) in limits {
+        let (Some(got), Some(limit)) = (value.get(field).and_then(|v| v.as_f64()), limit.as_f64()) else {
+            return Err(format!("thresholds.json: {key}.{field} is not a metric with a number"));
+        };
+        if got > limit {
+            over.push(format!("{field} {got:.5} (limit {limit})"));
+        }
     }
-    Ok((metrics, map))
+    if over.is_empty() { Ok(()) } else { Err(over.join(", ")) }
 }

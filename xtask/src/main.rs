@@ -4,7 +4,7 @@
 //!   the source data in `assets/source/`;
 //! - `bench rays|photons|cache|frames|lookups|view [--json]` — measured figures on the paper's
 //!   scenes (see `bench.rs`; `view` in `viewer.rs`);
-//! - `refs [--full] [--spp N]`, `regress [--full]` — the regression suite (`tests/regress.rs`);
+//! - `refs [--full] [--spp N]`, `regress [--full] [--json]` — the regression suite (`tests/regress.rs`);
 //! - `report [--size N] [--ref-spp N]` — error against run time (`report.rs`), docs/REPORT.md;
 //! - `screenshot` — runs `relume view` on a virtual display (Xvfb) and writes the
 //!   screenshots in docs/ (`viewer.rs`);
@@ -40,7 +40,7 @@ fn run() -> Result<()> {
             let spp = rest.iter().position(|a| *a == "--spp").and_then(|i| rest.get(i + 1)).map_or(Ok(1024), |s| s.parse()).map_err(|_| anyhow::anyhow!("--spp needs a number"))?;
             regress::refs(full, spp)
         }
-        ["regress", rest @ ..] => regress::regress(rest.contains(&"--full")),
+        ["regress", rest @ ..] => regress::regress(rest.contains(&"--full"), rest.contains(&"--json")),
         ["report", "--replot"] => report::replot(512),
         ["report", rest @ ..] => {
             let number = |flag: &str, default: u32| -> Result<u32> {
@@ -63,7 +63,7 @@ fn run() -> Result<()> {
              bench rays|photons|cache|frames|lookups|view [--json]   measured figures on scenes a and b\n  \
              stiff                  the stiff and extreme cases, pass/fail with what was measured\n  \
              refs [--full] [--spp N]   path-traced references for the regression suite (assets/refs)\n  \
-             regress [--full]       the regression suite against the references; report in target/regress\n  \
+             regress [--full] [--json]  the regression suite against the references; report in target/regress\n  \
              report [--size N] [--ref-spp N]   error against run time, docs/REPORT.md\n  \
              screenshot             the viewer under Xvfb: docs/viewer*.png"
         ),

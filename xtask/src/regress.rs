@@ -1,9 +1,9 @@
 //! `cargo xtask refs` and `cargo xtask regress`: see `tests/regress.rs`.
 
 use anyhow::{Result, bail};
-use render::{Exposure, Image};
+use render::Exposure;
 use std::fmt::Write as _;
-use tests::regress::{self, CI_SIZE, FULL_SIZE};
+use tests::regress::{self, CI_SIZE, FULL_SIZE, Rest};
 
 fn size(full: bool) -> u32 {
     if full { FULL_SIZE } else { CI_SIZE }
@@ -27,40 +27,92 @@ pub fn refs(full: bool, spp: u32) -> Result<()> {
 }
 
 
-/// Compares every case with its reference, checks the identities, writes
-/// `target/regress/report.md` with the images side by side; fails on any failure.
-pub fn regress(full: bool) -> Result<()> {
+/// The frames of a case the suite compares: right after the move, refined to 16 samples
+/// per pixel (both checked against thresholds), and after 1 s of refinement at rest (reported:
+/// how far it gets depends on the machine).
+const RESTS: [Rest; 3] = [Rest::Moving, Rest::Samples(16), Rest::Seconds(1.0)];
+
+/// Compares every case's frames with its reference, checks the identities, writes
+/// `target/regress/report.md` with the images side by side; fails on any failure. With
+/// `json`, prints one JSON object per case and frame a line instead of the table.
+pub fn regress(full: bool, json: bool) -> Result<()> {
     let size = size(full);
     let out = crate::workspace_root().join("target/regress");
     std::fs::create_dir_all(&out)?;
-    let mut report = format!("# Regression report ({size}²)\n\n| case | relMSE | mean FLIP | result |\n| --- | --- | --- | --- |\n");
+    let mut report = format!(
+        "# Regression report ({size}²)\n\n| case | frame | spp | ms | relMSE | rRMSE masked | block bias rms | p99 | mean ratio | mean FLIP | result |\n| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |\n"
+    );
     let mut images = String::new();
     let mut failures = Vec::new();
-    println!("{:<10} {:>10} {:>10}  result", "case", "relMSE", "FLIP");
+    if !json {
+        println!("{:<9} {:<9} {:>6} {:>8} {:>9} {:>8} {:>8} {:>7} {:>7} {:>7}  result", "case", "frame", "spp", "ms", "relMSE", "rRMSE-m", "bias rms", "p99", "mean", "FLIP");
+    }
     for case in regress::cases() {
-        let ours = regress::render_ours(&case, size);
-        match regress::check(&case, size, &ours) {
-            Ok((m, map)) => {
-                println!("{:<10} {:>10.5} {:>10.4}  pass", case.name, m.rel_mse, m.flip);
-                writeln!(report, "| {} | {:.5} | {:.4} | pass |", case.name, m.rel_mse, m.flip)?;
-                let reference = Image::load_exr(&regress::reference_path(&case, size)).map_err(anyhow::Error::msg)?;
-                let exposure = Exposure::Fixed(reference.exposure_scale(Exposure::Auto));
-                crate::save_png(&out.join(format!("{}-ref.png", case.name)), size, size, &reference.to_srgb8(exposure))?;
-                crate::save_png(&out.join(format!("{}-ours.png", case.name)), size, size, &ours.to_srgb8(exposure))?;
-                crate::save_png(&out.join(format!("{}-flip.png", case.name)), size, size, &map)?;
-                writeln!(images, "### {}\n\n| reference | ours | FLIP error |\n| --- | --- | --- |\n| ![]({0}-ref.png) | ![]({0}-ours.png) | ![]({0}-flip.png) |\n", case.name)?;
-            }
-            Err(reason) => {
-                println!("{:<10} {:>10} {:>10}  FAIL: {reason}", case.name, "-", "-");
-                writeln!(report, "| {} | - | - | FAIL: {reason} |", case.name)?;
-                failures.push(format!("{}: {reason}", case.name));
+        let reference = regress::load_reference(&case, size).map_err(anyhow::Error::msg)?;
+        let exposure = Exposure::Fixed(reference.exposure_scale(Exposure::Auto));
+        crate::save_png(&out.join(format!("{}-ref.png", case.name)), size, size, &reference.to_srgb8(exposure))?;
+        let mut row = format!("| ![]({}-ref.png) ", case.name);
+        for rest in RESTS {
+            let ours = regress::render_ours(&case, size, rest);
+            let label = rest.label();
+            match regress::measure(&case, size, &ours) {
+                Ok((m, map)) => {
+                    let result = match rest {
+                        Rest::Seconds(_) => "reported".to_owned(),
+                        _ => match regress::within_thresholds(&case, size, rest, &m) {
+                            Ok(()) => "pass".to_owned(),
+                            Err(reason) => {
+                                failures.push(format!("{} {label}: {reason}", case.name));
+                                format!("FAIL: {reason}")
+                            }
+                        },
+                    };
+                    if json {
+                        println!(
+                            "{}",
+                            serde_json::json!({
+                                "case": format!("{}-{label}", case.name), "scene_case": case.name, "frame": label, "size": size,
+                                "samples_per_pixel": ours.samples_per_pixel, "ms": ours.ms,
+                                "rel_mse": m.rel_mse, "rrmse_masked": m.rrmse_masked, "block_bias_rms": m.block_bias_rms,
+                                "block_bias_p99": m.block_bias_p99, "mean_ratio": m.mean_ratio, "flip": m.flip, "result": result,
+                            })
+                        );
+                    } else {
+                        println!(
+                            "{:<9} {:<9} {:>6.2} {:>8.0} {:>9.5} {:>8.4} {:>7.2}% {:>6.2}% {:>7.4} {:>7.4}  {result}",
+                            case.name, label, ours.samples_per_pixel, ours.ms, m.rel_mse, m.rrmse_masked, 100.0 * m.block_bias_rms, 100.0 * m.block_bias_p99, m.mean_ratio, m.flip
+                        );
+                    }
+                    writeln!(
+                        report,
+                        "| {} | {label} | {:.2} | {:.0} | {:.5} | {:.4} | {:.2}% | {:.2}% | {:.4} | {:.4} | {result} |",
+                        case.name, ours.samples_per_pixel, ours.ms, m.rel_mse, m.rrmse_masked, 100.0 * m.block_bias_rms, 100.0 * m.block_bias_p99, m.mean_ratio, m.flip
+                    )?;
+                    crate::save_png(&out.join(format!("{}-{label}.png", case.name)), size, size, &ours.image.to_srgb8(exposure))?;
+                    crate::save_png(&out.join(format!("{}-{label}-flip.png", case.name)), size, size, &map)?;
+                    write!(row, "| ![]({0}-{label}.png) ![]({0}-{label}-flip.png) ", case.name)?;
+                }
+                Err(reason) => {
+                    if json {
+                        println!("{}", serde_json::json!({ "case": format!("{}-{label}", case.name), "result": format!("FAIL: {reason}") }));
+                    } else {
+                        println!("{:<9} {:<9} FAIL: {reason}", case.name, label);
+                    }
+                    writeln!(report, "| {} | {label} | | | | | | | | | FAIL: {reason} |", case.name)?;
+                    failures.push(format!("{} {label}: {reason}", case.name));
+                }
             }
         }
+        writeln!(images, "### {}\n\n| reference | {} |\n| --- | --- | --- | --- |\n{row}|\n", case.name, RESTS.map(|r| format!("{} (image, FLIP)", r.label())).join(" | "))?;
     }
     // The identities, on scene a.
     let identities = identities();
     for (name, ok) in &identities {
-        println!("identity: {name}: {}", if *ok { "holds" } else { "BROKEN" });
+        if json {
+            println!("{}", serde_json::json!({ "identity": name, "holds": ok }));
+        } else {
+            println!("identity: {name}: {}", if *ok { "holds" } else { "BROKEN" });
+        }
         writeln!(report, "\nidentity — {name}: {}", if *ok { "holds" } else { "**broken**" })?;
         if !ok {
             failures.push(format!("identity broken: {name}"));
@@ -69,7 +121,9 @@ pub fn regress(full: bool) -> Result<()> {
     report.push('\n');
     report.push_str(&images);
     geometry::fs::write_atomic(&out.join("report.md"), report.as_bytes())?;
-    println!("wrote {}", out.join("report.md").display());
+    if !json {
+        println!("wrote {}", out.join("report.md").display());
+    }
     if !failures.is_empty() {
         bail!("{} regression failure(s):\n{}", failures.len(), failures.join("\n"));
     }

@@ -67,7 +67,8 @@ pub enum Rest {
     /// The frame right after the move (the camera arriving, or the light moved): what a
     /// user sees while moving.
     Moving,
-    /// Refined at rest to this many area-light shadow samples per pixel (deterministic).
+    /// Refined at rest to this many samples per pixel (jittered sub-frames, each adding
+    /// shadow samples; deterministic).
     Samples(u32),
     /// Refined at rest for this long, s (what `cargo xtask regress` reports: the figure
     /// depends on the machine).
@@ -91,8 +92,10 @@ pub struct Frame {
     /// Pixels that see an emitter (directly or through mirrors), grown by
     /// [`EMITTER_MARGIN`] pixels: left out of the masked metrics.
     pub emitter_mask: Vec<bool>,
+    /// Samples per pixel (sub-frames) in the image.
+    pub samples_per_pixel: u32,
     /// Area-light shadow samples per pixel in the image.
-    pub samples_per_pixel: f32,
+    pub shadow_samples_per_pixel: f32,
     /// The frame's own time (render + refinement), ms.
     pub ms: f64,
 }
@@ -112,7 +115,7 @@ pub fn render_ours(case: &RegressCase, size: u32, rest: Rest) -> Frame {
     let mut renderer = Renderer::new(scene.clone(), bvh, cache, settings).expect("renderer");
     let mut stats = renderer.render(&camera, &scene.lights).expect("frame");
     if case.moved_from.is_some() {
-        // At rest before the light moves (the shadows of the area light are kept).
+        // At rest before the light moves (the area light's sub-frames are kept).
         if let Rest::Samples(n) = rest {
             renderer.refine_to(n);
         }
@@ -136,7 +139,7 @@ pub fn render_ours(case: &RegressCase, size: u32, rest: Rest) -> Frame {
     }
     let gbuffer = renderer.gbuffer().expect("rendered");
     let sees_emitter: Vec<bool> = gbuffer.pixels.iter().map(|p| p.emitted != Vec3::ZERO).collect();
-    Frame { image: renderer.image().clone(), emitter_mask: grow(&sees_emitter, size as usize, EMITTER_MARGIN), samples_per_pixel: renderer.area_samples_per_pixel(), ms }
+    Frame { image: renderer.image().clone(), emitter_mask: grow(&sees_emitter, size as usize, EMITTER_MARGIN), samples_per_pixel: renderer.subframes(), shadow_samples_per_pixel: renderer.area_samples_per_pixel(), ms }
 }
 
 /// `mask` grown by `margin` pixels (a square neighbourhood).

@@ -106,65 +106,130 @@ fn no_pixel_is_left_without_indirect_light() {
     assert_eq!(dark, 0, "{dark} black pixels on surfaces");
 }
 
-/// Refinement at rest adds shadow samples and narrows the ratio filter: a raised cancel
-/// flag changes nothing; passes accumulate to exactly what one pass of as many samples per
-/// pixel gives (the same low-discrepancy samples), the filter narrows to the pixel itself,
-/// and the direct light converges to a many-sample render; a new frame starts over.
+/// Shadow refinement (without jitter) adds shadow samples and narrows the ratio filter: a
+/// raised cancel flag changes nothing; passes accumulate to exactly what one pass of as many
+/// samples per pixel gives (the same low-discrepancy samples), the filter narrows to the
+/// pixel itself, and the direct light converges to a many-sample render; a new frame
+/// starts over.
 #[test]
-fn refinement_converges_and_is_cancellable() {
+fn shadow_refinement_converges_and_is_cancellable() {
     let scene = scene_a_with_bulb(Vec3::new(0.0, 1.5, 0.0));
     let (_, cache) = bake(&scene);
     let camera = camera(&scene);
-    let mut renderer = renderer(&scene, cache.clone());
+    let settings = render::RenderSettings { jitter_refinement: false, ..quick_settings() };
+    let with = |s: render::RenderSettings| render::Renderer::new(scene.clone(), geometry::Bvh::build(&scene), cache.clone(), s).unwrap();
+    let mut renderer = with(settings.clone());
     renderer.render(&camera, &scene.lights).unwrap();
-    let settings = renderer.settings().clone();
     let samples = settings.area_light_samples;
     let first = samples as f32 / (settings.moving_shadow_block * settings.moving_shadow_block) as f32;
     assert_eq!(renderer.area_samples_per_pixel(), first);
-    let one_pass = renderer.direct().to_vec();
+    let one_pass = renderer.direct_image();
 
     let cancel = std::sync::atomic::AtomicBool::new(true);
     assert!(renderer.refine(&cancel).is_none());
-    assert_eq!(renderer.direct(), &one_pass[..], "a cancelled pass must change nothing");
+    assert_eq!(renderer.direct_image(), one_pass, "a cancelled pass must change nothing");
     cancel.store(false, std::sync::atomic::Ordering::Relaxed);
-    let mut errors = Vec::new();
     // The reference: every pixel's own ratio from 4096 samples (filter radius 0).
     let exact = {
-        let s = render::RenderSettings { area_light_samples: 4096, moving_shadow_block: 1, ..settings.clone() };
-        let mut r = render::Renderer::new(scene.clone(), geometry::Bvh::build(&scene), cache.clone(), s).unwrap();
+        let mut r = with(render::RenderSettings { area_light_samples: 4096, moving_shadow_block: 1, ..settings.clone() });
         r.render(&camera, &scene.lights).unwrap();
         assert_eq!(r.shadow_filter_radius(), 0);
-        r.direct().to_vec()
+        r.direct_image()
     };
     let error = |d: &[Vec3]| d.iter().zip(&exact).map(|(a, b)| (*a - *b).length_squared() as f64).sum::<f64>();
-    errors.push(error(&one_pass));
-    for pass in 1..=256u32 {
+    let mut errors = vec![error(&one_pass)];
+    let passes = 256 / samples;
+    for pass in 1..=passes {
         let r = renderer.refine(&cancel).expect("the scene has an area light");
         assert_eq!(r.area_samples_per_pixel, first + (pass * samples) as f32);
+        assert_eq!(r.subframes, 1 + pass);
         if pass.is_power_of_two() {
-            errors.push(error(renderer.direct()));
+            errors.push(error(&renderer.direct_image()));
         }
     }
     assert!(renderer.image().is_finite());
     assert_eq!(renderer.shadow_filter_radius(), 0);
-    // The error falls as samples accumulate and the filter narrows (1 … 256 passes).
+    // The error falls as samples accumulate and the filter narrows.
     assert!(errors.windows(2).all(|w| w[1] < 1.05 * w[0]), "the error must keep falling: {errors:?}");
-    assert!(errors[errors.len() - 1] < 0.02 * errors[0], "256 passes should be near the 4096-sample reference: {errors:?}");
+    assert!(errors[errors.len() - 1] < 0.02 * errors[0], "256 samples should be near the 4096-sample reference: {errors:?}");
 
     // Accumulated passes are one pass of as many samples: the same samples (sample j of a
     // pixel is the same point whichever pass draws it), summed in another order.
-    let mut one_go = render::Renderer::new(scene.clone(), geometry::Bvh::build(&scene), cache, render::RenderSettings { area_light_samples: 256, moving_shadow_block: 1, ..settings.clone() }).unwrap();
+    let mut one_go = with(render::RenderSettings { area_light_samples: 256, moving_shadow_block: 1, ..settings.clone() });
     one_go.render(&camera, &scene.lights).unwrap();
-    let fresh = render::RenderSettings { moving_shadow_block: 1, ..settings };
-    let mut passes = render::Renderer::new(scene.clone(), geometry::Bvh::build(&scene), one_go.cache().clone(), fresh).unwrap();
-    passes.render(&camera, &scene.lights).unwrap();
-    passes.refine_to(256);
-    let largest = one_go.direct().iter().zip(passes.direct()).map(|(a, b)| ((*a - *b).abs().max_element() / a.max_element().max(1e-6)) as f64).fold(0.0, f64::max);
-    assert!(largest < 1e-4, "256 passes of one sample differ from one pass of 256 by {largest}");
+    let mut in_passes = with(render::RenderSettings { moving_shadow_block: 1, ..settings.clone() });
+    in_passes.render(&camera, &scene.lights).unwrap();
+    in_passes.refine_to(256 / samples);
+    assert_eq!(in_passes.area_samples_per_pixel(), 256.0);
+    let largest = one_go.direct_image().iter().zip(in_passes.direct_image()).map(|(a, b)| ((*a - b).abs().max_element() / a.max_element().max(1e-6)) as f64).fold(0.0, f64::max);
+    assert!(largest < 1e-4, "256 samples in passes differ from one pass of 256 by {largest}");
 
     // A camera move starts the shadows over.
     let mut moved = camera.clone();
     moved.eye += Vec3::new(0.05, 0.0, 0.0);
     renderer.render(&moved, &scene.lights).unwrap();
     assert_eq!(renderer.area_samples_per_pixel(), first);
+    assert_eq!(renderer.subframes(), 1);
+}
+
+/// Jittered refinement: each pass is a sub-frame of the box filter (the frame's primary
+/// rays spread over the pixel), a cancelled pass changes nothing, a light-only move keeps
+/// the area light's sub-frames and restarts the rest, and a camera move starts over.
+#[test]
+fn jittered_refinement_accumulates_subframes() {
+    let scene = scene_a_with_bulb(Vec3::new(0.0, 1.5, 0.0));
+    let (_, cache) = bake(&scene);
+    let camera = camera(&scene);
+    let mut renderer = renderer(&scene, cache);
+    renderer.render(&camera, &scene.lights).unwrap();
+    let centre = renderer.image().clone();
+    let cancel = std::sync::atomic::AtomicBool::new(true);
+    assert!(renderer.refine(&cancel).is_none());
+    assert_eq!(*renderer.image(), centre, "a cancelled pass must change nothing");
+    assert_eq!(renderer.subframes(), 1);
+    cancel.store(false, std::sync::atomic::Ordering::Relaxed);
+    for pass in 1..=7 {
+        assert_eq!(renderer.refine(&cancel).unwrap().subframes, 1 + pass);
+    }
+    assert!(renderer.image().is_finite());
+    assert_ne!(*renderer.image(), centre);
+    let samples = renderer.area_samples_per_pixel();
+    let mut lights = scene.lights.clone();
+    lights[0].kind = geometry::LightKind::Point { position: Vec3::new(0.1, 1.4, 0.0) };
+    let stats = renderer.render(&camera, &lights).unwrap();
+    assert_eq!(stats.area_direct_ms, 0.0, "a light-only move keeps the area light");
+    assert_eq!(renderer.area_samples_per_pixel(), samples);
+    assert_eq!(renderer.subframes(), 1);
+    let mut moved = camera.clone();
+    moved.eye += Vec3::new(0.05, 0.0, 0.0);
+    renderer.render(&moved, &lights).unwrap();
+    assert!(renderer.area_samples_per_pixel() < 1.0);
+}
+
+/// Anti-aliasing: along the area light's edge (pixels it partly covers), 64 jittered
+/// sub-frames agree with the path tracer's box-filtered pixels, far better than the
+/// pixel-centre frame, whose edge is a staircase of all-or-nothing pixels.
+#[test]
+fn jittered_edges_agree_with_the_reference_box_filter() {
+    let scene = scene_a_with_bulb(Vec3::new(0.0, 1.5, 0.0));
+    let (bvh, cache) = bake(&scene);
+    let camera = camera(&scene);
+    let size = 128;
+    let settings = render::RenderSettings { width: size, height: size, ..quick_settings() };
+    let mut renderer = render::Renderer::new(scene.clone(), geometry::Bvh::build(&scene), cache, settings).unwrap();
+    renderer.render(&camera, &scene.lights).unwrap();
+    let centre = renderer.image().clone();
+    renderer.refine_to(64);
+    let mut reference = render::pathtracer::Progressive::new(size, size);
+    // Depth 1: emission seen only, so the reference converges at the edge in few samples.
+    reference.refine(&scene, &bvh, &camera, &render::pathtracer::PathSettings { max_depth: 1, ..Default::default() }, 256);
+    let reference = reference.image();
+    // Edge pixels: partly covered in the reference (neither dark nor the full emission).
+    let full = reference.pixels.iter().map(|p| p.max_element()).fold(0.0f32, f32::max);
+    let edge: Vec<usize> = (0..reference.pixels.len()).filter(|&i| (0.1 * full..0.9 * full).contains(&reference.pixels[i].max_element())).collect();
+    assert!(edge.len() >= 16, "{} edge pixels", edge.len());
+    let emission_error = |img: &render::Image| edge.iter().map(|&i| ((img.pixels[i] - reference.pixels[i]).abs().max_element() / full) as f64).sum::<f64>() / edge.len() as f64;
+    let (aliased, filtered) = (emission_error(&centre), emission_error(renderer.image()));
+    eprintln!("emitter edge, mean |error| / emission: centre {aliased:.3}, 64 sub-frames {filtered:.3} ({} pixels)", edge.len());
+    assert!(filtered < 0.35 * aliased && filtered < 0.1, "centre {aliased}, jittered {filtered}");
 }

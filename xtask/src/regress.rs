@@ -72,20 +72,20 @@ pub fn regress(full: bool, json: bool) -> Result<()> {
                             "{}",
                             serde_json::json!({
                                 "case": format!("{}-{label}", case.name), "scene_case": case.name, "frame": label, "size": size,
-                                "samples_per_pixel": ours.samples_per_pixel, "ms": ours.ms,
+                                "samples_per_pixel": ours.samples_per_pixel, "shadow_samples_per_pixel": ours.shadow_samples_per_pixel, "ms": ours.ms,
                                 "rel_mse": m.rel_mse, "rrmse_masked": m.rrmse_masked, "block_bias_rms": m.block_bias_rms,
                                 "block_bias_p99": m.block_bias_p99, "mean_ratio": m.mean_ratio, "flip": m.flip, "result": result,
                             })
                         );
                     } else {
                         println!(
-                            "{:<9} {:<9} {:>6.2} {:>8.0} {:>9.5} {:>8.4} {:>7.2}% {:>6.2}% {:>7.4} {:>7.4}  {result}",
+                            "{:<9} {:<9} {:>6} {:>8.0} {:>9.5} {:>8.4} {:>7.2}% {:>6.2}% {:>7.4} {:>7.4}  {result}",
                             case.name, label, ours.samples_per_pixel, ours.ms, m.rel_mse, m.rrmse_masked, 100.0 * m.block_bias_rms, 100.0 * m.block_bias_p99, m.mean_ratio, m.flip
                         );
                     }
                     writeln!(
                         report,
-                        "| {} | {label} | {:.2} | {:.0} | {:.5} | {:.4} | {:.2}% | {:.2}% | {:.4} | {:.4} | {result} |",
+                        "| {} | {label} | {} | {:.0} | {:.5} | {:.4} | {:.2}% | {:.2}% | {:.4} | {:.4} | {result} |",
                         case.name, ours.samples_per_pixel, ours.ms, m.rel_mse, m.rrmse_masked, 100.0 * m.block_bias_rms, 100.0 * m.block_bias_p99, m.mean_ratio, m.flip
                     )?;
                     crate::save_png(&out.join(format!("{}-{label}.png", case.name)), size, size, &ours.image.to_srgb8(exposure))?;

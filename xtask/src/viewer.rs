@@ -42,7 +42,7 @@ pub fn screenshots() -> Result<()> {
     let display = Display::start(800, 600).map_err(|e| anyhow!(e))?;
     let cache_arg = cache.to_string_lossy().into_owned();
     let out_arg = work.to_string_lossy().into_owned();
-    let args = ["view", "builtin:cornell-spheres", "--cache", &cache_arg, "--size", "512x512", "--out", &out_arg, "--max-area-samples", "64"];
+    let args = ["view", "builtin:cornell-spheres", "--cache", &cache_arg, "--size", "512x512", "--out", &out_arg, "--max-spp", "64"];
     let mut viewer = Viewer::start(&exe, &args, &[], &display, Duration::from_secs(60)).map_err(|e| anyhow!(e))?;
     let docs = root.join("docs");
     let save = |shot: tests::xvfb::Screenshot, name: &str| -> Result<()> {
@@ -119,7 +119,7 @@ pub fn bench(options: &Options) -> Result<()> {
         let (exe, cache) = prepare(name)?;
         let cache_arg = cache.to_string_lossy().into_owned();
         let scene = format!("builtin:{name}");
-        let args = ["view", &scene, "--cache", &cache_arg, "--size", "512x512", "--no-overlay", "--max-area-samples", "8", "--out", "target/screenshot"];
+        let args = ["view", &scene, "--cache", &cache_arg, "--size", "512x512", "--no-overlay", "--max-spp", "8", "--out", "target/screenshot"];
         let threads = options.threads.to_string();
         let mut viewer = Viewer::start(&exe, &args, &[("RAYON_NUM_THREADS", &threads)], &display, Duration::from_secs(60)).map_err(|e| anyhow!(e))?;
         viewer.wait_for("converged", Duration::from_secs(120)).map_err(|e| anyhow!(e))?;

@@ -140,13 +140,14 @@ struct ViewArgs {
     /// Photons emitted per photon map build.
     #[arg(long, default_value_t = 50_000)]
     photons: usize,
-    /// Area-light shadow samples per pixel in a frame while things move (each refinement
-    /// pass at rest adds as many).
+    /// Area-light shadow samples per pixel each refinement pass adds (the frame after a
+    /// camera move traces one per 2×2 pixels).
     #[arg(long, default_value_t = 1)]
     area_samples: u32,
-    /// Refinement at rest stops at this many area-light samples per pixel.
+    /// Refinement at rest stops at this many samples per pixel (jittered sub-frames: the
+    /// anti-aliased box filter, each adding area-light shadow samples).
     #[arg(long, default_value_t = 256)]
-    max_area_samples: u32,
+    max_spp: u32,
     /// Start with the overlay hidden (H toggles it).
     #[arg(long)]
     no_overlay: bool,
@@ -169,9 +170,14 @@ struct RenderArgs {
     /// Photons emitted per photon map build.
     #[arg(long, default_value_t = 50_000)]
     photons: usize,
-    /// Area-light shadow samples per pixel of each frame written (the frame refines at
-    /// rest until it has them; area light itself is exact, the samples estimate shadows).
+    /// Samples per pixel of each frame written: jittered sub-frames averaged by a box filter
+    /// (anti-aliasing), each adding `--area-samples` area-light shadow samples; 1 writes the
+    /// frame as it looks right after a move.
     #[arg(long, default_value_t = 16)]
+    spp: u32,
+    /// Area-light shadow samples per pixel each sub-frame adds (area light itself is exact;
+    /// the samples estimate its shadows).
+    #[arg(long, default_value_t = 1)]
     area_samples: u32,
 }
 
@@ -304,7 +310,10 @@ fn initial_camera(scene: &Scene) -> Camera {
 
 fn settings(args: &RenderArgs) -> Result<RenderSettings> {
     let (width, height) = parse_size(&args.size)?;
-    let mut s = RenderSettings { width, height, ..RenderSettings::default() };
+    if args.spp == 0 {
+        bail!("--spp must be at least 1");
+    }
+    let mut s = RenderSettings { width, height, area_light_samples: args.area_samples, ..RenderSettings::default() };
     s.photons.emitted = args.photons;
     Ok(s)
 }
@@ -326,10 +335,10 @@ fn create_dir(dir: &Path) -> Result<()> {
 }
 
 /// Renders `shots` and writes `prefix-NNN.png` (and `.exr`) into `out`, each frame refined
-/// to `area_samples` shadow samples per pixel first if given (otherwise as an interactive
-/// frame right after the move). The exposure of the first frame is kept for all, so
+/// to `spp` samples per pixel first if given (otherwise as an interactive frame right after
+/// the move). The exposure of the first frame is kept for all, so
 /// brightness compares across frames.
-fn render_shots(renderer: &mut Renderer, shots: &Shots, out: &Path, prefix: &str, exr: bool, exposure: Exposure, area_samples: Option<u32>) -> Result<Vec<FrameStats>> {
+fn render_shots(renderer: &mut Renderer, shots: &Shots, out: &Path, prefix: &str, exr: bool, exposure: Exposure, spp: Option<u32>) -> Result<Vec<FrameStats>> {
     let mut camera = initial_camera(renderer.scene());
     let mut lights = renderer.scene().lights.clone();
     let mut all = Vec::new();
@@ -337,8 +346,8 @@ fn render_shots(renderer: &mut Renderer, shots: &Shots, out: &Path, prefix: &str
     for (i, shot) in shots.frames.iter().enumerate() {
         shot.apply(i, &mut camera, &mut lights)?;
         let mut stats = renderer.render(&camera, &lights)?;
-        if let Some(samples) = area_samples {
-            stats.refine_ms = renderer.refine_to(samples);
+        if let Some(spp) = spp {
+            stats.refine_ms = renderer.refine_to(spp);
         }
         let image = renderer.image();
         let exposure = *fixed.get_or_insert(Exposure::Fixed(image.exposure_scale(exposure)));
@@ -404,7 +413,7 @@ fn render_command(
         bail!("the scene has no light (add one in a shots file, or use --orbit-light)");
     }
     print_frame_header();
-    let stats = render_shots(&mut renderer, &shots, &args.out, "frame", args.exr, exposure, Some(args.area_samples))?;
+    let stats = render_shots(&mut renderer, &shots, &args.out, "frame", args.exr, exposure, Some(args.spp))?;
     if let Some(path) = stats_path {
         let json = serde_json::to_vec_pretty(&stats)?;
         geometry::fs::write_atomic(path, &json).with_context(|| format!("cannot write statistics to {}", path.display()))?;
@@ -420,7 +429,7 @@ fn view_command(spec: &str, cache_path: &Path, args: &ViewArgs) -> Result<()> {
         Exposure::Fixed(e) => Some(e),
         Exposure::Auto => None,
     };
-    if args.area_samples == 0 && args.max_area_samples > 0 {
+    if args.area_samples == 0 && args.max_spp > 0 {
         bail!("--area-samples must be at least 1 (refinement adds passes of that many)");
     }
     let scene = load_scene(spec)?;
@@ -438,7 +447,7 @@ fn view_command(spec: &str, cache_path: &Path, args: &ViewArgs) -> Result<()> {
         out: args.out.clone(),
         exposure,
         overlay: !args.no_overlay,
-        max_area_samples: args.max_area_samples,
+        max_spp: args.max_spp,
         n_scene_lights,
     };
     view::run(display, renderer, &camera, options)?;

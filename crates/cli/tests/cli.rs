@@ -42,7 +42,7 @@ fn bake_info_render_round_trip() {
     let stats = dir.join("stats.json");
     let out = relume(&[
         "render", "builtin:cornell-spheres", "--cache", path(&cache), "--size", "48x32", "--orbit-light", "2", "--out", path(&frames),
-        "--stats", path(&stats), "--exr", "--photons", "5000", "--area-samples", "1",
+        "--stats", path(&stats), "--exr", "--photons", "5000", "--spp", "2",
     ]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     for f in ["frame-000.png", "frame-001.png", "frame-000.exr"] {

@@ -77,7 +77,7 @@ fn the_viewer_follows_keys_and_mouse() {
 
     let display = Display::start(640, 480).unwrap();
     let (cache_arg, out_arg) = (cache.to_string_lossy().into_owned(), dir.to_string_lossy().into_owned());
-    let args = ["view", "builtin:cornell-spheres", "--cache", &cache_arg, "--size", "256x256", "--no-overlay", "--max-area-samples", "8", "--photons", "20000", "--out", &out_arg];
+    let args = ["view", "builtin:cornell-spheres", "--cache", &cache_arg, "--size", "256x256", "--no-overlay", "--max-spp", "8", "--photons", "20000", "--out", &out_arg];
     let mut viewer = Viewer::start(&exe(), &args, &[], &display, TIMEOUT).unwrap();
     let at_rest = viewer.settled_screenshot(&display, " first:", TIMEOUT).unwrap();
     assert_eq!((at_rest.width, at_rest.height), (256, 256));

@@ -3,7 +3,9 @@
 
 use geometry::{Bvh, Camera, Hit, Ray, Scene, Specular};
 use glam::{Vec2, Vec3};
+use geometry::sampling::radical_inverse;
 use photons::trace::{fresnel_dielectric, reflect, refract};
+use std::sync::atomic::AtomicBool;
 
 /// The diffuse surface a pixel sees.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -40,21 +42,67 @@ pub struct GBuffer {
     pub pixels: Vec<GPixel>,
 }
 
+/// Where in its pixel each camera ray of a G-buffer goes.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Jitter {
+    /// Through the pixel centre: the frame right after a move.
+    Centre,
+    /// Sub-frame `j` ≥ 1 of a box-filtered pixel: point j of the Halton (2, 3) sequence,
+    /// rotated per pixel (Cranley–Patterson), so a pixel's sub-frames stratify its area.
+    Subframe(u32),
+}
+
+/// Stream of the per-pixel jitter rotations.
+const JITTER_STREAM: u64 = 0x7177_e700;
+
+impl Jitter {
+    /// The ray's position in pixel `pixel`, in [0, 1)².
+    pub fn offset(self, pixel: u64) -> Vec2 {
+        match self {
+            Jitter::Centre => Vec2::splat(0.5),
+            Jitter::Subframe(j) => {
+                let mut rng = geometry::sampling::Rng::for_index(JITTER_STREAM, pixel);
+                let rotation = rng.next_vec2();
+                let halton = Vec2::new(radical_inverse(2, j as u64) as f32, radical_inverse(3, j as u64) as f32);
+                let u = halton + rotation;
+                Vec2::new(u.x - u.x.floor(), u.y - u.y.floor()).min(Vec2::splat(1.0 - f32::EPSILON))
+            }
+        }
+    }
+}
+
 impl GBuffer {
+    /// The G-buffer through pixel centres.
     pub fn build(scene: &Scene, bvh: &Bvh, camera: &Camera, width: u32, height: u32, max_specular_depth: u32) -> GBuffer {
+        GBuffer::build_jittered(scene, bvh, camera, width, height, max_specular_depth, Jitter::Centre, None).expect("not cancellable")
+    }
+
+    /// The G-buffer with rays placed in their pixels by `jitter`; `None` when `cancel` was
+    /// raised.
+    #[allow(clippy::too_many_arguments)]
+    pub fn build_jittered(scene: &Scene, bvh: &Bvh, camera: &Camera, width: u32, height: u32, max_specular_depth: u32, jitter: Jitter, cancel: Option<&AtomicBool>) -> Option<GBuffer> {
         let plane = camera.image_plane(width as f32 / height as f32);
-        // The first hit of each camera ray: the rasteriser's candidate triangle, verified with
-        // the exact ray/triangle test, or the BVH where it has none or the test fails.
-        let candidates = geometry::raster::visible_triangles(scene, camera, width, height);
+        // The first hit of each camera ray through a pixel centre: the rasteriser's candidate
+        // triangle (the nearest covering the centre), verified with the exact ray/triangle
+        // test, or the BVH where it has none or the test fails. A jittered ray may hit the
+        // candidate behind a nearer triangle, so jittered rays are traced.
+        let candidates = match jitter {
+            Jitter::Centre => geometry::raster::visible_triangles(scene, camera, width, height),
+            Jitter::Subframe(_) => Vec::new(),
+        };
         let mut pixels = vec![GPixel { surface: None, emitted: Vec3::ZERO, throughput: Vec3::ONE }; (width * height) as usize];
-        crate::fill_tiled(&mut pixels, width as usize, None, |i| {
+        let done = crate::fill_tiled(&mut pixels, width as usize, cancel, |i| {
             let (x, y) = (i as u32 % width, i as u32 / width);
-            let ndc = Vec2::new((x as f32 + 0.5) / width as f32, (y as f32 + 0.5) / height as f32);
+            let offset = jitter.offset(i as u64);
+            let ndc = Vec2::new((x as f32 + offset.x) / width as f32, (y as f32 + offset.y) / height as f32);
             let ray = Ray::new(camera.eye, plane.direction(ndc), f32::INFINITY);
-            let (first, _) = geometry::raster::primary_hit(scene, bvh, &ray, candidates[i]);
+            let first = match candidates.get(i) {
+                Some(&candidate) => geometry::raster::primary_hit(scene, bvh, &ray, candidate).0,
+                None => bvh.closest_hit(&ray),
+            };
             trace_primary(scene, bvh, ray, first, max_specular_depth)
         });
-        GBuffer { camera: camera.clone(), width, height, pixels }
+        done.then(|| GBuffer { camera: camera.clone(), width, height, pixels })
     }
 }
 

@@ -52,6 +52,9 @@ pub struct RenderSettings {
     /// `moving_shadow_block`² pixels (1: of every pixel); refinement passes sample every
     /// pixel.
     pub moving_shadow_block: u32,
+    /// Refinement passes are jittered sub-frames (box-filtered pixels: anti-aliased edges,
+    /// direct and indirect light per sub-sample); without, they add shadow samples only.
+    pub jitter_refinement: bool,
     /// Mirror/glass bounces followed from the camera to the first diffuse surface.
     pub max_specular_depth: u32,
     pub photons: PhotonParams,
@@ -66,6 +69,7 @@ impl Default for RenderSettings {
             height: 512,
             area_light_samples: 1,
             moving_shadow_block: 2,
+            jitter_refinement: true,
             max_specular_depth: 8,
             photons: PhotonParams { emitted: 50_000, ..PhotonParams::default() },
             a_render: None,
@@ -136,6 +140,8 @@ pub enum RenderError {
 pub struct Refinement {
     /// Area-light shadow samples per pixel now in the direct light, on average.
     pub area_samples_per_pixel: f32,
+    /// Sub-frames now in the picture ([`Renderer::subframes`]).
+    pub subframes: u32,
     pub ms: f64,
 }
 
@@ -153,32 +159,55 @@ pub struct Renderer {
     shadows: direct::Shadows,
     shadows_ready: bool,
     photon_map: Option<PhotonMap>,
+    /// The G-buffer of the current camera through pixel centres: the frame right after a
+    /// move is made from it, refinement passes add jittered sub-frames.
     gbuffer: Option<GBuffer>,
     /// The filter guide of the G-buffer's pixels.
     guides: Vec<Guide>,
     /// The lights the photon map, direct and indirect light are for.
     lights: Option<Vec<Light>>,
-    /// Reflected direct radiance per pixel at the first diffuse surface, W/(m²·sr):
-    /// `punctual` + `area`.
-    direct: Vec<Vec3>,
-    /// Of the punctual and directional lights (exact, computed once per frame).
-    punctual: Vec<Vec3>,
-    /// Of the area lights: (ρ/π) · unshadowed irradiance · visibility ratio.
-    area: Vec<Vec3>,
-    /// The area lights' unshadowed irradiance per pixel, W/m² (exact; depends only on the
-    /// G-buffer, so light-only frames keep it).
-    area_unshadowed: Vec<Vec3>,
-    /// Per pixel, the sums of its shadow-ray estimates.
+    /// The picture is an average over sub-frames (pixel centre, then jittered), of three
+    /// parts, each W/(m²·sr) as seen by the camera (specular throughput applied):
+    /// Σ emitted + punctual and directional lights' reflected radiance, over `lit_frames`
+    /// sub-frames since the lights or camera last changed;
+    punctual_sum: Vec<Vec3>,
+    /// Σ indirect radiance (cache + caustics), over `indirect_frames` sub-frames;
+    indirect_sum: Vec<Vec3>,
+    lit_frames: u32,
+    indirect_frames: u32,
+    /// Σ area lights' unshadowed reflected radiance, over `area_frames` sub-frames since the
+    /// camera last changed (a light-only change keeps it), times the visibility ratio.
+    area_sum: Vec<Vec3>,
+    area_frames: u32,
+    /// Per pixel, the sums of its shadow-ray estimates, weighted by the reflectance they
+    /// are seen with (so a pixel that mixes surfaces gets their ratio in proportion).
     shadow_sums: Vec<ShadowSums>,
     /// Shadow samples per pixel in `shadow_sums`, on average.
     shadow_samples: f32,
-    /// Reflected indirect radiance per pixel (cache interpolation + caustic map), W/(m²·sr).
-    indirect: Vec<Vec3>,
+    /// The filtered visibility ratio of `shadow_sums`.
+    ratio: Vec<Vec3>,
+    /// Refinement passes since the last change.
+    refinements: u32,
     /// The cache points the last frame's pixels used: when only the lights change, the same
     /// pixels use the same points, so they are relit up front and one pass interpolates.
     last_used: Option<Vec<u32>>,
     image: Image,
     frame: usize,
+}
+
+/// Per pixel, what the camera sees of the reflected radiance `reflected` at the first
+/// diffuse surface: through the specular throughput, plus (with `emitted`) the emission
+/// seen on the way. W/(m²·sr).
+fn seen(gbuffer: &GBuffer, reflected: &[Vec3], emitted: bool) -> Vec<Vec3> {
+    gbuffer
+        .pixels
+        .par_iter()
+        .zip(reflected)
+        .map(|(px, l)| {
+            let reflected = if px.surface.is_some() { px.throughput * *l } else { Vec3::ZERO };
+            if emitted { px.emitted + reflected } else { reflected }
+        })
+        .collect()
 }
 
 /// Side of the square tiles pixels are computed in.
@@ -264,13 +293,16 @@ impl Renderer {
             gbuffer: None,
             guides: Vec::new(),
             lights: None,
-            direct: Vec::new(),
-            punctual: Vec::new(),
-            area: Vec::new(),
-            area_unshadowed: Vec::new(),
+            punctual_sum: Vec::new(),
+            indirect_sum: Vec::new(),
+            lit_frames: 0,
+            indirect_frames: 0,
+            area_sum: Vec::new(),
+            area_frames: 0,
             shadow_sums: Vec::new(),
             shadow_samples: 0.0,
-            indirect: Vec::new(),
+            ratio: Vec::new(),
+            refinements: 0,
             last_used: None,
             image,
             frame: 0,
@@ -346,7 +378,7 @@ impl Renderer {
             stats.gbuffer_reused = true;
         }
         // Direct light: the punctual lights' after either change; the area lights' (which
-        // depends on the visible surfaces only) after a camera change.
+        // depend on the visible surfaces only) after a camera change.
         let t = Instant::now();
         if lights_changed {
             self.shadows = direct::Shadows::bvh_only();
@@ -354,33 +386,34 @@ impl Renderer {
         } else {
             self.prepare_shadows();
         }
-        self.punctual = self.punctual_pass();
+        let gbuffer = self.gbuffer.take().expect("built above or by an earlier frame");
+        let punctual = self.punctual_pass(&gbuffer, None).expect("not cancellable");
         stats.punctual_ms = t.elapsed().as_secs_f64() * 1e3;
         if camera_changed {
             let t = Instant::now();
+            let n = gbuffer.pixels.len();
+            (self.area_sum, self.area_frames) = (vec![Vec3::ZERO; n], 0);
+            (self.shadow_sums, self.shadow_samples) = (vec![ShadowSums::default(); n], 0.0);
+            self.ratio = vec![Vec3::ONE; n];
             if !self.area_lights.is_empty() {
-                self.guides = shadow::guides(&self.scene, self.gbuffer.as_ref().expect("built above"));
+                self.guides = shadow::guides(&self.scene, &gbuffer);
+                let block = self.settings.moving_shadow_block as usize;
+                let (unshadowed, sums) = self.area_pass(&gbuffer, |i| shadow::samples_in_block_pass(i, gbuffer.width as usize, block), None).expect("not cancellable");
+                self.add_area(unshadowed, sums, 1.0 / (block * block).max(1) as f32);
+                self.resolve_ratio(None);
             }
-            self.area_pass();
             stats.area_direct_ms = t.elapsed().as_secs_f64() * 1e3;
         }
-        self.sum_direct();
         stats.direct_ms = t.elapsed().as_secs_f64() * 1e3;
 
         if camera_changed {
             self.last_used = None;
         }
-        let mut indirect = self.indirect(&mut stats);
-        let gbuffer = self.gbuffer.as_ref().expect("built");
-        let map = self.photon_map.as_ref().expect("built");
-        if map.caustic.is_some() {
-            indirect.par_iter_mut().zip(&gbuffer.pixels).for_each(|(l, px)| {
-                if let Some(s) = px.surface.as_ref() {
-                    *l += s.albedo / PI * map.caustic_irradiance(s.position, s.geometric_normal);
-                }
-            });
-        }
-        self.indirect = indirect;
+        let indirect = self.indirect(&gbuffer, &mut stats);
+        self.refinements = 0;
+        (self.punctual_sum, self.lit_frames) = (seen(&gbuffer, &punctual, true), 1);
+        (self.indirect_sum, self.indirect_frames) = (seen(&gbuffer, &indirect, false), 1);
+        self.gbuffer = Some(gbuffer);
         self.compose();
         stats.gi_ms = stats.photons_ms + stats.relight_ms + stats.indirect_ms;
         stats.total_ms = start.elapsed().as_secs_f64() * 1e3;
@@ -395,139 +428,160 @@ impl Renderer {
         }
     }
 
-    /// Reflected radiance of the punctual and directional lights per pixel, W/(m²·sr).
-    fn punctual_pass(&self) -> Vec<Vec3> {
-        let gbuffer = self.gbuffer.as_ref().expect("built");
+    /// Reflected radiance of the punctual and directional lights per pixel of `gbuffer`,
+    /// W/(m²·sr); `None` when cancelled.
+    fn punctual_pass(&self, gbuffer: &GBuffer, cancel: Option<&AtomicBool>) -> Option<Vec<Vec3>> {
         let (scene, bvh, shadows) = (&self.scene, &self.bvh, &self.shadows);
         let mut punctual = vec![Vec3::ZERO; gbuffer.pixels.len()];
-        if !scene.lights.is_empty() {
-            fill_tiled(&mut punctual, gbuffer.width as usize, None, |i| {
-                let Some(s) = gbuffer.pixels[i].surface.as_ref() else { return Vec3::ZERO };
-                s.albedo / PI * direct::punctual_irradiance(scene, bvh, shadows, s.position, s.geometric_normal, s.shading_normal)
-            });
+        if scene.lights.is_empty() {
+            return Some(punctual);
         }
-        punctual
+        fill_tiled(&mut punctual, gbuffer.width as usize, cancel, |i| {
+            let Some(s) = gbuffer.pixels[i].surface.as_ref() else { return Vec3::ZERO };
+            s.albedo / PI * direct::punctual_irradiance(scene, bvh, shadows, s.position, s.geometric_normal, s.shading_normal)
+        })
+        .then_some(punctual)
     }
 
-    /// The area lights after a camera move: per pixel the exact unshadowed irradiance and
-    /// the first `area_light_samples` shadow samples, then the filtered visibility ratio.
-    fn area_pass(&mut self) {
-        let gbuffer = self.gbuffer.as_ref().expect("built");
-        let n = gbuffer.pixels.len();
-        self.shadow_samples = 0.0;
-        if self.area_lights.is_empty() {
-            self.area_unshadowed = vec![Vec3::ZERO; n];
-            self.shadow_sums = vec![ShadowSums::default(); n];
-            self.area = vec![Vec3::ZERO; n];
-            return;
-        }
-        let (lights, bvh, samples, block) = (&self.area_lights, &self.bvh, self.settings.area_light_samples, self.settings.moving_shadow_block as usize);
-        let width = gbuffer.width as usize;
-        let mut pass = vec![(Vec3::ZERO, ShadowSums::default()); n];
-        fill_tiled_with(&mut pass, gbuffer.width as usize, None, || (Vec::new(), Vec::new()), |(by_group, weights), i| {
-            let Some(s) = gbuffer.pixels[i].surface.as_ref() else { return (Vec3::ZERO, ShadowSums::default()) };
+    /// The area lights at the surfaces of `gbuffer`: per pixel the unshadowed reflected
+    /// radiance as the camera sees it (exact), and `area_light_samples` shadow samples where
+    /// `sampled(pixel)` — their estimates weighted by the same reflectance. `None` when
+    /// cancelled.
+    fn area_pass(&self, gbuffer: &GBuffer, sampled: impl Fn(usize) -> bool + Sync, cancel: Option<&AtomicBool>) -> Option<(Vec<Vec3>, Vec<ShadowSums>)> {
+        let (lights, bvh, samples, sums) = (&self.area_lights, &self.bvh, self.settings.area_light_samples, &self.shadow_sums);
+        let mut pass = vec![(Vec3::ZERO, ShadowSums::default()); gbuffer.pixels.len()];
+        fill_tiled_with(&mut pass, gbuffer.width as usize, cancel, || (Vec::new(), Vec::new()), |(by_group, weights), i| {
+            let px = &gbuffer.pixels[i];
+            let Some(s) = px.surface.as_ref() else { return (Vec3::ZERO, ShadowSums::default()) };
             lights.irradiance_by_group(s.position, s.shading_normal, by_group);
             let unshadowed: Vec3 = by_group.iter().sum();
             if unshadowed == Vec3::ZERO {
                 return (Vec3::ZERO, ShadowSums::default());
             }
-            let count = if shadow::samples_in_block_pass(i, width, block) { samples } else { 0 };
-            (unshadowed, shadow::shadow_samples(lights, bvh, s, by_group, weights, i as u64, 0, count))
-        })
-        .expect("not cancellable");
-        (self.area_unshadowed, self.shadow_sums) = pass.into_par_iter().unzip();
-        self.shadow_samples = samples as f32 / (block * block).max(1) as f32;
-        self.area = vec![Vec3::ZERO; n];
-        self.resolve_area(None);
+            let reflectance = px.throughput * s.albedo / PI;
+            let count = if sampled(i) { samples } else { 0 };
+            let mut sums = shadow::shadow_samples(lights, bvh, s, by_group, weights, i as u64, sums[i].count as u64, count);
+            (sums.shadowed, sums.unshadowed) = (sums.shadowed * reflectance, sums.unshadowed * reflectance);
+            (reflectance * unshadowed, sums)
+        })?;
+        Some(pass.into_par_iter().unzip())
     }
 
-    /// `area` from the unshadowed irradiance and the filtered visibility ratio of the samples
-    /// so far; `false` (and `area` unchanged) when cancelled.
-    fn resolve_area(&mut self, cancel: Option<&AtomicBool>) -> bool {
-        let gbuffer = self.gbuffer.as_ref().expect("built");
-        let mut ratio = vec![Vec3::ONE; gbuffer.pixels.len()];
+    /// Adds one sub-frame's area light to the sums (`spp`: the shadow samples per pixel it
+    /// brings, on average).
+    fn add_area(&mut self, unshadowed: Vec<Vec3>, sums: Vec<ShadowSums>, spp: f32) {
+        self.area_sum.par_iter_mut().zip(&unshadowed).for_each(|(a, u)| *a += *u);
+        self.shadow_sums.par_iter_mut().zip(&sums).for_each(|(a, s)| *a += *s);
+        self.area_frames += 1;
+        self.shadow_samples += spp * self.settings.area_light_samples as f32;
+    }
+
+    /// The visibility ratio of the shadow sums with the filter radius of the samples so
+    /// far; `false` (and the ratio unchanged) when cancelled.
+    fn resolve_ratio(&mut self, cancel: Option<&AtomicBool>) -> bool {
+        let mut ratio = vec![Vec3::ONE; self.shadow_sums.len()];
         if self.shadow_samples > 0.0 {
             let radius = shadow::filter_radius(self.shadow_samples);
-            if !shadow::visibility_ratio(&self.shadow_sums, &self.guides, gbuffer.width as usize, radius, &mut ratio, cancel) {
+            if !shadow::visibility_ratio(&self.shadow_sums, &self.guides, self.settings.width as usize, radius, &mut ratio, cancel) {
                 return false;
             }
         }
-        self.area.par_iter_mut().zip(&gbuffer.pixels).zip(self.area_unshadowed.par_iter().zip(&ratio)).for_each(|((a, px), (e, r))| {
-            *a = px.surface.map_or(Vec3::ZERO, |s| s.albedo / PI * *e * *r);
-        });
+        self.ratio = ratio;
         true
     }
 
-    /// direct = punctual + area.
-    fn sum_direct(&mut self) {
-        self.direct = self.punctual.par_iter().zip(&self.area).map(|(p, a)| *p + *a).collect();
-    }
-
-    /// The image from the G-buffer and the direct and indirect buffers.
+    /// The image: the mean of each part over its sub-frames, the area lights' times the
+    /// visibility ratio.
     fn compose(&mut self) {
-        let gbuffer = self.gbuffer.as_ref().expect("built");
-        self.image.pixels = gbuffer
-            .pixels
-            .par_iter()
-            .zip(&self.direct)
-            .zip(&self.indirect)
-            .map(|((px, &direct), &indirect)| {
-                let reflected = if px.surface.is_some() { direct + indirect } else { Vec3::ZERO };
-                let radiance = px.emitted + px.throughput * reflected;
+        let (lit, indirect, area) = (1.0 / self.lit_frames.max(1) as f32, 1.0 / self.indirect_frames.max(1) as f32, 1.0 / self.area_frames.max(1) as f32);
+        let has_area = !self.area_lights.is_empty();
+        self.image.pixels = (0..self.punctual_sum.len())
+            .into_par_iter()
+            .map(|i| {
+                let mut radiance = self.punctual_sum[i] * lit + self.indirect_sum[i] * indirect;
+                if has_area {
+                    radiance += self.area_sum[i] * area * self.ratio[i];
+                }
                 if radiance.is_finite() { radiance } else { Vec3::ZERO }
             })
             .collect();
     }
 
-    /// Progressive refinement while nothing moves: `area_light_samples` more area-light
-    /// shadow samples per pixel, added to the sums, the visibility ratio filtered again with
-    /// the narrower radius, and the image recomposed. Returns `None` (and changes nothing)
-    /// when there is nothing to refine — no frame yet, no area light, no samples asked — or
-    /// when `cancel` was raised during the pass, so a new frame never waits for a whole
-    /// refinement pass.
+    /// Progressive refinement while nothing moves: one more sub-frame — with
+    /// `jitter_refinement`, a jittered G-buffer (box-filtered pixels: anti-aliasing) and its
+    /// direct and indirect light; otherwise shadow samples only — adding
+    /// `area_light_samples` shadow samples to every pixel, the visibility ratio filtered
+    /// again with the narrower radius, and the image recomposed. Returns `None` (and changes
+    /// nothing) when there is nothing to refine — no frame yet; without jitter, no area
+    /// light or no samples asked — or when `cancel` was raised during the pass, so a new
+    /// frame never waits for a whole refinement pass.
     pub fn refine(&mut self, cancel: &AtomicBool) -> Option<Refinement> {
-        let samples = self.settings.area_light_samples;
-        if self.gbuffer.is_none() || self.area_lights.is_empty() || samples == 0 {
+        let jitter = self.settings.jitter_refinement;
+        let shadows = !self.area_lights.is_empty() && self.settings.area_light_samples > 0;
+        if self.gbuffer.is_none() || !(jitter || shadows) {
             return None;
         }
         let t = Instant::now();
-        let gbuffer = self.gbuffer.as_ref().expect("checked");
-        let (lights, bvh, sums) = (&self.area_lights, &self.bvh, &self.shadow_sums);
-        let unshadowed = &self.area_unshadowed;
-        let mut pass = vec![ShadowSums::default(); gbuffer.pixels.len()];
-        fill_tiled_with(&mut pass, gbuffer.width as usize, Some(cancel), || (Vec::new(), Vec::new()), |(by_group, weights), i| {
-            let Some(s) = gbuffer.pixels[i].surface.as_ref() else { return ShadowSums::default() };
-            if unshadowed[i] == Vec3::ZERO {
-                return ShadowSums::default();
+        self.prepare_shadows();
+        let centre = self.gbuffer.as_ref().expect("checked");
+        let (camera, s) = (centre.camera.clone(), &self.settings);
+        let subframe = if jitter {
+            Some(GBuffer::build_jittered(&self.scene, &self.bvh, &camera, s.width, s.height, s.max_specular_depth, gbuffer::Jitter::Subframe(self.area_frames.max(1)), Some(cancel))?)
+        } else {
+            None
+        };
+        let gbuffer = subframe.as_ref().unwrap_or(centre);
+        let area = if self.area_lights.is_empty() { None } else { Some(self.area_pass(gbuffer, |_| shadows, Some(cancel))?) };
+        let lit = match &subframe {
+            Some(g) => Some(self.punctual_pass(g, Some(cancel))?),
+            None => None,
+        };
+        let before = (self.area_sum.clone(), self.shadow_sums.clone(), self.area_frames, self.shadow_samples);
+        if let Some((unshadowed, sums)) = area {
+            // Without jitter the sub-frame is the centre again: its unshadowed light is
+            // already in the mean, only the shadow samples are new.
+            self.add_area(if jitter { unshadowed } else { vec![Vec3::ZERO; sums.len()] }, sums, 1.0);
+            if !jitter {
+                self.area_frames -= 1;
             }
-            lights.irradiance_by_group(s.position, s.shading_normal, by_group);
-            shadow::shadow_samples(lights, bvh, s, by_group, weights, i as u64, sums[i].count as u64, samples)
-        })?;
-        let before = (self.shadow_sums.clone(), self.shadow_samples);
-        self.shadow_sums.par_iter_mut().zip(&pass).for_each(|(sum, p)| *sum += *p);
-        self.shadow_samples += samples as f32;
-        if !self.resolve_area(Some(cancel)) {
-            (self.shadow_sums, self.shadow_samples) = before;
-            return None;
+            if !self.resolve_ratio(Some(cancel)) {
+                (self.area_sum, self.shadow_sums, self.area_frames, self.shadow_samples) = before;
+                return None;
+            }
         }
-        self.sum_direct();
+        if let (Some(g), Some(punctual)) = (subframe, lit) {
+            let mut stats = FrameStats::default();
+            let indirect = self.indirect(&g, &mut stats);
+            let (p, l) = (seen(&g, &punctual, true), seen(&g, &indirect, false));
+            self.punctual_sum.par_iter_mut().zip(&p).for_each(|(a, b)| *a += *b);
+            self.indirect_sum.par_iter_mut().zip(&l).for_each(|(a, b)| *a += *b);
+            self.lit_frames += 1;
+            self.indirect_frames += 1;
+        }
+        self.refinements += 1;
         self.compose();
-        Some(Refinement { area_samples_per_pixel: self.area_samples_per_pixel(), ms: t.elapsed().as_secs_f64() * 1e3 })
+        Some(Refinement { area_samples_per_pixel: self.area_samples_per_pixel(), subframes: self.subframes(), ms: t.elapsed().as_secs_f64() * 1e3 })
     }
 
-    /// Refines (without cancellation) until the area lights' shadows hold at least
-    /// `samples_per_pixel` samples per pixel: the rested frame `relume render` writes.
-    /// Returns the time the passes took, ms.
-    pub fn refine_to(&mut self, samples_per_pixel: u32) -> f64 {
+    /// Refines (without cancellation) until the frame holds `subframes` sub-frames (with
+    /// jittered refinement: samples per pixel of the box filter; without, shadow passes):
+    /// the rested frame `relume render` writes. Returns the time the passes took, ms.
+    pub fn refine_to(&mut self, subframes: u32) -> f64 {
         let never = AtomicBool::new(false);
         let mut ms = 0.0;
-        while self.area_samples_per_pixel() < samples_per_pixel as f32 {
+        while self.subframes() < subframes {
             match self.refine(&never) {
                 Some(r) => ms += r.ms,
                 None => break,
             }
         }
         ms
+    }
+
+    /// Sub-frames in the picture: the frame after the last change and the refinement passes
+    /// since (0 before the first frame).
+    pub fn subframes(&self) -> u32 {
+        if self.gbuffer.is_none() { 0 } else { 1 + self.refinements }
     }
 
     /// Area-light shadow samples per pixel in the current direct light, on average.
@@ -540,16 +594,21 @@ impl Renderer {
         shadow::filter_radius(self.shadow_samples)
     }
 
-    /// Reflected direct radiance per pixel of the last frame, W/(m²·sr), before the
-    /// specular throughput of the camera path; empty before the first frame.
-    pub fn direct(&self) -> &[Vec3] {
-        &self.direct
+    /// Direct radiance per pixel as the camera sees it (emission seen, punctual and area
+    /// lights reflected, through the specular throughput), W/(m²·sr), averaged over the
+    /// sub-frames; empty before the first frame.
+    pub fn direct_image(&self) -> Vec<Vec3> {
+        let (lit, area) = (1.0 / self.lit_frames.max(1) as f32, 1.0 / self.area_frames.max(1) as f32);
+        let has_area = !self.area_lights.is_empty();
+        (0..self.punctual_sum.len()).into_par_iter().map(|i| self.punctual_sum[i] * lit + if has_area { self.area_sum[i] * area * self.ratio[i] } else { Vec3::ZERO }).collect()
     }
 
-    /// Reflected indirect radiance per pixel of the last frame (cache + caustics),
-    /// W/(m²·sr), before the specular throughput; empty before the first frame.
-    pub fn indirect_radiance(&self) -> &[Vec3] {
-        &self.indirect
+    /// Indirect radiance per pixel as the camera sees it (cache + caustics, through the
+    /// specular throughput), W/(m²·sr), averaged over the sub-frames; empty before the first
+    /// frame.
+    pub fn indirect_image(&self) -> Vec<Vec3> {
+        let scale = 1.0 / self.indirect_frames.max(1) as f32;
+        self.indirect_sum.par_iter().map(|l| *l * scale).collect()
     }
 
     /// The cache points the last frame's pixels used (sorted), if a frame was rendered.
@@ -577,7 +636,7 @@ impl Renderer {
     /// Indirect radiance per pixel, (ρ/π)·E from the cache: interpolate where every usable
     /// point is fresh; relight the stale ones used; gather new points at holes; interpolate
     /// the rest.
-    fn indirect(&mut self, stats: &mut FrameStats) -> Vec<Vec3> {
+    fn indirect(&mut self, gbuffer: &GBuffer, stats: &mut FrameStats) -> Vec<Vec3> {
         // Same view as the last frame: relight the points it used before the pass, so the
         // pass finds them fresh and no pixel waits for a second pass.
         let mut early_relight_ms = 0.0;
@@ -590,7 +649,6 @@ impl Renderer {
         }
         let t = Instant::now();
         let a = self.settings.a_render.unwrap_or(self.cache.params.a_render);
-        let gbuffer = self.gbuffer.as_ref().expect("built");
         let words = self.cache.n_points().div_ceil(64);
 
         #[derive(Clone, Copy, PartialEq)]
@@ -650,7 +708,6 @@ impl Renderer {
 
         // Second pass, over the pixels that had to wait only.
         let t = Instant::now();
-        let gbuffer = self.gbuffer.as_ref().expect("built");
         let (cache, lighting) = (&self.cache, &self.lighting);
         let waiting: Vec<usize> = first.par_iter().enumerate().filter(|(_, p)| matches!(p, Pass::Stale | Pass::Hole)).map(|(i, _)| i).collect();
         let late: Vec<Option<Vec3>> = waiting
@@ -666,6 +723,13 @@ impl Renderer {
         }
         stats.unfilled_pixels = late.iter().filter(|l| l.is_none()).count();
         self.last_used = Some(used_ids);
+        if let Some(caustic) = self.photon_map.as_ref().filter(|m| m.caustic.is_some()) {
+            indirect.par_iter_mut().zip(&gbuffer.pixels).for_each(|(l, px)| {
+                if let Some(s) = px.surface.as_ref() {
+                    *l += s.albedo / PI * caustic.caustic_irradiance(s.position, s.geometric_normal);
+                }
+            });
+        }
         stats.indirect_ms = first_ms + t.elapsed().as_secs_f64() * 1e3;
         indirect
     }

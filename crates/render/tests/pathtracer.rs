@@ -100,14 +100,14 @@ fn renderer_agrees_with_the_path_tracer_on_scene_a() {
     let reference = reference.image();
 
     let cache = cache::Cache::bake(&scene, &bvh, &cache::BakeParams::paper(), &|_, _, _| {}).unwrap();
-    let settings = render::RenderSettings { width: size, height: size, area_light_samples: 64, ..Default::default() };
+    let settings = render::RenderSettings { width: size, height: size, area_light_samples: 4, ..Default::default() };
     let mut renderer = render::Renderer::new(scene.clone(), Bvh::build(&scene), cache, settings).unwrap();
     renderer.render(&camera, &scene.lights).unwrap();
+    renderer.refine_to(16);
     let ours = renderer.image();
 
     // Compare reflected light: leave out pixels at or next to the area light, whose
-    // emission (17 W/(m²·sr)) would dominate the means and differs between our pixel-centre
-    // samples and the path tracer's jittered ones at the light's edges.
+    // emission (17 W/(m²·sr)) would dominate the means.
     let g = renderer.gbuffer().unwrap();
     let s = size as i32;
     let near_light = |x: i32, y: i32| {

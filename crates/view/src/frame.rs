@@ -26,13 +26,12 @@ const POINT_COLOUR: u32 = 0x0014_28ff;
 pub fn picture(renderer: &Renderer, mode: ViewMode, exposure: f32, cache_points: &[(u32, u32)], weight_sums: &[f32]) -> Picture {
     let full = renderer.image();
     let (width, height) = (full.width, full.height);
-    let gbuffer = renderer.gbuffer().expect("a frame was rendered");
     let mut linear = Image::new(width, height);
     let mut weights = false;
     linear.pixels = match mode {
         ViewMode::Full | ViewMode::CachePoints => full.pixels.clone(),
-        ViewMode::DirectOnly => gbuffer.pixels.iter().zip(renderer.direct()).map(|(px, &d)| px.emitted + if px.surface.is_some() { px.throughput * d } else { Vec3::ZERO }).collect(),
-        ViewMode::IndirectOnly => gbuffer.pixels.iter().zip(renderer.indirect_radiance()).map(|(px, &l)| if px.surface.is_some() { px.throughput * l } else { Vec3::ZERO }).collect(),
+        ViewMode::DirectOnly => renderer.direct_image(),
+        ViewMode::IndirectOnly => renderer.indirect_image(),
         ViewMode::WardWeights => {
             weights = true;
             weight_sums.iter().map(|&w| Vec3::splat(w)).collect()

@@ -37,7 +37,7 @@ pub struct ViewOptions {
     /// Show the overlay at start.
     pub overlay: bool,
     /// Refinement at rest stops at this many area-light samples per pixel.
-    pub max_area_samples: u32,
+    pub max_spp: u32,
     /// Lights of the scene as loaded (the others were added by the viewer).
     pub n_scene_lights: usize,
 }
@@ -81,7 +81,7 @@ pub fn run(display: Display, renderer: Renderer, camera: &Camera, options: ViewO
     let scene = renderer.scene();
     let bounds = scene.bounds();
     let controls = Controls::new(camera, initial_lights(scene), bounds.center(), bounds.extent());
-    let settings = worker::WorkerSettings { exposure: options.exposure, max_area_samples: options.max_area_samples, log: true };
+    let settings = worker::WorkerSettings { exposure: options.exposure, max_spp: options.max_spp, log: true };
     let worker = worker::Worker::spawn(renderer, settings, move || {
         let _ = proxy.send_event(window::PictureReady);
     });

@@ -43,6 +43,8 @@ pub struct Shown {
     pub area_samples_per_pixel: f32,
     /// The radius of the shadows' visibility-ratio filter, pixels.
     pub shadow_filter_radius: usize,
+    /// Sub-frames (samples per pixel of the box filter) in the picture.
+    pub subframes: u32,
     /// No more refinement will come for this frame.
     pub converged: bool,
     /// The base exposure multiplier × 2^ev this picture was tone-mapped with.
@@ -85,7 +87,7 @@ pub struct WorkerSettings {
     /// it, so brightness compares from frame to frame.
     pub exposure: Option<f32>,
     /// Refinement stops at this many area-light samples per pixel.
-    pub max_area_samples: u32,
+    pub max_spp: u32,
     /// Print a line per frame and when refinement ends (the viewer's log on stdout).
     pub log: bool,
 }
@@ -193,13 +195,13 @@ fn render_loop(mut renderer: Renderer, settings: WorkerSettings, shared: &Shared
             }
             None => {
                 let request = current.clone().expect("refining follows a frame");
-                if renderer.area_samples_per_pixel() >= settings.max_area_samples as f32 || renderer.refine(&shared.cancel).is_none() {
+                if renderer.subframes() >= settings.max_spp || renderer.refine(&shared.cancel).is_none() {
                     if shared.cancel.load(Ordering::Relaxed) {
                         continue; // interrupted by a new request
                     }
                     refining = false;
                     if settings.log {
-                        println!("converged: {} area-light samples per pixel", renderer.area_samples_per_pixel());
+                        println!("converged: {} samples per pixel, {} area-light shadow samples per pixel", renderer.subframes(), renderer.area_samples_per_pixel());
                     }
                 }
                 (Origin::Refinement, request)
@@ -218,7 +220,7 @@ fn render_loop(mut renderer: Renderer, settings: WorkerSettings, shared: &Shared
         let dots = points.as_ref().map_or(&[][..], |(_, p)| &p[..]);
         let sums = weights.as_ref().map_or(&[][..], |(_, w)| &w[..]);
         let picture = picture(&renderer, request.mode, exposure, dots, sums);
-        let shown = Shown { picture, origin, stats: stats.clone(), area_samples_per_pixel: renderer.area_samples_per_pixel(), shadow_filter_radius: renderer.shadow_filter_radius(), converged: !refining, exposure, ms, request: request.clone() };
+        let shown = Shown { picture, origin, stats: stats.clone(), area_samples_per_pixel: renderer.area_samples_per_pixel(), shadow_filter_radius: renderer.shadow_filter_radius(), subframes: renderer.subframes(), converged: !refining, exposure, ms, request: request.clone() };
         shared.lock().shown = Some(shown);
         current = Some(request);
         notify();

@@ -55,6 +55,9 @@ pub struct RenderSettings {
     /// Refinement passes are jittered sub-frames (box-filtered pixels: anti-aliased edges,
     /// direct and indirect light per sub-sample); without, they add shadow samples only.
     pub jitter_refinement: bool,
+    /// Jittered sub-frames look indirect light up at their own surfaces; without, the
+    /// pixel-centre lookup stands for the whole pixel (cheaper, wrong at edges).
+    pub indirect_per_subframe: bool,
     /// Mirror/glass bounces followed from the camera to the first diffuse surface.
     pub max_specular_depth: u32,
     pub photons: PhotonParams,
@@ -70,6 +73,7 @@ impl Default for RenderSettings {
             area_light_samples: 1,
             moving_shadow_block: 2,
             jitter_refinement: true,
+            indirect_per_subframe: true,
             max_specular_depth: 8,
             photons: PhotonParams { emitted: 50_000, ..PhotonParams::default() },
             a_render: None,
@@ -550,13 +554,15 @@ impl Renderer {
             }
         }
         if let (Some(g), Some(punctual)) = (subframe, lit) {
-            let mut stats = FrameStats::default();
-            let indirect = self.indirect(&g, &mut stats);
-            let (p, l) = (seen(&g, &punctual, true), seen(&g, &indirect, false));
+            let p = seen(&g, &punctual, true);
             self.punctual_sum.par_iter_mut().zip(&p).for_each(|(a, b)| *a += *b);
-            self.indirect_sum.par_iter_mut().zip(&l).for_each(|(a, b)| *a += *b);
             self.lit_frames += 1;
-            self.indirect_frames += 1;
+            if self.settings.indirect_per_subframe {
+                let indirect = self.indirect(&g, &mut FrameStats::default());
+                let l = seen(&g, &indirect, false);
+                self.indirect_sum.par_iter_mut().zip(&l).for_each(|(a, b)| *a += *b);
+                self.indirect_frames += 1;
+            }
         }
         self.refinements += 1;
         self.compose();

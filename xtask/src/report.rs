@@ -155,7 +155,7 @@ fn svg_plot(title: &str, points: &[&Point]) -> String {
         let _ = writeln!(svg, "<line x1='{margin}' y1='{y}' x2='{}' y2='{y}' stroke='#ddd'/><text x='{}' y='{}' text-anchor='end'>1e{k}</text>", w - margin, margin - 6.0, y + 4.0);
     }
     let _ = writeln!(svg, "<text x='{}' y='{}' text-anchor='middle'>time per frame (s)</text><text x='16' y='{}' transform='rotate(-90 16 {})' text-anchor='middle'>relMSE</text>", w / 2.0, h - 20.0, h / 2.0, h / 2.0);
-    let colours = ["#d62728", "#1f77b4", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b"];
+    let colours = ["#d62728", "#1f77b4", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b", "#e377c2"];
     let mut methods: Vec<&str> = points.iter().map(|p| p.method).collect();
     methods.dedup();
     methods.sort();
@@ -237,6 +237,7 @@ pub fn report(size: u32, ref_spp: u32) -> Result<()> {
     let mut table1 = String::new();
     let mut table2 = String::new();
     let mut left_out = String::new();
+    let mut rest_table = String::new();
     for (label, name) in crate::PAPER_SCENES {
         let scene = with_bulb(name, REST);
         let bvh = Bvh::build(&scene);
@@ -265,6 +266,42 @@ pub fn report(size: u32, ref_spp: u32) -> Result<()> {
             }
         }
         let (bake, cam_s, light_s, cam_e, cache) = paper_run.expect("the paper's setting ran");
+
+        // The frame right after a move, then at rest: jittered sub-frames accumulate.
+        {
+            let settings = RenderSettings { width: size, height: size, ..Default::default() };
+            let mut renderer = Renderer::new(scene.clone(), Bvh::build(&scene), cache.clone(), settings).expect("renderer");
+            let camera = scene.cameras[0].clone();
+            let mut other = camera.clone();
+            other.eye += Vec3::new(0.04, 0.0, 0.0);
+            renderer.render(&other, &scene.lights).unwrap();
+            let start = Instant::now();
+            renderer.render(&camera, &scene.lights).unwrap();
+            let sees_emitter: Vec<bool> = renderer.gbuffer().expect("rendered").pixels.iter().map(|p| p.emitted != Vec3::ZERO).collect();
+            let mask = tests::regress::grow(&sees_emitter, size as usize, tests::regress::EMITTER_MARGIN);
+            let mut at_one_second = None;
+            for spp in [1u32, 2, 4, 8, 16, 32, 64] {
+                renderer.refine_to(spp);
+                let seconds = start.elapsed().as_secs_f64();
+                let (m, _) = tests::regress::compare(renderer.image(), &reference, &mask);
+                println!("scene {label} ours at rest, {spp} spp: {seconds:.3} s, relMSE {:.2e}, rRMSE masked {:.4}, block bias {:.2}%", m.rel_mse, m.rrmse_masked, 100.0 * m.block_bias_rms);
+                points.push(Point { scene: label, method: "ours, at rest (sub-frames)", setting: format!("{spp} spp"), seconds, rel_mse: m.rel_mse });
+                let row = format!("| {label} | {} | {spp} | {:.2} | {:.0} ms | {:.2e} | {:.4} | {:.2}% | {:.2}% | {:.4} |", if spp == 1 { "right after a move" } else { "at rest" }, renderer.area_samples_per_pixel(), seconds * 1e3, m.rel_mse, m.rrmse_masked, 100.0 * m.block_bias_rms, 100.0 * m.block_bias_p99, m.mean_ratio);
+                if spp == 1 || seconds <= 1.0 {
+                    at_one_second = Some(row.clone());
+                }
+                if spp == 1 || spp == 64 {
+                    let _ = writeln!(rest_table, "{row}");
+                }
+                if spp == 1 {
+                    crate::save_png(&dir.join(format!("{label}-moving.png")), size, size, &renderer.image().to_srgb8(exposure))?;
+                }
+            }
+            if let Some(row) = at_one_second {
+                let _ = writeln!(rest_table, "{}", row.replace("| at rest |", "| at rest, last within 1 s |"));
+            }
+            crate::save_png(&dir.join(format!("{label}-rested.png")), size, size, &renderer.image().to_srgb8(exposure))?;
+        }
 
         // Ward's screen-space cache; after a light move every gather ray is traced again.
         let sites: Vec<GatherSite> = view_sites(&scene, &bvh, size).into_iter().flatten().collect();
@@ -356,7 +393,11 @@ pub fn report(size: u32, ref_spp: u32) -> Result<()> {
     write_plots(&dir, &points, size)?;
 
     let _ = writeln!(md, "## Error against time\n\n![scene a](report/a-error-vs-time.png)\n\n![scene b](report/b-error-vs-time.png)\n\n(Also as SVG, with each point's setting as a tooltip: `report/a-error-vs-time.svg`, `report/b-error-vs-time.svg`.)\n\nEvery point is in `report/points.csv`.\n");
-    let _ = writeln!(md, "## Table 1: time per frame ({size}², point + area light, whole frame)\n\n| scene | camera moving | light moving | paper, camera | paper, light |\n| --- | --- | --- | --- | --- |\n{table1}\nThe paper's times are GI only on a 2007 PC; ours are whole frames (G-buffer, direct light with 16 area-light samples, GI). `cargo xtask bench frames` splits GI from the rest.\n");
+    let _ = writeln!(md, "## Table 1: time per frame ({size}², point + area light, whole frame)\n\n| scene | camera moving | light moving | paper, camera | paper, light |\n| --- | --- | --- | --- | --- |\n{table1}\nThe paper's times are GI only on a 2007 PC; ours are whole frames (G-buffer, direct light — the area light exact, its shadows from one sample per 2×2 pixels — and GI). `cargo xtask bench frames` splits GI from the rest.\n");
+    let _ = writeln!(
+        md,
+        "## The frame right after a move, and at rest\n\nThe frame the camera arrives at (pixel centres; area-light shadows from one sample per 2×2 pixels, visibility ratio filtered over 8 px), then refined at rest: each pass a jittered sub-frame (box-filtered pixels) adding a shadow sample per pixel as the shadow filter narrows. Time from the start of the frame; errors against the reference: relMSE, `rrmse_masked` (pixels seeing the emitter, grown by 4 px, left out), block bias (relative difference of 16×16-pixel mean luminance, rms and 99th percentile), mean ratio. The curve is the series \"ours, at rest\" on the plots above.\n\n| scene | frame | spp | shadow spp | time | relMSE | rRMSE masked | block bias rms | p99 | mean ratio |\n| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |\n{rest_table}\n![scene a right after a move](report/a-moving.png) ![scene a at rest](report/a-rested.png)\n\n![scene b right after a move](report/b-moving.png) ![scene b at rest](report/b-rested.png)\n"
+    );
     let _ = writeln!(md, "## Table 2: cache size\n\n| scene | N | cache points | paper | bake | holes |\n| --- | --- | --- | --- | --- | --- |\n{table2}");
     let _ = writeln!(md, "## Figs. 5 and 6: cache points on the image\n\n| scene | this method | Ward's (screen space) | reference |\n| --- | --- | --- | --- |\n| a | ![](report/a-ours-points.png) | ![](report/a-ward-points.png) | ![](report/a-reference.png) |\n| b | ![](report/b-ours-points.png) | ![](report/b-ward-points.png) | ![](report/b-reference.png) |\n\nBlue dots: cache points visible from the camera. Coverage (holes: surface points with no usable cache point at a_render, after filling) is in table 2.\n");
     let _ = writeln!(md, "## What each scene left out\n\n{left_out}");

@@ -164,12 +164,29 @@ fn shadow_refinement_converges_and_is_cancellable() {
     let largest = one_go.direct_image().iter().zip(in_passes.direct_image()).map(|(a, b)| ((*a - b).abs().max_element() / a.max_element().max(1e-6)) as f64).fold(0.0, f64::max);
     assert!(largest < 1e-4, "256 samples in passes differ from one pass of 256 by {largest}");
 
-    // A camera move starts the shadows over.
+    // A camera move starts over, carrying the shadow samples of the surfaces both views see
+    // (at most `shadow_history` per pixel): the moved frame is closer to the converged
+    // shadows than a frame without them.
     let mut moved = camera.clone();
     moved.eye += Vec3::new(0.05, 0.0, 0.0);
     renderer.render(&moved, &scene.lights).unwrap();
-    assert_eq!(renderer.area_samples_per_pixel(), first);
     assert_eq!(renderer.subframes(), 1);
+    let carried = renderer.area_samples_per_pixel();
+    assert!(carried > first + 0.5 * settings.shadow_history as f32 && carried <= first + settings.shadow_history as f32, "{carried} samples per pixel after the move");
+    let mut forgetful = with(render::RenderSettings { shadow_history: 0, ..settings.clone() });
+    forgetful.render(&camera, &scene.lights).unwrap();
+    forgetful.refine_to(1 + passes);
+    forgetful.render(&moved, &scene.lights).unwrap();
+    assert_eq!(forgetful.area_samples_per_pixel(), first);
+    let exact_moved = {
+        let mut r = with(render::RenderSettings { area_light_samples: 4096, moving_shadow_block: 1, ..settings.clone() });
+        r.render(&moved, &scene.lights).unwrap();
+        r.direct_image()
+    };
+    let error = |d: &[Vec3]| d.iter().zip(&exact_moved).map(|(a, b)| (*a - *b).length_squared() as f64).sum::<f64>();
+    let (with_history, without) = (error(&renderer.direct_image()), error(&forgetful.direct_image()));
+    eprintln!("direct light after a 5 cm move, squared error: {with_history:.3e} with carried samples, {without:.3e} without");
+    assert!(with_history < 0.5 * without, "carried samples should help: {with_history} vs {without}");
 }
 
 /// Jittered refinement: each pass is a sub-frame of the box filter (the frame's primary
@@ -203,7 +220,7 @@ fn jittered_refinement_accumulates_subframes() {
     let mut moved = camera.clone();
     moved.eye += Vec3::new(0.05, 0.0, 0.0);
     renderer.render(&moved, &lights).unwrap();
-    assert!(renderer.area_samples_per_pixel() < 1.0);
+    assert_eq!(renderer.subframes(), 1);
 }
 
 /// Anti-aliasing: along the area light's edge (pixels it partly covers), 64 jittered

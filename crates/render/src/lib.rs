@@ -55,6 +55,10 @@ pub struct RenderSettings {
     /// Refinement passes are jittered sub-frames (box-filtered pixels: anti-aliased edges,
     /// direct and indirect light per sub-sample); without, they add shadow samples only.
     pub jitter_refinement: bool,
+    /// A camera move carries the shadow samples of surface points the previous view saw
+    /// over to the new view, up to this many per pixel (0: none). The visibility of a static
+    /// area light does not depend on the view, so a moving camera's shadows converge.
+    pub shadow_history: u32,
     /// Jittered sub-frames look indirect light up at their own surfaces; without, the
     /// pixel-centre lookup stands for the whole pixel (cheaper, wrong at edges).
     pub indirect_per_subframe: bool,
@@ -73,6 +77,7 @@ impl Default for RenderSettings {
             area_light_samples: 1,
             moving_shadow_block: 2,
             jitter_refinement: true,
+            shadow_history: 16,
             indirect_per_subframe: true,
             max_specular_depth: 8,
             photons: PhotonParams { emitted: 50_000, ..PhotonParams::default() },
@@ -166,6 +171,9 @@ pub struct Renderer {
     /// The G-buffer of the current camera through pixel centres: the frame right after a
     /// move is made from it, refinement passes add jittered sub-frames.
     gbuffer: Option<GBuffer>,
+    /// The previous camera's G-buffer, from a camera change until the area lights have
+    /// taken what they carry over from it.
+    previous_gbuffer: Option<GBuffer>,
     /// The filter guide of the G-buffer's pixels.
     guides: Vec<Guide>,
     /// The lights the photon map, direct and indirect light are for.
@@ -295,6 +303,7 @@ impl Renderer {
             shadows_ready: false,
             photon_map: None,
             gbuffer: None,
+            previous_gbuffer: None,
             guides: Vec::new(),
             lights: None,
             punctual_sum: Vec::new(),
@@ -376,7 +385,7 @@ impl Renderer {
         if camera_changed {
             let t = Instant::now();
             let s = &self.settings;
-            self.gbuffer = Some(GBuffer::build(&self.scene, &self.bvh, camera, s.width, s.height, s.max_specular_depth));
+            self.previous_gbuffer = self.gbuffer.replace(GBuffer::build(&self.scene, &self.bvh, camera, s.width, s.height, s.max_specular_depth));
             stats.gbuffer_ms = t.elapsed().as_secs_f64() * 1e3;
         } else {
             stats.gbuffer_reused = true;
@@ -396,11 +405,19 @@ impl Renderer {
         if camera_changed {
             let t = Instant::now();
             let n = gbuffer.pixels.len();
+            let previous = (self.previous_gbuffer.take(), std::mem::take(&mut self.guides), std::mem::take(&mut self.shadow_sums));
             (self.area_sum, self.area_frames) = (vec![Vec3::ZERO; n], 0);
             (self.shadow_sums, self.shadow_samples) = (vec![ShadowSums::default(); n], 0.0);
             self.ratio = vec![Vec3::ONE; n];
             if !self.area_lights.is_empty() {
                 self.guides = shadow::guides(&self.scene, &gbuffer);
+                // The previous view's shadow samples, where it saw the same surfaces.
+                if let (Some(old), guides, sums) = previous
+                    && self.settings.shadow_history > 0
+                    && sums.len() == n
+                {
+                    (self.shadow_sums, self.shadow_samples) = shadow::reproject(&old, &guides, &sums, &gbuffer, &self.guides, self.settings.shadow_history);
+                }
                 let block = self.settings.moving_shadow_block as usize;
                 let (unshadowed, sums) = self.area_pass(&gbuffer, |i| shadow::samples_in_block_pass(i, gbuffer.width as usize, block), None).expect("not cancellable");
                 self.add_area(unshadowed, sums, 1.0 / (block * block).max(1) as f32);
@@ -485,8 +502,7 @@ impl Renderer {
     fn resolve_ratio(&mut self, cancel: Option<&AtomicBool>) -> bool {
         let mut ratio = vec![Vec3::ONE; self.shadow_sums.len()];
         if self.shadow_samples > 0.0 {
-            let radius = shadow::filter_radius(self.shadow_samples);
-            if !shadow::visibility_ratio(&self.shadow_sums, &self.guides, self.settings.width as usize, radius, &mut ratio, cancel) {
+            if !shadow::visibility_ratio(&self.shadow_sums, &self.guides, self.settings.width as usize, &mut ratio, cancel) {
                 return false;
             }
         }
@@ -595,9 +611,10 @@ impl Renderer {
         if self.area_lights.is_empty() { 0.0 } else { self.shadow_samples }
     }
 
-    /// The visibility-ratio filter's radius in pixels for the current samples.
+    /// The visibility-ratio filter's radius in pixels for the current samples per pixel
+    /// (each pixel's own follows its own count).
     pub fn shadow_filter_radius(&self) -> usize {
-        shadow::filter_radius(self.shadow_samples)
+        if self.shadow_samples > 0.0 { shadow::filter_radius(self.shadow_samples) } else { 0 }
     }
 
     /// Direct radiance per pixel as the camera sees it (emission seen, punctual and area

@@ -123,15 +123,14 @@ pub fn guides(scene: &Scene, gbuffer: &GBuffer) -> Vec<Guide> {
         .collect()
 }
 
-/// The filter's radius in pixels after `samples_per_pixel` samples on average: 8 from one
-/// sample down (a sparser first pass has no wider filter: it is as wide as the frame after
-/// a move can afford), shrinking as 1/√n above (the noise of the per-pixel ratio falls as
-/// 1/√n too), 0 from 256 on.
-pub fn filter_radius(samples_per_pixel: f32) -> usize {
-    if !(samples_per_pixel > 0.0) {
-        return 0;
-    }
-    let r = 8.0 / samples_per_pixel.max(1.0).sqrt();
+/// The widest filter radius, pixels: a pixel with one sample or none.
+pub const MAX_RADIUS: usize = 8;
+
+/// The filter's radius in pixels for a pixel with `samples` samples: [`MAX_RADIUS`] from one
+/// sample down (a pixel without a sample of its own takes its neighbours'), shrinking as
+/// 1/√n above (the noise of the per-pixel ratio falls as 1/√n too), 0 from 256 on.
+pub fn filter_radius(samples: f32) -> usize {
+    let r = MAX_RADIUS as f32 / samples.max(1.0).sqrt();
     if r < 0.5 { 0 } else { r.round() as usize }
 }
 
@@ -156,17 +155,25 @@ fn edge_weight(i: &Guide, j: &Guide, offset: f32) -> f32 {
 const COLUMN_TAPS: usize = 4;
 
 /// The visibility ratio per pixel, ⟨S⟩/⟨U⟩ per colour channel, from the pixels' sums
-/// filtered separably (rows, then columns) with Gaussian spatial weights of radius `radius`
-/// and the edge-stopping weights of the guide; 1 where nothing was sampled (no light
-/// reaches the pixel's hemisphere, so the ratio multiplies zero). With `radius` 0 it is
-/// each pixel's own ΣS/ΣU. `false` when `cancel` was raised.
-pub fn visibility_ratio(sums: &[ShadowSums], guides: &[Guide], width: usize, radius: usize, out: &mut [Vec3], cancel: Option<&AtomicBool>) -> bool {
-    // (offset in pixels, Gaussian weight with σ = radius / 2).
-    let kernel = |step: usize| -> Vec<(usize, f32)> { (1..=radius / step).map(|d| (d * step, (-2.0 * ((d * step) as f32 / radius as f32).powi(2)).exp())).collect() };
-    let (row_kernel, column_kernel) = (kernel(1), kernel(radius.div_ceil(COLUMN_TAPS).max(1)));
+/// filtered separably (rows, then columns) with Gaussian spatial weights and the
+/// edge-stopping weights of the guide; each pixel's radius is [`filter_radius`] of its own
+/// sample count, so pixels with many samples (refined, or carried over from the previous
+/// view) keep their detail and pixels with few borrow from their neighbours. 1 where nothing
+/// was sampled (no light reaches the pixel's hemisphere, so the ratio multiplies zero).
+/// `false` when `cancel` was raised.
+pub fn visibility_ratio(sums: &[ShadowSums], guides: &[Guide], width: usize, out: &mut [Vec3], cancel: Option<&AtomicBool>) -> bool {
+    // Per radius, (offset in pixels, Gaussian weight with σ = radius / 2) for each pass.
+    let kernel = |radius: usize, step: usize| -> Vec<(usize, f32)> { (1..=radius / step).map(|d| (d * step, (-2.0 * ((d * step) as f32 / radius as f32).powi(2)).exp())).collect() };
+    let row_kernels: Vec<Vec<(usize, f32)>> = (0..=MAX_RADIUS).map(|r| kernel(r, 1)).collect();
+    let column_kernels: Vec<Vec<(usize, f32)>> = (0..=MAX_RADIUS).map(|r| kernel(r, r.div_ceil(COLUMN_TAPS).max(1))).collect();
+    let radius: Vec<u8> = sums.par_iter().map(|s| filter_radius(s.count as f32) as u8).collect();
+    if radius.iter().all(|&r| r == 0) {
+        out.par_iter_mut().zip(sums).for_each(|(r, s)| *r = ratio(s));
+        return true;
+    }
     let height = sums.len() / width.max(1);
     let filter = |input: &[ShadowSums], output: &mut [ShadowSums], horizontal: bool| {
-        let kernel = if horizontal { &row_kernel } else { &column_kernel };
+        let kernels = if horizontal { &row_kernels } else { &column_kernels };
         crate::fill_tiled(output, width, cancel, |i| {
             let g = &guides[i];
             if g.footprint < 0.0 {
@@ -175,7 +182,7 @@ pub fn visibility_ratio(sums: &[ShadowSums], guides: &[Guide], width: usize, rad
             let (x, y) = (i % width, i / width);
             let (position, limit, stride) = if horizontal { (x, width, 1) } else { (y, height, width) };
             let mut sum = input[i];
-            for &(d, k) in kernel {
+            for &(d, k) in &kernels[radius[i] as usize] {
                 if position >= d {
                     let j = i - d * stride;
                     let w = k * edge_weight(g, &guides[j], d as f32);
@@ -194,17 +201,60 @@ pub fn visibility_ratio(sums: &[ShadowSums], guides: &[Guide], width: usize, rad
     };
     let mut rows = vec![ShadowSums::default(); sums.len()];
     let mut both = vec![ShadowSums::default(); sums.len()];
-    let filtered: &[ShadowSums] = if radius == 0 {
-        sums
-    } else {
-        if !filter(sums, &mut rows, true) || !filter(&rows, &mut both, false) {
-            return false;
-        }
-        &both
-    };
-    out.par_iter_mut().zip(filtered).for_each(|(r, s)| {
-        let ratio = |sh: f32, un: f32| if un > 0.0 { (sh / un).clamp(0.0, 1.0) } else { 1.0 };
-        *r = Vec3::new(ratio(s.shadowed.x, s.unshadowed.x), ratio(s.shadowed.y, s.unshadowed.y), ratio(s.shadowed.z, s.unshadowed.z));
-    });
+    if !filter(sums, &mut rows, true) || !filter(&rows, &mut both, false) {
+        return false;
+    }
+    out.par_iter_mut().zip(&both).for_each(|(r, s)| *r = ratio(s));
     true
+}
+
+/// ⟨S⟩/⟨U⟩ per colour channel, 1 where nothing was sampled.
+fn ratio(s: &ShadowSums) -> Vec3 {
+    let ratio = |sh: f32, un: f32| if un > 0.0 { (sh / un).clamp(0.0, 1.0) } else { 1.0 };
+    Vec3::new(ratio(s.shadowed.x, s.unshadowed.x), ratio(s.shadowed.y, s.unshadowed.y), ratio(s.shadowed.z, s.unshadowed.z))
+}
+
+/// The shadow sums of the previous view carried to the current one: a pixel whose surface
+/// point the previous view saw at (nearly) the same place — same material, normal within
+/// ~18°, within two pixel footprints of the previous pixel's point — takes that pixel's sums,
+/// scaled down to at most `cap` samples. Visibility of a static area light is a property of
+/// the surface point, not of the view, so the carried samples stay valid; the cap bounds
+/// how long a sample borrowed from a neighbouring point stays in the estimate. Returns the
+/// sums and the mean carried sample count.
+pub fn reproject(previous: &GBuffer, previous_guides: &[Guide], previous_sums: &[ShadowSums], current: &GBuffer, current_guides: &[Guide], cap: u32) -> (Vec<ShadowSums>, f32) {
+    let (w, h) = (previous.width as usize, previous.height as usize);
+    let camera = &previous.camera;
+    // Camera::project with its basis and scale computed once.
+    let (right, tan_half) = (camera.right(), (0.5 * camera.yfov).tan());
+    let (sx, sy) = (0.5 / (tan_half * w as f32 / h as f32), 0.5 / tan_half);
+    let carried: Vec<ShadowSums> = current
+        .pixels
+        .par_iter()
+        .zip(current_guides)
+        .map(|(px, g)| {
+            let Some(s) = px.surface.as_ref() else { return ShadowSums::default() };
+            let d = s.position - camera.eye;
+            let z = d.dot(camera.forward);
+            if !(z > 0.0) {
+                return ShadowSums::default();
+            }
+            let (u, v) = (0.5 + sx * d.dot(right) / z, 0.5 - sy * d.dot(camera.up) / z);
+            let (x, y) = ((u * w as f32).floor(), (v * h as f32).floor());
+            if !(x >= 0.0 && y >= 0.0 && (x as usize) < w && (y as usize) < h) {
+                return ShadowSums::default();
+            }
+            let j = y as usize * w + x as usize;
+            let old = &previous_guides[j];
+            let same = old.footprint >= 0.0 && old.material == g.material && old.normal.dot(g.normal) > 0.95 && (s.position - old.position).length() <= 2.0 * old.footprint;
+            let sums = previous_sums[j];
+            if !same || sums.count == 0 {
+                return ShadowSums::default();
+            }
+            let scale = if sums.count > cap { cap as f32 / sums.count as f32 } else { 1.0 };
+            ShadowSums { shadowed: sums.shadowed * scale, unshadowed: sums.unshadowed * scale, count: sums.count.min(cap) }
+        })
+        .collect();
+    let n = current.pixels.iter().filter(|p| p.surface.is_some()).count().max(1);
+    let mean = carried.iter().map(|s| s.count as f64).sum::<f64>() / n as f64;
+    (carried, mean as f32)
 }

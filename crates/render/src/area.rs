@@ -250,7 +250,41 @@ fn edge_term(ua: DVec3, ub: DVec3, n: DVec3) -> f64 {
     if s < 1e-300 {
         return 0.0;
     }
-    s.atan2(ua.dot(ub)) / s * n.dot(c)
+    atan2_nonnegative(s, ua.dot(ub)) / s * n.dot(c)
+}
+
+/// atan2(y, x) for y ≥ 0, to ~1e-11 relative: an odd polynomial for atan on [0, 1]
+/// (least-squares fit of atan(q)/q in q², degree 12) with the octant reductions. Lambert's
+/// sum spends most of its time in atan2; this is several times cheaper than the library's.
+#[inline]
+fn atan2_nonnegative(y: f64, x: f64) -> f64 {
+    const P: [f64; 13] = [
+        0.9999999999903201,
+        -0.33333332995337994,
+        0.19999980361972128,
+        -0.14285262602935855,
+        0.11105657009864457,
+        -0.09051140993543975,
+        0.07502242440185987,
+        -0.06038570284199733,
+        0.04390315725849159,
+        -0.02627182614985557,
+        0.0116024614196153,
+        -0.003261528966235153,
+        0.000430170492074924,
+    ];
+    let (a, b) = (y, x.abs());
+    let (num, den) = if a <= b { (a, b) } else { (b, a) };
+    if den == 0.0 {
+        return 0.0;
+    }
+    let q = num / den;
+    let t = q * q;
+    let mut r = q * P.iter().rev().fold(0.0f64, |acc, &c| acc * t + c);
+    if a > b {
+        r = std::f64::consts::FRAC_PI_2 - r;
+    }
+    if x < 0.0 { std::f64::consts::PI - r } else { r }
 }
 
 /// The boundary of a set of coplanar triangles as vertex chains appended to `vertices`:
@@ -530,6 +564,22 @@ mod tests {
             let (p, n) = (Vec3::new(0.5, 0.2, 0.5), n.normalize());
             assert_close(lights.irradiance(p, n), monte_carlo(&scene, p, n, 600), 3e-3, &format!("L-shape, n = {n}"));
         }
+    }
+
+    #[test]
+    fn fast_atan2_agrees_with_the_library() {
+        let mut worst = 0.0f64;
+        for i in 0..=20_000 {
+            let angle = std::f64::consts::PI * i as f64 / 20_000.0;
+            for scale in [1e-12, 1e-3, 1.0, 7.0] {
+                let (y, x) = (angle.sin().abs() * scale, angle.cos() * scale);
+                let (got, want) = (atan2_nonnegative(y, x), y.atan2(x));
+                worst = worst.max((got - want).abs() / want.max(1e-300));
+            }
+        }
+        assert!(worst < 1e-10, "relative error {worst}");
+        assert_eq!(atan2_nonnegative(0.0, 0.0), 0.0);
+        assert_eq!(atan2_nonnegative(0.0, -1.0), std::f64::consts::PI);
     }
 
     #[test]

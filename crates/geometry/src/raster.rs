@@ -41,13 +41,22 @@ struct ScreenTriangle {
 /// [`NO_TRIANGLE`]. Pixel (x, y)'s centre is at ndc ((x + ½)/width, (y + ½)/height), as in
 /// [`Camera::direction`].
 pub fn visible_triangles(scene: &Scene, camera: &Camera, width: u32, height: u32) -> Vec<u32> {
+    visible_triangles_at(scene, camera, width, height, Vec2::splat(0.5))
+}
+
+/// [`visible_triangles`] for the point `offset` ∈ [0, 1)² of every pixel instead of its
+/// centre: pixel (x, y)'s sample at ndc ((x + offset.x)/width, (y + offset.y)/height) (a
+/// sub-frame of a box-filtered image).
+pub fn visible_triangles_at(scene: &Scene, camera: &Camera, width: u32, height: u32, offset: Vec2) -> Vec<u32> {
     let (w, h) = (width as usize, height as usize);
     let aspect = width as f32 / height as f32;
     let tan_half = (0.5 * camera.yfov).tan();
     let (right, up, forward) = (camera.right(), camera.up, camera.forward);
     // Pixels per unit of x/z and y/z.
     let (sx, sy) = (0.5 * width as f32 / (tan_half * aspect), 0.5 * height as f32 / tan_half);
-    let (cx, cy) = (0.5 * width as f32, 0.5 * height as f32);
+    // The screen is shifted so that the sample point lands on the pixel centre the
+    // rasteriser tests.
+    let (cx, cy) = (0.5 * width as f32 + 0.5 - offset.x, 0.5 * height as f32 + 0.5 - offset.y);
     let eye = camera.eye;
     let view: Vec<Vec3> = scene.positions().par_iter().map(|&v| {
         let d = v - eye;
@@ -195,14 +204,17 @@ mod tests {
     fn primary_hits_equal_the_ray_tracers() {
         let scene = crate::builtin_scene("cornell-spheres").unwrap();
         let bvh = Bvh::build(&scene);
-        for (k, camera) in [scene.cameras[0].clone(), Camera::look_at("inside", Vec3::new(0.1, 0.1, 0.2), Vec3::new(0.4, 0.3, 0.5), Vec3::Y, 1.4).unwrap()].iter().enumerate() {
+        let cameras = [scene.cameras[0].clone(), Camera::look_at("inside", Vec3::new(0.1, 0.1, 0.2), Vec3::new(0.4, 0.3, 0.5), Vec3::Y, 1.4).unwrap()];
+        // Pixel centres, and sub-pixel points of a jittered sub-frame.
+        let offsets = [Vec2::splat(0.5), Vec2::new(0.0, 0.0), Vec2::new(0.9, 0.15)];
+        for (k, (camera, offset)) in cameras.iter().flat_map(|c| offsets.iter().map(move |o| (c, *o))).enumerate() {
             let (w, h) = (160, 120);
-            let ids = visible_triangles(&scene, camera, w, h);
+            let ids = visible_triangles_at(&scene, camera, w, h, offset);
             let plane = camera.image_plane(w as f32 / h as f32);
             let (mut rejected, mut cracks, mut other_triangle) = (0, 0, 0);
             for y in 0..h {
                 for x in 0..w {
-                    let ndc = Vec2::new((x as f32 + 0.5) / w as f32, (y as f32 + 0.5) / h as f32);
+                    let ndc = Vec2::new((x as f32 + offset.x) / w as f32, (y as f32 + offset.y) / h as f32);
                     let ray = Ray::new(camera.eye, plane.direction(ndc), f32::INFINITY);
                     let candidate = ids[(y * w + x) as usize];
                     let (hit, traced) = primary_hit(&scene, &bvh, &ray, candidate);

@@ -47,26 +47,18 @@ pub struct GBuffer {
 pub enum Jitter {
     /// Through the pixel centre: the frame right after a move.
     Centre,
-    /// Sub-frame `j` ≥ 1 of a box-filtered pixel: point j of the Halton (2, 3) sequence,
-    /// rotated per pixel (Cranley–Patterson), so a pixel's sub-frames stratify its area.
+    /// Sub-frame `j` ≥ 1 of a box-filtered pixel: point j of the Halton (2, 3) sequence, the
+    /// same in every pixel (so primary visibility is still rasterised), stratifying each
+    /// pixel's area over the sub-frames.
     Subframe(u32),
 }
 
-/// Stream of the per-pixel jitter rotations.
-const JITTER_STREAM: u64 = 0x7177_e700;
-
 impl Jitter {
-    /// The ray's position in pixel `pixel`, in [0, 1)².
-    pub fn offset(self, pixel: u64) -> Vec2 {
+    /// The ray's position in its pixel, in [0, 1)².
+    pub fn offset(self) -> Vec2 {
         match self {
             Jitter::Centre => Vec2::splat(0.5),
-            Jitter::Subframe(j) => {
-                let mut rng = geometry::sampling::Rng::for_index(JITTER_STREAM, pixel);
-                let rotation = rng.next_vec2();
-                let halton = Vec2::new(radical_inverse(2, j as u64) as f32, radical_inverse(3, j as u64) as f32);
-                let u = halton + rotation;
-                Vec2::new(u.x - u.x.floor(), u.y - u.y.floor()).min(Vec2::splat(1.0 - f32::EPSILON))
-            }
+            Jitter::Subframe(j) => Vec2::new(radical_inverse(2, j as u64) as f32, radical_inverse(3, j as u64) as f32).min(Vec2::splat(1.0 - f32::EPSILON)),
         }
     }
 }
@@ -82,24 +74,17 @@ impl GBuffer {
     #[allow(clippy::too_many_arguments)]
     pub fn build_jittered(scene: &Scene, bvh: &Bvh, camera: &Camera, width: u32, height: u32, max_specular_depth: u32, jitter: Jitter, cancel: Option<&AtomicBool>) -> Option<GBuffer> {
         let plane = camera.image_plane(width as f32 / height as f32);
-        // The first hit of each camera ray through a pixel centre: the rasteriser's candidate
-        // triangle (the nearest covering the centre), verified with the exact ray/triangle
-        // test, or the BVH where it has none or the test fails. A jittered ray may hit the
-        // candidate behind a nearer triangle, so jittered rays are traced.
-        let candidates = match jitter {
-            Jitter::Centre => geometry::raster::visible_triangles(scene, camera, width, height),
-            Jitter::Subframe(_) => Vec::new(),
-        };
+        // The first hit of each camera ray: the rasteriser's candidate triangle (the nearest
+        // covering the ray's point of the pixel), verified with the exact ray/triangle test,
+        // or the BVH where it has none or the test fails.
+        let offset = jitter.offset();
+        let candidates = geometry::raster::visible_triangles_at(scene, camera, width, height, offset);
         let mut pixels = vec![GPixel { surface: None, emitted: Vec3::ZERO, throughput: Vec3::ONE }; (width * height) as usize];
         let done = crate::fill_tiled(&mut pixels, width as usize, cancel, |i| {
             let (x, y) = (i as u32 % width, i as u32 / width);
-            let offset = jitter.offset(i as u64);
             let ndc = Vec2::new((x as f32 + offset.x) / width as f32, (y as f32 + offset.y) / height as f32);
             let ray = Ray::new(camera.eye, plane.direction(ndc), f32::INFINITY);
-            let first = match candidates.get(i) {
-                Some(&candidate) => geometry::raster::primary_hit(scene, bvh, &ray, candidate).0,
-                None => bvh.closest_hit(&ray),
-            };
+            let (first, _) = geometry::raster::primary_hit(scene, bvh, &ray, candidates[i]);
             trace_primary(scene, bvh, ray, first, max_specular_depth)
         });
         done.then(|| GBuffer { camera: camera.clone(), width, height, pixels })

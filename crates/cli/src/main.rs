@@ -206,6 +206,9 @@ fn load_scene(spec: &str) -> Result<Scene> {
     if report.degenerate_triangles > 0 {
         eprintln!("note: {} degenerate triangles dropped", report.degenerate_triangles);
     }
+    if scene.n_triangles() == 0 {
+        bail!("{spec}: the scene has no triangles (no meshes, or all of them degenerate): nothing to bake, render or view");
+    }
     Ok(scene)
 }
 
@@ -299,12 +302,20 @@ fn info_command(file: &Path) -> Result<()> {
     Ok(())
 }
 
+/// The scene's first camera, or one that frames it from the side it is open to
+/// ([`render::shots::default_camera`]).
 fn initial_camera(scene: &Scene) -> Camera {
-    scene.cameras.first().cloned().unwrap_or_else(|| {
-        let b = scene.bounds();
-        let centre = b.center();
-        let eye = centre - glam::Vec3::Z * (1.5 * b.extent().max(1e-6));
-        Camera::look_at("default", eye, centre, glam::Vec3::Y, 40f32.to_radians()).expect("eye differs from centre")
+    if let Some(camera) = scene.cameras.first() {
+        return camera.clone();
+    }
+    // `load_scene` refused scenes without triangles, so a default camera exists; the
+    // fallback (at the origin, looking down −Z) is for an impossible case, not a panic.
+    render::shots::default_camera(scene, &Bvh::build(scene)).unwrap_or_else(|| Camera {
+        name: "default".into(),
+        eye: glam::Vec3::Z,
+        forward: -glam::Vec3::Z,
+        up: glam::Vec3::Y,
+        yfov: 40f32.to_radians(),
     })
 }
 
@@ -356,6 +367,9 @@ fn render_shots(renderer: &mut Renderer, shots: &Shots, out: &Path, prefix: &str
         if exr {
             let path = out.join(format!("{prefix}-{i:03}.exr"));
             image.save_exr(&path).with_context(|| format!("writing {}", path.display()))?;
+        }
+        if image.pixels.iter().all(|p| p.max_element() <= 0.0) {
+            eprintln!("warning: frame {i} is black: the camera sees no lit surface (is it inside a closed object, behind the scene, or are the lights off?)");
         }
         print_frame(&stats);
         all.push(stats);

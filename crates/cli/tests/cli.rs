@@ -98,3 +98,49 @@ fn user_errors_are_one_clear_line() {
     fails_with(&relume(&["bake", "builtin:cornell-spheres", "-o", path(&out_dir.join("x.relume")), "--gather-rays", "8", "--seed-rays", "64"]), &["x.relume"]);
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// A glTF without triangles is one clear error for every command, before any work (it used
+/// to panic in `render` while framing a default camera on empty bounds).
+#[test]
+fn a_scene_without_triangles_is_refused_by_every_command() {
+    let dir = temp_dir("empty");
+    let empty = dir.join("empty.gltf");
+    std::fs::write(&empty, r#"{ "asset": { "version": "2.0" }, "scenes": [ { "nodes": [] } ], "scene": 0 }"#).unwrap();
+    let cache = dir.join("c.relume");
+    for args in [
+        vec!["bake", path(&empty), "-o", path(&cache)],
+        vec!["render", path(&empty), "--cache", path(&cache), "--orbit-camera", "3", "--out", path(&dir)],
+        vec!["view", path(&empty), "--cache", path(&cache)],
+    ] {
+        let out = relume(&args);
+        // `view` may stop earlier for want of a display; either way one clear line, no panic.
+        if args[0] == "view" && String::from_utf8_lossy(&out.stderr).contains("no display") {
+            fails_with(&out, &["no display"]);
+        } else {
+            fails_with(&out, &["empty.gltf", "no triangles"]);
+        }
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// A Cornell box exported without its camera renders lit from the default camera: it looks
+/// in through the open side instead of at the back of a wall.
+#[test]
+fn a_camera_less_room_is_seen_from_its_open_side() {
+    let dir = temp_dir("no-camera");
+    let mut scene = geometry::builtin_scene("cornell-spheres").unwrap();
+    scene.cameras.clear();
+    let file = dir.join("box.glb");
+    std::fs::write(&file, geometry::export_glb(&scene)).unwrap();
+    let cache = dir.join("box.relume");
+    assert!(relume(&["bake", path(&file), "-o", path(&cache), "--gather-rays", "16", "--seed-rays", "128"]).status.success());
+    let frames = dir.join("frames");
+    let out = relume(&["render", path(&file), "--cache", path(&cache), "--size", "32x32", "--spp", "1", "--exr", "--out", path(&frames)]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    assert!(!stderr.contains("is black"), "{stderr}");
+    let image = render::Image::load_exr(&frames.join("frame-000.exr")).unwrap();
+    let lit = image.pixels.iter().filter(|p| p.max_element() > 0.0).count();
+    assert!(lit * 2 > image.pixels.len(), "only {lit} of {} pixels lit", image.pixels.len());
+    std::fs::remove_dir_all(&dir).unwrap();
+}

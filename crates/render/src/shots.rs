@@ -82,6 +82,40 @@ pub fn bulb_intensity(scene: &geometry::Scene) -> Vec3 {
     Vec3::splat(if area > 0.0 { area / (4.0 * std::f32::consts::PI) } else { 0.05 })
 }
 
+/// The camera for a scene that has none: on the side of the bounds from which most of what
+/// is seen is the front of surfaces — +Z first (glTF's front, where an open-fronted room
+/// exported from the usual tools is open), then −Z, ±X, +Y — framing the bounds' face
+/// towards it with a 40° field of view. Each side is judged by 32×32 rays towards the bounds: a camera
+/// outside a closed room sees the back of its walls. `None` for a scene without triangles.
+pub fn default_camera(scene: &geometry::Scene, bvh: &geometry::Bvh) -> Option<Camera> {
+    let bounds = scene.bounds();
+    if bounds.is_empty() || scene.n_triangles() == 0 {
+        return None;
+    }
+    let (centre, half) = (bounds.center(), (0.5 * bounds.diagonal()).max(Vec3::splat(1e-6)));
+    let yfov = 40f32.to_radians();
+    let sides = [(Vec3::Z, Vec3::Y), (-Vec3::Z, Vec3::Y), (Vec3::X, Vec3::Y), (-Vec3::X, Vec3::Y), (Vec3::Y, -Vec3::Z)];
+    let cameras = sides.iter().filter_map(|&(side, up)| {
+        // Far enough that the bounds' face towards the camera fills the (square) view with a
+        // 5% margin.
+        let across = (half * (Vec3::ONE - side.abs())).max_element();
+        let distance = (half * side.abs()).max_element() + 1.05 * across / (0.5 * yfov).tan();
+        Camera::look_at("default", centre + side * distance, centre, up, yfov)
+    });
+    let score = |camera: &Camera| {
+        let n = 32;
+        (0..n * n)
+            .filter(|i| {
+                let ndc = glam::Vec2::new(((i % n) as f32 + 0.5) / n as f32, ((i / n) as f32 + 0.5) / n as f32);
+                let ray = geometry::Ray::new(camera.eye, camera.direction(ndc, 1.0), f32::INFINITY);
+                bvh.closest_hit(&ray).is_some_and(|hit| scene.geometric_normal(hit.triangle).dot(-ray.direction) > 0.0 || scene.material(hit.triangle).double_sided)
+            })
+            .count()
+    };
+    // The first side with the most front faces (a strict improvement is needed to move on).
+    cameras.map(|c| (score(&c), c)).reduce(|best, next| if next.0 > best.0 { next } else { best }).map(|(_, c)| c)
+}
+
 impl Shots {
     pub fn parse(text: &str) -> Result<Shots, ShotsError> {
         Ok(serde_json::from_str(text)?)

@@ -38,8 +38,9 @@ pub fn run(what: &str, options: &Options) -> Result<()> {
         "cache" => cache_bench(options),
         "frames" => frames_bench(options),
         "lookups" => lookups_bench(options),
+        "area" => area_bench(options),
         "view" => crate::viewer::bench(options),
-        other => bail!("unknown benchmark {other} (known: rays, photons, cache, frames, lookups, view)"),
+        other => bail!("unknown benchmark {other} (known: rays, photons, cache, frames, lookups, area, view)"),
     })
 }
 
@@ -488,6 +489,101 @@ fn lookups_bench(options: &Options) -> Result<()> {
         println!("{}", serde_json::json!({ "scene": "b", "lookup_512_ms": ms, "threads": options.threads }));
     } else {
         println!("scene b: 512² lookups {ms:.2} ms (median of 41)");
+    }
+    Ok(())
+}
+
+/// The cost of the area lights' exact unshadowed irradiance per receiver for emitters of
+/// growing triangle count: the Cornell panel of scene b, the same panel tessellated (one
+/// coplanar group: the cost stays that of its boundary) and an emissive sphere (curved: one
+/// group per triangle, the cost grows with the triangles), at scene b's 512² visible points.
+fn area_bench(options: &Options) -> Result<()> {
+    use geometry::scene::{Material, NonFinitePolicy, SceneParts};
+    let base = load("cornell-dragon");
+    let bvh = Bvh::build(&base);
+    let gbuffer = render::GBuffer::build(&base, &bvh, &base.cameras[0], 512, 512, 8);
+    let receivers: Vec<(Vec3, Vec3)> = gbuffer.pixels.iter().filter_map(|p| p.surface.map(|s| (s.position, s.shading_normal))).collect();
+    let emitter_scene = |triangles: Vec<[Vec3; 3]>| -> Result<Scene> {
+        let mut light = Material::diffuse("light", Vec3::splat(0.78));
+        light.emission = Vec3::new(17.0, 12.0, 4.0);
+        let mut parts = SceneParts { materials: vec![light], ..Default::default() };
+        for t in triangles {
+            let i = parts.positions.len() as u32;
+            parts.positions.extend(t);
+            parts.triangles.push([i, i + 1, i + 2]);
+            parts.material_ids.push(0);
+        }
+        Ok(Scene::from_parts(parts, NonFinitePolicy::Reject)?.0)
+    };
+    // The Cornell panel: its emissive triangles from scene b.
+    let panel: Vec<[Vec3; 3]> = base.emitters().iter().map(|e| base.vertices(e.triangle)).collect();
+    let (a, b, c) = (panel[0][0], panel[0][1], panel[0][2]);
+    let d = panel.iter().flatten().copied().find(|v| *v != a && *v != b && *v != c).unwrap_or(c);
+    let tessellated = |k: usize| -> Vec<[Vec3; 3]> {
+        // The panel's quad (a, b, c, d) as a k×k grid, wound like the original.
+        let corners = [a, b, c, d];
+        let lerp = |u: f32, v: f32| {
+            let (p, q) = (corners[0].lerp(corners[1], u), corners[3].lerp(corners[2], u));
+            p.lerp(q, v)
+        };
+        let mut out = Vec::new();
+        for i in 0..k {
+            for j in 0..k {
+                let (u0, u1, v0, v1) = (i as f32 / k as f32, (i + 1) as f32 / k as f32, j as f32 / k as f32, (j + 1) as f32 / k as f32);
+                out.push([lerp(u0, v0), lerp(u1, v0), lerp(u1, v1)]);
+                out.push([lerp(u0, v0), lerp(u1, v1), lerp(u0, v1)]);
+            }
+        }
+        out
+    };
+    let sphere = |rings: usize| -> Vec<[Vec3; 3]> {
+        let centre = base.bounds().center() + Vec3::new(0.0, 0.15, 0.0);
+        let at = |i: usize, j: usize| {
+            let (theta, phi) = (std::f32::consts::PI * i as f32 / rings as f32, 2.0 * std::f32::consts::PI * j as f32 / (2 * rings) as f32);
+            centre + 0.05 * Vec3::new(theta.sin() * phi.cos(), theta.cos(), theta.sin() * phi.sin())
+        };
+        let mut out = Vec::new();
+        for i in 0..rings {
+            for j in 0..2 * rings {
+                let (p00, p10, p01, p11) = (at(i, j), at(i + 1, j), at(i, j + 1), at(i + 1, j + 1));
+                // Wound so the normals point outwards (the side that emits).
+                if i > 0 {
+                    out.push([p00, p10, p01]);
+                }
+                if i + 1 < rings {
+                    out.push([p10, p11, p01]);
+                }
+            }
+        }
+        out
+    };
+    let cases: Vec<(String, Vec<[Vec3; 3]>)> = vec![
+        ("Cornell panel".into(), panel.clone()),
+        ("panel 16×16".into(), tessellated(16)),
+        ("panel 64×64".into(), tessellated(64)),
+        ("sphere 8 rings".into(), sphere(8)),
+        ("sphere 16 rings".into(), sphere(16)),
+    ];
+    if !options.json {
+        println!("bench area — exact unshadowed irradiance at scene b's {} visible points (512²), {} threads, median of 5", receivers.len(), options.threads);
+        println!("{:<16} {:>9} {:>7} {:>6} {:>9} {:>12}", "emitter", "triangles", "groups", "edges", "ms", "ns/receiver");
+    }
+    for (name, triangles) in cases {
+        let scene = emitter_scene(triangles)?;
+        let lights = render::area::AreaLights::new(&scene);
+        let ms = median_seconds(5, || {
+            let total: Vec3 = receivers.par_iter().map(|&(p, n)| lights.irradiance(p, n)).sum();
+            assert!(total.is_finite());
+        }) * 1e3;
+        let ns = ms * 1e6 / receivers.len() as f64 * options.threads as f64;
+        if options.json {
+            println!(
+                "{}",
+                serde_json::json!({ "emitter": name, "triangles": scene.n_triangles(), "groups": lights.groups().len(), "boundary_edges": lights.n_boundary_edges(), "ms": ms, "ns_per_receiver_thread": ns, "threads": options.threads, "receivers": receivers.len() })
+            );
+        } else {
+            println!("{:<16} {:>9} {:>7} {:>6} {:>9.2} {:>12.0}", name, scene.n_triangles(), lights.groups().len(), lights.n_boundary_edges(), ms, ns);
+        }
     }
     Ok(())
 }

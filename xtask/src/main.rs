@@ -60,7 +60,7 @@ fn run() -> Result<()> {
         _ => bail!(
             "usage: cargo xtask <command>\n\
              commands:\n  assets                 regenerate assets/*.glb from assets/source\n  \
-             bench rays|photons|cache|frames|lookups|view [--json]   measured figures on scenes a and b\n  \
+             bench rays|photons|cache|frames|lookups|area|view [--json]   measured figures on scenes a and b\n  \
              stiff                  the stiff and extreme cases, pass/fail with what was measured\n  \
              refs [--full] [--spp N]   path-traced references for the regression suite (assets/refs)\n  \
              regress [--full] [--json]  the regression suite against the references; report in target/regress\n  \

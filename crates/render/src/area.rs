@@ -371,13 +371,20 @@ fn boundary_chains(triangles: &[[DVec3; 3]], normal: DVec3, vertices: &mut Vec<D
     chains
 }
 
+/// A vertex this close to the line through its neighbours, relative to the coordinates'
+/// magnitude, counts as on it: vertices of a tessellated straight edge, stored in f32, lie a
+/// few f32 ulps off the line, and merging them moves the boundary by no more than that.
+const COLLINEAR_TOLERANCE: f64 = 8.0 * f32::EPSILON as f64;
+
 /// Drops the interior vertices of collinear runs (same direction) of a vertex chain: the
 /// edge terms of a run add up to the term of the merged edge exactly (they share the plane
 /// through the receiver, and their angles add).
 fn merge_collinear(chain: Vec<DVec3>, closed: bool) -> Vec<DVec3> {
     let collinear = |a: DVec3, b: DVec3, c: DVec3| {
         let (u, v) = (b - a, c - b);
-        u.dot(v) > 0.0 && u.cross(v).length() <= 1e-9 * u.length() * v.length()
+        // Distance of b from the line a–c: |u × v| / |u + v|.
+        let scale = a.abs().max(b.abs()).max(c.abs()).max_element();
+        u.dot(v) > 0.0 && u.cross(v).length() <= COLLINEAR_TOLERANCE * scale * (u + v).length()
     };
     let mut out: Vec<DVec3> = Vec::with_capacity(chain.len());
     for &v in &chain {
@@ -536,6 +543,11 @@ mod tests {
 
     #[test]
     fn a_tessellated_panel_is_one_group_of_four_edges() {
+        // Also where f32 rounding puts the vertices of a straight edge off its line (k = 40,
+        // moved off the origin).
+        let shifted: Vec<[Vec3; 3]> = panel(40).iter().map(|t| t.map(|v| v + Vec3::new(0.3137, 0.71, -1.9))).collect();
+        let lights = AreaLights::new(&emitters(&shifted, false));
+        assert_eq!((lights.groups().len(), lights.n_boundary_edges()), (1, 4));
         let scene = emitters(&panel(16), false);
         let lights = AreaLights::new(&scene);
         assert_eq!(lights.groups().len(), 1);

@@ -204,7 +204,7 @@ impl AreaLights {
     /// it by area and a uniform point on that, from `u` ∈ [0, 1)³.
     pub fn sample(&self, p: Vec3, n: Vec3, weights: &[f32], u: [f32; 3]) -> Option<LightSample> {
         let total: f32 = weights.iter().sum();
-        if !(total > 0.0) {
+        if total.is_nan() || total <= 0.0 {
             return None;
         }
         let mut pick = u[0] * total;
@@ -312,7 +312,7 @@ fn boundary_chains(triangles: &[[DVec3; 3]], normal: DVec3, vertices: &mut Vec<D
     // Remaining directed edges, with multiplicity (a net count below zero is the reverse edge).
     let mut remaining: Vec<(DVec3, DVec3)> = Vec::new();
     let mut sorted: Vec<_> = edges.into_iter().collect();
-    sorted.sort_by(|x, y| x.0.cmp(&y.0)); // deterministic order
+    sorted.sort_by_key(|x| x.0); // deterministic order
     for (_, (a, b, count)) in sorted {
         let (a, b) = if count < 0 { (b, a) } else { (a, b) };
         for _ in 0..count.unsigned_abs() {

@@ -501,10 +501,8 @@ impl Renderer {
     /// far; `false` (and the ratio unchanged) when cancelled.
     fn resolve_ratio(&mut self, cancel: Option<&AtomicBool>) -> bool {
         let mut ratio = vec![Vec3::ONE; self.shadow_sums.len()];
-        if self.shadow_samples > 0.0 {
-            if !shadow::visibility_ratio(&self.shadow_sums, &self.guides, self.settings.width as usize, &mut ratio, cancel) {
-                return false;
-            }
+        if self.shadow_samples > 0.0 && !shadow::visibility_ratio(&self.shadow_sums, &self.guides, self.settings.width as usize, &mut ratio, cancel) {
+            return false;
         }
         self.ratio = ratio;
         true

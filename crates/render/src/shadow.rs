@@ -235,7 +235,7 @@ pub fn reproject(previous: &GBuffer, previous_guides: &[Guide], previous_sums: &
             let Some(s) = px.surface.as_ref() else { return ShadowSums::default() };
             let d = s.position - camera.eye;
             let z = d.dot(camera.forward);
-            if !(z > 0.0) {
+            if z.is_nan() || z <= 0.0 {
                 return ShadowSums::default();
             }
             let (u, v) = (0.5 + sx * d.dot(right) / z, 0.5 - sy * d.dot(camera.up) / z);

@@ -254,7 +254,7 @@ pub fn reproject(previous: &GBuffer, previous_guides: &[Guide], previous_sums: &
             ShadowSums { shadowed: sums.shadowed * scale, unshadowed: sums.unshadowed * scale, count: sums.count.min(cap) }
         })
         .collect();
-    let n = current.pixels.iter().filter(|p| p.surface.is_some()).count().max(1);
-    let mean = carried.iter().map(|s| s.count as f64).sum::<f64>() / n as f64;
+    let n = current.pixels.par_iter().filter(|p| p.surface.is_some()).count().max(1);
+    let mean = carried.par_iter().map(|s| s.count as u64).sum::<u64>() as f64 / n as f64;
     (carried, mean as f32)
 }

@@ -406,10 +406,11 @@ impl Renderer {
             let t = Instant::now();
             let n = gbuffer.pixels.len();
             let previous = (self.previous_gbuffer.take(), std::mem::take(&mut self.guides), std::mem::take(&mut self.shadow_sums));
-            (self.area_sum, self.area_frames) = (vec![Vec3::ZERO; n], 0);
-            (self.shadow_sums, self.shadow_samples) = (vec![ShadowSums::default(); n], 0.0);
-            self.ratio = vec![Vec3::ONE; n];
+            (self.area_frames, self.shadow_samples) = (0, 0.0);
             if !self.area_lights.is_empty() {
+                self.area_sum = vec![Vec3::ZERO; n];
+                self.shadow_sums = vec![ShadowSums::default(); n];
+                self.ratio = vec![Vec3::ONE; n];
                 self.guides = shadow::guides(&self.scene, &gbuffer);
                 // The previous view's shadow samples, where it saw the same surfaces.
                 if let (Some(old), guides, sums) = previous
@@ -554,17 +555,22 @@ impl Renderer {
             Some(g) => Some(self.punctual_pass(g, Some(cancel))?),
             None => None,
         };
-        let before = (self.area_sum.clone(), self.shadow_sums.clone(), self.area_frames, self.shadow_samples);
         if let Some((unshadowed, sums)) = area {
+            // The new sums and their ratio first (the ratio filter is cancellable); the state
+            // changes only once both exist.
+            let mut combined = sums;
+            combined.par_iter_mut().zip(&self.shadow_sums).for_each(|(new, old)| *new += *old);
+            let mut ratio = vec![Vec3::ONE; combined.len()];
+            if !shadow::visibility_ratio(&combined, &self.guides, self.settings.width as usize, &mut ratio, Some(cancel)) {
+                return None;
+            }
+            (self.shadow_sums, self.ratio) = (combined, ratio);
+            self.shadow_samples += self.settings.area_light_samples as f32;
             // Without jitter the sub-frame is the centre again: its unshadowed light is
             // already in the mean, only the shadow samples are new.
-            self.add_area(if jitter { unshadowed } else { vec![Vec3::ZERO; sums.len()] }, sums, 1.0);
-            if !jitter {
-                self.area_frames -= 1;
-            }
-            if !self.resolve_ratio(Some(cancel)) {
-                (self.area_sum, self.shadow_sums, self.area_frames, self.shadow_samples) = before;
-                return None;
+            if jitter {
+                self.area_sum.par_iter_mut().zip(&unshadowed).for_each(|(a, u)| *a += *u);
+                self.area_frames += 1;
             }
         }
         if let (Some(g), Some(punctual)) = (subframe, lit) {

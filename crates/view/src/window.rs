@@ -200,7 +200,7 @@ impl App {
             lines.push(format!("{fps} - GI {:.1} ms - total {:.1} ms ({change})", s.gi_ms, s.total_ms));
             lines.push(format!("cache points {} used / {} relit of {} - photons {}", s.cache_points_used, s.cache_points_relit, s.cache_points, s.photons_stored));
             let state = if shown.converged { "converged" } else { "refining" };
-            lines.push(format!("{} samples/px, area shadows {:.2} samples/px, filter {} px, {state}", shown.subframes, shown.area_samples_per_pixel, shown.shadow_filter_radius));
+            lines.push(format!("{} spp - area shadows {:.1} spp, filter {} px - {state}", shown.subframes, shown.area_samples_per_pixel, shown.shadow_filter_radius));
         } else {
             lines.push("rendering the first frame...".into());
         }

@@ -1,6 +1,6 @@
 //! The fast subset of the regression suite (`cargo xtask regress` runs all of it): scene a,
 //! at rest and after a light move, at the CI size, against the committed references — the
-//! frame right after the move and the frame refined to 16 shadow samples per pixel.
+//! frame right after the move and the frame refined to 16 samples per pixel (sub-frames).
 
 use tests::regress::{self, CI_SIZE, Rest};
 

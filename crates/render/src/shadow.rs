@@ -128,7 +128,7 @@ pub const MAX_RADIUS: usize = 8;
 
 /// The filter's radius in pixels for a pixel with `samples` samples: [`MAX_RADIUS`] from one
 /// sample down (a pixel without a sample of its own takes its neighbours'), shrinking as
-/// 1/√n above (the noise of the per-pixel ratio falls as 1/√n too), 0 from 256 on.
+/// 1/√n above (the noise of the per-pixel ratio falls as 1/√n too), 0 above 256.
 pub fn filter_radius(samples: f32) -> usize {
     let r = MAX_RADIUS as f32 / samples.max(1.0).sqrt();
     if r < 0.5 { 0 } else { r.round() as usize }
@@ -257,4 +257,60 @@ pub fn reproject(previous: &GBuffer, previous_guides: &[Guide], previous_sums: &
     let n = current.pixels.par_iter().filter(|p| p.surface.is_some()).count().max(1);
     let mean = carried.par_iter().map(|s| s.count as u64).sum::<u64>() as f64 / n as f64;
     (carried, mean as f32)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_block_pass_samples_one_pixel_of_every_block() {
+        let (width, height, block) = (37, 23, 2);
+        let mut per_block = std::collections::HashMap::new();
+        for pixel in 0..width * height {
+            if samples_in_block_pass(pixel, width, block) {
+                *per_block.entry(((pixel % width) / block, (pixel / width) / block)).or_insert(0) += 1;
+            }
+        }
+        // Every block, edge blocks included where the chosen pixel lies inside the image.
+        assert!(per_block.values().all(|&n| n == 1));
+        let full_blocks = (width / block) * (height / block);
+        assert!(per_block.len() >= full_blocks);
+        assert!((0..width * height).all(|p| samples_in_block_pass(p, width, 1)));
+    }
+
+    #[test]
+    fn the_filter_radius_shrinks_with_samples() {
+        assert_eq!(filter_radius(0.0), MAX_RADIUS);
+        assert_eq!(filter_radius(1.0), MAX_RADIUS);
+        assert_eq!(filter_radius(4.0), MAX_RADIUS / 2);
+        assert_eq!(filter_radius(255.0), 1);
+        assert_eq!(filter_radius(257.0), 0);
+        assert!((1..400).all(|n| filter_radius(n as f32 + 1.0) <= filter_radius(n as f32)));
+    }
+
+    /// The same view carries every sample (up to the cap); a view of the other side of the
+    /// scene carries none of them.
+    #[test]
+    fn reprojection_carries_what_both_views_see() {
+        let scene = geometry::builtin_scene("cornell-spheres").unwrap();
+        let bvh = geometry::Bvh::build(&scene);
+        let camera = scene.cameras[0].clone();
+        let gbuffer = GBuffer::build(&scene, &bvh, &camera, 64, 64, 8);
+        let guides = guides(&scene, &gbuffer);
+        let sums: Vec<ShadowSums> = gbuffer.pixels.iter().map(|p| if p.surface.is_some() { ShadowSums { shadowed: Vec3::splat(1.0), unshadowed: Vec3::splat(2.0), count: 20 } } else { ShadowSums::default() }).collect();
+        let (carried, mean) = reproject(&gbuffer, &guides, &sums, &gbuffer, &guides, 16);
+        let seen = gbuffer.pixels.iter().filter(|p| p.surface.is_some()).count();
+        let kept = carried.iter().filter(|s| s.count == 16).count();
+        assert!(kept as f64 > 0.99 * seen as f64, "{kept} of {seen} carried");
+        assert!((mean - 16.0).abs() < 0.2, "{mean}");
+        // Scaled to the cap, the ratio is unchanged.
+        assert!(carried.iter().filter(|s| s.count > 0).all(|s| (s.shadowed / s.unshadowed - Vec3::splat(0.5)).abs().max_element() < 1e-6));
+        // Looking back from behind the box's open side sees other surfaces (or their backs).
+        let behind = geometry::Camera::look_at("behind", Vec3::new(0.28, 0.27, 1.2), Vec3::new(0.28, 0.27, 0.0), Vec3::Y, camera.yfov).unwrap();
+        let other = GBuffer::build(&scene, &bvh, &behind, 64, 64, 8);
+        let (carried, _) = reproject(&gbuffer, &guides, &sums, &other, &super::guides(&scene, &other), 16);
+        let kept = carried.iter().filter(|s| s.count > 0).count();
+        assert!(kept * 20 < seen, "{kept} pixels carried into an unrelated view");
+    }
 }

@@ -135,13 +135,13 @@ pub fn filter_radius(samples: f32) -> usize {
 }
 
 /// The edge-stopping weight of tap `j` for pixel `i`, `offset` pixels apart: same material,
-/// normals within ~25°, and `j` on `i`'s tangent plane to within a pixel footprint per pixel
-/// of distance.
+/// normals within ~37° (loose enough that curved surfaces such as the dragon keep taps),
+/// and `j` on `i`'s tangent plane to within a pixel footprint per pixel of distance.
 #[inline(always)]
 fn edge_weight(i: &Guide, j: &Guide, offset: f32) -> f32 {
     let cos = i.normal.dot(j.normal);
     let plane = i.normal.dot(j.position - i.position) / (i.footprint * (0.5 + offset));
-    let normal_weight = ((cos - 0.9) * 10.0).max(0.0);
+    let normal_weight = ((cos - 0.8) * 5.0).max(0.0);
     let plane_weight = (1.0 - plane * plane).max(0.0);
     let same = (i.material == j.material && j.footprint >= 0.0) as u32 as f32;
     same * normal_weight * plane_weight

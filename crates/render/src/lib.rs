@@ -421,8 +421,7 @@ impl Renderer {
                 }
                 let block = self.settings.moving_shadow_block as usize;
                 let (unshadowed, sums) = self.area_pass(&gbuffer, |i| shadow::samples_in_block_pass(i, gbuffer.width as usize, block), None).expect("not cancellable");
-                self.add_area(unshadowed, sums, 1.0 / (block * block).max(1) as f32);
-                self.resolve_ratio(None);
+                self.add_area(Some(unshadowed), sums, 1.0 / (block * block).max(1) as f32, None);
             }
             stats.area_direct_ms = t.elapsed().as_secs_f64() * 1e3;
         }
@@ -489,23 +488,24 @@ impl Renderer {
         Some(pass.into_par_iter().unzip())
     }
 
-    /// Adds one sub-frame's area light to the sums (`spp`: the shadow samples per pixel it
-    /// brings, on average).
-    fn add_area(&mut self, unshadowed: Vec<Vec3>, sums: Vec<ShadowSums>, spp: f32) {
-        self.area_sum.par_iter_mut().zip(&unshadowed).for_each(|(a, u)| *a += *u);
-        self.shadow_sums.par_iter_mut().zip(&sums).for_each(|(a, s)| *a += *s);
-        self.area_frames += 1;
-        self.shadow_samples += spp * self.settings.area_light_samples as f32;
-    }
-
-    /// The visibility ratio of the shadow sums with the filter radius of the samples so
-    /// far; `false` (and the ratio unchanged) when cancelled.
-    fn resolve_ratio(&mut self, cancel: Option<&AtomicBool>) -> bool {
-        let mut ratio = vec![Vec3::ONE; self.shadow_sums.len()];
-        if self.shadow_samples > 0.0 && !shadow::visibility_ratio(&self.shadow_sums, &self.guides, self.settings.width as usize, &mut ratio, cancel) {
+    /// Adds one sub-frame's area light: its shadow sums to the pixels' (`spp`: the shadow
+    /// samples per pixel it brings, on average, per `area_light_samples`), the visibility
+    /// ratio filtered again, and its unshadowed light as a new sub-frame if given. The new
+    /// sums and ratio are made first (the filter is cancellable): `false`, and nothing
+    /// changed, when cancelled.
+    fn add_area(&mut self, unshadowed: Option<Vec<Vec3>>, sums: Vec<ShadowSums>, spp: f32, cancel: Option<&AtomicBool>) -> bool {
+        let mut combined = sums;
+        combined.par_iter_mut().zip(&self.shadow_sums).for_each(|(new, old)| *new += *old);
+        let mut ratio = vec![Vec3::ONE; combined.len()];
+        if !shadow::visibility_ratio(&combined, &self.guides, self.settings.width as usize, &mut ratio, cancel) {
             return false;
         }
-        self.ratio = ratio;
+        (self.shadow_sums, self.ratio) = (combined, ratio);
+        self.shadow_samples += spp * self.settings.area_light_samples as f32;
+        if let Some(unshadowed) = unshadowed {
+            self.area_sum.par_iter_mut().zip(&unshadowed).for_each(|(a, u)| *a += *u);
+            self.area_frames += 1;
+        }
         true
     }
 
@@ -556,21 +556,10 @@ impl Renderer {
             None => None,
         };
         if let Some((unshadowed, sums)) = area {
-            // The new sums and their ratio first (the ratio filter is cancellable); the state
-            // changes only once both exist.
-            let mut combined = sums;
-            combined.par_iter_mut().zip(&self.shadow_sums).for_each(|(new, old)| *new += *old);
-            let mut ratio = vec![Vec3::ONE; combined.len()];
-            if !shadow::visibility_ratio(&combined, &self.guides, self.settings.width as usize, &mut ratio, Some(cancel)) {
-                return None;
-            }
-            (self.shadow_sums, self.ratio) = (combined, ratio);
-            self.shadow_samples += self.settings.area_light_samples as f32;
             // Without jitter the sub-frame is the centre again: its unshadowed light is
             // already in the mean, only the shadow samples are new.
-            if jitter {
-                self.area_sum.par_iter_mut().zip(&unshadowed).for_each(|(a, u)| *a += *u);
-                self.area_frames += 1;
+            if !self.add_area(jitter.then_some(unshadowed), sums, 1.0, Some(cancel)) {
+                return None;
             }
         }
         if let (Some(g), Some(punctual)) = (subframe, lit) {

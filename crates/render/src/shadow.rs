@@ -54,10 +54,15 @@ pub fn samples_in_block_pass(pixel: usize, width: usize, block: usize) -> bool {
 /// Stream of the per-pixel sample rotations.
 const ROTATION_STREAM: u64 = 0x5ad0_7e57;
 
-/// The light-sample coordinates of sample `j` of `pixel`: Halton (2, 3, 5) rotated per pixel.
-pub fn sample_point(pixel: u64, j: u64) -> [f32; 3] {
+/// The per-pixel rotation of `pixel`'s light samples (Cranley–Patterson).
+fn sample_rotation(pixel: u64) -> [f32; 3] {
     let mut rng = Rng::for_index(ROTATION_STREAM, pixel);
-    let rotation = [rng.next_f32(), rng.next_f32(), rng.next_f32()];
+    [rng.next_f32(), rng.next_f32(), rng.next_f32()]
+}
+
+/// The light-sample coordinates of sample `j` of the pixel with `rotation`: Halton (2, 3, 5)
+/// point j rotated.
+fn sample_point(rotation: [f32; 3], j: u64) -> [f32; 3] {
     let halton = [radical_inverse(2, j), radical_inverse(3, j), radical_inverse(5, j)];
     std::array::from_fn(|d| {
         let u = halton[d] as f32 + rotation[d];
@@ -75,8 +80,9 @@ pub fn shadow_samples(lights: &AreaLights, bvh: &Bvh, s: &Surface, by_group: &[V
     weights.extend(by_group.iter().map(|e| e.element_sum()));
     let (p, ng, ns) = (s.position, s.geometric_normal, s.shading_normal);
     let mut sums = ShadowSums { count, ..Default::default() };
+    let rotation = if count > 0 { sample_rotation(pixel) } else { [0.0; 3] };
     for j in first..first + count as u64 {
-        let Some(sample) = lights.sample(p, ns, weights, sample_point(pixel, j)) else { break };
+        let Some(sample) = lights.sample(p, ns, weights, sample_point(rotation, j)) else { break };
         sums.unshadowed += sample.irradiance;
         if sample.irradiance == Vec3::ZERO || ng.dot(sample.position - p) <= 0.0 {
             continue;

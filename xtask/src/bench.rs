@@ -11,11 +11,13 @@ use std::time::Instant;
 pub struct Options {
     pub json: bool,
     pub threads: usize,
+    /// `--scene a|b`: only this one of the paper's scenes (all when `None`).
+    pub scene: Option<String>,
 }
 
 impl Options {
     pub fn parse(args: &[&str]) -> Result<Options> {
-        let mut options = Options { json: false, threads: 2 };
+        let mut options = Options { json: false, threads: 2, scene: None };
         let mut rest = args.iter();
         while let Some(&arg) = rest.next() {
             match arg {
@@ -23,10 +25,22 @@ impl Options {
                 "--threads" => {
                     options.threads = rest.next().and_then(|t| t.parse().ok()).ok_or_else(|| anyhow::anyhow!("--threads needs a number"))?
                 }
+                "--scene" => {
+                    let label = rest.next().ok_or_else(|| anyhow::anyhow!("--scene needs a or b"))?;
+                    if !crate::PAPER_SCENES.iter().any(|(l, _)| l == label) {
+                        bail!("--scene {label}: the benches run on scenes a and b");
+                    }
+                    options.scene = Some(label.to_string());
+                }
                 other => bail!("unknown option {other}"),
             }
         }
         Ok(options)
+    }
+
+    /// The paper's scenes this run covers, as (label, built-in name).
+    pub fn scenes(&self) -> impl Iterator<Item = (&'static str, &'static str)> + '_ {
+        crate::PAPER_SCENES.iter().copied().filter(|(label, _)| self.scene.as_deref().is_none_or(|s| s == *label))
     }
 }
 
@@ -115,7 +129,7 @@ fn rays(options: &Options) -> Result<()> {
         println!("bench rays — {} threads, medians of 5 runs", options.threads);
         println!("{:<6} {:>9} {:>9} {:>9} {:>12} {:>12} {:>12} {:>11} {:>12} {:>9}", "scene", "triangles", "nodes", "build ms", "closest Mr/s", "occl. Mr/s", "primary Mr/s", "visits/ray", "occl. visits", "occluded");
     }
-    for (label, name) in crate::PAPER_SCENES {
+    for (label, name) in options.scenes() {
         let scene = load(name);
         let build_ms = median_seconds(5, || drop(Bvh::build(&scene))) * 1e3;
         let bvh = Bvh::build(&scene);
@@ -179,7 +193,7 @@ fn photons(options: &Options) -> Result<()> {
             "scene", "emitted", "stored", "trace ms", "build ms", "rebuild ms", "caustics", "lookups/s k=50", "lookups/s k=100"
         );
     }
-    for (label, name) in crate::PAPER_SCENES {
+    for (label, name) in options.scenes() {
         let scene = load(name);
         let bvh = Bvh::build(&scene);
         let emitted = emitted_for_stored(&scene, &bvh, 100_000);
@@ -253,7 +267,7 @@ fn cache_bench(options: &Options) -> Result<()> {
             "scene", "points", "paper", "hits", "bake s", "file MB", "load ms", "samples", "lookup ms", "relight ms", "holes"
         );
     }
-    for (label, name) in crate::PAPER_SCENES {
+    for (label, name) in options.scenes() {
         let scene = load(name);
         let bvh = Bvh::build(&scene);
         let params = cache::BakeParams::paper();
@@ -284,7 +298,7 @@ fn cache_bench(options: &Options) -> Result<()> {
         let holes = baked.report.holes_fraction;
         let mean_candidates = sites.iter().map(|s| baked.index().candidates(s.position).len()).sum::<usize>() as f64 / sites.len() as f64;
         let mean_usable = sites.iter().map(|s| { let mut n = 0; baked.for_each_usable(s.position, s.shading_normal, a, |_, _| n += 1); n }).sum::<usize>() as f64 / sites.len() as f64;
-        let paper = paper_points.iter().find(|p| p.0 == *label).map_or(0, |p| p.1);
+        let paper = paper_points.iter().find(|p| p.0 == label).map_or(0, |p| p.1);
         if options.json {
             println!(
                 "{}",
@@ -384,7 +398,7 @@ fn frames_bench(options: &Options) -> Result<()> {
         println!("bench frames — {size}×{size}, {} threads, {n} camera-move and {} light-move frames, medians [p10–p90]", options.threads, n - 1);
         println!("paper's table 1 (GI per frame): a 1.3 s camera / 2.7 s light; b 1.7 s / 7.4 s. Targets: camera GI ≤ 10 ms, camera total ≤ 50 ms (point light), light GI ≤ 100 ms.");
     }
-    for (label, name) in crate::PAPER_SCENES {
+    for (label, name) in options.scenes() {
         let scene = load(name);
         let bvh = Bvh::build(&scene);
         let baked = cache::Cache::bake(&scene, &bvh, &cache::BakeParams::paper(), &|_, _, _| {})?;
@@ -396,7 +410,7 @@ fn frames_bench(options: &Options) -> Result<()> {
             let (lg, lt) = (spread(&light, |s| s.gi_ms), spread(&light, |s| s.total_ms));
             let stage = |frames: &[&render::FrameStats], f: fn(&render::FrameStats) -> f64| spread(frames, f).median;
             let lights = if point_only { "point" } else { "point+area" };
-            let (p_cam, p_light) = paper.iter().find(|p| p.0 == *label).map_or((0.0, 0.0), |p| (p.1, p.2));
+            let (p_cam, p_light) = paper.iter().find(|p| p.0 == label).map_or((0.0, 0.0), |p| (p.1, p.2));
             if options.json {
                 println!(
                     "{}",

@@ -279,8 +279,15 @@ fn atan2_nonnegative(y: f64, x: f64) -> f64 {
         return 0.0;
     }
     let q = num / den;
+    // Estrin's scheme: the same polynomial as Horner's rule, in a dependency chain of depth
+    // 4 instead of 12, so the processor overlaps the multiply-adds (the edges of a boundary
+    // are independent, and so are these).
     let t = q * q;
-    let mut r = q * P.iter().rev().fold(0.0f64, |acc, &c| acc * t + c);
+    let t2 = t * t;
+    let t4 = t2 * t2;
+    let pair = |i: usize| P[i] + P[i + 1] * t;
+    let (q0, q1, q2) = (pair(0) + pair(2) * t2, pair(4) + pair(6) * t2, pair(8) + pair(10) * t2);
+    let mut r = q * ((q0 + q1 * t4) + (q2 + P[12] * t4) * (t4 * t4));
     if a > b {
         r = std::f64::consts::FRAC_PI_2 - r;
     }

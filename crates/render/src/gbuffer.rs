@@ -79,7 +79,7 @@ impl GBuffer {
         // or the BVH where it has none or the test fails.
         let offset = jitter.offset();
         let candidates = geometry::raster::visible_triangles_at(scene, camera, width, height, offset);
-        let mut pixels = vec![GPixel { surface: None, emitted: Vec3::ZERO, throughput: Vec3::ONE }; (width * height) as usize];
+        let mut pixels = crate::par_vec((width * height) as usize, GPixel { surface: None, emitted: Vec3::ZERO, throughput: Vec3::ONE });
         let done = crate::fill_tiled(&mut pixels, width as usize, cancel, |i| {
             let (x, y) = (i as u32 % width, i as u32 / width);
             let ndc = Vec2::new((x as f32 + offset.x) / width as f32, (y as f32 + offset.y) / height as f32);

@@ -241,6 +241,12 @@ pub fn tile_order(width: u32, height: u32, tile: u32) -> Vec<usize> {
     order
 }
 
+/// `n` copies of `value`, written in parallel: a frame's per-pixel buffers are tens of MB,
+/// and `vec![value; n]` would fault in and fill every page on one thread.
+pub(crate) fn par_vec<T: Clone + Send + Sync>(n: usize, value: T) -> Vec<T> {
+    (0..n).into_par_iter().map(|_| value.clone()).collect()
+}
+
 /// Sets `out[i] = f(i)` for every pixel i of a row-major image `width` pixels wide, in
 /// parallel over bands of [`TILE`] rows and, within a band, tile by tile, so that pixels
 /// computed together are neighbours in both directions: their rays and cache lookups reuse
@@ -408,9 +414,9 @@ impl Renderer {
             let previous = (self.previous_gbuffer.take(), std::mem::take(&mut self.guides), std::mem::take(&mut self.shadow_sums));
             (self.area_frames, self.shadow_samples) = (0, 0.0);
             if !self.area_lights.is_empty() {
-                self.area_sum = vec![Vec3::ZERO; n];
-                self.shadow_sums = vec![ShadowSums::default(); n];
-                self.ratio = vec![Vec3::ONE; n];
+                self.area_sum = par_vec(n, Vec3::ZERO);
+                self.shadow_sums = par_vec(n, ShadowSums::default());
+                self.ratio = par_vec(n, Vec3::ONE);
                 self.guides = shadow::guides(&self.scene, &gbuffer);
                 // The previous view's shadow samples, where it saw the same surfaces.
                 if let (Some(old), guides, sums) = previous
@@ -453,7 +459,7 @@ impl Renderer {
     /// W/(m²·sr); `None` when cancelled.
     fn punctual_pass(&self, gbuffer: &GBuffer, cancel: Option<&AtomicBool>) -> Option<Vec<Vec3>> {
         let (scene, bvh, shadows) = (&self.scene, &self.bvh, &self.shadows);
-        let mut punctual = vec![Vec3::ZERO; gbuffer.pixels.len()];
+        let mut punctual = par_vec(gbuffer.pixels.len(), Vec3::ZERO);
         if scene.lights.is_empty() {
             return Some(punctual);
         }
@@ -470,7 +476,7 @@ impl Renderer {
     /// cancelled.
     fn area_pass(&self, gbuffer: &GBuffer, sampled: impl Fn(usize) -> bool + Sync, cancel: Option<&AtomicBool>) -> Option<(Vec<Vec3>, Vec<ShadowSums>)> {
         let (lights, bvh, samples, sums) = (&self.area_lights, &self.bvh, self.settings.area_light_samples, &self.shadow_sums);
-        let mut pass = vec![(Vec3::ZERO, ShadowSums::default()); gbuffer.pixels.len()];
+        let mut pass = par_vec(gbuffer.pixels.len(), (Vec3::ZERO, ShadowSums::default()));
         fill_tiled_with(&mut pass, gbuffer.width as usize, cancel, || (Vec::new(), Vec::new()), |(by_group, weights), i| {
             let px = &gbuffer.pixels[i];
             let Some(s) = px.surface.as_ref() else { return (Vec3::ZERO, ShadowSums::default()) };
@@ -496,7 +502,7 @@ impl Renderer {
     fn add_area(&mut self, unshadowed: Option<Vec<Vec3>>, sums: Vec<ShadowSums>, spp: f32, cancel: Option<&AtomicBool>) -> bool {
         let mut combined = sums;
         combined.par_iter_mut().zip(&self.shadow_sums).for_each(|(new, old)| *new += *old);
-        let mut ratio = vec![Vec3::ONE; combined.len()];
+        let mut ratio = par_vec(combined.len(), Vec3::ONE);
         if !shadow::visibility_ratio(&combined, &self.guides, self.settings.width as usize, &mut ratio, cancel) {
             return false;
         }
@@ -675,7 +681,7 @@ impl Renderer {
             Background,
         }
         let (cache, lighting) = (&self.cache, &self.lighting);
-        let mut first = vec![Pass::Background; gbuffer.pixels.len()];
+        let mut first = par_vec(gbuffer.pixels.len(), Pass::Background);
         // Each band marks the cache points its pixels use in a bitset of its own.
         let marks = fill_tiled_with(&mut first, gbuffer.width as usize, None, || vec![0u64; words], |used, i| {
             let Some(s) = gbuffer.pixels[i].surface.as_ref() else { return Pass::Background };

@@ -205,8 +205,8 @@ pub fn visibility_ratio(sums: &[ShadowSums], guides: &[Guide], width: usize, out
             sum
         })
     };
-    let mut rows = vec![ShadowSums::default(); sums.len()];
-    let mut both = vec![ShadowSums::default(); sums.len()];
+    let mut rows = crate::par_vec(sums.len(), ShadowSums::default());
+    let mut both = crate::par_vec(sums.len(), ShadowSums::default());
     if !filter(sums, &mut rows, true) || !filter(&rows, &mut both, false) {
         return false;
     }

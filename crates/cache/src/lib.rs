@@ -43,7 +43,8 @@ pub use ward::{harmonic_mean_distance, usable_weight, ward_weight};
 
 use geometry::sampling::GatherOffset;
 use geometry::{Bvh, Scene};
-use glam::{Vec3, Vec4};
+use glam::{IVec3, Vec3, Vec4};
+use std::collections::HashMap;
 use placement::{Candidate, Placement, PlacementCounts, PlacementParams};
 use rayon::prelude::*;
 use std::time::Instant;
@@ -479,51 +480,84 @@ impl Cache {
         Cache { hits, samples, ..self.clone() }
     }
 
-    /// Gathers new cache points at `sites` (render-time hole filling): every site is
-    /// gathered in parallel, then accepted in order unless a point is usable there at
-    /// a_render by then. Deterministic (seeds follow the site order and the point count);
-    /// the frozen candidate lists are not rebuilt — new points go to per-slot extra lists.
-    /// Returns how many were added; a [`Lighting`] must then [`Lighting::grow`].
-    pub fn add_points(&mut self, scene: &Scene, bvh: &Bvh, sites: &[GatherSite]) -> usize {
+    /// Fills holes at render time: new cache points at `sites` (in pixel order) until every
+    /// site has a usable point at `a_render`, or `budget` points were added. Returns the
+    /// number added.
+    ///
+    /// A hole is usually many pixels on a surface that one or a few points cover, so sites
+    /// are not gathered one by one nor all at once (thousands of hole pixels gathered for a
+    /// hundred points was the old cost). Rounds instead: the still uncovered sites (checked
+    /// in parallel) are thinned to a Poisson-disk set in pixel order — a site is taken unless
+    /// one already taken lies within the round's spacing and faces the same way — whose
+    /// gathers run in parallel; the points are then added in that order, each only where
+    /// the points added before it leave its site uncovered. The spacing starts at
+    /// a·r_max/2 and halves each round down to a·r_min/2, within which a new point always
+    /// covers its neighbour's site (its radius is at least r_min). Every round covers at
+    /// least its first site, so the rounds end; the result depends only on `sites`' order,
+    /// not on the thread count. The frozen candidate lists are not rebuilt: new points go to
+    /// per-slot extra lists. A [`Lighting`] must then [`Lighting::grow`].
+    pub fn add_points(&mut self, scene: &Scene, bvh: &Bvh, sites: &[GatherSite], budget: usize) -> HoleFill {
         let before = self.points.len();
         let n = self.params.gather_rays as usize;
         let params = self.placement_params();
         let a = params.a_render;
-        // Seeds past every bake candidate.
+        // Seeds past every bake candidate, one per site.
         let first_seed = (u32::MAX / 2).wrapping_add(before as u32);
-        let gathered: Vec<gather::Gathered> =
-            sites.par_iter().enumerate().map(|(i, site)| gather::gather(bvh, site, &params.pattern, first_seed.wrapping_add(i as u32))).collect();
         if self.extra.is_empty() {
             self.extra = vec![Vec::new(); self.index.surface.len()];
         }
         let mut new_hits = Vec::new();
-        for ((i, site), g) in sites.iter().enumerate().zip(gathered) {
-            let mut covered = false;
-            self.for_each_usable(site.position, site.shading_normal, a, |_, _| covered = true);
-            if covered {
-                continue;
+        let mut gathered_sites = 0;
+        let mut uncovered: Vec<usize> = (0..sites.len()).collect();
+        let mut spacing = 0.5 * a * params.r_max;
+        let min_spacing = 0.5 * a * params.r_min;
+        while self.points.len() - before < budget {
+            let cache = &*self;
+            uncovered = uncovered
+                .into_par_iter()
+                .filter(|&i| {
+                    let mut covered = false;
+                    cache.for_each_usable(sites[i].position, sites[i].shading_normal, a, |_, _| covered = true);
+                    !covered
+                })
+                .collect();
+            if uncovered.is_empty() {
+                break;
             }
-            let r0 = g.harmonic_mean_distance.clamp(params.r_min, params.r_max);
-            let id = self.points.len() as u32;
-            let point = CachePoint {
-                position: site.position.to_array(),
-                normal: site.shading_normal.to_array(),
-                r0,
-                gather_seed: first_seed.wrapping_add(i as u32),
-                triangle: site.triangle,
-            };
-            self.points.push(point);
-            new_hits.extend(g.hits);
-            let packed = PackedCandidate { position: site.position, inv_r0: 1.0 / r0, normal: site.shading_normal, id };
-            let extra = &mut self.extra;
-            self.index.for_each_slot_within(site.position, a * r0, |slot| extra[slot].push(packed));
+            let taken = poisson_disk(sites, &uncovered, spacing, budget - (self.points.len() - before));
+            gathered_sites += taken.len();
+            let gathered: Vec<gather::Gathered> =
+                taken.par_iter().map(|&i| gather::gather(bvh, &sites[i], &params.pattern, first_seed.wrapping_add(i as u32))).collect();
+            for (&i, g) in taken.iter().zip(gathered) {
+                let site = &sites[i];
+                let mut covered = false;
+                self.for_each_usable(site.position, site.shading_normal, a, |_, _| covered = true);
+                if covered {
+                    continue;
+                }
+                let r0 = g.harmonic_mean_distance.clamp(params.r_min, params.r_max);
+                let id = self.points.len() as u32;
+                let point = CachePoint {
+                    position: site.position.to_array(),
+                    normal: site.shading_normal.to_array(),
+                    r0,
+                    gather_seed: first_seed.wrapping_add(i as u32),
+                    triangle: site.triangle,
+                };
+                self.points.push(point);
+                new_hits.extend(g.hits);
+                let packed = PackedCandidate { position: site.position, inv_r0: 1.0 / r0, normal: site.shading_normal, id };
+                let extra = &mut self.extra;
+                self.index.for_each_slot_within(site.position, a * r0, |slot| extra[slot].push(packed));
+            }
+            spacing = (0.5 * spacing).max(min_spacing);
         }
         // New hits read existing samples where there are some, else new ones (appended).
         let spacing = self.params.sample_spacing_fraction * self.extent;
         let keys = self.sample_keys.get_or_insert_with(|| samples::sample_keys(&self.samples, spacing));
         samples::assign_samples_to(scene, &self.points[before..], &mut new_hits, n, spacing, keys, &mut self.samples);
         self.hits.extend(new_hits);
-        self.points.len() - before
+        HoleFill { added: self.points.len() - before, gathered: gathered_sites }
     }
 
     fn placement_params(&self) -> PlacementParams {
@@ -566,6 +600,48 @@ impl Cache {
 }
 
 /// What placement needs from the bake parameters, for a scene of `extent` m.
+/// What [`Cache::add_points`] did.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct HoleFill {
+    /// Cache points added.
+    pub added: usize,
+    /// Sites gathered (each traces `gather_rays` rays); at least `added`.
+    pub gathered: usize,
+}
+
+/// Of the sites `candidates` (indices into `sites`, in order), those taken in order when a
+/// site is skipped if one taken before it lies within `spacing` with a normal within 60° of
+/// its own; at most `limit`. A hash grid of cells `spacing` wide holds the taken sites.
+fn poisson_disk(sites: &[GatherSite], candidates: &[usize], spacing: f32, limit: usize) -> Vec<usize> {
+    let cell = |p: Vec3| (p / spacing).floor().as_ivec3();
+    let mut grid: HashMap<IVec3, Vec<usize>> = HashMap::new();
+    let mut taken = Vec::new();
+    for &i in candidates {
+        if taken.len() >= limit {
+            break;
+        }
+        let site = &sites[i];
+        let c = cell(site.position);
+        let near = (-1..=1).any(|dx| {
+            (-1..=1).any(|dy| {
+                (-1..=1).any(|dz| {
+                    grid.get(&(c + IVec3::new(dx, dy, dz))).is_some_and(|cell| {
+                        cell.iter().any(|&j| {
+                            let other = &sites[j];
+                            other.position.distance_squared(site.position) < spacing * spacing && other.shading_normal.dot(site.shading_normal) > 0.5
+                        })
+                    })
+                })
+            })
+        });
+        if !near {
+            grid.entry(c).or_default().push(i);
+            taken.push(i);
+        }
+    }
+    taken
+}
+
 fn placement_params(params: &BakeParams, extent: f32) -> PlacementParams {
     PlacementParams {
         pattern: GatherPattern { n: params.gather_rays, offset: params.gather_offset, rotate: params.rotate_pattern },

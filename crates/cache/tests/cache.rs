@@ -261,7 +261,7 @@ fn render_time_hole_filling_adds_usable_points() {
     // A site in a corner, typically under-covered: after adding, usable.
     let site = cache::GatherSite { position: Vec3::new(0.001, 0.001, 0.3), geometric_normal: Vec3::Y, shading_normal: Vec3::Y, triangle: 0 };
     let before = cache.n_points();
-    let added = cache.add_points(&f.scene, &f.bvh, &[site]);
+    let added = cache.add_points(&f.scene, &f.bvh, &[site], usize::MAX).added;
     let mut found = false;
     cache.for_each_usable(site.position, site.shading_normal, cache.params.a_render, |_, _| found = true);
     assert!(found);
@@ -273,6 +273,38 @@ fn render_time_hole_filling_adds_usable_points() {
     lighting.grow(&cache);
     lighting.relight_all(&cache, &f.scene, &map);
     assert!(cache.interpolate(&lighting, site.position, site.shading_normal, cache.params.a_render).is_some());
+}
+
+/// Many hole sites at once (a view of surfaces a sparse cache hardly covers): every site
+/// ends covered, the gathers stay close to the points they add (not one per site), the
+/// result does not depend on the thread count, and a budget stops the filling there.
+#[test]
+fn hole_filling_covers_every_site_with_few_gathers() {
+    let f = fixture();
+    let sites = cache::placement::area_samples(&f.scene, 4000, 5);
+    let sparse = Cache::ward_screen_space(&f.scene, &f.bvh, &BakeParams::preview(), &sites[..3]);
+    let fill_with = |threads: usize, budget: usize| {
+        let mut cache = sparse.clone();
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+        let fill = pool.install(|| cache.add_points(&f.scene, &f.bvh, &sites, budget));
+        (cache, fill)
+    };
+    let (cache, fill) = fill_with(2, usize::MAX);
+    assert_eq!(cache.n_points(), sparse.n_points() + fill.added);
+    let uncovered = sites.iter().filter(|s| {
+        let mut found = false;
+        cache.for_each_usable(s.position, s.shading_normal, cache.params.a_render, |_, _| found = true);
+        !found
+    });
+    assert_eq!(uncovered.count(), 0);
+    assert!(fill.added > 50 && fill.added < sites.len() / 2, "{fill:?}");
+    assert!(fill.gathered < 2 * fill.added, "{fill:?}: gathers wasted on sites covered by then");
+    let (one_thread, fill_1) = fill_with(1, usize::MAX);
+    assert_eq!(fill_1, fill);
+    assert_eq!(one_thread.points(), cache.points());
+    assert_eq!(one_thread.hits(), cache.hits());
+    let (_, budgeted) = fill_with(2, 40);
+    assert_eq!(budgeted.added, 40);
 }
 
 /// The candidate index and the four-wide Ward test find exactly the points a brute-force

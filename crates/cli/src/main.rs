@@ -448,7 +448,9 @@ fn view_command(spec: &str, cache_path: &Path, args: &ViewArgs) -> Result<()> {
     }
     let scene = load_scene(spec)?;
     let cache = cache::file::load(cache_path, &scene)?;
-    let mut settings = RenderSettings { width, height, area_light_samples: args.area_samples, ..RenderSettings::default() };
+    // A view full of holes must not stall a frame: at most 800 new cache points per pass
+    // (docs/VIEWER.md says what that costs); refinement fills the rest.
+    let mut settings = RenderSettings { width, height, area_light_samples: args.area_samples, max_new_points_per_pass: Some(800), ..RenderSettings::default() };
     settings.photons.emitted = args.photons;
     let camera = initial_camera(&scene);
     let n_scene_lights = scene.lights.len();

@@ -67,6 +67,12 @@ pub struct RenderSettings {
     pub photons: PhotonParams,
     /// Ward threshold for interpolation; `None` uses the cache's a_render.
     pub a_render: Option<f32>,
+    /// Most cache points one pass gathers at holes (`None`: every hole is filled before the
+    /// frame is shown, as `relume render` wants). The viewer bounds it so a view full of
+    /// holes does not stall one frame: pixels still uncovered are lit from the points usable
+    /// at a relaxed threshold meanwhile, and the next passes (refinement at rest, or the next
+    /// frame) fill the rest.
+    pub max_new_points_per_pass: Option<usize>,
 }
 
 impl Default for RenderSettings {
@@ -82,6 +88,7 @@ impl Default for RenderSettings {
             max_specular_depth: 8,
             photons: PhotonParams { emitted: 50_000, ..PhotonParams::default() },
             a_render: None,
+            max_new_points_per_pass: None,
         }
     }
 }
@@ -129,6 +136,9 @@ pub struct FrameStats {
     pub samples_estimated: usize,
     /// Cache points gathered this frame where no cached point was usable.
     pub holes_filled: usize,
+    /// Pixels whose holes wait for a later pass (`max_new_points_per_pass` reached), lit
+    /// from points usable at a relaxed threshold meanwhile.
+    pub deferred_pixels: usize,
     /// Pixels left without indirect light (only if hole filling failed; normally 0).
     pub unfilled_pixels: usize,
 }
@@ -715,9 +725,12 @@ impl Renderer {
             .filter(|(p, _)| **p == Pass::Hole)
             .filter_map(|(_, px)| px.surface.map(|s| GatherSite { position: s.position, geometric_normal: s.geometric_normal, shading_normal: s.shading_normal, triangle: s.triangle }))
             .collect();
+        let mut budgeted = false;
         if !holes.is_empty() {
             let before = self.cache.n_points();
-            stats.holes_filled = self.cache.add_points(&self.scene, &self.bvh, &holes);
+            let budget = self.settings.max_new_points_per_pass.unwrap_or(usize::MAX);
+            stats.holes_filled = self.cache.add_points(&self.scene, &self.bvh, &holes, budget).added;
+            budgeted = stats.holes_filled >= budget;
             self.lighting.grow(&self.cache);
             let new: Vec<u32> = (before as u32..self.cache.n_points() as u32).collect();
             let relit = self.lighting.relight(&self.cache, &self.scene, map, &new);
@@ -732,17 +745,25 @@ impl Renderer {
         let t = Instant::now();
         let (cache, lighting) = (&self.cache, &self.lighting);
         let waiting: Vec<usize> = first.par_iter().enumerate().filter(|(_, p)| matches!(p, Pass::Stale | Pass::Hole)).map(|(i, _)| i).collect();
-        let late: Vec<Option<Vec3>> = waiting
+        let late: Vec<Option<(Vec3, bool)>> = waiting
             .par_iter()
             .map(|&i| {
                 let s = gbuffer.pixels[i].surface.as_ref().expect("waiting pixels see a surface");
-                cache.interpolate(lighting, s.position, s.shading_normal, a).map(|e| s.albedo / PI * e.irradiance)
+                let exact = cache.interpolate(lighting, s.position, s.shading_normal, a);
+                // A hole deferred by the budget: the points usable at 2a or 4a stand in.
+                let stand_in = || [2.0, 4.0].into_iter().find_map(|k| cache.interpolate(lighting, s.position, s.shading_normal, k * a));
+                match (exact, budgeted) {
+                    (Some(e), _) => Some((s.albedo / PI * e.irradiance, false)),
+                    (None, true) => stand_in().map(|e| (s.albedo / PI * e.irradiance, true)),
+                    (None, false) => None,
+                }
             })
             .collect();
         let mut indirect: Vec<Vec3> = first.par_iter().map(|p| if let Pass::Done(l) = p { *l } else { Vec3::ZERO }).collect();
         for (&i, l) in waiting.iter().zip(&late) {
-            indirect[i] = l.unwrap_or(Vec3::ZERO);
+            indirect[i] = l.map_or(Vec3::ZERO, |(l, _)| l);
         }
+        stats.deferred_pixels = late.iter().filter(|l| l.is_some_and(|(_, deferred)| deferred)).count();
         stats.unfilled_pixels = late.iter().filter(|l| l.is_none()).count();
         self.last_used = Some(used_ids);
         if let Some(caustic) = self.photon_map.as_ref().filter(|m| m.caustic.is_some()) {

@@ -46,6 +46,6 @@ pub fn temp_dir(name: &str) -> std::path::PathBuf {
     dir
 }
 
-pub mod stiff;
 pub mod regress;
+pub mod stiff;
 pub mod xvfb;

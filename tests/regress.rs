@@ -139,7 +139,13 @@ pub fn render_ours(case: &RegressCase, size: u32, rest: Rest) -> Frame {
     }
     let gbuffer = renderer.gbuffer().expect("rendered");
     let sees_emitter: Vec<bool> = gbuffer.pixels.iter().map(|p| p.emitted != Vec3::ZERO).collect();
-    Frame { image: renderer.image().clone(), emitter_mask: grow(&sees_emitter, size as usize, EMITTER_MARGIN), samples_per_pixel: renderer.subframes(), shadow_samples_per_pixel: renderer.area_samples_per_pixel(), ms }
+    Frame {
+        image: renderer.image().clone(),
+        emitter_mask: grow(&sees_emitter, size as usize, EMITTER_MARGIN),
+        samples_per_pixel: renderer.subframes(),
+        shadow_samples_per_pixel: renderer.area_samples_per_pixel(),
+        ms,
+    }
 }
 
 /// `mask` grown by `margin` pixels (a square neighbourhood).
@@ -208,20 +214,27 @@ pub fn compare(ours: &Image, reference: &Image, emitter_mask: &[bool]) -> (Metri
     let mut biases = Vec::new();
     for by in (0..height).step_by(BIAS_BLOCK) {
         for bx in (0..width).step_by(BIAS_BLOCK) {
-            let pixels: Vec<usize> = (by..(by + BIAS_BLOCK).min(height)).flat_map(|y| (bx..(bx + BIAS_BLOCK).min(width)).map(move |x| y * width + x)).collect();
+            let pixels: Vec<usize> = (by..(by + BIAS_BLOCK).min(height))
+                .flat_map(|y| (bx..(bx + BIAS_BLOCK).min(width)).map(move |x| y * width + x))
+                .collect();
             if pixels.iter().any(|&i| masked(i)) {
                 continue;
             }
-            let (o, r): (f64, f64) = pixels.iter().map(|&i| (luminance(ours.pixels[i]), luminance(reference.pixels[i]))).fold((0.0, 0.0), |s, x| (s.0 + x.0, s.1 + x.1));
+            let (o, r): (f64, f64) = pixels
+                .iter()
+                .map(|&i| (luminance(ours.pixels[i]), luminance(reference.pixels[i])))
+                .fold((0.0, 0.0), |s, x| (s.0 + x.0, s.1 + x.1));
             if r > 1e-6 * pixels.len() as f64 {
                 biases.push((o - r) / r);
             }
         }
     }
-    let block_bias_rms = if biases.is_empty() { 0.0 } else { (biases.iter().map(|b| b * b).sum::<f64>() / biases.len() as f64).sqrt() };
+    let block_bias_rms =
+        if biases.is_empty() { 0.0 } else { (biases.iter().map(|b| b * b).sum::<f64>() / biases.len() as f64).sqrt() };
     let mut magnitudes: Vec<f64> = biases.iter().map(|b| b.abs()).collect();
     magnitudes.sort_by(f64::total_cmp);
-    let block_bias_p99 = magnitudes.get(((magnitudes.len() as f64 * 0.99).ceil() as usize).saturating_sub(1)).copied().unwrap_or(0.0);
+    let block_bias_p99 =
+        magnitudes.get(((magnitudes.len() as f64 * 0.99).ceil() as usize).saturating_sub(1)).copied().unwrap_or(0.0);
     let mean_ratio = if lum_ref > 0.0 { lum_ours / lum_ref } else { 1.0 };
     let exposure = Exposure::Fixed(reference.exposure_scale(Exposure::Auto));
     let to_flip = |img: &Image| nv_flip::FlipImageRgb8::with_data(img.width, img.height, &img.to_srgb8(exposure));

@@ -31,27 +31,89 @@ fn outcome(pass: bool, measured: String) -> Outcome {
 /// All cases, in the order of the table.
 pub fn cases() -> Vec<Case> {
     vec![
-        Case { name: "furnace ρ=0.5", requirement: "path tracer L = L_e/(1−ρ) within 2%; photon flux density Φ/(A(1−ρ)) within 2%", run: || furnace(0.5) },
+        Case {
+            name: "furnace ρ=0.5",
+            requirement: "path tracer L = L_e/(1−ρ) within 2%; photon flux density Φ/(A(1−ρ)) within 2%",
+            run: || furnace(0.5),
+        },
         Case { name: "furnace ρ=0.9", requirement: "as above, within 2%", run: || furnace(0.9) },
-        Case { name: "furnace ρ=0.99", requirement: "~100 bounces per path: within 5%, truncated flux reported", run: || furnace(0.99) },
-        Case { name: "light at 1e-3 from a wall", requirement: "every photon lands once (black walls), finite image", run: light_touching_wall },
-        Case { name: "spot grazing a wall", requirement: "finite image; emitted = stored flux on black walls", run: spot_grazing_wall },
-        Case { name: "scale 1e-4 and 1e4", requirement: "scene a scaled (lights scaled to match) renders the same image: relMSE < 1e-3", run: scale_invariance },
-        Case { name: "grazing gather ray i=0", requirement: "paper offset e0 = i/N: no NaN, no self-hit, same irradiance as midpoint within 3%", run: grazing_gather_ray },
-        Case { name: "concave corners", requirement: "r0 → 0 is clamped to r_min (counted) and the cache stays bounded", run: concave_corners },
-        Case { name: "long thin triangles", requirement: "slivers 1e-4 wide: watertight hits, finite image", run: long_thin_triangles },
-        Case { name: "HDR 1e-6 and 1e6", requirement: "emission ×1e-6 and ×1e6 give the same image after exposure: relMSE < 1e-4", run: hdr_extremes },
-        Case { name: "degenerate triangles", requirement: "zero-area and NaN triangles dropped and counted, the rest renders", run: degenerate_triangles },
-        Case { name: "coincident and flipped faces", requirement: "finite image, no hole left unfilled", run: coincident_and_flipped },
+        Case {
+            name: "furnace ρ=0.99",
+            requirement: "~100 bounces per path: within 5%, truncated flux reported",
+            run: || furnace(0.99),
+        },
+        Case {
+            name: "light at 1e-3 from a wall",
+            requirement: "every photon lands once (black walls), finite image",
+            run: light_touching_wall,
+        },
+        Case {
+            name: "spot grazing a wall",
+            requirement: "finite image; emitted = stored flux on black walls",
+            run: spot_grazing_wall,
+        },
+        Case {
+            name: "scale 1e-4 and 1e4",
+            requirement: "scene a scaled (lights scaled to match) renders the same image: relMSE < 1e-3",
+            run: scale_invariance,
+        },
+        Case {
+            name: "grazing gather ray i=0",
+            requirement: "paper offset e0 = i/N: no NaN, no self-hit, same irradiance as midpoint within 3%",
+            run: grazing_gather_ray,
+        },
+        Case {
+            name: "concave corners",
+            requirement: "r0 → 0 is clamped to r_min (counted) and the cache stays bounded",
+            run: concave_corners,
+        },
+        Case {
+            name: "long thin triangles",
+            requirement: "slivers 1e-4 wide: watertight hits, finite image",
+            run: long_thin_triangles,
+        },
+        Case {
+            name: "HDR 1e-6 and 1e6",
+            requirement: "emission ×1e-6 and ×1e6 give the same image after exposure: relMSE < 1e-4",
+            run: hdr_extremes,
+        },
+        Case {
+            name: "degenerate triangles",
+            requirement: "zero-area and NaN triangles dropped and counted, the rest renders",
+            run: degenerate_triangles,
+        },
+        Case {
+            name: "coincident and flipped faces",
+            requirement: "finite image, no hole left unfilled",
+            run: coincident_and_flipped,
+        },
         Case { name: "light buried in geometry", requirement: "black, finite, no NaN", run: buried_light },
-        Case { name: "zero photons stored", requirement: "a dark light: empty photon map, black indirect, finite", run: zero_photons },
-        Case { name: "N = 1 and N = 4096", requirement: "bakes and renders finite images at both extremes", run: gather_extremes },
-        Case { name: "a = 0.01 and a = 10", requirement: "a = 0.01 bounded (≤ 200k points, memory reported); a = 10 still renders", run: threshold_extremes },
+        Case {
+            name: "zero photons stored",
+            requirement: "a dark light: empty photon map, black indirect, finite",
+            run: zero_photons,
+        },
+        Case {
+            name: "N = 1 and N = 4096",
+            requirement: "bakes and renders finite images at both extremes",
+            run: gather_extremes,
+        },
+        Case {
+            name: "a = 0.01 and a = 10",
+            requirement: "a = 0.01 bounded (≤ 200k points, memory reported); a = 10 still renders",
+            run: threshold_extremes,
+        },
     ]
 }
 
 fn closed_box(parts: &mut SceneParts, lo: Vec3, hi: Vec3, material: u32, inward: bool) {
-    let corner = |i: u32| Vec3::new(if i & 1 == 0 { lo.x } else { hi.x }, if i & 2 == 0 { lo.y } else { hi.y }, if i & 4 == 0 { lo.z } else { hi.z });
+    let corner = |i: u32| {
+        Vec3::new(
+            if i & 1 == 0 { lo.x } else { hi.x },
+            if i & 2 == 0 { lo.y } else { hi.y },
+            if i & 4 == 0 { lo.z } else { hi.z },
+        )
+    };
     for quad in [[0, 2, 3, 1], [4, 5, 7, 6], [0, 1, 5, 4], [2, 6, 7, 3], [0, 4, 6, 2], [1, 3, 7, 5]] {
         let base = parts.positions.len() as u32;
         parts.positions.extend(quad.map(corner));
@@ -66,7 +128,11 @@ fn point(name: &str, position: Vec3, intensity: f32) -> Light {
 }
 
 fn relmse(a: &Image, b: &Image) -> f64 {
-    a.pixels.iter().zip(&b.pixels).map(|(x, y)| ((*x - *y).powf(2.0) / (*y * *y + Vec3::splat(1e-2))).element_sum() as f64 / 3.0).sum::<f64>()
+    a.pixels
+        .iter()
+        .zip(&b.pixels)
+        .map(|(x, y)| ((*x - *y).powf(2.0) / (*y * *y + Vec3::splat(1e-2))).element_sum() as f64 / 3.0)
+        .sum::<f64>()
         / a.pixels.len() as f64
 }
 
@@ -104,7 +170,8 @@ fn furnace(albedo: f32) -> Outcome {
     let pt_error = (mean - expected) / expected;
 
     // Photon map: a point light inside, no emitting walls.
-    let mut parts = SceneParts { materials: vec![Material::diffuse("wall", Vec3::splat(albedo))], ..Default::default() };
+    let mut parts =
+        SceneParts { materials: vec![Material::diffuse("wall", Vec3::splat(albedo))], ..Default::default() };
     closed_box(&mut parts, Vec3::ZERO, Vec3::ONE, 0, true);
     parts.lights.push(point("p", Vec3::new(0.31, 0.52, 0.47), 1.0));
     let scene = Scene::from_parts(parts, NonFinitePolicy::Reject).unwrap().0;
@@ -137,7 +204,10 @@ fn light_touching_wall() -> Outcome {
     let lost = (map.global.total_flux().x - 4.0 * std::f32::consts::PI).abs();
     let camera = Camera::look_at("c", Vec3::new(0.5, 0.6, 0.05), Vec3::new(0.5, 0.0, 0.5), Vec3::Y, 1.0).unwrap();
     let (image, _) = frame(&scene, quick_bake(&scene, &bvh, small_params()), &camera, 20_000);
-    outcome(map.report.stored_global == 20_000 && lost < 1e-3 && image.is_finite(), format!("stored {} of 20000, flux error {lost:.2e} W", map.report.stored_global))
+    outcome(
+        map.report.stored_global == 20_000 && lost < 1e-3 && image.is_finite(),
+        format!("stored {} of 20000, flux error {lost:.2e} W", map.report.stored_global),
+    )
 }
 
 fn spot_grazing_wall() -> Outcome {
@@ -147,7 +217,11 @@ fn spot_grazing_wall() -> Outcome {
     parts.lights.push(Light {
         name: "spot".into(),
         intensity: Vec3::splat(3.0),
-        kind: LightKind::Spot { position: Vec3::new(0.05, 0.002, 0.5), direction: Vec3::X, cone: geometry::SpotCone { inner_cone: 0.2, outer_cone: 0.4 } },
+        kind: LightKind::Spot {
+            position: Vec3::new(0.05, 0.002, 0.5),
+            direction: Vec3::X,
+            cone: geometry::SpotCone { inner_cone: 0.2, outer_cone: 0.4 },
+        },
     });
     let scene = Scene::from_parts(parts, NonFinitePolicy::Reject).unwrap().0;
     let bvh = Bvh::build(&scene);
@@ -172,7 +246,10 @@ fn scale_invariance() -> Outcome {
     let (small, large) = (render_at(1e-4), render_at(1e4));
     // Radiance is scale-invariant: point intensities scale by factor², emission stays.
     let (e_small, e_large) = (relmse(&small, &reference), relmse(&large, &reference));
-    outcome(e_small < 1e-3 && e_large < 1e-3 && small.is_finite() && large.is_finite(), format!("relMSE ×1e-4 {e_small:.2e}, ×1e4 {e_large:.2e}"))
+    outcome(
+        e_small < 1e-3 && e_large < 1e-3 && small.is_finite() && large.is_finite(),
+        format!("relMSE ×1e-4 {e_small:.2e}, ×1e4 {e_large:.2e}"),
+    )
 }
 
 fn grazing_gather_ray() -> Outcome {
@@ -183,7 +260,9 @@ fn grazing_gather_ray() -> Outcome {
     paper.params.gather_offset = geometry::sampling::GatherOffset::Paper;
     let paper = paper.regather(&scene, &bvh);
     // Ray 0 of each point: no self-hit (it would hit the point's own triangle).
-    let self_hits = (0..paper.n_points() as u32).filter(|&k| paper.hits_of(k)[0].triangle == paper.points()[k as usize].triangle).count();
+    let self_hits = (0..paper.n_points() as u32)
+        .filter(|&k| paper.hits_of(k)[0].triangle == paper.points()[k as usize].triangle)
+        .count();
     let map = PhotonMap::build(&scene, &bvh, &PhotonParams { emitted: 20_000, ..Default::default() }).unwrap();
     let (mut a, mut b) = (Lighting::new(&midpoint), Lighting::new(&paper));
     a.relight_all(&midpoint, &scene, &map);
@@ -195,7 +274,10 @@ fn grazing_gather_ray() -> Outcome {
         den += a.irradiance(k).element_sum() as f64;
     }
     let difference = num / den;
-    outcome(self_hits == 0 && finite && difference < 0.03, format!("self-hits {self_hits}, mean |ΔE|/E {difference:.4}"))
+    outcome(
+        self_hits == 0 && finite && difference < 0.03,
+        format!("self-hits {self_hits}, mean |ΔE|/E {difference:.4}"),
+    )
 }
 
 fn concave_corners() -> Outcome {
@@ -209,17 +291,26 @@ fn concave_corners() -> Outcome {
     let bvh = Bvh::build(&scene);
     let cache = quick_bake(&scene, &bvh, small_params());
     let c = &cache.report.placement;
-    outcome(c.clamped_min > 0 && cache.n_points() < 50_000, format!("{} points, {} clamped to r_min, {} to r_max", cache.n_points(), c.clamped_min, c.clamped_max))
+    outcome(
+        c.clamped_min > 0 && cache.n_points() < 50_000,
+        format!("{} points, {} clamped to r_min, {} to r_max", cache.n_points(), c.clamped_min, c.clamped_max),
+    )
 }
 
 fn long_thin_triangles() -> Outcome {
     // A floor of 400 slivers 1e-4 wide... in the Cornell box.
-    let mut scene_parts = SceneParts { materials: vec![Material::diffuse("w", Vec3::splat(0.7))], ..Default::default() };
+    let mut scene_parts =
+        SceneParts { materials: vec![Material::diffuse("w", Vec3::splat(0.7))], ..Default::default() };
     closed_box(&mut scene_parts, Vec3::ZERO, Vec3::ONE, 0, true);
     for i in 0..400 {
         let x = 0.3 + i as f32 * 1e-3;
         let base = scene_parts.positions.len() as u32;
-        scene_parts.positions.extend([Vec3::new(x, 0.2, 0.1), Vec3::new(x + 1e-3, 0.2, 0.9), Vec3::new(x + 1e-3, 0.2, 0.1), Vec3::new(x, 0.2, 0.9)]);
+        scene_parts.positions.extend([
+            Vec3::new(x, 0.2, 0.1),
+            Vec3::new(x + 1e-3, 0.2, 0.9),
+            Vec3::new(x + 1e-3, 0.2, 0.1),
+            Vec3::new(x, 0.2, 0.9),
+        ]);
         scene_parts.triangles.extend([[base, base + 1, base + 2], [base, base + 3, base + 1]]);
         scene_parts.material_ids.extend([0, 0]);
     }
@@ -235,7 +326,10 @@ fn long_thin_triangles() -> Outcome {
     }
     let camera = Camera::look_at("c", Vec3::new(0.5, 0.6, 0.02), Vec3::new(0.5, 0.2, 0.5), Vec3::Y, 1.0).unwrap();
     let (image, stats) = frame(&scene, quick_bake(&scene, &bvh, small_params()), &camera, 10_000);
-    outcome(missed == 0 && image.is_finite() && stats.unfilled_pixels == 0, format!("{missed} of 2000 rays slipped through; unfilled pixels {}", stats.unfilled_pixels))
+    outcome(
+        missed == 0 && image.is_finite() && stats.unfilled_pixels == 0,
+        format!("{missed} of 2000 rays slipped through; unfilled pixels {}", stats.unfilled_pixels),
+    )
 }
 
 fn hdr_extremes() -> Outcome {
@@ -262,7 +356,12 @@ fn degenerate_triangles() -> Outcome {
     let mut parts = SceneParts { materials: vec![Material::diffuse("w", Vec3::splat(0.7))], ..Default::default() };
     closed_box(&mut parts, Vec3::ZERO, Vec3::ONE, 0, true);
     let base = parts.positions.len() as u32;
-    parts.positions.extend([Vec3::new(0.2, 0.2, 0.2), Vec3::new(0.2, 0.2, 0.2), Vec3::new(0.3, 0.2, 0.2), Vec3::new(f32::NAN, 0.1, 0.1)]);
+    parts.positions.extend([
+        Vec3::new(0.2, 0.2, 0.2),
+        Vec3::new(0.2, 0.2, 0.2),
+        Vec3::new(0.3, 0.2, 0.2),
+        Vec3::new(f32::NAN, 0.1, 0.1),
+    ]);
     parts.triangles.extend([[base, base + 1, base + 2], [base, base + 2, base + 3], [base + 2, base + 2, base + 2]]);
     parts.material_ids.extend([0, 0, 0]);
     parts.lights.push(point("p", Vec3::new(0.5, 0.9, 0.5), 0.5));
@@ -271,13 +370,19 @@ fn degenerate_triangles() -> Outcome {
     let camera = Camera::look_at("c", Vec3::new(0.5, 0.5, 0.02), Vec3::new(0.5, 0.4, 0.5), Vec3::Y, 1.0).unwrap();
     let (image, _) = frame(&scene, quick_bake(&scene, &bvh, small_params()), &camera, 10_000);
     outcome(
-        report.degenerate_triangles == 2 && report.non_finite_triangles == 1 && scene.n_triangles() == 12 && image.is_finite(),
+        report.degenerate_triangles == 2
+            && report.non_finite_triangles == 1
+            && scene.n_triangles() == 12
+            && image.is_finite(),
         format!("{} zero-area and {} NaN triangles dropped", report.degenerate_triangles, report.non_finite_triangles),
     )
 }
 
 fn coincident_and_flipped() -> Outcome {
-    let mut parts = SceneParts { materials: vec![Material::diffuse("w", Vec3::splat(0.7)), Material::diffuse("r", Vec3::new(0.7, 0.1, 0.1))], ..Default::default() };
+    let mut parts = SceneParts {
+        materials: vec![Material::diffuse("w", Vec3::splat(0.7)), Material::diffuse("r", Vec3::new(0.7, 0.1, 0.1))],
+        ..Default::default()
+    };
     closed_box(&mut parts, Vec3::ZERO, Vec3::ONE, 0, true);
     // A second floor exactly on the first (other material) and a flipped (outward) ceiling.
     let floor: Vec<[u32; 3]> = parts.triangles[4..6].to_vec();
@@ -291,7 +396,10 @@ fn coincident_and_flipped() -> Outcome {
     let bvh = Bvh::build(&scene);
     let camera = Camera::look_at("c", Vec3::new(0.5, 0.5, 0.02), Vec3::new(0.5, 0.4, 0.5), Vec3::Y, 1.0).unwrap();
     let (image, stats) = frame(&scene, quick_bake(&scene, &bvh, small_params()), &camera, 10_000);
-    outcome(image.is_finite() && stats.unfilled_pixels == 0, format!("holes filled at render time {}, unfilled {}", stats.holes_filled, stats.unfilled_pixels))
+    outcome(
+        image.is_finite() && stats.unfilled_pixels == 0,
+        format!("holes filled at render time {}, unfilled {}", stats.holes_filled, stats.unfilled_pixels),
+    )
 }
 
 fn buried_light() -> Outcome {
@@ -316,7 +424,10 @@ fn zero_photons() -> Outcome {
     let camera = scene.cameras[0].clone();
     let (image, stats) = frame(&scene, quick_bake(&scene, &bvh, small_params()), &camera, 10_000);
     let brightest = image.pixels.iter().map(|p| p.max_element()).fold(0.0f32, f32::max);
-    outcome(stats.photons_stored == 0 && image.is_finite() && brightest == 0.0, format!("photons stored {}, brightest pixel {brightest}", stats.photons_stored))
+    outcome(
+        stats.photons_stored == 0 && image.is_finite() && brightest == 0.0,
+        format!("photons stored {}, brightest pixel {brightest}", stats.photons_stored),
+    )
 }
 
 fn gather_extremes() -> Outcome {
@@ -326,7 +437,12 @@ fn gather_extremes() -> Outcome {
     let mut measured = Vec::new();
     let mut pass = true;
     for n in [1u32, 4096] {
-        let params = BakeParams { gather_rays: n, seed_rays: if n > 1000 { 128 } else { 512 }, coverage_samples: 2000, ..BakeParams::preview() };
+        let params = BakeParams {
+            gather_rays: n,
+            seed_rays: if n > 1000 { 128 } else { 512 },
+            coverage_samples: 2000,
+            ..BakeParams::preview()
+        };
         let cache = quick_bake(&scene, &bvh, params);
         let points = cache.n_points();
         let (image, stats) = frame(&scene, cache, &camera, 10_000);
@@ -340,7 +456,16 @@ fn threshold_extremes() -> Outcome {
     let scene = crate::scene_a_with_bulb(Vec3::new(0.3, 0.4, 0.3));
     let bvh = Bvh::build(&scene);
     let camera = scene.cameras[0].clone();
-    let tight = BakeParams { a_pre: 0.01, a_render: 0.02, gather_rays: 16, seed_rays: 256, seed_points: 2, coverage_samples: 1000, fill_holes: false, ..BakeParams::preview() };
+    let tight = BakeParams {
+        a_pre: 0.01,
+        a_render: 0.02,
+        gather_rays: 16,
+        seed_rays: 256,
+        seed_points: 2,
+        coverage_samples: 1000,
+        fill_holes: false,
+        ..BakeParams::preview()
+    };
     let tight = quick_bake(&scene, &bvh, tight);
     let bytes = cache::file::to_bytes(&tight, scene.n_triangles()).len();
     let loose = BakeParams { a_pre: 10.0, a_render: 10.0, ..small_params() };

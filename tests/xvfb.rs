@@ -11,7 +11,8 @@ pub const TOOLS: [&str; 3] = ["Xvfb", "xdotool", "xwd"];
 /// The first of [`TOOLS`] not on the PATH.
 pub fn missing_tool() -> Option<&'static str> {
     TOOLS.into_iter().find(|tool| {
-        let found = std::env::var_os("PATH").is_some_and(|path| std::env::split_paths(&path).any(|dir| dir.join(tool).is_file()));
+        let found = std::env::var_os("PATH")
+            .is_some_and(|path| std::env::split_paths(&path).any(|dir| dir.join(tool).is_file()));
         !found
     })
 }
@@ -31,7 +32,14 @@ impl Display {
                 continue;
             }
             let mut server = Command::new("Xvfb")
-                .args([format!(":{number}"), "-screen".into(), "0".into(), format!("{width}x{height}x24"), "-nolisten".into(), "tcp".into()])
+                .args([
+                    format!(":{number}"),
+                    "-screen".into(),
+                    "0".into(),
+                    format!("{width}x{height}x24"),
+                    "-nolisten".into(),
+                    "tcp".into(),
+                ])
                 .stdout(Stdio::null())
                 .stderr(Stdio::null())
                 .spawn()
@@ -59,7 +67,11 @@ impl Display {
 
     /// Runs xdotool with `args` on this display; its stdout.
     pub fn xdotool(&self, args: &[&str]) -> Result<String, String> {
-        let out = Command::new("xdotool").args(args).env("DISPLAY", self.name()).output().map_err(|e| format!("cannot run xdotool: {e}"))?;
+        let out = Command::new("xdotool")
+            .args(args)
+            .env("DISPLAY", self.name())
+            .output()
+            .map_err(|e| format!("cannot run xdotool: {e}"))?;
         if !out.status.success() {
             return Err(format!("xdotool {}: {}", args.join(" "), String::from_utf8_lossy(&out.stderr)));
         }
@@ -68,7 +80,11 @@ impl Display {
 
     /// A screenshot of the whole screen.
     pub fn screenshot(&self) -> Result<Screenshot, String> {
-        let out = Command::new("xwd").args(["-root", "-silent"]).env("DISPLAY", self.name()).output().map_err(|e| format!("cannot run xwd: {e}"))?;
+        let out = Command::new("xwd")
+            .args(["-root", "-silent"])
+            .env("DISPLAY", self.name())
+            .output()
+            .map_err(|e| format!("cannot run xwd: {e}"))?;
         if !out.status.success() {
             return Err(format!("xwd: {}", String::from_utf8_lossy(&out.stderr)));
         }
@@ -95,7 +111,12 @@ impl Screenshot {
     /// Parses an XWD file (X Window Dump, as `xwd` writes it) of a TrueColor ZPixmap with
     /// 24 or 32 bits per pixel.
     pub fn from_xwd(bytes: &[u8]) -> Result<Screenshot, String> {
-        let field = |i: usize| -> Result<u32, String> { bytes.get(4 * i..4 * i + 4).map(|b| u32::from_be_bytes([b[0], b[1], b[2], b[3]])).ok_or("XWD header is truncated".to_owned()) };
+        let field = |i: usize| -> Result<u32, String> {
+            bytes
+                .get(4 * i..4 * i + 4)
+                .map(|b| u32::from_be_bytes([b[0], b[1], b[2], b[3]]))
+                .ok_or("XWD header is truncated".to_owned())
+        };
         let (header_size, version, format) = (field(0)? as usize, field(1)?, field(2)?);
         if version != 7 || format != 2 {
             return Err(format!("XWD version {version}, format {format}: only version 7 ZPixmap is read"));
@@ -139,7 +160,9 @@ impl Screenshot {
 
     /// The `w`×`h` region at (x, y).
     pub fn crop(&self, x: usize, y: usize, w: usize, h: usize) -> Screenshot {
-        let rgb = (y..y + h).flat_map(|row| self.rgb[row * self.width + x..row * self.width + x + w].iter().copied()).collect();
+        let rgb = (y..y + h)
+            .flat_map(|row| self.rgb[row * self.width + x..row * self.width + x + w].iter().copied())
+            .collect();
         Screenshot { width: w, height: h, rgb }
     }
 
@@ -167,7 +190,13 @@ pub struct Viewer {
 impl Viewer {
     /// Starts `relume` (the binary at `exe`) with `args` and the environment variables `env`
     /// on `display` and waits (up to `timeout`) for its window to appear.
-    pub fn start(exe: &Path, args: &[&str], env: &[(&str, &str)], display: &Display, timeout: Duration) -> Result<Viewer, String> {
+    pub fn start(
+        exe: &Path,
+        args: &[&str],
+        env: &[(&str, &str)],
+        display: &Display,
+        timeout: Duration,
+    ) -> Result<Viewer, String> {
         let mut process = Command::new(exe)
             .args(args)
             .envs(env.iter().copied())
@@ -216,7 +245,12 @@ impl Viewer {
                         return Ok(line);
                     }
                 }
-                Err(_) => return Err(format!("no line with \"{pattern}\" within {timeout:?}; log so far:\n{}", self.log.join("\n"))),
+                Err(_) => {
+                    return Err(format!(
+                        "no line with \"{pattern}\" within {timeout:?}; log so far:\n{}",
+                        self.log.join("\n")
+                    ));
+                }
             }
         }
     }
@@ -236,7 +270,9 @@ impl Viewer {
     pub fn geometry(&self, display: &Display) -> Result<(usize, usize, usize, usize), String> {
         let text = display.xdotool(&["getwindowgeometry", "--shell", &self.window])?;
         let get = |key: &str| -> Result<usize, String> {
-            text.lines().find_map(|l| l.strip_prefix(key)?.strip_prefix('=')?.parse().ok()).ok_or(format!("no {key} in xdotool's geometry: {text}"))
+            text.lines()
+                .find_map(|l| l.strip_prefix(key)?.strip_prefix('=')?.parse().ok())
+                .ok_or(format!("no {key} in xdotool's geometry: {text}"))
         };
         Ok((get("X")?, get("Y")?, get("WIDTH")?, get("HEIGHT")?))
     }
@@ -246,14 +282,22 @@ impl Viewer {
         let (x, y, w, h) = self.geometry(display)?;
         let screen = display.screenshot()?;
         if x + w > screen.width || y + h > screen.height {
-            return Err(format!("window {w}×{h} at ({x}, {y}) is not inside the {}×{} screen", screen.width, screen.height));
+            return Err(format!(
+                "window {w}×{h} at ({x}, {y}) is not inside the {}×{} screen",
+                screen.width, screen.height
+            ));
         }
         Ok(screen.crop(x, y, w, h))
     }
 
     /// Waits for a frame whose log line contains `change` (e.g. " lights:") and for the
     /// refinement after it to end, then photographs the window.
-    pub fn settled_screenshot(&mut self, display: &Display, change: &str, timeout: Duration) -> Result<Screenshot, String> {
+    pub fn settled_screenshot(
+        &mut self,
+        display: &Display,
+        change: &str,
+        timeout: Duration,
+    ) -> Result<Screenshot, String> {
         self.wait_for(change, timeout)?;
         self.wait_for("converged", timeout)?;
         // The window presents the last picture just after the render thread logs it.

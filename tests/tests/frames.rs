@@ -102,7 +102,13 @@ fn no_pixel_is_left_without_indirect_light() {
     let gbuffer = r.gbuffer().unwrap();
     let surfaces = gbuffer.pixels.iter().filter(|p| p.surface.is_some()).count();
     assert!(surfaces > 64 * 64 * 9 / 10);
-    let dark = r.image().pixels.iter().zip(&gbuffer.pixels).filter(|(l, g)| g.surface.is_some() && l.max_element() <= 0.0).count();
+    let dark = r
+        .image()
+        .pixels
+        .iter()
+        .zip(&gbuffer.pixels)
+        .filter(|(l, g)| g.surface.is_some() && l.max_element() <= 0.0)
+        .count();
     assert_eq!(dark, 0, "{dark} black pixels on surfaces");
 }
 
@@ -117,7 +123,9 @@ fn shadow_refinement_converges_and_is_cancellable() {
     let (_, cache) = bake(&scene);
     let camera = camera(&scene);
     let settings = render::RenderSettings { jitter_refinement: false, ..quick_settings() };
-    let with = |s: render::RenderSettings| render::Renderer::new(scene.clone(), geometry::Bvh::build(&scene), cache.clone(), s).unwrap();
+    let with = |s: render::RenderSettings| {
+        render::Renderer::new(scene.clone(), geometry::Bvh::build(&scene), cache.clone(), s).unwrap()
+    };
     let mut renderer = with(settings.clone());
     renderer.render(&camera, &scene.lights).unwrap();
     let samples = settings.area_light_samples;
@@ -131,7 +139,8 @@ fn shadow_refinement_converges_and_is_cancellable() {
     cancel.store(false, std::sync::atomic::Ordering::Relaxed);
     // The reference: every pixel's own ratio from 4096 samples (filter radius 0).
     let exact = {
-        let mut r = with(render::RenderSettings { area_light_samples: 4096, moving_shadow_block: 1, ..settings.clone() });
+        let mut r =
+            with(render::RenderSettings { area_light_samples: 4096, moving_shadow_block: 1, ..settings.clone() });
         r.render(&camera, &scene.lights).unwrap();
         assert_eq!(r.shadow_filter_radius(), 0);
         r.direct_image()
@@ -151,17 +160,26 @@ fn shadow_refinement_converges_and_is_cancellable() {
     assert_eq!(renderer.shadow_filter_radius(), 0);
     // The error falls as samples accumulate and the filter narrows.
     assert!(errors.windows(2).all(|w| w[1] < 1.05 * w[0]), "the error must keep falling: {errors:?}");
-    assert!(errors[errors.len() - 1] < 0.02 * errors[0], "256 samples should be near the 4096-sample reference: {errors:?}");
+    assert!(
+        errors[errors.len() - 1] < 0.02 * errors[0],
+        "256 samples should be near the 4096-sample reference: {errors:?}"
+    );
 
     // Accumulated passes are one pass of as many samples: the same samples (sample j of a
     // pixel is the same point whichever pass draws it), summed in another order.
-    let mut one_go = with(render::RenderSettings { area_light_samples: 256, moving_shadow_block: 1, ..settings.clone() });
+    let mut one_go =
+        with(render::RenderSettings { area_light_samples: 256, moving_shadow_block: 1, ..settings.clone() });
     one_go.render(&camera, &scene.lights).unwrap();
     let mut in_passes = with(render::RenderSettings { moving_shadow_block: 1, ..settings.clone() });
     in_passes.render(&camera, &scene.lights).unwrap();
     in_passes.refine_to(256 / samples);
     assert_eq!(in_passes.area_samples_per_pixel(), 256.0);
-    let largest = one_go.direct_image().iter().zip(in_passes.direct_image()).map(|(a, b)| ((*a - b).abs().max_element() / a.max_element().max(1e-6)) as f64).fold(0.0, f64::max);
+    let largest = one_go
+        .direct_image()
+        .iter()
+        .zip(in_passes.direct_image())
+        .map(|(a, b)| ((*a - b).abs().max_element() / a.max_element().max(1e-6)) as f64)
+        .fold(0.0, f64::max);
     assert!(largest < 1e-4, "256 samples in passes differ from one pass of 256 by {largest}");
 
     // A camera move starts over, carrying the shadow samples of the surfaces both views see
@@ -172,20 +190,26 @@ fn shadow_refinement_converges_and_is_cancellable() {
     renderer.render(&moved, &scene.lights).unwrap();
     assert_eq!(renderer.subframes(), 1);
     let carried = renderer.area_samples_per_pixel();
-    assert!(carried > first + 0.5 * settings.shadow_history as f32 && carried <= first + settings.shadow_history as f32, "{carried} samples per pixel after the move");
+    assert!(
+        carried > first + 0.5 * settings.shadow_history as f32 && carried <= first + settings.shadow_history as f32,
+        "{carried} samples per pixel after the move"
+    );
     let mut forgetful = with(render::RenderSettings { shadow_history: 0, ..settings.clone() });
     forgetful.render(&camera, &scene.lights).unwrap();
     forgetful.refine_to(1 + passes);
     forgetful.render(&moved, &scene.lights).unwrap();
     assert_eq!(forgetful.area_samples_per_pixel(), first);
     let exact_moved = {
-        let mut r = with(render::RenderSettings { area_light_samples: 4096, moving_shadow_block: 1, ..settings.clone() });
+        let mut r =
+            with(render::RenderSettings { area_light_samples: 4096, moving_shadow_block: 1, ..settings.clone() });
         r.render(&moved, &scene.lights).unwrap();
         r.direct_image()
     };
     let error = |d: &[Vec3]| d.iter().zip(&exact_moved).map(|(a, b)| (*a - *b).length_squared() as f64).sum::<f64>();
     let (with_history, without) = (error(&renderer.direct_image()), error(&forgetful.direct_image()));
-    eprintln!("direct light after a 5 cm move, squared error: {with_history:.3e} with carried samples, {without:.3e} without");
+    eprintln!(
+        "direct light after a 5 cm move, squared error: {with_history:.3e} with carried samples, {without:.3e} without"
+    );
     assert!(with_history < 0.5 * without, "carried samples should help: {with_history} vs {without}");
 }
 
@@ -239,14 +263,28 @@ fn jittered_edges_agree_with_the_reference_box_filter() {
     renderer.refine_to(64);
     let mut reference = render::pathtracer::Progressive::new(size, size);
     // Depth 1: emission seen only, so the reference converges at the edge in few samples.
-    reference.refine(&scene, &bvh, &camera, &render::pathtracer::PathSettings { max_depth: 1, ..Default::default() }, 256);
+    reference.refine(
+        &scene,
+        &bvh,
+        &camera,
+        &render::pathtracer::PathSettings { max_depth: 1, ..Default::default() },
+        256,
+    );
     let reference = reference.image();
     // Edge pixels: partly covered in the reference (neither dark nor the full emission).
     let full = reference.pixels.iter().map(|p| p.max_element()).fold(0.0f32, f32::max);
-    let edge: Vec<usize> = (0..reference.pixels.len()).filter(|&i| (0.1 * full..0.9 * full).contains(&reference.pixels[i].max_element())).collect();
+    let edge: Vec<usize> = (0..reference.pixels.len())
+        .filter(|&i| (0.1 * full..0.9 * full).contains(&reference.pixels[i].max_element()))
+        .collect();
     assert!(edge.len() >= 16, "{} edge pixels", edge.len());
-    let emission_error = |img: &render::Image| edge.iter().map(|&i| ((img.pixels[i] - reference.pixels[i]).abs().max_element() / full) as f64).sum::<f64>() / edge.len() as f64;
+    let emission_error = |img: &render::Image| {
+        edge.iter().map(|&i| ((img.pixels[i] - reference.pixels[i]).abs().max_element() / full) as f64).sum::<f64>()
+            / edge.len() as f64
+    };
     let (aliased, filtered) = (emission_error(&centre), emission_error(renderer.image()));
-    eprintln!("emitter edge, mean |error| / emission: centre {aliased:.3}, 64 sub-frames {filtered:.3} ({} pixels)", edge.len());
+    eprintln!(
+        "emitter edge, mean |error| / emission: centre {aliased:.3}, 64 sub-frames {filtered:.3} ({} pixels)",
+        edge.len()
+    );
     assert!(filtered < 0.35 * aliased && filtered < 0.1, "centre {aliased}, jittered {filtered}");
 }

@@ -6,7 +6,13 @@ fn every_stiff_case_holds() {
     for case in tests::stiff::cases() {
         let start = std::time::Instant::now();
         let outcome = (case.run)();
-        eprintln!("{:<30} {} {:>6.1} s  {}", case.name, if outcome.pass { "pass" } else { "FAIL" }, start.elapsed().as_secs_f64(), outcome.measured);
+        eprintln!(
+            "{:<30} {} {:>6.1} s  {}",
+            case.name,
+            if outcome.pass { "pass" } else { "FAIL" },
+            start.elapsed().as_secs_f64(),
+            outcome.measured
+        );
         if !outcome.pass {
             failed.push(format!("{}: {} — measured {}", case.name, case.requirement, outcome.measured));
         }

@@ -23,7 +23,10 @@ impl Options {
             match arg {
                 "--json" => options.json = true,
                 "--threads" => {
-                    options.threads = rest.next().and_then(|t| t.parse().ok()).ok_or_else(|| anyhow::anyhow!("--threads needs a number"))?
+                    options.threads = rest
+                        .next()
+                        .and_then(|t| t.parse().ok())
+                        .ok_or_else(|| anyhow::anyhow!("--threads needs a number"))?
                 }
                 "--scene" => {
                     let label = rest.next().ok_or_else(|| anyhow::anyhow!("--scene needs a or b"))?;
@@ -127,7 +130,19 @@ fn mrays_per_second(rays: &[Ray], mut trace: impl FnMut(&[Ray]) -> usize) -> (f6
 fn rays(options: &Options) -> Result<()> {
     if !options.json {
         println!("bench rays — {} threads, medians of 5 runs", options.threads);
-        println!("{:<6} {:>9} {:>9} {:>9} {:>12} {:>12} {:>12} {:>11} {:>12} {:>9}", "scene", "triangles", "nodes", "build ms", "closest Mr/s", "occl. Mr/s", "primary Mr/s", "visits/ray", "occl. visits", "occluded");
+        println!(
+            "{:<6} {:>9} {:>9} {:>9} {:>12} {:>12} {:>12} {:>11} {:>12} {:>9}",
+            "scene",
+            "triangles",
+            "nodes",
+            "build ms",
+            "closest Mr/s",
+            "occl. Mr/s",
+            "primary Mr/s",
+            "visits/ray",
+            "occl. visits",
+            "occluded"
+        );
     }
     for (label, name) in options.scenes() {
         let scene = load(name);
@@ -138,11 +153,16 @@ fn rays(options: &Options) -> Result<()> {
         let primary = primary_rays(&scene, 512);
         let closest = |rays: &[Ray]| rays.par_iter().filter(|r| bvh.closest_hit(r).is_some()).count();
         let (closest_mrays, closest_hits) = mrays_per_second(&incoherent, closest);
-        let (occlusion_mrays, _) = mrays_per_second(&shadow, |rays| rays.par_iter().filter(|r| bvh.occluded(r)).count());
+        let (occlusion_mrays, _) =
+            mrays_per_second(&shadow, |rays| rays.par_iter().filter(|r| bvh.occluded(r)).count());
         let (primary_mrays, primary_hits) = mrays_per_second(&primary, closest);
         let visits: u64 = incoherent.par_iter().map(|r| bvh.closest_hit_counting(r).1 as u64).sum();
         let node_visits_per_ray = visits as f64 / incoherent.len() as f64;
-        let (occluded, occlusion_visits) = shadow.par_iter().map(|r| bvh.occluded_counting(r)).map(|(o, v)| (o as u64, v as u64)).reduce(|| (0, 0), |a, b| (a.0 + b.0, a.1 + b.1));
+        let (occluded, occlusion_visits) = shadow
+            .par_iter()
+            .map(|r| bvh.occluded_counting(r))
+            .map(|(o, v)| (o as u64, v as u64))
+            .reduce(|| (0, 0), |a, b| (a.0 + b.0, a.1 + b.1));
         let occlusion_visits_per_ray = occlusion_visits as f64 / shadow.len() as f64;
         let occluded_fraction = occluded as f64 / shadow.len() as f64;
         // Sanity: rays from inside a closed box all hit something.
@@ -180,17 +200,29 @@ fn rays(options: &Options) -> Result<()> {
 /// Photons emitted so that about `target` are stored, from a calibration build.
 fn emitted_for_stored(scene: &Scene, bvh: &Bvh, target: usize) -> usize {
     let probe = 20_000;
-    let map = photons::PhotonMap::build(scene, bvh, &photons::PhotonParams { emitted: probe, ..Default::default() }).expect("scene has lights");
+    let map = photons::PhotonMap::build(scene, bvh, &photons::PhotonParams { emitted: probe, ..Default::default() })
+        .expect("scene has lights");
     let per_photon = map.report.stored_global as f64 / probe as f64;
     (target as f64 / per_photon).round() as usize
 }
 
 fn photons(options: &Options) -> Result<()> {
     if !options.json {
-        println!("bench photons — {} threads, full rebuild (emit + trace + grid) at ~100,000 stored photons, medians of 9 runs", options.threads);
+        println!(
+            "bench photons — {} threads, full rebuild (emit + trace + grid) at ~100,000 stored photons, medians of 9 runs",
+            options.threads
+        );
         println!(
             "{:<6} {:>8} {:>8} {:>9} {:>9} {:>11} {:>10} {:>14} {:>14}",
-            "scene", "emitted", "stored", "trace ms", "build ms", "rebuild ms", "caustics", "lookups/s k=50", "lookups/s k=100"
+            "scene",
+            "emitted",
+            "stored",
+            "trace ms",
+            "build ms",
+            "rebuild ms",
+            "caustics",
+            "lookups/s k=50",
+            "lookups/s k=100"
         );
     }
     for (label, name) in options.scenes() {
@@ -199,7 +231,8 @@ fn photons(options: &Options) -> Result<()> {
         let emitted = emitted_for_stored(&scene, &bvh, 100_000);
         let params = photons::PhotonParams { emitted, ..Default::default() };
         let mut reports = Vec::new();
-        let rebuild_ms = median_seconds(9, || reports.push(photons::PhotonMap::build(&scene, &bvh, &params).unwrap().report)) * 1e3;
+        let rebuild_ms =
+            median_seconds(9, || reports.push(photons::PhotonMap::build(&scene, &bvh, &params).unwrap().report)) * 1e3;
         let trace_ms = median(reports.iter().map(|r| r.trace_ms).collect());
         let build_ms = median(reports.iter().map(|r| r.build_ms).collect());
         let map = photons::PhotonMap::build(&scene, &bvh, &params).unwrap();
@@ -213,7 +246,8 @@ fn photons(options: &Options) -> Result<()> {
         let lookups = |k: usize| {
             let estimate = photons::EstimateParams { k, ..map.estimate };
             let seconds = median_seconds(5, || {
-                let sum: f32 = queries.par_iter().map(|&(p, n)| photons::density_estimate(&map.global, p, n, &estimate).x).sum();
+                let sum: f32 =
+                    queries.par_iter().map(|&(p, n)| photons::density_estimate(&map.global, p, n, &estimate).x).sum();
                 assert!(sum.is_finite());
             });
             queries.len() as f64 / seconds
@@ -234,7 +268,15 @@ fn photons(options: &Options) -> Result<()> {
         } else {
             println!(
                 "{:<6} {:>8} {:>8} {:>9.1} {:>9.1} {:>11.1} {:>10} {:>14.0} {:>14.0}",
-                label, map.report.emitted, map.report.stored_global, trace_ms, build_ms, rebuild_ms, caustics.replace("SkippedNoSpecular", "skipped"), lookups_50, lookups_100
+                label,
+                map.report.emitted,
+                map.report.stored_global,
+                trace_ms,
+                build_ms,
+                rebuild_ms,
+                caustics.replace("SkippedNoSpecular", "skipped"),
+                lookups_50,
+                lookups_100
             );
         }
     }
@@ -248,12 +290,16 @@ pub fn visible_sites(scene: &Scene, bvh: &Bvh, size: u32) -> Vec<Option<cache::G
         .par_iter()
         .map(|ray| {
             let hit = bvh.closest_hit(ray)?;
-            cache::placement::candidate_site(scene, hit.triangle, hit.b1, hit.b2, ray.direction)
-                .or_else(|| {
-                    // A back face seen by the camera: shade its seen side.
-                    let p = scene.surface_point(hit.triangle, hit.b1, hit.b2);
-                    Some(cache::GatherSite { position: p.position, geometric_normal: -p.geometric_normal, shading_normal: -p.shading_normal, triangle: hit.triangle })
+            cache::placement::candidate_site(scene, hit.triangle, hit.b1, hit.b2, ray.direction).or_else(|| {
+                // A back face seen by the camera: shade its seen side.
+                let p = scene.surface_point(hit.triangle, hit.b1, hit.b2);
+                Some(cache::GatherSite {
+                    position: p.position,
+                    geometric_normal: -p.geometric_normal,
+                    shading_normal: -p.shading_normal,
+                    triangle: hit.triangle,
                 })
+            })
         })
         .collect()
 }
@@ -261,10 +307,23 @@ pub fn visible_sites(scene: &Scene, bvh: &Bvh, size: u32) -> Vec<Option<cache::G
 fn cache_bench(options: &Options) -> Result<()> {
     let paper_points = [("a", 7_382), ("b", 13_092)];
     if !options.json {
-        println!("bench cache — {} threads, N = 200 (BakeParams::paper), lookups and relight medians of 5 runs", options.threads);
+        println!(
+            "bench cache — {} threads, N = 200 (BakeParams::paper), lookups and relight medians of 5 runs",
+            options.threads
+        );
         println!(
             "{:<6} {:>8} {:>8} {:>10} {:>8} {:>10} {:>8} {:>10} {:>11} {:>12} {:>7}",
-            "scene", "points", "paper", "hits", "bake s", "file MB", "load ms", "samples", "lookup ms", "relight ms", "holes"
+            "scene",
+            "points",
+            "paper",
+            "hits",
+            "bake s",
+            "file MB",
+            "load ms",
+            "samples",
+            "lookup ms",
+            "relight ms",
+            "holes"
         );
     }
     for (label, name) in options.scenes() {
@@ -282,7 +341,8 @@ fn cache_bench(options: &Options) -> Result<()> {
         std::fs::remove_dir_all(&dir)?;
 
         let emitted = emitted_for_stored(&scene, &bvh, 100_000);
-        let map = photons::PhotonMap::build(&scene, &bvh, &photons::PhotonParams { emitted, ..Default::default() }).unwrap();
+        let map =
+            photons::PhotonMap::build(&scene, &bvh, &photons::PhotonParams { emitted, ..Default::default() }).unwrap();
         let mut lighting = cache::Lighting::new(&baked);
         let relight_all_ms = median_seconds(5, || {
             lighting.invalidate();
@@ -292,12 +352,24 @@ fn cache_bench(options: &Options) -> Result<()> {
         let a = params.a_render;
         let mut misses = 0;
         let lookup_512_ms = median_seconds(5, || {
-            misses = sites.par_iter().filter(|s| baked.interpolate(&lighting, s.position, s.shading_normal, a).is_none()).count();
+            misses = sites
+                .par_iter()
+                .filter(|s| baked.interpolate(&lighting, s.position, s.shading_normal, a).is_none())
+                .count();
         }) * 1e3;
         let variants = gather_variant_errors(&scene, &bvh, &baked, &map);
         let holes = baked.report.holes_fraction;
-        let mean_candidates = sites.iter().map(|s| baked.index().candidates(s.position).len()).sum::<usize>() as f64 / sites.len() as f64;
-        let mean_usable = sites.iter().map(|s| { let mut n = 0; baked.for_each_usable(s.position, s.shading_normal, a, |_, _| n += 1); n }).sum::<usize>() as f64 / sites.len() as f64;
+        let mean_candidates =
+            sites.iter().map(|s| baked.index().candidates(s.position).len()).sum::<usize>() as f64 / sites.len() as f64;
+        let mean_usable = sites
+            .iter()
+            .map(|s| {
+                let mut n = 0;
+                baked.for_each_usable(s.position, s.shading_normal, a, |_, _| n += 1);
+                n
+            })
+            .sum::<usize>() as f64
+            / sites.len() as f64;
         let paper = paper_points.iter().find(|p| p.0 == label).map_or(0, |p| p.1);
         if options.json {
             println!(
@@ -332,11 +404,23 @@ fn cache_bench(options: &Options) -> Result<()> {
             let c = &baked.report.placement;
             println!(
                 "       candidates {}, gathers {} ({} discarded), R clamped to min {} / max {}, holes before filling {:.2}%, 512² lookups without a usable point {}",
-                c.candidates, c.gathers, c.discarded_gathers, c.clamped_min, c.clamped_max, 100.0 * baked.report.holes_before_fill, misses
+                c.candidates,
+                c.gathers,
+                c.discarded_gathers,
+                c.clamped_min,
+                c.clamped_max,
+                100.0 * baked.report.holes_before_fill,
+                misses
             );
-            println!("       per lookup: {mean_candidates:.1} candidates, {mean_usable:.1} usable; index {} entries", baked.index().entries.len());
+            println!(
+                "       per lookup: {mean_candidates:.1} candidates, {mean_usable:.1} usable; index {} entries",
+                baked.index().entries.len()
+            );
             let listed: Vec<String> = variants.iter().map(|(name, e)| format!("{name} {:.2}%", 100.0 * e)).collect();
-            println!("       gather pattern, relative RMS error of E_k at N = 200 against N = 2048: {}", listed.join(", "));
+            println!(
+                "       gather pattern, relative RMS error of E_k at N = 200 against N = 2048: {}",
+                listed.join(", ")
+            );
         }
     }
     Ok(())
@@ -365,7 +449,13 @@ fn spread(frames: &[&render::FrameStats], f: impl Fn(&render::FrameStats) -> f64
 
 /// Camera orbit then light orbit, at `size`², with the scene's area lights switched off
 /// (`point_only`) or kept, a moving point light in both.
-fn frame_run(scene: &Scene, baked: &cache::Cache, size: u32, point_only: bool, n: usize) -> Result<Vec<render::FrameStats>> {
+fn frame_run(
+    scene: &Scene,
+    baked: &cache::Cache,
+    size: u32,
+    point_only: bool,
+    n: usize,
+) -> Result<Vec<render::FrameStats>> {
     let mut scene = scene.clone();
     if point_only {
         for m in 0..scene.materials().len() {
@@ -395,8 +485,14 @@ fn frames_bench(options: &Options) -> Result<()> {
     let size = 512;
     let n = 9;
     if !options.json {
-        println!("bench frames — {size}×{size}, {} threads, {n} camera-move and {} light-move frames, medians [p10–p90]", options.threads, n - 1);
-        println!("paper's table 1 (GI per frame): a 1.3 s camera / 2.7 s light; b 1.7 s / 7.4 s. Targets: camera GI ≤ 10 ms, camera total ≤ 50 ms (point light), light GI ≤ 100 ms.");
+        println!(
+            "bench frames — {size}×{size}, {} threads, {n} camera-move and {} light-move frames, medians [p10–p90]",
+            options.threads,
+            n - 1
+        );
+        println!(
+            "paper's table 1 (GI per frame): a 1.3 s camera / 2.7 s light; b 1.7 s / 7.4 s. Targets: camera GI ≤ 10 ms, camera total ≤ 50 ms (point light), light GI ≤ 100 ms."
+        );
     }
     for (label, name) in options.scenes() {
         let scene = load(name);
@@ -404,8 +500,10 @@ fn frames_bench(options: &Options) -> Result<()> {
         let baked = cache::Cache::bake(&scene, &bvh, &cache::BakeParams::paper(), &|_, _, _| {})?;
         for point_only in [true, false] {
             let stats = frame_run(&scene, &baked, size, point_only, n)?;
-            let camera: Vec<&render::FrameStats> = stats.iter().filter(|s| s.change == Some(render::Change::Camera)).collect();
-            let light: Vec<&render::FrameStats> = stats.iter().filter(|s| s.change == Some(render::Change::Lights)).collect();
+            let camera: Vec<&render::FrameStats> =
+                stats.iter().filter(|s| s.change == Some(render::Change::Camera)).collect();
+            let light: Vec<&render::FrameStats> =
+                stats.iter().filter(|s| s.change == Some(render::Change::Lights)).collect();
             let (cg, ct) = (spread(&camera, |s| s.gi_ms), spread(&camera, |s| s.total_ms));
             let (lg, lt) = (spread(&light, |s| s.gi_ms), spread(&light, |s| s.total_ms));
             let stage = |frames: &[&render::FrameStats], f: fn(&render::FrameStats) -> f64| spread(frames, f).median;
@@ -431,7 +529,18 @@ fn frames_bench(options: &Options) -> Result<()> {
             } else {
                 println!(
                     "scene {label} ({lights}): camera GI {:.1} [{:.1}–{:.1}] ms, total {:.1} [{:.1}–{:.1}] ms | light GI {:.1} [{:.1}–{:.1}] ms, total {:.1} [{:.1}–{:.1}] ms | paper {p_cam} s / {p_light} s",
-                    cg.median, cg.p10, cg.p90, ct.median, ct.p10, ct.p90, lg.median, lg.p10, lg.p90, lt.median, lt.p10, lt.p90
+                    cg.median,
+                    cg.p10,
+                    cg.p90,
+                    ct.median,
+                    ct.p10,
+                    ct.p90,
+                    lg.median,
+                    lg.p10,
+                    lg.p90,
+                    lt.median,
+                    lt.p10,
+                    lt.p90
                 );
                 println!(
                     "    camera frame: gbuffer {:.1}, direct {:.1} (area {:.1}), relight {:.1}, indirect {:.1} ms | light frame: photons {:.1}, relight {:.1}, indirect {:.1}, direct {:.1} ms",
@@ -454,7 +563,12 @@ fn frames_bench(options: &Options) -> Result<()> {
 /// The relative RMS error of the cache points' irradiance with each gather pattern at the
 /// bake's N, against the same points gathered with N = 2048 (midpoint, rotated), all lit by
 /// the same photon map with direct lookups: the measurement behind the default pattern.
-fn gather_variant_errors(scene: &Scene, bvh: &Bvh, baked: &cache::Cache, map: &photons::PhotonMap) -> Vec<(&'static str, f64)> {
+fn gather_variant_errors(
+    scene: &Scene,
+    bvh: &Bvh,
+    baked: &cache::Cache,
+    map: &photons::PhotonMap,
+) -> Vec<(&'static str, f64)> {
     use geometry::sampling::GatherOffset;
     let irradiance = |offset: GatherOffset, rotate: bool, n: u32| -> Vec<Vec3> {
         let mut c = baked.clone();
@@ -469,18 +583,23 @@ fn gather_variant_errors(scene: &Scene, bvh: &Bvh, baked: &cache::Cache, map: &p
     };
     let reference = irradiance(GatherOffset::Midpoint, true, 2048);
     let n = baked.gather_rays();
-    [("paper i/N", GatherOffset::Paper, false), ("paper i/N rotated", GatherOffset::Paper, true), ("midpoint", GatherOffset::Midpoint, false), ("midpoint rotated", GatherOffset::Midpoint, true)]
-        .into_iter()
-        .map(|(name, offset, rotate)| {
-            let e = irradiance(offset, rotate, n);
-            let (num, den): (f64, f64) = e
-                .iter()
-                .zip(&reference)
-                .map(|(a, r)| (((a - *r).element_sum() as f64).powi(2), (r.element_sum() as f64).powi(2)))
-                .fold((0.0, 0.0), |acc, x| (acc.0 + x.0, acc.1 + x.1));
-            (name, (num / den.max(1e-30)).sqrt())
-        })
-        .collect()
+    [
+        ("paper i/N", GatherOffset::Paper, false),
+        ("paper i/N rotated", GatherOffset::Paper, true),
+        ("midpoint", GatherOffset::Midpoint, false),
+        ("midpoint rotated", GatherOffset::Midpoint, true),
+    ]
+    .into_iter()
+    .map(|(name, offset, rotate)| {
+        let e = irradiance(offset, rotate, n);
+        let (num, den): (f64, f64) = e
+            .iter()
+            .zip(&reference)
+            .map(|(a, r)| (((a - *r).element_sum() as f64).powi(2), (r.element_sum() as f64).powi(2)))
+            .fold((0.0, 0.0), |acc, x| (acc.0 + x.0, acc.1 + x.1));
+        (name, (num / den.max(1e-30)).sqrt())
+    })
+    .collect()
 }
 
 /// Only the 512² cache lookups of scene b, repeated (a target for a profiler).
@@ -492,11 +611,15 @@ fn lookups_bench(options: &Options) -> Result<()> {
     let mut lighting = cache::Lighting::new(&baked);
     lighting.relight_all(&baked, &scene, &map);
     let all = visible_sites(&scene, &bvh, 512);
-    let tiled: Vec<usize> = if std::env::var_os("TILED").is_some() { render::tile_order(512, 512, 16) } else { (0..all.len()).collect() };
+    let tiled: Vec<usize> =
+        if std::env::var_os("TILED").is_some() { render::tile_order(512, 512, 16) } else { (0..all.len()).collect() };
     let sites: Vec<cache::GatherSite> = tiled.iter().filter_map(|&i| all[i]).collect();
     let a = baked.params.a_render;
     let ms = median_seconds(41, || {
-        let n = sites.par_iter().filter(|s| baked.interpolate(&lighting, s.position, s.shading_normal, a).is_some()).count();
+        let n = sites
+            .par_iter()
+            .filter(|s| baked.interpolate(&lighting, s.position, s.shading_normal, a).is_some())
+            .count();
         assert!(n > 0);
     }) * 1e3;
     if options.json {
@@ -516,7 +639,8 @@ fn area_bench(options: &Options) -> Result<()> {
     let base = load("cornell-dragon");
     let bvh = Bvh::build(&base);
     let gbuffer = render::GBuffer::build(&base, &bvh, &base.cameras[0], 512, 512, 8);
-    let receivers: Vec<(Vec3, Vec3)> = gbuffer.pixels.iter().filter_map(|p| p.surface.map(|s| (s.position, s.shading_normal))).collect();
+    let receivers: Vec<(Vec3, Vec3)> =
+        gbuffer.pixels.iter().filter_map(|p| p.surface.map(|s| (s.position, s.shading_normal))).collect();
     let emitter_scene = |triangles: Vec<[Vec3; 3]>| -> Result<Scene> {
         let mut light = Material::diffuse("light", Vec3::splat(0.78));
         light.emission = Vec3::new(17.0, 12.0, 4.0);
@@ -543,7 +667,8 @@ fn area_bench(options: &Options) -> Result<()> {
         let mut out = Vec::new();
         for i in 0..k {
             for j in 0..k {
-                let (u0, u1, v0, v1) = (i as f32 / k as f32, (i + 1) as f32 / k as f32, j as f32 / k as f32, (j + 1) as f32 / k as f32);
+                let (u0, u1, v0, v1) =
+                    (i as f32 / k as f32, (i + 1) as f32 / k as f32, j as f32 / k as f32, (j + 1) as f32 / k as f32);
                 out.push([lerp(u0, v0), lerp(u1, v0), lerp(u1, v1)]);
                 out.push([lerp(u0, v0), lerp(u1, v1), lerp(u0, v1)]);
             }
@@ -553,7 +678,10 @@ fn area_bench(options: &Options) -> Result<()> {
     let sphere = |rings: usize| -> Vec<[Vec3; 3]> {
         let centre = base.bounds().center() + Vec3::new(0.0, 0.15, 0.0);
         let at = |i: usize, j: usize| {
-            let (theta, phi) = (std::f32::consts::PI * i as f32 / rings as f32, 2.0 * std::f32::consts::PI * j as f32 / (2 * rings) as f32);
+            let (theta, phi) = (
+                std::f32::consts::PI * i as f32 / rings as f32,
+                2.0 * std::f32::consts::PI * j as f32 / (2 * rings) as f32,
+            );
             centre + 0.05 * Vec3::new(theta.sin() * phi.cos(), theta.cos(), theta.sin() * phi.sin())
         };
         let mut out = Vec::new();
@@ -579,8 +707,15 @@ fn area_bench(options: &Options) -> Result<()> {
         ("sphere 16 rings".into(), sphere(16)),
     ];
     if !options.json {
-        println!("bench area — exact unshadowed irradiance at scene b's {} visible points (512²), {} threads, median of 5", receivers.len(), options.threads);
-        println!("{:<16} {:>9} {:>7} {:>6} {:>9} {:>12}", "emitter", "triangles", "groups", "edges", "ms", "ns/receiver");
+        println!(
+            "bench area — exact unshadowed irradiance at scene b's {} visible points (512²), {} threads, median of 5",
+            receivers.len(),
+            options.threads
+        );
+        println!(
+            "{:<16} {:>9} {:>7} {:>6} {:>9} {:>12}",
+            "emitter", "triangles", "groups", "edges", "ms", "ns/receiver"
+        );
     }
     for (name, triangles) in cases {
         let scene = emitter_scene(triangles)?;
@@ -596,7 +731,15 @@ fn area_bench(options: &Options) -> Result<()> {
                 serde_json::json!({ "emitter": name, "triangles": scene.n_triangles(), "groups": lights.groups().len(), "boundary_edges": lights.n_boundary_edges(), "ms": ms, "ns_per_receiver_thread": ns, "threads": options.threads, "receivers": receivers.len() })
             );
         } else {
-            println!("{:<16} {:>9} {:>7} {:>6} {:>9.2} {:>12.0}", name, scene.n_triangles(), lights.groups().len(), lights.n_boundary_edges(), ms, ns);
+            println!(
+                "{:<16} {:>9} {:>7} {:>6} {:>9.2} {:>12.0}",
+                name,
+                scene.n_triangles(),
+                lights.groups().len(),
+                lights.n_boundary_edges(),
+                ms,
+                ns
+            );
         }
     }
     Ok(())

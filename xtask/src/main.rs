@@ -37,7 +37,12 @@ fn run() -> Result<()> {
         ["stiff"] => stiff(),
         ["refs", rest @ ..] => {
             let full = rest.contains(&"--full");
-            let spp = rest.iter().position(|a| *a == "--spp").and_then(|i| rest.get(i + 1)).map_or(Ok(1024), |s| s.parse()).map_err(|_| anyhow::anyhow!("--spp needs a number"))?;
+            let spp = rest
+                .iter()
+                .position(|a| *a == "--spp")
+                .and_then(|i| rest.get(i + 1))
+                .map_or(Ok(1024), |s| s.parse())
+                .map_err(|_| anyhow::anyhow!("--spp needs a number"))?;
             regress::refs(full, spp)
         }
         ["regress", rest @ ..] => regress::regress(rest.contains(&"--full"), rest.contains(&"--json")),
@@ -45,7 +50,10 @@ fn run() -> Result<()> {
         ["report", rest @ ..] => {
             let number = |flag: &str, default: u32| -> Result<u32> {
                 match rest.iter().position(|a| *a == flag) {
-                    Some(i) => rest.get(i + 1).and_then(|s| s.parse().ok()).ok_or_else(|| anyhow::anyhow!("{flag} needs a number")),
+                    Some(i) => rest
+                        .get(i + 1)
+                        .and_then(|s| s.parse().ok())
+                        .ok_or_else(|| anyhow::anyhow!("{flag} needs a number")),
                     None => Ok(default),
                 }
             };
@@ -104,7 +112,13 @@ fn stiff() -> Result<()> {
         let start = std::time::Instant::now();
         let outcome = (case.run)();
         failed += !outcome.pass as usize;
-        println!("{:<30} {:<5} {:>6.1}s  {}", case.name, if outcome.pass { "pass" } else { "FAIL" }, start.elapsed().as_secs_f64(), outcome.measured);
+        println!(
+            "{:<30} {:<5} {:>6.1}s  {}",
+            case.name,
+            if outcome.pass { "pass" } else { "FAIL" },
+            start.elapsed().as_secs_f64(),
+            outcome.measured
+        );
         println!("{:<30} {:<5} {:>7}  must hold: {}", "", "", "", case.requirement);
     }
     if failed > 0 {

@@ -26,7 +26,6 @@ pub fn refs(full: bool, spp: u32) -> Result<()> {
     Ok(())
 }
 
-
 /// The frames of a case the suite compares: right after the move, refined to 16 samples
 /// per pixel (both checked against thresholds), and after 1 s of refinement at rest (reported:
 /// how far it gets depends on the machine).
@@ -45,7 +44,10 @@ pub fn regress(full: bool, json: bool) -> Result<()> {
     let mut images = String::new();
     let mut failures = Vec::new();
     if !json {
-        println!("{:<9} {:<9} {:>6} {:>8} {:>9} {:>8} {:>8} {:>7} {:>7} {:>7}  result", "case", "frame", "spp", "ms", "relMSE", "rRMSE-m", "bias rms", "p99", "mean", "FLIP");
+        println!(
+            "{:<9} {:<9} {:>6} {:>8} {:>9} {:>8} {:>8} {:>7} {:>7} {:>7}  result",
+            "case", "frame", "spp", "ms", "relMSE", "rRMSE-m", "bias rms", "p99", "mean", "FLIP"
+        );
     }
     for case in regress::cases() {
         let reference = regress::load_reference(&case, size).map_err(anyhow::Error::msg)?;
@@ -80,21 +82,46 @@ pub fn regress(full: bool, json: bool) -> Result<()> {
                     } else {
                         println!(
                             "{:<9} {:<9} {:>6} {:>8.0} {:>9.5} {:>8.4} {:>7.2}% {:>6.2}% {:>7.4} {:>7.4}  {result}",
-                            case.name, label, ours.samples_per_pixel, ours.ms, m.rel_mse, m.rrmse_masked, 100.0 * m.block_bias_rms, 100.0 * m.block_bias_p99, m.mean_ratio, m.flip
+                            case.name,
+                            label,
+                            ours.samples_per_pixel,
+                            ours.ms,
+                            m.rel_mse,
+                            m.rrmse_masked,
+                            100.0 * m.block_bias_rms,
+                            100.0 * m.block_bias_p99,
+                            m.mean_ratio,
+                            m.flip
                         );
                     }
                     writeln!(
                         report,
                         "| {} | {label} | {} | {:.0} | {:.5} | {:.4} | {:.2}% | {:.2}% | {:.4} | {:.4} | {result} |",
-                        case.name, ours.samples_per_pixel, ours.ms, m.rel_mse, m.rrmse_masked, 100.0 * m.block_bias_rms, 100.0 * m.block_bias_p99, m.mean_ratio, m.flip
+                        case.name,
+                        ours.samples_per_pixel,
+                        ours.ms,
+                        m.rel_mse,
+                        m.rrmse_masked,
+                        100.0 * m.block_bias_rms,
+                        100.0 * m.block_bias_p99,
+                        m.mean_ratio,
+                        m.flip
                     )?;
-                    crate::save_png(&out.join(format!("{}-{label}.png", case.name)), size, size, &ours.image.to_srgb8(exposure))?;
+                    crate::save_png(
+                        &out.join(format!("{}-{label}.png", case.name)),
+                        size,
+                        size,
+                        &ours.image.to_srgb8(exposure),
+                    )?;
                     crate::save_png(&out.join(format!("{}-{label}-flip.png", case.name)), size, size, &map)?;
                     write!(row, "| ![]({0}-{label}.png) ![]({0}-{label}-flip.png) ", case.name)?;
                 }
                 Err(reason) => {
                     if json {
-                        println!("{}", serde_json::json!({ "case": format!("{}-{label}", case.name), "result": format!("FAIL: {reason}") }));
+                        println!(
+                            "{}",
+                            serde_json::json!({ "case": format!("{}-{label}", case.name), "result": format!("FAIL: {reason}") })
+                        );
                     } else {
                         println!("{:<9} {:<9} FAIL: {reason}", case.name, label);
                     }
@@ -103,7 +130,12 @@ pub fn regress(full: bool, json: bool) -> Result<()> {
                 }
             }
         }
-        writeln!(images, "### {}\n\n| reference | {} |\n| --- | --- | --- | --- |\n{row}|\n", case.name, RESTS.map(|r| format!("{} (image, FLIP)", r.label())).join(" | "))?;
+        writeln!(
+            images,
+            "### {}\n\n| reference | {} |\n| --- | --- | --- | --- |\n{row}|\n",
+            case.name,
+            RESTS.map(|r| format!("{} (image, FLIP)", r.label())).join(" | ")
+        )?;
     }
     // The identities, on scene a.
     let identities = identities();
@@ -161,5 +193,9 @@ fn identities() -> Vec<(&'static str, bool)> {
         })
     };
     let threads_ok = in_pool(1) == in_pool(2);
-    vec![("bake → file → load → render == in-memory", file_ok), ("relit == regathered under the moved light", relight_ok), ("1 thread == 2 threads", threads_ok)]
+    vec![
+        ("bake → file → load → render == in-memory", file_ok),
+        ("relit == regathered under the moved light", relight_ok),
+        ("1 thread == 2 threads", threads_ok),
+    ]
 }

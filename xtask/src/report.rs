@@ -34,7 +34,11 @@ fn with_bulb(name: &str, position: Vec3) -> Scene {
 }
 
 fn rel_mse(a: &Image, r: &Image) -> f64 {
-    a.pixels.iter().zip(&r.pixels).map(|(x, y)| ((*x - *y).powf(2.0) / (*y * *y + Vec3::splat(1e-2))).element_sum() as f64 / 3.0).sum::<f64>()
+    a.pixels
+        .iter()
+        .zip(&r.pixels)
+        .map(|(x, y)| ((*x - *y).powf(2.0) / (*y * *y + Vec3::splat(1e-2))).element_sum() as f64 / 3.0)
+        .sum::<f64>()
         / a.pixels.len() as f64
 }
 
@@ -47,7 +51,14 @@ fn median3(mut f: impl FnMut() -> f64) -> f64 {
 /// Our method at one setting: (bake s, camera-move frame s, light-move frame s, error of
 /// each frame). The camera frame returns to the reference view from another; the light
 /// frame moves the bulb back to its reference position.
-fn ours(scene: &Scene, bvh: &Bvh, params: &BakeParams, photons: usize, size: u32, reference: &Image) -> (f64, f64, f64, f64, f64, Cache) {
+fn ours(
+    scene: &Scene,
+    bvh: &Bvh,
+    params: &BakeParams,
+    photons: usize,
+    size: u32,
+    reference: &Image,
+) -> (f64, f64, f64, f64, f64, Cache) {
     let start = Instant::now();
     let cache = Cache::bake(scene, bvh, params, &|_, _, _| {}).expect("bake");
     let bake = start.elapsed().as_secs_f64();
@@ -80,13 +91,25 @@ fn view_sites(scene: &Scene, bvh: &Bvh, size: u32) -> Vec<Option<GatherSite>> {
     let g = render::GBuffer::build(scene, bvh, &scene.cameras[0], size, size, 8);
     g.pixels
         .iter()
-        .map(|px| px.surface.map(|s| GatherSite { position: s.position, geometric_normal: s.geometric_normal, shading_normal: s.shading_normal, triangle: s.triangle }))
+        .map(|px| {
+            px.surface.map(|s| GatherSite {
+                position: s.position,
+                geometric_normal: s.geometric_normal,
+                shading_normal: s.shading_normal,
+                triangle: s.triangle,
+            })
+        })
         .collect()
 }
 
 /// The reference view shaded like the renderer — emission, direct light (16 area samples),
 /// and (ρ/π)·E with E from `irradiance(pixel, surface)` — for the baselines.
-fn shade_view(scene: &Scene, bvh: &Bvh, size: u32, irradiance: impl Fn(usize, &render::Surface) -> Vec3 + Sync) -> Image {
+fn shade_view(
+    scene: &Scene,
+    bvh: &Bvh,
+    size: u32,
+    irradiance: impl Fn(usize, &render::Surface) -> Vec3 + Sync,
+) -> Image {
     use rayon::prelude::*;
     let g = render::GBuffer::build(scene, bvh, &scene.cameras[0], size, size, 8);
     let emitters = render::direct::EmitterSampler::new(scene);
@@ -97,7 +120,8 @@ fn shade_view(scene: &Scene, bvh: &Bvh, size: u32, irradiance: impl Fn(usize, &r
         .enumerate()
         .map(|(i, px)| {
             let reflected = px.surface.map_or(Vec3::ZERO, |s| {
-                let direct = render::direct::direct_radiance(scene, bvh, &shadows, &emitters, &s, 16, 0x00d1_2ec7, i as u64);
+                let direct =
+                    render::direct::direct_radiance(scene, bvh, &shadows, &emitters, &s, 16, 0x00d1_2ec7, i as u64);
                 direct + s.albedo / std::f32::consts::PI * irradiance(i, &s)
             });
             px.emitted + px.throughput * reflected
@@ -109,7 +133,9 @@ fn shade_view(scene: &Scene, bvh: &Bvh, size: u32, irradiance: impl Fn(usize, &r
 /// An image from a given cache and lighting.
 fn image_from_cache(scene: &Scene, bvh: &Bvh, cache: &Cache, lighting: &Lighting, size: u32) -> Image {
     let a = cache.params.a_render;
-    shade_view(scene, bvh, size, |_, s| cache.interpolate(lighting, s.position, s.shading_normal, a).map_or(Vec3::ZERO, |e| e.irradiance))
+    shade_view(scene, bvh, size, |_, s| {
+        cache.interpolate(lighting, s.position, s.shading_normal, a).map_or(Vec3::ZERO, |e| e.irradiance)
+    })
 }
 
 /// Final gathering at every pixel, no cache: N gather rays per pixel, radiance at the hits
@@ -117,9 +143,19 @@ fn image_from_cache(scene: &Scene, bvh: &Bvh, cache: &Cache, lighting: &Lighting
 fn final_gather_image(scene: &Scene, bvh: &Bvh, map: &photons::PhotonMap, n: u32, size: u32) -> Image {
     let pattern = cache::GatherPattern { n, offset: geometry::sampling::GatherOffset::Midpoint, rotate: true };
     shade_view(scene, bvh, size, |i, s| {
-        let site = GatherSite { position: s.position, geometric_normal: s.geometric_normal, shading_normal: s.shading_normal, triangle: s.triangle };
+        let site = GatherSite {
+            position: s.position,
+            geometric_normal: s.geometric_normal,
+            shading_normal: s.shading_normal,
+            triangle: s.triangle,
+        };
         let gathered = cache::gather::gather(bvh, &site, &pattern, i as u32);
-        let sum: Vec3 = gathered.hits.iter().filter(|h| !h.is_miss()).map(|h| cache::relight::hit_albedo_irradiance(scene, map, s.position, h)).sum();
+        let sum: Vec3 = gathered
+            .hits
+            .iter()
+            .filter(|h| !h.is_miss())
+            .map(|h| cache::relight::hit_albedo_irradiance(scene, map, s.position, h))
+            .sum();
         sum / n as f32
     })
 }
@@ -144,17 +180,38 @@ fn svg_plot(title: &str, points: &[&Point]) -> String {
     let (x0, x1, y0, y1) = (x0.floor(), x1.ceil().max(x0.floor() + 1.0), y0.floor(), y1.ceil().max(y0.floor() + 1.0));
     let px = |s: f64| margin + (lx(s) - x0) / (x1 - x0) * (w - 2.0 * margin);
     let py = |e: f64| h - margin - (ly(e) - y0) / (y1 - y0) * (h - 2.0 * margin);
-    let mut svg = format!("<svg xmlns='http://www.w3.org/2000/svg' width='{w}' height='{h}' font-family='sans-serif' font-size='13'>\n<rect width='100%' height='100%' fill='white'/>\n");
+    let mut svg = format!(
+        "<svg xmlns='http://www.w3.org/2000/svg' width='{w}' height='{h}' font-family='sans-serif' font-size='13'>\n<rect width='100%' height='100%' fill='white'/>\n"
+    );
     let _ = writeln!(svg, "<text x='{}' y='24' text-anchor='middle' font-size='16'>{title}</text>", w / 2.0);
     for k in x0 as i32..=x1 as i32 {
         let x = margin + (k as f64 - x0) / (x1 - x0) * (w - 2.0 * margin);
-        let _ = writeln!(svg, "<line x1='{x}' y1='{}' x2='{x}' y2='{}' stroke='#ddd'/><text x='{x}' y='{}' text-anchor='middle'>1e{k} s</text>", margin, h - margin, h - margin + 18.0);
+        let _ = writeln!(
+            svg,
+            "<line x1='{x}' y1='{}' x2='{x}' y2='{}' stroke='#ddd'/><text x='{x}' y='{}' text-anchor='middle'>1e{k} s</text>",
+            margin,
+            h - margin,
+            h - margin + 18.0
+        );
     }
     for k in y0 as i32..=y1 as i32 {
         let y = h - margin - (k as f64 - y0) / (y1 - y0) * (h - 2.0 * margin);
-        let _ = writeln!(svg, "<line x1='{margin}' y1='{y}' x2='{}' y2='{y}' stroke='#ddd'/><text x='{}' y='{}' text-anchor='end'>1e{k}</text>", w - margin, margin - 6.0, y + 4.0);
+        let _ = writeln!(
+            svg,
+            "<line x1='{margin}' y1='{y}' x2='{}' y2='{y}' stroke='#ddd'/><text x='{}' y='{}' text-anchor='end'>1e{k}</text>",
+            w - margin,
+            margin - 6.0,
+            y + 4.0
+        );
     }
-    let _ = writeln!(svg, "<text x='{}' y='{}' text-anchor='middle'>time per frame (s)</text><text x='16' y='{}' transform='rotate(-90 16 {})' text-anchor='middle'>relMSE</text>", w / 2.0, h - 20.0, h / 2.0, h / 2.0);
+    let _ = writeln!(
+        svg,
+        "<text x='{}' y='{}' text-anchor='middle'>time per frame (s)</text><text x='16' y='{}' transform='rotate(-90 16 {})' text-anchor='middle'>relMSE</text>",
+        w / 2.0,
+        h - 20.0,
+        h / 2.0,
+        h / 2.0
+    );
     let colours = ["#d62728", "#1f77b4", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b", "#e377c2"];
     let mut methods: Vec<&str> = points.iter().map(|p| p.method).collect();
     methods.dedup();
@@ -167,9 +224,25 @@ fn svg_plot(title: &str, points: &[&Point]) -> String {
         let path: Vec<String> = series.iter().map(|p| format!("{:.1},{:.1}", px(p.seconds), py(p.rel_mse))).collect();
         let _ = writeln!(svg, "<polyline fill='none' stroke='{c}' stroke-width='2' points='{}'/>", path.join(" "));
         for p in &series {
-            let _ = writeln!(svg, "<circle cx='{:.1}' cy='{:.1}' r='4' fill='{c}'><title>{} {}: {:.3} s, {:.2e}</title></circle>", px(p.seconds), py(p.rel_mse), p.method, p.setting, p.seconds, p.rel_mse);
+            let _ = writeln!(
+                svg,
+                "<circle cx='{:.1}' cy='{:.1}' r='4' fill='{c}'><title>{} {}: {:.3} s, {:.2e}</title></circle>",
+                px(p.seconds),
+                py(p.rel_mse),
+                p.method,
+                p.setting,
+                p.seconds,
+                p.rel_mse
+            );
         }
-        let _ = writeln!(svg, "<rect x='{}' y='{}' width='12' height='12' fill='{c}'/><text x='{}' y='{}'>{method}</text>", w - margin - 230.0, margin + 18.0 * m as f64, w - margin - 212.0, margin + 18.0 * m as f64 + 11.0);
+        let _ = writeln!(
+            svg,
+            "<rect x='{}' y='{}' width='12' height='12' fill='{c}'/><text x='{}' y='{}'>{method}</text>",
+            w - margin - 230.0,
+            margin + 18.0 * m as f64,
+            w - margin - 212.0,
+            margin + 18.0 * m as f64 + 11.0
+        );
     }
     svg.push_str("</svg>\n");
     svg
@@ -188,7 +261,8 @@ fn svg_to_png(svg: &str) -> Result<Vec<u8>> {
     }
     let tree = resvg::usvg::Tree::from_str(svg, &options)?;
     let size = tree.size().to_int_size();
-    let mut pixmap = resvg::tiny_skia::Pixmap::new(size.width(), size.height()).ok_or_else(|| anyhow::anyhow!("empty plot"))?;
+    let mut pixmap =
+        resvg::tiny_skia::Pixmap::new(size.width(), size.height()).ok_or_else(|| anyhow::anyhow!("empty plot"))?;
     resvg::render(&tree, resvg::tiny_skia::Transform::default(), &mut pixmap.as_mut());
     Ok(pixmap.encode_png()?)
 }
@@ -196,7 +270,8 @@ fn svg_to_png(svg: &str) -> Result<Vec<u8>> {
 /// Writes `docs/report/{scene}-error-vs-time.svg` and `.png` from the points.
 fn write_plots(dir: &std::path::Path, points: &[Point], size: u32) -> Result<()> {
     for (label, name) in crate::PAPER_SCENES {
-        let scene_points: Vec<&Point> = points.iter().filter(|p| p.scene == *label && p.method != "ours, bake").collect();
+        let scene_points: Vec<&Point> =
+            points.iter().filter(|p| p.scene == *label && p.method != "ours, bake").collect();
         if scene_points.is_empty() {
             continue;
         }
@@ -220,7 +295,13 @@ pub fn replot(size: u32) -> Result<()> {
         let (seconds, rel_mse) = tail.split_once(',').ok_or_else(|| anyhow::anyhow!("bad CSV line {line}"))?;
         let scene: &'static str = if scene == "a" { "a" } else { "b" };
         let method: &'static str = Box::leak(method.to_owned().into_boxed_str());
-        points.push(Point { scene, method, setting: setting.to_owned(), seconds: seconds.parse()?, rel_mse: rel_mse.parse()? });
+        points.push(Point {
+            scene,
+            method,
+            setting: setting.to_owned(),
+            seconds: seconds.parse()?,
+            rel_mse: rel_mse.parse()?,
+        });
     }
     write_plots(&dir, &points, size)
 }
@@ -231,9 +312,17 @@ pub fn report(size: u32, ref_spp: u32) -> Result<()> {
     std::fs::create_dir_all(&dir)?;
     let mut points: Vec<Point> = Vec::new();
     let mut md = String::new();
-    let cpu = std::fs::read_to_string("/proc/cpuinfo").ok().and_then(|c| c.lines().find(|l| l.starts_with("model name")).map(|l| l.split(':').nth(1).unwrap_or("").trim().to_owned())).unwrap_or_default();
+    let cpu = std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|c| {
+            c.lines().find(|l| l.starts_with("model name")).map(|l| l.split(':').nth(1).unwrap_or("").trim().to_owned())
+        })
+        .unwrap_or_default();
     let threads = rayon::current_num_threads();
-    let _ = writeln!(md, "# Error against run time\n\nMeasured by `cargo xtask report --size {size} --ref-spp {ref_spp}` on {cpu}, {threads} threads. Times are wall-clock: this method's frames are medians of 3 runs; Ward's, per-pixel final gathering and the path tracer are single runs (seconds long); errors are relMSE (ε = 1e-2) against a path-traced reference of the same view ({ref_spp} spp). Scenes: the paper's a and b with the Cornell area light and a point light (`bulb`, 0.05 W/sr); the light-move frame moves the bulb back to its reference position.\n");
+    let _ = writeln!(
+        md,
+        "# Error against run time\n\nMeasured by `cargo xtask report --size {size} --ref-spp {ref_spp}` on {cpu}, {threads} threads. Times are wall-clock: this method's frames are medians of 3 runs; Ward's, per-pixel final gathering and the path tracer are single runs (seconds long); errors are relMSE (ε = 1e-2) against a path-traced reference of the same view ({ref_spp} spp). Scenes: the paper's a and b with the Cornell area light and a point light (`bulb`, 0.05 W/sr); the light-move frame moves the bulb back to its reference position.\n"
+    );
     let mut table1 = String::new();
     let mut table2 = String::new();
     let mut left_out = String::new();
@@ -253,13 +342,36 @@ pub fn report(size: u32, ref_spp: u32) -> Result<()> {
 
         // This method: N, thresholds, photons.
         let mut paper_run = None;
-        for (n, a_pre, a_render, photons) in [(50, 0.15, 0.3, 50_000), (100, 0.15, 0.3, 50_000), (200, 0.15, 0.3, 50_000), (400, 0.15, 0.3, 50_000), (200, 0.3, 0.5, 50_000), (200, 0.1, 0.2, 50_000), (200, 0.15, 0.3, 25_000), (200, 0.15, 0.3, 100_000)] {
+        for (n, a_pre, a_render, photons) in [
+            (50, 0.15, 0.3, 50_000),
+            (100, 0.15, 0.3, 50_000),
+            (200, 0.15, 0.3, 50_000),
+            (400, 0.15, 0.3, 50_000),
+            (200, 0.3, 0.5, 50_000),
+            (200, 0.1, 0.2, 50_000),
+            (200, 0.15, 0.3, 25_000),
+            (200, 0.15, 0.3, 100_000),
+        ] {
             let params = BakeParams { gather_rays: n, a_pre, a_render, ..BakeParams::paper() };
             let (bake, cam_s, light_s, cam_e, light_e, cache) = ours(&scene, &bvh, &params, photons, size, &reference);
             let setting = format!("N={n} a={a_pre}/{a_render} photons={photons}");
-            println!("scene {label} ours {setting}: bake {bake:.2} s, camera {cam_s:.3} s ({cam_e:.2e}), light {light_s:.3} s ({light_e:.2e})");
-            points.push(Point { scene: label, method: "ours, camera move", setting: setting.clone(), seconds: cam_s, rel_mse: cam_e });
-            points.push(Point { scene: label, method: "ours, light move", setting: setting.clone(), seconds: light_s, rel_mse: light_e });
+            println!(
+                "scene {label} ours {setting}: bake {bake:.2} s, camera {cam_s:.3} s ({cam_e:.2e}), light {light_s:.3} s ({light_e:.2e})"
+            );
+            points.push(Point {
+                scene: label,
+                method: "ours, camera move",
+                setting: setting.clone(),
+                seconds: cam_s,
+                rel_mse: cam_e,
+            });
+            points.push(Point {
+                scene: label,
+                method: "ours, light move",
+                setting: setting.clone(),
+                seconds: light_s,
+                rel_mse: light_e,
+            });
             points.push(Point { scene: label, method: "ours, bake", setting, seconds: bake, rel_mse: cam_e });
             if n == 200 && a_pre == 0.15 && photons == 50_000 {
                 paper_run = Some((bake, cam_s, light_s, cam_e, cache));
@@ -270,23 +382,46 @@ pub fn report(size: u32, ref_spp: u32) -> Result<()> {
         // The frame right after a move, then at rest: jittered sub-frames accumulate.
         {
             let settings = RenderSettings { width: size, height: size, ..Default::default() };
-            let mut renderer = Renderer::new(scene.clone(), Bvh::build(&scene), cache.clone(), settings).expect("renderer");
+            let mut renderer =
+                Renderer::new(scene.clone(), Bvh::build(&scene), cache.clone(), settings).expect("renderer");
             let camera = scene.cameras[0].clone();
             let mut other = camera.clone();
             other.eye += Vec3::new(0.04, 0.0, 0.0);
             renderer.render(&other, &scene.lights).unwrap();
             let start = Instant::now();
             renderer.render(&camera, &scene.lights).unwrap();
-            let sees_emitter: Vec<bool> = renderer.gbuffer().expect("rendered").pixels.iter().map(|p| p.emitted != Vec3::ZERO).collect();
+            let sees_emitter: Vec<bool> =
+                renderer.gbuffer().expect("rendered").pixels.iter().map(|p| p.emitted != Vec3::ZERO).collect();
             let mask = tests::regress::grow(&sees_emitter, size as usize, tests::regress::EMITTER_MARGIN);
             let mut at_one_second = None;
             for spp in [1u32, 2, 4, 8, 16, 32, 64] {
                 renderer.refine_to(spp);
                 let seconds = start.elapsed().as_secs_f64();
                 let (m, _) = tests::regress::compare(renderer.image(), &reference, &mask);
-                println!("scene {label} ours at rest, {spp} spp: {seconds:.3} s, relMSE {:.2e}, rRMSE masked {:.4}, block bias {:.2}%", m.rel_mse, m.rrmse_masked, 100.0 * m.block_bias_rms);
-                points.push(Point { scene: label, method: "ours, at rest (sub-frames)", setting: format!("{spp} spp"), seconds, rel_mse: m.rel_mse });
-                let row = format!("| {label} | {} | {spp} | {:.2} | {:.0} ms | {:.2e} | {:.4} | {:.2}% | {:.2}% | {:.4} |", if spp == 1 { "right after a move" } else { "at rest" }, renderer.area_samples_per_pixel(), seconds * 1e3, m.rel_mse, m.rrmse_masked, 100.0 * m.block_bias_rms, 100.0 * m.block_bias_p99, m.mean_ratio);
+                println!(
+                    "scene {label} ours at rest, {spp} spp: {seconds:.3} s, relMSE {:.2e}, rRMSE masked {:.4}, block bias {:.2}%",
+                    m.rel_mse,
+                    m.rrmse_masked,
+                    100.0 * m.block_bias_rms
+                );
+                points.push(Point {
+                    scene: label,
+                    method: "ours, at rest (sub-frames)",
+                    setting: format!("{spp} spp"),
+                    seconds,
+                    rel_mse: m.rel_mse,
+                });
+                let row = format!(
+                    "| {label} | {} | {spp} | {:.2} | {:.0} ms | {:.2e} | {:.4} | {:.2}% | {:.2}% | {:.4} |",
+                    if spp == 1 { "right after a move" } else { "at rest" },
+                    renderer.area_samples_per_pixel(),
+                    seconds * 1e3,
+                    m.rel_mse,
+                    m.rrmse_masked,
+                    100.0 * m.block_bias_rms,
+                    100.0 * m.block_bias_p99,
+                    m.mean_ratio
+                );
                 if spp == 1 || seconds <= 1.0 {
                     at_one_second = Some(row.clone());
                 }
@@ -294,18 +429,30 @@ pub fn report(size: u32, ref_spp: u32) -> Result<()> {
                     let _ = writeln!(rest_table, "{row}");
                 }
                 if spp == 1 {
-                    crate::save_png(&dir.join(format!("{label}-moving.png")), size, size, &renderer.image().to_srgb8(exposure))?;
+                    crate::save_png(
+                        &dir.join(format!("{label}-moving.png")),
+                        size,
+                        size,
+                        &renderer.image().to_srgb8(exposure),
+                    )?;
                 }
             }
             if let Some(row) = at_one_second {
                 let _ = writeln!(rest_table, "{}", row.replace("| at rest |", "| at rest, last within 1 s |"));
             }
-            crate::save_png(&dir.join(format!("{label}-rested.png")), size, size, &renderer.image().to_srgb8(exposure))?;
+            crate::save_png(
+                &dir.join(format!("{label}-rested.png")),
+                size,
+                size,
+                &renderer.image().to_srgb8(exposure),
+            )?;
         }
 
         // Ward's screen-space cache; after a light move every gather ray is traced again.
         let sites: Vec<GatherSite> = view_sites(&scene, &bvh, size).into_iter().flatten().collect();
-        let map = photons::PhotonMap::build(&scene, &bvh, &photons::PhotonParams { emitted: 50_000, ..Default::default() }).unwrap();
+        let map =
+            photons::PhotonMap::build(&scene, &bvh, &photons::PhotonParams { emitted: 50_000, ..Default::default() })
+                .unwrap();
         let mut ward_cache = None;
         for n in [50u32, 100, 200] {
             let params = BakeParams { gather_rays: n, ..BakeParams::paper() };
@@ -324,8 +471,17 @@ pub fn report(size: u32, ref_spp: u32) -> Result<()> {
             let _ = image_from_cache(&scene, &bvh, &again, &lighting, size);
             let light_s = start.elapsed().as_secs_f64() + map.report.trace_ms / 1e3 + map.report.build_ms / 1e3;
             let e = rel_mse(&image, &reference);
-            println!("scene {label} Ward N={n}: first frame {first:.2} s, light move {light_s:.2} s, error {e:.2e}, {} points", ward.n_points());
-            points.push(Point { scene: label, method: "Ward, light move (re-gather)", setting: format!("N={n}"), seconds: light_s, rel_mse: e });
+            println!(
+                "scene {label} Ward N={n}: first frame {first:.2} s, light move {light_s:.2} s, error {e:.2e}, {} points",
+                ward.n_points()
+            );
+            points.push(Point {
+                scene: label,
+                method: "Ward, light move (re-gather)",
+                setting: format!("N={n}"),
+                seconds: light_s,
+                rel_mse: e,
+            });
             if n == 200 {
                 ward_cache = Some((ward, image));
             }
@@ -338,7 +494,13 @@ pub fn report(size: u32, ref_spp: u32) -> Result<()> {
             let s = start.elapsed().as_secs_f64();
             let e = rel_mse(&image, &reference);
             println!("scene {label} final gathering N={n}: {s:.2} s, error {e:.2e}");
-            points.push(Point { scene: label, method: "final gathering, no cache", setting: format!("N={n}"), seconds: s, rel_mse: e });
+            points.push(Point {
+                scene: label,
+                method: "final gathering, no cache",
+                setting: format!("N={n}"),
+                seconds: s,
+                rel_mse: e,
+            });
         }
 
         // The path tracer at increasing spp.
@@ -347,11 +509,23 @@ pub fn report(size: u32, ref_spp: u32) -> Result<()> {
         let mut pt_at_15s = None;
         for spp in [1u32, 2, 4, 8, 16, 32, 64, 128] {
             let start = Instant::now();
-            progressive.refine(&scene, &bvh, &scene.cameras[0], &PathSettings { seed: 0x0005_eed0_fa11, ..Default::default() }, spp - progressive.spp);
+            progressive.refine(
+                &scene,
+                &bvh,
+                &scene.cameras[0],
+                &PathSettings { seed: 0x0005_eed0_fa11, ..Default::default() },
+                spp - progressive.spp,
+            );
             spent += start.elapsed().as_secs_f64();
             let e = rel_mse(&progressive.image(), &reference);
             println!("scene {label} path tracer {spp} spp: {spent:.2} s, error {e:.2e}");
-            points.push(Point { scene: label, method: "path tracer", setting: format!("{spp} spp"), seconds: spent, rel_mse: e });
+            points.push(Point {
+                scene: label,
+                method: "path tracer",
+                setting: format!("{spp} spp"),
+                seconds: spent,
+                rel_mse: e,
+            });
             if spent <= 15.0 {
                 pt_at_15s = Some((spp, spent, e));
             }
@@ -367,13 +541,38 @@ pub fn report(size: u32, ref_spp: u32) -> Result<()> {
         };
         crate::save_png(&dir.join(format!("{label}-reference.png")), size, size, &reference.to_srgb8(exposure))?;
         crate::save_png(&dir.join(format!("{label}-ours.png")), size, size, &ours_image.to_srgb8(exposure))?;
-        crate::save_png(&dir.join(format!("{label}-ours-points.png")), size, size, &overlay_points(&scene, &bvh, &cache, &ours_image, exposure))?;
+        crate::save_png(
+            &dir.join(format!("{label}-ours-points.png")),
+            size,
+            size,
+            &overlay_points(&scene, &bvh, &cache, &ours_image, exposure),
+        )?;
         let (ward, ward_image) = ward_cache.expect("Ward's N = 200 ran");
-        crate::save_png(&dir.join(format!("{label}-ward-points.png")), size, size, &overlay_points(&scene, &bvh, &ward, &ward_image, exposure))?;
+        crate::save_png(
+            &dir.join(format!("{label}-ward-points.png")),
+            size,
+            size,
+            &overlay_points(&scene, &bvh, &ward, &ward_image, exposure),
+        )?;
 
         let paper = if *label == "a" { ("1.3 s", "2.7 s", "7,382") } else { ("1.7 s", "7.4 s", "13,092") };
-        let _ = writeln!(table1, "| {label} | {:.1} ms | {:.1} ms | {} | {} |", cam_s * 1e3, light_s * 1e3, paper.0, paper.1);
-        let _ = writeln!(table2, "| {label} | {} | {} | {} | {:.2} s | {:.2}% |", cache.gather_rays(), cache.n_points(), paper.2, bake, 100.0 * cache.report.holes_fraction);
+        let _ = writeln!(
+            table1,
+            "| {label} | {:.1} ms | {:.1} ms | {} | {} |",
+            cam_s * 1e3,
+            light_s * 1e3,
+            paper.0,
+            paper.1
+        );
+        let _ = writeln!(
+            table2,
+            "| {label} | {} | {} | {} | {:.2} s | {:.2}% |",
+            cache.gather_rays(),
+            cache.n_points(),
+            paper.2,
+            bake,
+            100.0 * cache.report.holes_fraction
+        );
         let _ = writeln!(
             left_out,
             "- scene {label}: caustic map {} (no specular material); camera-move frames trace no photon and relight only newly seen cache points; light-move frames reuse the G-buffer and relight only the visible cache points the view uses (of {}).",
@@ -381,7 +580,11 @@ pub fn report(size: u32, ref_spp: u32) -> Result<()> {
             cache.n_points()
         );
         if let Some((spp, s, e)) = pt_at_15s {
-            let _ = writeln!(left_out, "  - the path tracer reaches relMSE {e:.2e} in {s:.1} s ({spp} spp); our camera-move frame has {cam_e:.2e} in {:.0} ms.", cam_s * 1e3);
+            let _ = writeln!(
+                left_out,
+                "  - the path tracer reaches relMSE {e:.2e} in {s:.1} s ({spp} spp); our camera-move frame has {cam_e:.2e} in {:.0} ms.",
+                cam_s * 1e3
+            );
         }
     }
 
@@ -392,14 +595,26 @@ pub fn report(size: u32, ref_spp: u32) -> Result<()> {
     geometry::fs::write_atomic(&dir.join("points.csv"), csv.as_bytes())?;
     write_plots(&dir, &points, size)?;
 
-    let _ = writeln!(md, "## Error against time\n\n![scene a](report/a-error-vs-time.png)\n\n![scene b](report/b-error-vs-time.png)\n\n(Also as SVG, with each point's setting as a tooltip: `report/a-error-vs-time.svg`, `report/b-error-vs-time.svg`.)\n\nEvery point is in `report/points.csv`.\n");
-    let _ = writeln!(md, "## Table 1: time per frame ({size}², point + area light, whole frame)\n\n| scene | camera moving | light moving | paper, camera | paper, light |\n| --- | --- | --- | --- | --- |\n{table1}\nThe paper's times are GI only on a 2007 PC; ours are whole frames (G-buffer, direct light — the area light exact, its shadows from one sample per 2×2 pixels — and GI). `cargo xtask bench frames` splits GI from the rest.\n");
+    let _ = writeln!(
+        md,
+        "## Error against time\n\n![scene a](report/a-error-vs-time.png)\n\n![scene b](report/b-error-vs-time.png)\n\n(Also as SVG, with each point's setting as a tooltip: `report/a-error-vs-time.svg`, `report/b-error-vs-time.svg`.)\n\nEvery point is in `report/points.csv`.\n"
+    );
+    let _ = writeln!(
+        md,
+        "## Table 1: time per frame ({size}², point + area light, whole frame)\n\n| scene | camera moving | light moving | paper, camera | paper, light |\n| --- | --- | --- | --- | --- |\n{table1}\nThe paper's times are GI only on a 2007 PC; ours are whole frames (G-buffer, direct light — the area light exact, its shadows from one sample per 2×2 pixels — and GI). `cargo xtask bench frames` splits GI from the rest.\n"
+    );
     let _ = writeln!(
         md,
         "## The frame right after a move, and at rest\n\nThe frame the camera arrives at (pixel centres; area-light shadows from one sample per 2×2 pixels, visibility ratio filtered over 8 px), then refined at rest: each pass a jittered sub-frame (box-filtered pixels) adding a shadow sample per pixel as the shadow filter narrows. Time from the start of the frame; errors against the reference: relMSE, `rrmse_masked` (pixels seeing the emitter, grown by 4 px, left out), block bias (relative difference of 16×16-pixel mean luminance, rms and 99th percentile), mean ratio. The curve is the series \"ours, at rest\" on the plots above.\n\n| scene | frame | spp | shadow spp | time | relMSE | rRMSE masked | block bias rms | p99 | mean ratio |\n| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |\n{rest_table}\n![scene a right after a move](report/a-moving.png) ![scene a at rest](report/a-rested.png)\n\n![scene b right after a move](report/b-moving.png) ![scene b at rest](report/b-rested.png)\n"
     );
-    let _ = writeln!(md, "## Table 2: cache size\n\n| scene | N | cache points | paper | bake | holes |\n| --- | --- | --- | --- | --- | --- |\n{table2}");
-    let _ = writeln!(md, "## Figs. 5 and 6: cache points on the image\n\n| scene | this method | Ward's (screen space) | reference |\n| --- | --- | --- | --- |\n| a | ![](report/a-ours-points.png) | ![](report/a-ward-points.png) | ![](report/a-reference.png) |\n| b | ![](report/b-ours-points.png) | ![](report/b-ward-points.png) | ![](report/b-reference.png) |\n\nBlue dots: cache points visible from the camera. Coverage (holes: surface points with no usable cache point at a_render, after filling) is in table 2.\n");
+    let _ = writeln!(
+        md,
+        "## Table 2: cache size\n\n| scene | N | cache points | paper | bake | holes |\n| --- | --- | --- | --- | --- | --- |\n{table2}"
+    );
+    let _ = writeln!(
+        md,
+        "## Figs. 5 and 6: cache points on the image\n\n| scene | this method | Ward's (screen space) | reference |\n| --- | --- | --- | --- |\n| a | ![](report/a-ours-points.png) | ![](report/a-ward-points.png) | ![](report/a-reference.png) |\n| b | ![](report/b-ours-points.png) | ![](report/b-ward-points.png) | ![](report/b-reference.png) |\n\nBlue dots: cache points visible from the camera. Coverage (holes: surface points with no usable cache point at a_render, after filling) is in table 2.\n"
+    );
     let _ = writeln!(md, "## What each scene left out\n\n{left_out}");
     geometry::fs::write_atomic(&root.join("docs/REPORT.md"), md.as_bytes())?;
     println!("wrote docs/REPORT.md and docs/report/");

@@ -42,7 +42,18 @@ pub fn screenshots() -> Result<()> {
     let display = Display::start(800, 600).map_err(|e| anyhow!(e))?;
     let cache_arg = cache.to_string_lossy().into_owned();
     let out_arg = work.to_string_lossy().into_owned();
-    let args = ["view", "builtin:cornell-spheres", "--cache", &cache_arg, "--size", "512x512", "--out", &out_arg, "--max-spp", "64"];
+    let args = [
+        "view",
+        "builtin:cornell-spheres",
+        "--cache",
+        &cache_arg,
+        "--size",
+        "512x512",
+        "--out",
+        &out_arg,
+        "--max-spp",
+        "64",
+    ];
     let mut viewer = Viewer::start(&exe, &args, &[], &display, Duration::from_secs(60)).map_err(|e| anyhow!(e))?;
     let docs = root.join("docs");
     let save = |shot: tests::xvfb::Screenshot, name: &str| -> Result<()> {
@@ -51,7 +62,10 @@ pub fn screenshots() -> Result<()> {
         println!("wrote {} ({}×{})", path.display(), shot.width, shot.height);
         Ok(())
     };
-    save(viewer.settled_screenshot(&display, " first:", Duration::from_secs(120)).map_err(|e| anyhow!(e))?, "viewer.png")?;
+    save(
+        viewer.settled_screenshot(&display, " first:", Duration::from_secs(120)).map_err(|e| anyhow!(e))?,
+        "viewer.png",
+    )?;
     // The cache points (fig. 5) and the Ward weight sums: V three and four times.
     // Keys go to the focused window through XTEST (synthetic events sent to a window are
     // ignored by winit, as by most programs).
@@ -96,7 +110,8 @@ fn phase(display: &Display, viewer: &mut Viewer, keys: &[&str], hold: Duration, 
         display.xdotool(&["keyup", key]).map_err(|e| anyhow!(e))?;
     }
     lines.extend(viewer.collect(Duration::from_millis(300)));
-    let frames: Vec<(Instant, f64, f64)> = lines.iter().filter_map(|(t, l)| parse_frame(l).filter(|f| f.0 == change).map(|f| (*t, f.1, f.2))).collect();
+    let frames: Vec<(Instant, f64, f64)> =
+        lines.iter().filter_map(|(t, l)| parse_frame(l).filter(|f| f.0 == change).map(|f| (*t, f.1, f.2))).collect();
     if frames.len() < 3 {
         bail!("only {} {change} frames arrived while keys were held", frames.len());
     }
@@ -112,16 +127,36 @@ fn phase(display: &Display, viewer: &mut Viewer, keys: &[&str], hold: Duration, 
 pub fn bench(options: &Options) -> Result<()> {
     let display = Display::start(800, 600).map_err(|e| anyhow!(e))?;
     if !options.json {
-        println!("relume view at 512×512, {} threads: frames arriving while a held key moves the light (Right then Left, 1.5 s each) and the camera (W then S); medians", options.threads);
-        println!("{:<6} {:>10} {:>10} {:>10} {:>11} {:>11} {:>11}", "scene", "light fps", "light GI", "light tot.", "camera fps", "camera GI", "camera tot.");
+        println!(
+            "relume view at 512×512, {} threads: frames arriving while a held key moves the light (Right then Left, 1.5 s each) and the camera (W then S); medians",
+            options.threads
+        );
+        println!(
+            "{:<6} {:>10} {:>10} {:>10} {:>11} {:>11} {:>11}",
+            "scene", "light fps", "light GI", "light tot.", "camera fps", "camera GI", "camera tot."
+        );
     }
     for (label, name) in PAPER_SCENES {
         let (exe, cache) = prepare(name)?;
         let cache_arg = cache.to_string_lossy().into_owned();
         let scene = format!("builtin:{name}");
-        let args = ["view", &scene, "--cache", &cache_arg, "--size", "512x512", "--no-overlay", "--max-spp", "8", "--out", "target/screenshot"];
+        let args = [
+            "view",
+            &scene,
+            "--cache",
+            &cache_arg,
+            "--size",
+            "512x512",
+            "--no-overlay",
+            "--max-spp",
+            "8",
+            "--out",
+            "target/screenshot",
+        ];
         let threads = options.threads.to_string();
-        let mut viewer = Viewer::start(&exe, &args, &[("RAYON_NUM_THREADS", &threads)], &display, Duration::from_secs(60)).map_err(|e| anyhow!(e))?;
+        let mut viewer =
+            Viewer::start(&exe, &args, &[("RAYON_NUM_THREADS", &threads)], &display, Duration::from_secs(60))
+                .map_err(|e| anyhow!(e))?;
         viewer.wait_for("converged", Duration::from_secs(120)).map_err(|e| anyhow!(e))?;
         display.xdotool(&["windowfocus", "--sync", &viewer.window]).map_err(|e| anyhow!(e))?;
         let hold = Duration::from_millis(1500);

@@ -108,7 +108,9 @@ pub enum FileErrorKind {
     Checksum,
     #[error("the file is corrupt: {0}")]
     Corrupt(String),
-    #[error("this cache was baked for another scene (cache fingerprint {cache:016x}, scene fingerprint {scene:016x}); bake it again for this scene")]
+    #[error(
+        "this cache was baked for another scene (cache fingerprint {cache:016x}, scene fingerprint {scene:016x}); bake it again for this scene"
+    )]
     SceneMismatch { cache: u64, scene: u64 },
 }
 
@@ -172,7 +174,13 @@ fn params_from(r: &ParamsRecord) -> Result<BakeParams, FileErrorKind> {
         fill_holes: r.fill_holes,
     };
     let ok = |x: f32| x.is_finite() && x > 0.0;
-    if p.gather_rays == 0 || !ok(p.a_pre) || !ok(p.a_render) || !ok(p.r_min_fraction) || !ok(p.r_max_fraction) || !ok(p.sample_spacing_fraction) {
+    if p.gather_rays == 0
+        || !ok(p.a_pre)
+        || !ok(p.a_render)
+        || !ok(p.r_min_fraction)
+        || !ok(p.r_max_fraction)
+        || !ok(p.sample_spacing_fraction)
+    {
         return Err(FileErrorKind::Corrupt("bake parameters are out of range".into()));
     }
     Ok(p)
@@ -244,7 +252,10 @@ pub fn to_bytes(cache: &Cache, n_triangles: usize) -> Vec<u8> {
 pub fn save(cache: &Cache, scene: &Scene, path: &Path) -> Result<u64, FileError> {
     if cfg!(target_endian = "big") {
         // The blobs are the in-memory records; the format is little-endian.
-        return Err(FileError { path: path.to_owned(), kind: FileErrorKind::Corrupt("big-endian machines cannot write this format".into()) });
+        return Err(FileError {
+            path: path.to_owned(),
+            kind: FileErrorKind::Corrupt("big-endian machines cannot write this format".into()),
+        });
     }
     let bytes = to_bytes(cache, scene.n_triangles());
     geometry::fs::write_atomic(path, &bytes).map_err(|e| FileError { path: path.to_owned(), kind: e.into() })?;
@@ -253,7 +264,11 @@ pub fn save(cache: &Cache, scene: &Scene, path: &Path) -> Result<u64, FileError>
 
 fn decode_body(bytes: &[u8]) -> Result<Body<'_>, FileErrorKind> {
     if bytes.len() < 8 || bytes[..8] != MAGIC {
-        return Err(if MAGIC.starts_with(bytes) && !bytes.is_empty() { FileErrorKind::Truncated { len: bytes.len() } } else { FileErrorKind::NotACache });
+        return Err(if MAGIC.starts_with(bytes) && !bytes.is_empty() {
+            FileErrorKind::Truncated { len: bytes.len() }
+        } else {
+            FileErrorKind::NotACache
+        });
     }
     if bytes.len() < PREFIX {
         return Err(FileErrorKind::Truncated { len: bytes.len() });
@@ -274,7 +289,10 @@ fn decode_body(bytes: &[u8]) -> Result<Body<'_>, FileErrorKind> {
 fn records<T: bytemuck::Pod>(blob: &[u8], count: u64, what: &str) -> Result<Vec<T>, FileErrorKind> {
     let size = std::mem::size_of::<T>() as u64;
     if count.checked_mul(size) != Some(blob.len() as u64) {
-        return Err(FileErrorKind::Corrupt(format!("{what}: {} bytes for {count} records of {size} bytes", blob.len())));
+        return Err(FileErrorKind::Corrupt(format!(
+            "{what}: {} bytes for {count} records of {size} bytes",
+            blob.len()
+        )));
     }
     Ok(bytemuck::pod_collect_to_vec(blob))
 }
@@ -294,11 +312,16 @@ fn cache_from_bytes(bytes: &[u8], scene: &Scene) -> Result<Cache, FileErrorKind>
     let offsets: Vec<u32> = records(&body.index_offsets, body.n_surface_voxels + 1, "index offsets")?;
     let entries: Vec<u32> = records(&body.index_entries, body.n_index_entries, "index entries")?;
     if body.n_hits != body.n_points * n {
-        return Err(FileErrorKind::Corrupt(format!("{} hit records for {} points of {n} rays", body.n_hits, body.n_points)));
+        return Err(FileErrorKind::Corrupt(format!(
+            "{} hit records for {} points of {n} rays",
+            body.n_hits, body.n_points
+        )));
     }
     let n_triangles = scene.n_triangles() as u32;
     let finite = |v: [f32; 3]| v.iter().all(|x| x.is_finite());
-    if let Some(k) = points.iter().position(|p| !(finite(p.position) && finite(p.normal) && p.r0.is_finite() && p.r0 > 0.0 && p.triangle < n_triangles)) {
+    if let Some(k) = points.iter().position(|p| {
+        !(finite(p.position) && finite(p.normal) && p.r0.is_finite() && p.r0 > 0.0 && p.triangle < n_triangles)
+    }) {
         return Err(FileErrorKind::Corrupt(format!("cache point {k} is invalid")));
     }
     if let Some(s) = samples.iter().position(|s| !(finite(s.position) && finite(s.normal))) {
@@ -309,13 +332,25 @@ fn cache_from_bytes(bytes: &[u8], scene: &Scene) -> Result<Cache, FileErrorKind>
         if h.is_miss() { h.sample != HitRecord::MISS } else { h.triangle >= n_triangles || h.sample >= n_samples }
     };
     if let Some(i) = hits.par_iter().position_first(bad_hit) {
-        return Err(FileErrorKind::Corrupt(format!("hit record {i} refers to a triangle or sample that does not exist")));
+        return Err(FileErrorKind::Corrupt(format!(
+            "hit record {i} refers to a triangle or sample that does not exist"
+        )));
     }
     if !(body.extent.is_finite() && body.extent > 0.0) {
         return Err(FileErrorKind::Corrupt("scene extent is not finite".into()));
     }
-    let index = CandidateIndex::from_parts(body.grid, surface, offsets, entries, points.len()).map_err(|e| FileErrorKind::Corrupt(e.0))?;
-    Ok(Cache::from_parts(params, body.fingerprint, body.extent, points, hits, samples, index, report_from(&body.report)))
+    let index = CandidateIndex::from_parts(body.grid, surface, offsets, entries, points.len())
+        .map_err(|e| FileErrorKind::Corrupt(e.0))?;
+    Ok(Cache::from_parts(
+        params,
+        body.fingerprint,
+        body.extent,
+        points,
+        hits,
+        samples,
+        index,
+        report_from(&body.report),
+    ))
 }
 
 /// Loads a cache for `scene`, checking everything: magic, version, checksum, that it was

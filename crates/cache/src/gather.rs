@@ -3,8 +3,8 @@
 
 use crate::point::HitRecord;
 use crate::ward::harmonic_mean_distance;
-use geometry::sampling::{Frame, GatherOffset, Rng, gather_direction_local};
 use geometry::Bvh;
+use geometry::sampling::{Frame, GatherOffset, Rng, gather_direction_local};
 use glam::Vec3;
 
 /// How gather directions are laid out.
@@ -83,7 +83,12 @@ mod tests {
     fn grazing_gather_ray_is_handled() {
         let scene = geometry::builtin_scene("cornell-spheres").unwrap();
         let bvh = Bvh::build(&scene);
-        let site = GatherSite { position: Vec3::new(0.3, 0.0, 0.3), geometric_normal: Vec3::Y, shading_normal: Vec3::Y, triangle: 0 };
+        let site = GatherSite {
+            position: Vec3::new(0.3, 0.0, 0.3),
+            geometric_normal: Vec3::Y,
+            shading_normal: Vec3::Y,
+            triangle: 0,
+        };
         let pattern = GatherPattern { n: 64, offset: GatherOffset::Paper, rotate: false };
         let g = gather(&bvh, &site, &pattern, 0);
         assert_eq!(g.hits.len(), 64);

@@ -191,8 +191,17 @@ impl CandidateIndex {
     }
 
     /// Rebuilds an index from its stored arrays, checking every invariant a lookup relies on.
-    pub fn from_parts(grid: VoxelGrid, surface: Vec<u32>, offsets: Vec<u32>, entries: Vec<u32>, n_points: usize) -> Result<CandidateIndex, IndexError> {
-        let n_voxels = grid.dims.iter().try_fold(1usize, |acc, &d| acc.checked_mul(d as usize).filter(|&n| n <= (1 << 26) && d > 0));
+    pub fn from_parts(
+        grid: VoxelGrid,
+        surface: Vec<u32>,
+        offsets: Vec<u32>,
+        entries: Vec<u32>,
+        n_points: usize,
+    ) -> Result<CandidateIndex, IndexError> {
+        let n_voxels = grid
+            .dims
+            .iter()
+            .try_fold(1usize, |acc, &d| acc.checked_mul(d as usize).filter(|&n| n <= (1 << 26) && d > 0));
         let Some(n_voxels) = n_voxels else { return Err(IndexError(format!("voxel grid {:?} is invalid", grid.dims))) };
         if !(grid.voxel_size.is_finite() && grid.voxel_size > 0.0 && Vec3::from(grid.origin).is_finite()) {
             return Err(IndexError("voxel grid origin or size is not finite".into()));
@@ -200,7 +209,11 @@ impl CandidateIndex {
         if surface.windows(2).any(|w| w[0] >= w[1]) || surface.last().is_some_and(|&v| v as usize >= n_voxels) {
             return Err(IndexError("surface voxels are not sorted or out of range".into()));
         }
-        if offsets.len() != surface.len() + 1 || offsets[0] != 0 || offsets.windows(2).any(|w| w[0] > w[1]) || *offsets.last().unwrap() as usize != entries.len() {
+        if offsets.len() != surface.len() + 1
+            || offsets[0] != 0
+            || offsets.windows(2).any(|w| w[0] > w[1])
+            || *offsets.last().unwrap() as usize != entries.len()
+        {
             return Err(IndexError("candidate list offsets are inconsistent".into()));
         }
         if entries.iter().any(|&e| e as usize >= n_points) {
@@ -238,5 +251,4 @@ impl CandidateIndex {
     pub fn for_each_slot_within(&self, p: Vec3, radius: f32, visit: impl FnMut(usize)) {
         for_each_slot_within(&self.grid, &self.slot_of, p, radius, visit);
     }
-
 }

@@ -44,9 +44,9 @@ pub use ward::{harmonic_mean_distance, usable_weight, ward_weight};
 use geometry::sampling::GatherOffset;
 use geometry::{Bvh, Scene};
 use glam::{IVec3, Vec3, Vec4};
-use std::collections::HashMap;
 use placement::{Candidate, Placement, PlacementCounts, PlacementParams};
 use rayon::prelude::*;
+use std::collections::HashMap;
 use std::time::Instant;
 
 /// Everything that decides a bake. Lengths are fractions of the scene extent (the diagonal
@@ -302,19 +302,34 @@ const COVERAGE_STREAM: u64 = 0xc0fe;
 impl Cache {
     /// Places cache points over the whole scene and gathers at each (no photon map needed).
     /// `progress(stage, done, total)` reports long work.
-    pub fn bake(scene: &Scene, bvh: &Bvh, params: &BakeParams, progress: &(dyn Fn(&str, usize, usize) + Sync)) -> Result<Cache, BakeError> {
+    pub fn bake(
+        scene: &Scene,
+        bvh: &Bvh,
+        params: &BakeParams,
+        progress: &(dyn Fn(&str, usize, usize) + Sync),
+    ) -> Result<Cache, BakeError> {
         let start = Instant::now();
         if scene.n_triangles() == 0 {
             return Err(BakeError::EmptyScene);
         }
         let ok = |x: f32| x.is_finite() && x > 0.0;
-        if params.gather_rays == 0 || !ok(params.a_pre) || !ok(params.a_render) || !ok(params.r_min_fraction) || params.r_max_fraction < params.r_min_fraction || !ok(params.sample_spacing_fraction) {
+        if params.gather_rays == 0
+            || !ok(params.a_pre)
+            || !ok(params.a_render)
+            || !ok(params.r_min_fraction)
+            || params.r_max_fraction < params.r_min_fraction
+            || !ok(params.sample_spacing_fraction)
+        {
             return Err(BakeError::BadParams(format!("{params:?}")));
         }
         let extent = scene.bounds().extent();
         let mut placement = empty_placement(scene, bvh, placement_params(params, extent));
 
-        let seeds = if params.seeds.is_empty() { placement::automatic_seed_points(scene, bvh, params.seed_points as usize) } else { params.seeds.clone() };
+        let seeds = if params.seeds.is_empty() {
+            placement::automatic_seed_points(scene, bvh, params.seed_points as usize)
+        } else {
+            params.seeds.clone()
+        };
         if seeds.is_empty() {
             return Err(BakeError::NoSeedPoints);
         }
@@ -333,16 +348,38 @@ impl Cache {
         let holes_before_fill = fraction(hole_ids.len());
         if params.fill_holes && !hole_ids.is_empty() {
             let first_seed = candidates.len() as u32;
-            let fill: Vec<Candidate> = hole_ids.iter().map(|&i| Candidate { site: coverage_sites[i], seed: first_seed + i as u32 }).collect();
+            let fill: Vec<Candidate> =
+                hole_ids.iter().map(|&i| Candidate { site: coverage_sites[i], seed: first_seed + i as u32 }).collect();
             placement.run(&fill, &|done, total| progress("filling holes", done, total));
             hole_ids = holes(&placement);
         }
         let holes_fraction = fraction(hole_ids.len());
 
         let Placement { points, mut hits, index, counts, .. } = placement;
-        let samples = samples::assign_samples(scene, &points, &mut hits, params.gather_rays as usize, params.sample_spacing_fraction * extent);
-        let report = BakeReport { placement: counts, seed_points: seeds.len(), holes_before_fill, holes_fraction, bake_seconds: start.elapsed().as_secs_f64() };
-        Ok(Cache::from_parts(params.clone(), scene.fingerprint(), extent, points, hits, samples, index.freeze(), report))
+        let samples = samples::assign_samples(
+            scene,
+            &points,
+            &mut hits,
+            params.gather_rays as usize,
+            params.sample_spacing_fraction * extent,
+        );
+        let report = BakeReport {
+            placement: counts,
+            seed_points: seeds.len(),
+            holes_before_fill,
+            holes_fraction,
+            bake_seconds: start.elapsed().as_secs_f64(),
+        };
+        Ok(Cache::from_parts(
+            params.clone(),
+            scene.fingerprint(),
+            extent,
+            points,
+            hits,
+            samples,
+            index.freeze(),
+            report,
+        ))
     }
 
     pub fn n_points(&self) -> usize {
@@ -397,14 +434,25 @@ impl Cache {
     /// `None` where no point is usable (a hole) or a usable point is not fresh.
     pub fn interpolate(&self, lighting: &Lighting, p: Vec3, n: Vec3, a: f32) -> Option<Interpolated> {
         let g = self.gather_usable(lighting, p, n, a, &mut ());
-        (g.n_used > 0 && !g.stale).then(|| Interpolated { irradiance: g.weighted_irradiance / g.weight_sum, weight_sum: g.weight_sum, n_used: g.n_used })
+        (g.n_used > 0 && !g.stale).then(|| Interpolated {
+            irradiance: g.weighted_irradiance / g.weight_sum,
+            weight_sum: g.weight_sum,
+            n_used: g.n_used,
+        })
     }
 
     /// Σ w_k E_k and Σ w_k over the cache points usable at (p, n) with threshold `a`, marking
     /// each in `used` (see [`UsedPoints`]). The inner loop over a block's four lanes has no
     /// data-dependent branch: unusable lanes weigh 0.
     #[inline]
-    pub fn gather_usable(&self, lighting: &Lighting, p: Vec3, n: Vec3, a: f32, used: &mut (impl UsedPoints + ?Sized)) -> Gathered {
+    pub fn gather_usable(
+        &self,
+        lighting: &Lighting,
+        p: Vec3,
+        n: Vec3,
+        a: f32,
+        used: &mut (impl UsedPoints + ?Sized),
+    ) -> Gathered {
         let mut g = Gathered::default();
         let Some(slot) = self.index.slot(p) else { return g };
         let blocks = &self.blocks[self.block_offsets[slot] as usize..self.block_offsets[slot + 1] as usize];
@@ -476,7 +524,13 @@ impl Cache {
                 gather::gather(bvh, &site, &pattern, point.gather_seed).hits
             })
             .collect();
-        let samples = samples::assign_samples(scene, &self.points, &mut hits, self.params.gather_rays as usize, self.params.sample_spacing_fraction * self.extent);
+        let samples = samples::assign_samples(
+            scene,
+            &self.points,
+            &mut hits,
+            self.params.gather_rays as usize,
+            self.params.sample_spacing_fraction * self.extent,
+        );
         Cache { hits, samples, ..self.clone() }
     }
 
@@ -526,8 +580,10 @@ impl Cache {
             }
             let taken = poisson_disk(sites, &uncovered, spacing, budget - (self.points.len() - before));
             gathered_sites += taken.len();
-            let gathered: Vec<gather::Gathered> =
-                taken.par_iter().map(|&i| gather::gather(bvh, &sites[i], &params.pattern, first_seed.wrapping_add(i as u32))).collect();
+            let gathered: Vec<gather::Gathered> = taken
+                .par_iter()
+                .map(|&i| gather::gather(bvh, &sites[i], &params.pattern, first_seed.wrapping_add(i as u32)))
+                .collect();
             for (&i, g) in taken.iter().zip(gathered) {
                 let site = &sites[i];
                 let mut covered = false;
@@ -546,7 +602,8 @@ impl Cache {
                 };
                 self.points.push(point);
                 new_hits.extend(g.hits);
-                let packed = PackedCandidate { position: site.position, inv_r0: 1.0 / r0, normal: site.shading_normal, id };
+                let packed =
+                    PackedCandidate { position: site.position, inv_r0: 1.0 / r0, normal: site.shading_normal, id };
                 let extra = &mut self.extra;
                 self.index.for_each_slot_within(site.position, a * r0, |slot| extra[slot].push(packed));
             }
@@ -573,11 +630,19 @@ impl Cache {
         // Ward's method has one threshold.
         let single = BakeParams { a_pre: params.a_render, ..params.clone() };
         let mut placement = empty_placement(scene, bvh, placement_params(&single, extent));
-        let candidates: Vec<Candidate> = sites.iter().enumerate().map(|(i, &site)| Candidate { site, seed: i as u32 }).collect();
+        let candidates: Vec<Candidate> =
+            sites.iter().enumerate().map(|(i, &site)| Candidate { site, seed: i as u32 }).collect();
         placement.run(&candidates, &|_, _| {});
         let Placement { points, mut hits, index, counts, .. } = placement;
-        let samples = samples::assign_samples(scene, &points, &mut hits, params.gather_rays as usize, params.sample_spacing_fraction * extent);
-        let report = BakeReport { placement: counts, bake_seconds: start.elapsed().as_secs_f64(), ..Default::default() };
+        let samples = samples::assign_samples(
+            scene,
+            &points,
+            &mut hits,
+            params.gather_rays as usize,
+            params.sample_spacing_fraction * extent,
+        );
+        let report =
+            BakeReport { placement: counts, bake_seconds: start.elapsed().as_secs_f64(), ..Default::default() };
         Cache::from_parts(single, scene.fingerprint(), extent, points, hits, samples, index.freeze(), report)
     }
 
@@ -595,7 +660,20 @@ impl Cache {
         report: BakeReport,
     ) -> Cache {
         let (blocks, block_offsets) = pack(&points, &index);
-        Cache { params, fingerprint, extent, points, hits, samples, index, blocks, block_offsets, extra: Vec::new(), sample_keys: None, report }
+        Cache {
+            params,
+            fingerprint,
+            extent,
+            points,
+            hits,
+            samples,
+            index,
+            blocks,
+            block_offsets,
+            extra: Vec::new(),
+            sample_keys: None,
+            report,
+        }
     }
 }
 
@@ -628,7 +706,8 @@ fn poisson_disk(sites: &[GatherSite], candidates: &[usize], spacing: f32, limit:
                     grid.get(&(c + IVec3::new(dx, dy, dz))).is_some_and(|cell| {
                         cell.iter().any(|&j| {
                             let other = &sites[j];
-                            other.position.distance_squared(site.position) < spacing * spacing && other.shading_normal.dot(site.shading_normal) > 0.5
+                            other.position.distance_squared(site.position) < spacing * spacing
+                                && other.shading_normal.dot(site.shading_normal) > 0.5
                         })
                     })
                 })

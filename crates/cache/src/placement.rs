@@ -45,7 +45,12 @@ pub fn candidate_site(scene: &Scene, triangle: u32, b1: f32, b2: f32, direction:
         return None;
     }
     let sign = if front { 1.0 } else { -1.0 };
-    Some(GatherSite { position: point.position, geometric_normal: point.geometric_normal * sign, shading_normal: point.shading_normal * sign, triangle })
+    Some(GatherSite {
+        position: point.position,
+        geometric_normal: point.geometric_normal * sign,
+        shading_normal: point.shading_normal * sign,
+        triangle,
+    })
 }
 
 /// Whether a point inside the bounds is in free space: fewer than half of 14 probe rays
@@ -80,7 +85,10 @@ pub fn automatic_seed_points(scene: &Scene, bvh: &Bvh, count: usize) -> Vec<Vec3
     let lo = b.min + 0.1 * b.diagonal();
     let size = 0.8 * b.diagonal();
     (1..=64 * count as u64)
-        .map(|i| lo + size * Vec3::new(radical_inverse(2, i) as f32, radical_inverse(3, i) as f32, radical_inverse(5, i) as f32))
+        .map(|i| {
+            lo + size
+                * Vec3::new(radical_inverse(2, i) as f32, radical_inverse(3, i) as f32, radical_inverse(5, i) as f32)
+        })
         .filter(|&p| is_free_space(scene, bvh, p))
         .take(count)
         .collect()
@@ -95,7 +103,8 @@ pub fn placement_candidates(scene: &Scene, bvh: &Bvh, seeds: &[Vec3], rays_per_s
         .map(|r| {
             let (s, j) = (r / rays_per_seed as usize, r % rays_per_seed as usize);
             let rotation = Rng::for_index(0x5eed, s as u64).next_vec2();
-            let u = Vec2::new(radical_inverse(2, j as u64 + 1) as f32, radical_inverse(3, j as u64 + 1) as f32) + rotation;
+            let u =
+                Vec2::new(radical_inverse(2, j as u64 + 1) as f32, radical_inverse(3, j as u64 + 1) as f32) + rotation;
             let direction = uniform_sphere(u.fract());
             let mut ray = Ray::new(seeds[s], direction, f32::INFINITY);
             let mut sites = Vec::new();
@@ -156,7 +165,15 @@ const BATCH: usize = 256;
 
 impl<'a> Placement<'a> {
     pub fn new(scene: &'a Scene, bvh: &'a Bvh, params: PlacementParams, index: GrowingIndex) -> Placement<'a> {
-        Placement { params, points: Vec::new(), hits: Vec::new(), index, counts: PlacementCounts::default(), scene, bvh }
+        Placement {
+            params,
+            points: Vec::new(),
+            hits: Vec::new(),
+            index,
+            counts: PlacementCounts::default(),
+            scene,
+            bvh,
+        }
     }
 
     /// Whether some accepted point is usable at the site with threshold `a`.
@@ -226,7 +243,8 @@ impl<'a> Placement<'a> {
 /// faces of non-specular triangles, both faces of double-sided ones), for the coverage
 /// measure. Deterministic in `stream`.
 pub fn area_samples(scene: &Scene, n: usize, stream: u64) -> Vec<GatherSite> {
-    let eligible: Vec<u32> = (0..scene.n_triangles() as u32).filter(|&t| scene.material(t).specular == Specular::None).collect();
+    let eligible: Vec<u32> =
+        (0..scene.n_triangles() as u32).filter(|&t| scene.material(t).specular == Specular::None).collect();
     let mut cdf = Vec::with_capacity(eligible.len());
     let mut total = 0.0f64;
     for &t in &eligible {
@@ -247,7 +265,12 @@ pub fn area_samples(scene: &Scene, n: usize, stream: u64) -> Vec<GatherSite> {
             let point = scene.surface_point(t, b.x, b.y);
             let back = scene.material(t).double_sided && rng.next_f32() < 0.5;
             let sign = if back { -1.0 } else { 1.0 };
-            GatherSite { position: point.position, geometric_normal: point.geometric_normal * sign, shading_normal: point.shading_normal * sign, triangle: t }
+            GatherSite {
+                position: point.position,
+                geometric_normal: point.geometric_normal * sign,
+                shading_normal: point.shading_normal * sign,
+                triangle: t,
+            }
         })
         .collect()
 }

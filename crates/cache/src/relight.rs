@@ -66,7 +66,8 @@ pub fn hit_albedo(scene: &Scene, hit: &HitRecord) -> Vec3 {
 pub fn hit_albedo_irradiance(scene: &Scene, photons: &PhotonMap, from: Vec3, hit: &HitRecord) -> Vec3 {
     let (b1, b2) = hit.barycentrics();
     let at = scene.surface_point(hit.triangle, b1, b2);
-    let ng = if at.geometric_normal.dot(from - at.position) >= 0.0 { at.geometric_normal } else { -at.geometric_normal };
+    let ng =
+        if at.geometric_normal.dot(from - at.position) >= 0.0 { at.geometric_normal } else { -at.geometric_normal };
     scene.albedo(&at) * photons.irradiance(at.position, ng)
 }
 
@@ -152,7 +153,12 @@ impl Lighting {
                         }
                     }
                 });
-                let needed: Vec<u32> = marks.iter().enumerate().filter(|(_, m)| m.load(Ordering::Relaxed)).map(|(s, _)| s as u32).collect();
+                let needed: Vec<u32> = marks
+                    .iter()
+                    .enumerate()
+                    .filter(|(_, m)| m.load(Ordering::Relaxed))
+                    .map(|(s, _)| s as u32)
+                    .collect();
                 stats.samples_estimated = needed.len();
                 let estimates: Vec<Vec3> = needed
                     .par_iter()

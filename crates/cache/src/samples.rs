@@ -15,7 +15,13 @@ use std::collections::HashMap;
 
 fn normal_bucket(n: Vec3) -> u8 {
     let a = n.abs();
-    let axis = if a.x >= a.y && a.x >= a.z { 0 } else if a.y >= a.z { 1 } else { 2 };
+    let axis = if a.x >= a.y && a.x >= a.z {
+        0
+    } else if a.y >= a.z {
+        1
+    } else {
+        2
+    };
     axis * 2 + (n[axis as usize] < 0.0) as u8
 }
 
@@ -33,7 +39,13 @@ pub fn sample_keys(samples: &[SamplePoint], spacing: f32) -> SampleKeys {
 }
 
 /// Assigns each hit record its sample (`hit.sample`), creating samples for new keys.
-pub fn assign_samples(scene: &Scene, points: &[CachePoint], hits: &mut [HitRecord], gather_rays: usize, spacing: f32) -> Vec<SamplePoint> {
+pub fn assign_samples(
+    scene: &Scene,
+    points: &[CachePoint],
+    hits: &mut [HitRecord],
+    gather_rays: usize,
+    spacing: f32,
+) -> Vec<SamplePoint> {
     let mut samples = Vec::new();
     assign_samples_to(scene, points, hits, gather_rays, spacing, &mut SampleKeys::new(), &mut samples);
     samples
@@ -59,7 +71,8 @@ pub fn assign_samples_to(
             let (b1, b2) = hit.barycentrics();
             let at = scene.surface_point(hit.triangle, b1, b2);
             let towards = point.position() - at.position;
-            let normal = if at.geometric_normal.dot(towards) >= 0.0 { at.geometric_normal } else { -at.geometric_normal };
+            let normal =
+                if at.geometric_normal.dot(towards) >= 0.0 { at.geometric_normal } else { -at.geometric_normal };
             hit.sample = *keys.entry(key(at.position, normal, spacing)).or_insert_with(|| {
                 samples.push(SamplePoint { position: at.position.to_array(), normal: normal.to_array() });
                 samples.len() as u32 - 1

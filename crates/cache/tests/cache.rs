@@ -44,7 +44,9 @@ fn bake_is_sane() {
     assert!(c.report.holes_fraction < 0.01, "holes {}", c.report.holes_fraction);
     assert!(c.report.holes_fraction <= c.report.holes_before_fill);
     for p in c.points() {
-        assert!(p.r0 >= c.params.r_min_fraction * c.extent * 0.999 && p.r0 <= c.params.r_max_fraction * c.extent * 1.001);
+        assert!(
+            p.r0 >= c.params.r_min_fraction * c.extent * 0.999 && p.r0 <= c.params.r_max_fraction * c.extent * 1.001
+        );
         assert!(p.normal().is_normalized());
     }
     // Inside a closed-but-for-the-front box most gather rays hit something.
@@ -106,7 +108,9 @@ fn lazy_relight_touches_only_what_is_asked() {
     assert_eq!(some.relight(&f.cache, &f.scene, &map, &subset).points_relit, 0);
     // A stale usable point makes interpolation refuse (the renderer relights first).
     let p = f.cache.points()[1];
-    assert!(some.is_fresh(1) || f.cache.interpolate(&some, p.position(), p.normal(), f.cache.params.a_render).is_none());
+    assert!(
+        some.is_fresh(1) || f.cache.interpolate(&some, p.position(), p.normal(), f.cache.params.a_render).is_none()
+    );
 }
 
 #[test]
@@ -117,9 +121,16 @@ fn interpolation_at_a_cache_point_returns_its_irradiance() {
     lighting.relight_all(&f.cache, &f.scene, &map);
     for k in (0..f.cache.n_points() as u32).step_by(13) {
         let p = f.cache.points()[k as usize];
-        let e = f.cache.interpolate(&lighting, p.position(), p.normal(), f.cache.params.a_render).expect("a cache point is usable at itself");
+        let e = f
+            .cache
+            .interpolate(&lighting, p.position(), p.normal(), f.cache.params.a_render)
+            .expect("a cache point is usable at itself");
         let own = lighting.irradiance(k);
-        assert!((e.irradiance - own).abs().max_element() <= 1e-4 * own.max_element().max(1e-6), "point {k}: {} vs {own}", e.irradiance);
+        assert!(
+            (e.irradiance - own).abs().max_element() <= 1e-4 * own.max_element().max(1e-6),
+            "point {k}: {} vs {own}",
+            e.irradiance
+        );
     }
 }
 
@@ -193,7 +204,8 @@ fn file_round_trip() {
 fn file_errors_are_clear() {
     let f = fixture();
     let bytes = file::to_bytes(&f.cache, f.scene.n_triangles());
-    let message = |b: &[u8], scene: &Scene| file::load_bytes(b, "x.relume", scene).expect_err("must not load").to_string();
+    let message =
+        |b: &[u8], scene: &Scene| file::load_bytes(b, "x.relume", scene).expect_err("must not load").to_string();
     assert!(message(b"hello, world, not a cache at all", &f.scene).contains("not a relume cache"));
     let mut v = bytes.clone();
     v[8] = 9;
@@ -259,7 +271,12 @@ fn render_time_hole_filling_adds_usable_points() {
     let f = fixture();
     let mut cache = f.cache.clone();
     // A site in a corner, typically under-covered: after adding, usable.
-    let site = cache::GatherSite { position: Vec3::new(0.001, 0.001, 0.3), geometric_normal: Vec3::Y, shading_normal: Vec3::Y, triangle: 0 };
+    let site = cache::GatherSite {
+        position: Vec3::new(0.001, 0.001, 0.3),
+        geometric_normal: Vec3::Y,
+        shading_normal: Vec3::Y,
+        triangle: 0,
+    };
     let before = cache.n_points();
     let added = cache.add_points(&f.scene, &f.bvh, &[site], usize::MAX).added;
     let mut found = false;
@@ -323,7 +340,10 @@ fn index_lookup_equals_brute_force() {
                 .points()
                 .iter()
                 .enumerate()
-                .filter_map(|(k, p)| cache::usable_weight(site.position, site.shading_normal, p.position(), p.normal(), p.r0, a).map(|w| (k as u32, w)))
+                .filter_map(|(k, p)| {
+                    cache::usable_weight(site.position, site.shading_normal, p.position(), p.normal(), p.r0, a)
+                        .map(|w| (k as u32, w))
+                })
                 .collect();
             assert_eq!(found.len(), expected.len(), "at {}", site.position);
             for ((k1, w1), (k2, w2)) in found.iter().zip(&expected) {
@@ -356,15 +376,23 @@ fn gather_usable_equals_brute_force() {
             .points()
             .iter()
             .enumerate()
-            .filter_map(|(k, p)| cache::usable_weight(site.position, site.shading_normal, p.position(), p.normal(), p.r0, a).map(|w| (k as u32, w.min(1e30))))
+            .filter_map(|(k, p)| {
+                cache::usable_weight(site.position, site.shading_normal, p.position(), p.normal(), p.r0, a)
+                    .map(|w| (k as u32, w.min(1e30)))
+            })
             .collect();
         assert_eq!(g.n_used as usize, usable.len());
-        let marked: Vec<u32> = (0..c.n_points() as u32).filter(|&k| marks[(k >> 6) as usize] >> (k & 63) & 1 == 1).collect();
+        let marked: Vec<u32> =
+            (0..c.n_points() as u32).filter(|&k| marks[(k >> 6) as usize] >> (k & 63) & 1 == 1).collect();
         assert_eq!(marked, usable.iter().map(|u| u.0).collect::<Vec<_>>());
         assert_eq!(g.stale, usable.iter().any(|(k, _)| !lighting.is_fresh(*k)));
         let weight: f32 = usable.iter().map(|u| u.1).sum();
         let sum: Vec3 = usable.iter().map(|&(k, w)| lighting.irradiance(k) * w).sum();
         assert!((g.weight_sum - weight).abs() <= 1e-4 * weight.max(1.0), "{} vs {weight}", g.weight_sum);
-        assert!((g.weighted_irradiance - sum).length() <= 1e-4 * sum.length().max(1e-6), "{} vs {sum}", g.weighted_irradiance);
+        assert!(
+            (g.weighted_irradiance - sum).length() <= 1e-4 * sum.length().max(1e-6),
+            "{} vs {sum}",
+            g.weighted_irradiance
+        );
     }
 }

@@ -207,7 +207,9 @@ fn load_scene(spec: &str) -> Result<Scene> {
         eprintln!("note: {} degenerate triangles dropped", report.degenerate_triangles);
     }
     if scene.n_triangles() == 0 {
-        bail!("{spec}: the scene has no triangles (no meshes, or all of them degenerate): nothing to bake, render or view");
+        bail!(
+            "{spec}: the scene has no triangles (no meshes, or all of them degenerate): nothing to bake, render or view"
+        );
     }
     Ok(scene)
 }
@@ -224,7 +226,11 @@ fn parse_size(size: &str) -> Result<(u32, u32)> {
 /// A progress bar on stderr for the bake's stages.
 fn progress_bar() -> impl Fn(&str, usize, usize) + Sync {
     let bar = indicatif::ProgressBar::new(0);
-    bar.set_style(indicatif::ProgressStyle::with_template("{msg:>14} [{bar:40}] {pos}/{len} candidates ({elapsed})").expect("valid template").progress_chars("=> "));
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{msg:>14} [{bar:40}] {pos}/{len} candidates ({elapsed})")
+            .expect("valid template")
+            .progress_chars("=> "),
+    );
     move |stage: &str, done: usize, total: usize| {
         if bar.message() != stage {
             bar.set_message(stage.to_owned());
@@ -283,13 +289,30 @@ fn info_command(file: &Path) -> Result<()> {
     let p = &info.params;
     println!("{}: relume cache, format version {}", file.display(), info.version);
     println!("  scene fingerprint {:016x} ({} triangles)", info.fingerprint, info.n_triangles);
-    println!("  cache points {}, hit records {} (N = {}), sample points {}, index entries {}", info.n_points, info.n_hits, p.gather_rays, info.n_samples, info.n_index_entries);
+    println!(
+        "  cache points {}, hit records {} (N = {}), sample points {}, index entries {}",
+        info.n_points, info.n_hits, p.gather_rays, info.n_samples, info.n_index_entries
+    );
     println!(
         "  parameters: a_pre {}, a_render {}, gather offset {:?}, rotated pattern {}, seed points {} × {} rays, R in [{}, {}] × extent, sample spacing {} × extent, fill holes {}",
-        p.a_pre, p.a_render, p.gather_offset, p.rotate_pattern, p.seed_points, p.seed_rays, p.r_min_fraction, p.r_max_fraction, p.sample_spacing_fraction, p.fill_holes
+        p.a_pre,
+        p.a_render,
+        p.gather_offset,
+        p.rotate_pattern,
+        p.seed_points,
+        p.seed_rays,
+        p.r_min_fraction,
+        p.r_max_fraction,
+        p.sample_spacing_fraction,
+        p.fill_holes
     );
     let r = &info.report;
-    println!("  bake: {:.2} s, {} gathers, holes {:.2}%", r.bake_seconds, r.placement.gathers, 100.0 * r.holes_fraction);
+    println!(
+        "  bake: {:.2} s, {} gathers, holes {:.2}%",
+        r.bake_seconds,
+        r.placement.gathers,
+        100.0 * r.holes_fraction
+    );
     let mb = |b: u64| b as f64 / 1e6;
     println!(
         "  size {:.2} MB: points {:.2} MB, hit records {:.2} MB, samples {:.2} MB, index {:.2} MB",
@@ -349,7 +372,15 @@ fn create_dir(dir: &Path) -> Result<()> {
 /// to `spp` samples per pixel first if given (otherwise as an interactive frame right after
 /// the move). The exposure of the first frame is kept for all, so
 /// brightness compares across frames.
-fn render_shots(renderer: &mut Renderer, shots: &Shots, out: &Path, prefix: &str, exr: bool, exposure: Exposure, spp: Option<u32>) -> Result<Vec<FrameStats>> {
+fn render_shots(
+    renderer: &mut Renderer,
+    shots: &Shots,
+    out: &Path,
+    prefix: &str,
+    exr: bool,
+    exposure: Exposure,
+    spp: Option<u32>,
+) -> Result<Vec<FrameStats>> {
     let mut camera = initial_camera(renderer.scene());
     let mut lights = renderer.scene().lights.clone();
     let mut all = Vec::new();
@@ -369,7 +400,9 @@ fn render_shots(renderer: &mut Renderer, shots: &Shots, out: &Path, prefix: &str
             image.save_exr(&path).with_context(|| format!("writing {}", path.display()))?;
         }
         if image.pixels.iter().all(|p| p.max_element() <= 0.0) {
-            eprintln!("warning: frame {i} is black: the camera sees no lit surface (is it inside a closed object, behind the scene, or are the lights off?)");
+            eprintln!(
+                "warning: frame {i} is black: the camera sees no lit surface (is it inside a closed object, behind the scene, or are the lights off?)"
+            );
         }
         print_frame(&stats);
         all.push(stats);
@@ -380,7 +413,19 @@ fn render_shots(renderer: &mut Renderer, shots: &Shots, out: &Path, prefix: &str
 fn print_frame_header() {
     println!(
         "{:>5} {:<14} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>7} {:>7} {:>6} {:>8}",
-        "frame", "change", "photons", "relight", "gbuffer", "direct", "indirect", "GI ms", "total ms", "used", "relit", "holes", "photons"
+        "frame",
+        "change",
+        "photons",
+        "relight",
+        "gbuffer",
+        "direct",
+        "indirect",
+        "GI ms",
+        "total ms",
+        "used",
+        "relit",
+        "holes",
+        "photons"
     );
 }
 
@@ -388,7 +433,19 @@ fn print_frame(s: &FrameStats) {
     let change = s.change.map_or("-".to_owned(), |c| format!("{c:?}").to_lowercase());
     println!(
         "{:>5} {:<14} {:>9.1} {:>9.1} {:>9.1} {:>9.1} {:>9.1} {:>9.1} {:>9.1} {:>7} {:>7} {:>6} {:>8}",
-        s.frame, change, s.photons_ms, s.relight_ms, s.gbuffer_ms, s.direct_ms, s.indirect_ms, s.gi_ms, s.total_ms, s.cache_points_used, s.cache_points_relit, s.holes_filled, s.photons_stored
+        s.frame,
+        change,
+        s.photons_ms,
+        s.relight_ms,
+        s.gbuffer_ms,
+        s.direct_ms,
+        s.indirect_ms,
+        s.gi_ms,
+        s.total_ms,
+        s.cache_points_used,
+        s.cache_points_relit,
+        s.holes_filled,
+        s.photons_stored
     );
 }
 
@@ -406,7 +463,8 @@ fn render_command(
     let scene = load_scene(spec)?;
     let shots = match (shots_path, orbit_camera, orbit_light) {
         (Some(path), _, _) => {
-            let text = std::fs::read_to_string(path).with_context(|| format!("cannot read shots file {}", path.display()))?;
+            let text =
+                std::fs::read_to_string(path).with_context(|| format!("cannot read shots file {}", path.display()))?;
             Shots::parse(&text).with_context(|| format!("shots file {}", path.display()))?
         }
         (None, Some(n), _) => Shots::orbit_camera(&scene, &initial_camera(&scene), n),
@@ -415,22 +473,33 @@ fn render_command(
     };
     let start = Instant::now();
     let cache = cache::file::load(cache_path, &scene)?;
-    println!("loaded {} cache points from {} in {:.1} ms", cache.n_points(), cache_path.display(), start.elapsed().as_secs_f64() * 1e3);
+    println!(
+        "loaded {} cache points from {} in {:.1} ms",
+        cache.n_points(),
+        cache_path.display(),
+        start.elapsed().as_secs_f64() * 1e3
+    );
     create_dir(&args.out)?;
     if let Some(path) = stats_path {
         // Fail before rendering if the statistics cannot be written.
-        geometry::fs::write_atomic(path, b"[]").with_context(|| format!("cannot write statistics to {}", path.display()))?;
+        geometry::fs::write_atomic(path, b"[]")
+            .with_context(|| format!("cannot write statistics to {}", path.display()))?;
     }
     let bvh = Bvh::build(&scene);
     let mut renderer = Renderer::new(scene, bvh, cache, settings)?;
-    if renderer.scene().lights.is_empty() && renderer.scene().emitters().is_empty() && orbit_light.is_none() && shots.frames.iter().all(|s| s.lights.is_empty()) {
+    if renderer.scene().lights.is_empty()
+        && renderer.scene().emitters().is_empty()
+        && orbit_light.is_none()
+        && shots.frames.iter().all(|s| s.lights.is_empty())
+    {
         bail!("the scene has no light (add one in a shots file, or use --orbit-light)");
     }
     print_frame_header();
     let stats = render_shots(&mut renderer, &shots, &args.out, "frame", args.exr, exposure, Some(args.spp))?;
     if let Some(path) = stats_path {
         let json = serde_json::to_vec_pretty(&stats)?;
-        geometry::fs::write_atomic(path, &json).with_context(|| format!("cannot write statistics to {}", path.display()))?;
+        geometry::fs::write_atomic(path, &json)
+            .with_context(|| format!("cannot write statistics to {}", path.display()))?;
     }
     println!("wrote {} frames to {}", stats.len(), args.out.display());
     Ok(())
@@ -450,7 +519,13 @@ fn view_command(spec: &str, cache_path: &Path, args: &ViewArgs) -> Result<()> {
     let cache = cache::file::load(cache_path, &scene)?;
     // A view full of holes must not stall a frame: at most 800 new cache points per pass
     // (docs/VIEWER.md says what that costs); refinement fills the rest.
-    let mut settings = RenderSettings { width, height, area_light_samples: args.area_samples, max_new_points_per_pass: Some(800), ..RenderSettings::default() };
+    let mut settings = RenderSettings {
+        width,
+        height,
+        area_light_samples: args.area_samples,
+        max_new_points_per_pass: Some(800),
+        ..RenderSettings::default()
+    };
     settings.photons.emitted = args.photons;
     let camera = initial_camera(&scene);
     let n_scene_lights = scene.lights.len();
@@ -508,24 +583,38 @@ fn demo_command(spec: &str, out: &Path, frames: usize, size: &str) -> Result<()>
     let mut shots = Shots { frames: vec![light_moves.frames[0].clone()] };
     shots.frames.extend(Shots::orbit_camera(renderer.scene(), &camera, frames).frames);
     // Back to the start camera, then move the light.
-    shots.frames.push(render::Shot { camera: Shots::orbit_camera(renderer.scene(), &camera, 1).frames[0].camera.clone().map(|mut c| {
-        c.eye = camera.eye.to_array();
-        c.target = (camera.eye + camera.forward).to_array();
-        c
-    }), lights: Vec::new() });
+    shots.frames.push(render::Shot {
+        camera: Shots::orbit_camera(renderer.scene(), &camera, 1).frames[0].camera.clone().map(|mut c| {
+            c.eye = camera.eye.to_array();
+            c.target = (camera.eye + camera.forward).to_array();
+            c
+        }),
+        lights: Vec::new(),
+    });
     shots.frames.extend(light_moves.frames[1..].iter().cloned());
     print_frame_header();
     let stats = render_shots(&mut renderer, &shots, out, "demo", false, Exposure::Auto, None)?;
 
     let camera_frames: Vec<&FrameStats> = stats.iter().filter(|s| s.change == Some(render::Change::Camera)).collect();
     let light_frames: Vec<&FrameStats> = stats.iter().filter(|s| s.change == Some(render::Change::Lights)).collect();
-    let (cam_gi, cam_total) = (mean(camera_frames.iter().map(|s| s.gi_ms)), mean(camera_frames.iter().map(|s| s.total_ms)));
-    let (light_gi, light_total) = (mean(light_frames.iter().map(|s| s.gi_ms)), mean(light_frames.iter().map(|s| s.total_ms)));
+    let (cam_gi, cam_total) =
+        (mean(camera_frames.iter().map(|s| s.gi_ms)), mean(camera_frames.iter().map(|s| s.total_ms)));
+    let (light_gi, light_total) =
+        (mean(light_frames.iter().map(|s| s.gi_ms)), mean(light_frames.iter().map(|s| s.total_ms)));
     let threads = rayon::current_num_threads();
     println!();
-    println!("table 1 — mean global-illumination time per frame at {width}×{height} ({threads} threads; paper: 512×512 on a 2007 PC)");
+    println!(
+        "table 1 — mean global-illumination time per frame at {width}×{height} ({threads} threads; paper: 512×512 on a 2007 PC)"
+    );
     println!("{:<22} {:>14} {:>14} {:>12} {:>12}", "", "camera moving", "light moving", "paper cam.", "paper light");
-    println!("{:<22} {:>11.1} ms {:>11.1} ms {:>9} s {:>9} s", format!("scene {name}, GI"), cam_gi, light_gi, "1.3", "2.7");
+    println!(
+        "{:<22} {:>11.1} ms {:>11.1} ms {:>9} s {:>9} s",
+        format!("scene {name}, GI"),
+        cam_gi,
+        light_gi,
+        "1.3",
+        "2.7"
+    );
     println!("{:<22} {:>11.1} ms {:>11.1} ms", "  whole frame", cam_total, light_total);
     println!(
         "cache: {} points (paper's scene a: 7,382), N = {}; photons stored per light move: {}",

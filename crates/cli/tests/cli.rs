@@ -32,7 +32,8 @@ fn path(p: &Path) -> &str {
 fn bake_info_render_round_trip() {
     let dir = temp_dir("round-trip");
     let cache = dir.join("a.relume");
-    let out = relume(&["bake", "builtin:cornell-spheres", "-o", path(&cache), "--gather-rays", "32", "--seed-rays", "256"]);
+    let out =
+        relume(&["bake", "builtin:cornell-spheres", "-o", path(&cache), "--gather-rays", "32", "--seed-rays", "256"]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     assert!(String::from_utf8_lossy(&out.stdout).contains("cache points"));
     let info = relume(&["info", path(&cache)]);
@@ -41,8 +42,23 @@ fn bake_info_render_round_trip() {
     let frames = dir.join("frames");
     let stats = dir.join("stats.json");
     let out = relume(&[
-        "render", "builtin:cornell-spheres", "--cache", path(&cache), "--size", "48x32", "--orbit-light", "2", "--out", path(&frames),
-        "--stats", path(&stats), "--exr", "--photons", "5000", "--spp", "2",
+        "render",
+        "builtin:cornell-spheres",
+        "--cache",
+        path(&cache),
+        "--size",
+        "48x32",
+        "--orbit-light",
+        "2",
+        "--out",
+        path(&frames),
+        "--stats",
+        path(&stats),
+        "--exr",
+        "--photons",
+        "5000",
+        "--spp",
+        "2",
     ]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     for f in ["frame-000.png", "frame-001.png", "frame-000.exr"] {
@@ -78,24 +94,64 @@ fn user_errors_are_one_clear_line() {
 
     // A cache for scene a used with scene b.
     let cache = dir.join("a.relume");
-    assert!(relume(&["bake", "builtin:cornell-spheres", "-o", path(&cache), "--gather-rays", "16", "--seed-rays", "128"]).status.success());
-    fails_with(&relume(&["render", "builtin:cornell-dragon", "--cache", path(&cache), "--out", path(&dir)]), &["baked for another scene"]);
-    fails_with(&relume(&["render", "builtin:cornell-spheres", "--cache", "/nonexistent/c.relume", "--out", path(&dir)]), &["/nonexistent/c.relume"]);
+    assert!(
+        relume(&["bake", "builtin:cornell-spheres", "-o", path(&cache), "--gather-rays", "16", "--seed-rays", "128"])
+            .status
+            .success()
+    );
+    fails_with(
+        &relume(&["render", "builtin:cornell-dragon", "--cache", path(&cache), "--out", path(&dir)]),
+        &["baked for another scene"],
+    );
+    fails_with(
+        &relume(&["render", "builtin:cornell-spheres", "--cache", "/nonexistent/c.relume", "--out", path(&dir)]),
+        &["/nonexistent/c.relume"],
+    );
     let garbage = dir.join("garbage.relume");
     std::fs::write(&garbage, b"garbage").unwrap();
     fails_with(&relume(&["info", path(&garbage)]), &["not a relume cache"]);
 
     let shots = dir.join("shots.json");
     std::fs::write(&shots, r#"{ "frames": [ { "camera": { "eye": [0, 0, 0] } } ] }"#).unwrap();
-    fails_with(&relume(&["render", "builtin:cornell-spheres", "--cache", path(&cache), "--shots", path(&shots), "--out", path(&dir)]), &["shots.json", "target"]);
-    fails_with(&relume(&["render", "builtin:cornell-spheres", "--cache", path(&cache), "--size", "0x5", "--out", path(&dir)]), &["--size"]);
+    fails_with(
+        &relume(&[
+            "render",
+            "builtin:cornell-spheres",
+            "--cache",
+            path(&cache),
+            "--shots",
+            path(&shots),
+            "--out",
+            path(&dir),
+        ]),
+        &["shots.json", "target"],
+    );
+    fails_with(
+        &relume(&["render", "builtin:cornell-spheres", "--cache", path(&cache), "--size", "0x5", "--out", path(&dir)]),
+        &["--size"],
+    );
 
     // An output directory that cannot be made (a file is in the way).
     let blocker = dir.join("file");
     std::fs::write(&blocker, b"").unwrap();
     let out_dir = blocker.join("frames");
-    fails_with(&relume(&["render", "builtin:cornell-spheres", "--cache", path(&cache), "--out", path(&out_dir)]), &["cannot create output directory"]);
-    fails_with(&relume(&["bake", "builtin:cornell-spheres", "-o", path(&out_dir.join("x.relume")), "--gather-rays", "8", "--seed-rays", "64"]), &["x.relume"]);
+    fails_with(
+        &relume(&["render", "builtin:cornell-spheres", "--cache", path(&cache), "--out", path(&out_dir)]),
+        &["cannot create output directory"],
+    );
+    fails_with(
+        &relume(&[
+            "bake",
+            "builtin:cornell-spheres",
+            "-o",
+            path(&out_dir.join("x.relume")),
+            "--gather-rays",
+            "8",
+            "--seed-rays",
+            "64",
+        ]),
+        &["x.relume"],
+    );
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
@@ -133,9 +189,25 @@ fn a_camera_less_room_is_seen_from_its_open_side() {
     let file = dir.join("box.glb");
     std::fs::write(&file, geometry::export_glb(&scene)).unwrap();
     let cache = dir.join("box.relume");
-    assert!(relume(&["bake", path(&file), "-o", path(&cache), "--gather-rays", "16", "--seed-rays", "128"]).status.success());
+    assert!(
+        relume(&["bake", path(&file), "-o", path(&cache), "--gather-rays", "16", "--seed-rays", "128"])
+            .status
+            .success()
+    );
     let frames = dir.join("frames");
-    let out = relume(&["render", path(&file), "--cache", path(&cache), "--size", "32x32", "--spp", "1", "--exr", "--out", path(&frames)]);
+    let out = relume(&[
+        "render",
+        path(&file),
+        "--cache",
+        path(&cache),
+        "--size",
+        "32x32",
+        "--spp",
+        "1",
+        "--exr",
+        "--out",
+        path(&frames),
+    ]);
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "{stderr}");
     assert!(!stderr.contains("is black"), "{stderr}");

@@ -60,8 +60,13 @@ fn horizontal_shift(before: &Screenshot, after: &Screenshot) -> i64 {
 fn the_viewer_follows_keys_and_mouse() {
     if let Some(tool) = tests::xvfb::missing_tool() {
         let required = std::env::var("RELUME_REQUIRE_XVFB").is_ok_and(|v| v == "1");
-        assert!(!required, "{tool} is not installed, and RELUME_REQUIRE_XVFB=1 requires this test to run (apt-get install xvfb xdotool x11-apps)");
-        eprintln!("SKIPPED the viewer end-to-end test: {tool} is not installed (apt-get install xvfb xdotool x11-apps)");
+        assert!(
+            !required,
+            "{tool} is not installed, and RELUME_REQUIRE_XVFB=1 requires this test to run (apt-get install xvfb xdotool x11-apps)"
+        );
+        eprintln!(
+            "SKIPPED the viewer end-to-end test: {tool} is not installed (apt-get install xvfb xdotool x11-apps)"
+        );
         return;
     }
     let dir = tests::temp_dir("view");
@@ -77,7 +82,21 @@ fn the_viewer_follows_keys_and_mouse() {
 
     let display = Display::start(640, 480).unwrap();
     let (cache_arg, out_arg) = (cache.to_string_lossy().into_owned(), dir.to_string_lossy().into_owned());
-    let args = ["view", "builtin:cornell-spheres", "--cache", &cache_arg, "--size", "256x256", "--no-overlay", "--max-spp", "8", "--photons", "20000", "--out", &out_arg];
+    let args = [
+        "view",
+        "builtin:cornell-spheres",
+        "--cache",
+        &cache_arg,
+        "--size",
+        "256x256",
+        "--no-overlay",
+        "--max-spp",
+        "8",
+        "--photons",
+        "20000",
+        "--out",
+        &out_arg,
+    ];
     let mut viewer = Viewer::start(&exe(), &args, &[], &display, TIMEOUT).unwrap();
     let at_rest = viewer.settled_screenshot(&display, " first:", TIMEOUT).unwrap();
     assert_eq!((at_rest.width, at_rest.height), (256, 256));
@@ -96,7 +115,10 @@ fn the_viewer_follows_keys_and_mouse() {
     let (brighter, darker, change) = centroids_of_change(&at_rest, &light_moved);
     eprintln!("light moved: mean |Δ| {change:.2}, brighter at x = {brighter:.1}, darker at x = {darker:.1}");
     assert!(change > 1.0, "moving the light changed the picture (mean |Δ| {change:.2} of 255)");
-    assert!(brighter > darker + 10.0, "the picture got brighter right of where it got darker: brighter at x = {brighter:.1}, darker at x = {darker:.1}");
+    assert!(
+        brighter > darker + 10.0,
+        "the picture got brighter right of where it got darker: brighter at x = {brighter:.1}, darker at x = {darker:.1}"
+    );
     let light_frames = viewer.log.iter().filter(|l| l.contains(" lights:")).count();
     assert!(light_frames >= 2, "held keys give a stream of frames, not one jump: {light_frames} light frames");
 
@@ -112,7 +134,10 @@ fn the_viewer_follows_keys_and_mouse() {
     let panned = viewer.settled_screenshot(&display, " camera:", TIMEOUT).unwrap();
     let shift = horizontal_shift(&light_moved, &panned);
     eprintln!("panned: picture moved {shift} px");
-    assert!((15..=60).contains(&shift), "a 30-pixel drag right moves the picture right by about that much: measured {shift} px");
+    assert!(
+        (15..=60).contains(&shift),
+        "a 30-pixel drag right moves the picture right by about that much: measured {shift} px"
+    );
 
     // P saves the picture as PNG and EXR, C appends the view to a shots file.
     display.xdotool(&["key", "p", "c"]).unwrap();
@@ -144,10 +169,20 @@ fn without_a_display_the_viewer_says_so() {
         .unwrap();
     assert_eq!(out.status.code(), Some(1));
     let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(stderr.contains("no display") && stderr.contains("relume render") && !stderr.contains("panicked"), "{stderr}");
+    assert!(
+        stderr.contains("no display") && stderr.contains("relume render") && !stderr.contains("panicked"),
+        "{stderr}"
+    );
     // A display that is named but does not exist is the same clear error.
-    let out = Command::new(exe()).args(["view", "builtin:cornell-spheres", "--cache", "/nonexistent.relume"]).env("DISPLAY", ":149").output().unwrap();
+    let out = Command::new(exe())
+        .args(["view", "builtin:cornell-spheres", "--cache", "/nonexistent.relume"])
+        .env("DISPLAY", ":149")
+        .output()
+        .unwrap();
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(1), "{stderr}");
-    assert!(stderr.contains("no display") && stderr.contains("Failed to open connection") && !stderr.contains("panicked"), "{stderr}");
+    assert!(
+        stderr.contains("no display") && stderr.contains("Failed to open connection") && !stderr.contains("panicked"),
+        "{stderr}"
+    );
 }

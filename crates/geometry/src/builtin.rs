@@ -121,7 +121,9 @@ fn cornell_box_parts(name: &str) -> SceneParts {
     parts.normals = vec![Vec3::ZERO; parts.positions.len()];
     parts.uvs = vec![Vec2::ZERO; parts.positions.len()];
     let yfov = 2.0 * (0.0125f32 / 0.035).atan();
-    parts.cameras.push(Camera::look_at("cornell", Vec3::new(0.278, 0.273, -0.8), Vec3::new(0.278, 0.273, 0.0), Vec3::Y, yfov).unwrap());
+    parts.cameras.push(
+        Camera::look_at("cornell", Vec3::new(0.278, 0.273, -0.8), Vec3::new(0.278, 0.273, 0.0), Vec3::Y, yfov).unwrap(),
+    );
     parts
 }
 
@@ -197,12 +199,17 @@ pub fn parse_ply(text: &str) -> Result<PlyMesh, String> {
             _ => {}
         }
     }
-    let axis = |name: &str| vertex_properties.iter().position(|p| p == name).ok_or(format!("PLY vertices have no {name}"));
+    let axis =
+        |name: &str| vertex_properties.iter().position(|p| p == name).ok_or(format!("PLY vertices have no {name}"));
     let (ix, iy, iz) = (axis("x")?, axis("y")?, axis("z")?);
     let mut positions = Vec::with_capacity(n_vertices);
     for k in 0..n_vertices {
         let line = lines.next().ok_or(format!("PLY ends at vertex {k} of {n_vertices}"))?;
-        let values: Vec<f32> = line.split_whitespace().map(|w| w.parse::<f32>()).collect::<Result<_, _>>().map_err(|e| format!("vertex {k}: {e}"))?;
+        let values: Vec<f32> = line
+            .split_whitespace()
+            .map(|w| w.parse::<f32>())
+            .collect::<Result<_, _>>()
+            .map_err(|e| format!("vertex {k}: {e}"))?;
         if values.len() < vertex_properties.len() {
             return Err(format!("vertex {k} has {} values, expected {}", values.len(), vertex_properties.len()));
         }
@@ -211,7 +218,11 @@ pub fn parse_ply(text: &str) -> Result<PlyMesh, String> {
     let mut triangles = Vec::with_capacity(n_faces);
     for k in 0..n_faces {
         let line = lines.next().ok_or(format!("PLY ends at face {k} of {n_faces}"))?;
-        let values: Vec<u32> = line.split_whitespace().map(|w| w.parse::<u32>()).collect::<Result<_, _>>().map_err(|e| format!("face {k}: {e}"))?;
+        let values: Vec<u32> = line
+            .split_whitespace()
+            .map(|w| w.parse::<u32>())
+            .collect::<Result<_, _>>()
+            .map_err(|e| format!("face {k}: {e}"))?;
         let (&count, indices) = values.split_first().ok_or(format!("face {k} is empty"))?;
         if indices.len() != count as usize || count < 3 {
             return Err(format!("face {k} is malformed"));
@@ -259,7 +270,8 @@ mod tests {
     fn scene_b_stands_the_dragon_on_the_floor() {
         let scene = cornell_dragon();
         assert_eq!(scene.n_triangles(), 12 + 47_794);
-        let dragon = crate::scene::Bounds::from_points((12..scene.n_triangles() as u32).flat_map(|t| scene.vertices(t)));
+        let dragon =
+            crate::scene::Bounds::from_points((12..scene.n_triangles() as u32).flat_map(|t| scene.vertices(t)));
         assert!(dragon.min.y.abs() < 1e-6);
         assert!(dragon.min.x > 0.0 && dragon.max.x < 0.556 && dragon.min.z > 0.0 && dragon.max.z < 0.559);
         assert!(scene.normals().iter().all(|n| n.is_normalized()));

@@ -136,7 +136,8 @@ impl Bvh {
         let bounds = scene.bounds();
         let extent = if bounds.is_empty() { 1.0 } else { bounds.extent().max(f32::MIN_POSITIVE) };
         let offset_floor = extent * OFFSET_RELATIVE;
-        let vertices: Vec<TriangleVertices> = (0..scene.n_triangles() as u32).map(|t| scene.vertices(t).map(Vec3A::from)).collect();
+        let vertices: Vec<TriangleVertices> =
+            (0..scene.n_triangles() as u32).map(|t| scene.vertices(t).map(Vec3A::from)).collect();
         let boxes: Vec<PaddedBox> = vertices
             .iter()
             .map(|v| PaddedBox(if pad { padded_aabb(v, offset_floor * 0.25) } else { Aabb::from_points(v) }))
@@ -296,7 +297,6 @@ impl Bvh {
         (distance > 0.0).then(|| Ray::new(origin, direction, distance))
     }
 }
-
 
 /// The per-ray part of the watertight ray/triangle test (Woop, Benthin, Wald 2013): a shear
 /// that maps the ray to the +z axis, so edge tests are exact 2D sign tests that two triangles
@@ -629,10 +629,16 @@ mod tests {
     fn node_visits_do_not_grow_with_wall_tessellation() {
         let (coarse, fine) = (8, 96);
         // Our parameters without padding: healthy on their own (log growth).
-        let ours = (visits_in_tessellated_box(coarse, build_params(), false), visits_in_tessellated_box(fine, build_params(), false));
+        let ours = (
+            visits_in_tessellated_box(coarse, build_params(), false),
+            visits_in_tessellated_box(fine, build_params(), false),
+        );
         assert!(ours.1 < 2.0 * ours.0 + 2.0, "ours, unpadded: {ours:?}");
         // What we build: parameters and padding.
-        let built = (visits_in_tessellated_box(coarse, build_params(), true), visits_in_tessellated_box(fine, build_params(), true));
+        let built = (
+            visits_in_tessellated_box(coarse, build_params(), true),
+            visits_in_tessellated_box(fine, build_params(), true),
+        );
         assert!(built.1 < 2.0 * built.0 + 2.0, "ours, padded: {built:?}");
         // The pitfall is real: the stock preset on flat boxes degenerates (this is what the
         // assertions above would see if `search_depth_threshold = 0` were dropped).
@@ -640,7 +646,10 @@ mod tests {
             visits_in_tessellated_box(coarse, BvhBuildParams::fast_build(), false),
             visits_in_tessellated_box(fine, BvhBuildParams::fast_build(), false),
         );
-        assert!(stock.1 > 4.0 * stock.0, "stock fast_build no longer degenerates: {stock:?}; the workaround may be obsolete");
+        assert!(
+            stock.1 > 4.0 * stock.0,
+            "stock fast_build no longer degenerates: {stock:?}; the workaround may be obsolete"
+        );
     }
 
     /// Pitfall 4: without padding, a ray through the corner where flat leaf boxes meet can
@@ -650,7 +659,11 @@ mod tests {
         let mut parts = SceneParts { materials: vec![Material::diffuse("m", Vec3::ONE)], ..Default::default() };
         add_grid(&mut parts, 12, 0.0, 2.0);
         let scene = Scene::from_parts(parts, NonFinitePolicy::Reject).unwrap().0;
-        let ray = Ray::new(Vec3::new(0.22055171, 0.29727578, 0.8724968), Vec3::new(-0.23270611, -0.3136584, -0.9205793).normalize(), f32::INFINITY);
+        let ray = Ray::new(
+            Vec3::new(0.22055171, 0.29727578, 0.8724968),
+            Vec3::new(-0.23270611, -0.3136584, -0.9205793).normalize(),
+            f32::INFINITY,
+        );
         assert!(brute_force_closest_hit(&scene, &ray).is_some());
         assert!(Bvh::build(&scene).closest_hit(&ray).is_some());
         // Unpadded boxes lose it (documenting that the padding is what keeps it).
@@ -672,7 +685,10 @@ mod tests {
         let (occluded, visits) = bvh.occluded_counting(&through_all);
         let (_, closest_visits) = bvh.closest_hit_counting(&through_all);
         assert!(occluded);
-        assert!(visits <= closest_visits && visits < 16, "{visits} visits for an occlusion query ended by its first triangle (closest hit: {closest_visits})");
+        assert!(
+            visits <= closest_visits && visits < 16,
+            "{visits} visits for an occlusion query ended by its first triangle (closest hit: {closest_visits})"
+        );
     }
 
     #[test]

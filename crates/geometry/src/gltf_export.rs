@@ -50,7 +50,9 @@ pub fn export_glb(scene: &Scene) -> Vec<u8> {
         let end = start + ids[start..].iter().position(|&m| m != material).unwrap_or(ids.len() - start);
         let indices = &scene.triangles()[start..end];
         let v = push_view(&mut bin, bytemuck::cast_slice(indices), Some(ELEMENT_ARRAY_BUFFER));
-        accessors.push(json!({ "bufferView": v, "componentType": UNSIGNED_INT, "count": indices.len() * 3, "type": "SCALAR" }));
+        accessors.push(
+            json!({ "bufferView": v, "componentType": UNSIGNED_INT, "count": indices.len() * 3, "type": "SCALAR" }),
+        );
         primitives.push(json!({ "attributes": { "POSITION": 0, "NORMAL": 1, "TEXCOORD_0": 2 },
             "indices": accessors.len() - 1, "material": material, "mode": 4 }));
         start = end;
@@ -87,7 +89,8 @@ pub fn export_glb(scene: &Scene) -> Vec<u8> {
                 let strength = m.emission.max_element();
                 material["emissiveFactor"] = json!((m.emission / strength).to_array());
                 if strength != 1.0 {
-                    extensions.insert("KHR_materials_emissive_strength".into(), json!({ "emissiveStrength": strength }));
+                    extensions
+                        .insert("KHR_materials_emissive_strength".into(), json!({ "emissiveStrength": strength }));
                     use_extension("KHR_materials_emissive_strength");
                 }
             }
@@ -209,11 +212,19 @@ mod tests {
     #[test]
     fn export_then_import_is_the_same_scene() {
         let mut scene = crate::builtin::cornell_spheres();
-        scene.lights.push(Light { name: "key".into(), intensity: Vec3::new(2.0, 1.0, 0.5), kind: LightKind::Point { position: Vec3::new(0.2, 0.4, 0.3) } });
+        scene.lights.push(Light {
+            name: "key".into(),
+            intensity: Vec3::new(2.0, 1.0, 0.5),
+            kind: LightKind::Point { position: Vec3::new(0.2, 0.4, 0.3) },
+        });
         scene.lights.push(Light {
             name: "spot".into(),
             intensity: Vec3::splat(3.0),
-            kind: LightKind::Spot { position: Vec3::new(0.1, 0.5, 0.1), direction: Vec3::new(0.3, -1.0, 0.2).normalize(), cone: SpotCone { inner_cone: 0.2, outer_cone: 0.6 } },
+            kind: LightKind::Spot {
+                position: Vec3::new(0.1, 0.5, 0.1),
+                direction: Vec3::new(0.3, -1.0, 0.2).normalize(),
+                cone: SpotCone { inner_cone: 0.2, outer_cone: 0.6 },
+            },
         });
         let bytes = export_glb(&scene);
         let (back, report) = import_gltf_slice(&bytes, "memory.glb", ImportOptions::default()).unwrap();
@@ -240,14 +251,21 @@ mod tests {
         for (a, b) in back.lights.iter().zip(&scene.lights) {
             assert!((a.intensity - b.intensity).length() < 1e-5);
             match (a.kind, b.kind) {
-                (LightKind::Point { position: p }, LightKind::Point { position: q }) => assert!((p - q).length() < 1e-6),
-                (LightKind::Spot { position: p, direction: d, cone: c }, LightKind::Spot { position: q, direction: e, cone: f }) => {
+                (LightKind::Point { position: p }, LightKind::Point { position: q }) => {
+                    assert!((p - q).length() < 1e-6)
+                }
+                (
+                    LightKind::Spot { position: p, direction: d, cone: c },
+                    LightKind::Spot { position: q, direction: e, cone: f },
+                ) => {
                     assert!((p - q).length() < 1e-6 && (d - e).length() < 1e-5 && c == f)
                 }
                 other => panic!("light kinds differ: {other:?}"),
             }
         }
         let (c, d) = (&back.cameras[0], &scene.cameras[0]);
-        assert!((c.eye - d.eye).length() < 1e-6 && (c.forward - d.forward).length() < 1e-5 && (c.up - d.up).length() < 1e-5);
+        assert!(
+            (c.eye - d.eye).length() < 1e-6 && (c.forward - d.forward).length() < 1e-5 && (c.up - d.up).length() < 1e-5
+        );
     }
 }

@@ -14,8 +14,8 @@
 //! - perspective cameras keep their `yfov`; orthographic cameras are skipped with a warning.
 
 use crate::scene::{
-    Camera, ImportReport, Light, LightKind, Material, NonFinitePolicy, Scene, SceneError, SceneParts, Specular, SpotCone,
-    Texture,
+    Camera, ImportReport, Light, LightKind, Material, NonFinitePolicy, Scene, SceneError, SceneParts, Specular,
+    SpotCone, Texture,
 };
 use glam::{Affine3A, Mat3, Mat4, Vec2, Vec3};
 use std::collections::HashMap;
@@ -72,13 +72,21 @@ pub fn import_gltf(path: &Path, options: ImportOptions) -> Result<(Scene, Import
 }
 
 /// Reads a `.glb` (or self-contained `.gltf`) from memory; `name` is used in error messages.
-pub fn import_gltf_slice(bytes: &[u8], name: &str, options: ImportOptions) -> Result<(Scene, ImportReport), ImportError> {
+pub fn import_gltf_slice(
+    bytes: &[u8],
+    name: &str,
+    options: ImportOptions,
+) -> Result<(Scene, ImportReport), ImportError> {
     let error = |kind: ImportErrorKind| ImportError { path: PathBuf::from(name), kind };
     let gltf = gltf::Gltf::from_slice(bytes).map_err(|e| error(e.into()))?;
     import_document(gltf, None, options).map_err(error)
 }
 
-fn import_document(gltf: gltf::Gltf, base: Option<&Path>, options: ImportOptions) -> Result<(Scene, ImportReport), ImportErrorKind> {
+fn import_document(
+    gltf: gltf::Gltf,
+    base: Option<&Path>,
+    options: ImportOptions,
+) -> Result<(Scene, ImportReport), ImportErrorKind> {
     let gltf::Gltf { document, blob } = gltf;
     for required in document.extensions_required() {
         if !SUPPORTED_EXTENSIONS.contains(&required) {
@@ -89,12 +97,17 @@ fn import_document(gltf: gltf::Gltf, base: Option<&Path>, options: ImportOptions
     if let Some(base) = base {
         for buffer in document.buffers() {
             if let gltf::buffer::Source::Uri(uri) = buffer.source()
-                && !uri.starts_with("data:") {
-                    let file = base.join(uri);
-                    if let Err(e) = std::fs::metadata(&file) {
-                        return Err(ImportErrorKind::MissingBuffer { buffer: buffer.index(), uri: uri.to_owned(), reason: e.to_string() });
-                    }
+                && !uri.starts_with("data:")
+            {
+                let file = base.join(uri);
+                if let Err(e) = std::fs::metadata(&file) {
+                    return Err(ImportErrorKind::MissingBuffer {
+                        buffer: buffer.index(),
+                        uri: uri.to_owned(),
+                        reason: e.to_string(),
+                    });
                 }
+            }
         }
     }
     let buffers = gltf::import_buffers(&document, base, blob)?;
@@ -112,7 +125,11 @@ fn import_document(gltf: gltf::Gltf, base: Option<&Path>, options: ImportOptions
         let mut converted = converted;
         if let Some(info) = material.pbr_metallic_roughness().base_color_texture() {
             if info.tex_coord() != 0 {
-                report.warnings.push(format!("material \"{}\" uses TEXCOORD_{}; relume reads TEXCOORD_0", converted.name, info.tex_coord()));
+                report.warnings.push(format!(
+                    "material \"{}\" uses TEXCOORD_{}; relume reads TEXCOORD_0",
+                    converted.name,
+                    info.tex_coord()
+                ));
             }
             let image = info.texture().source().index();
             let texture = match texture_of_image.get(&image) {
@@ -160,7 +177,19 @@ fn import_document(gltf: gltf::Gltf, base: Option<&Path>, options: ImportOptions
                     },
                     |i| i as u32,
                 );
-                add_primitive(&mut parts, &mut vertex_bases, node.index(), &primitive, &buffers, world, material, &mesh_name, p, options, &mut report)?;
+                add_primitive(
+                    &mut parts,
+                    &mut vertex_bases,
+                    node.index(),
+                    &primitive,
+                    &buffers,
+                    world,
+                    material,
+                    &mesh_name,
+                    p,
+                    options,
+                    &mut report,
+                )?;
             }
         }
         let affine = Affine3A::from_mat4(world);
@@ -171,31 +200,40 @@ fn import_document(gltf: gltf::Gltf, base: Option<&Path>, options: ImportOptions
             let direction = Vec3::from(affine.transform_vector3a(-glam::Vec3A::Z)).try_normalize();
             let kind = match light.kind() {
                 gltf::khr_lights_punctual::Kind::Point => Some(LightKind::Point { position }),
-                gltf::khr_lights_punctual::Kind::Directional => direction.map(|direction| LightKind::Directional { direction }),
-                gltf::khr_lights_punctual::Kind::Spot { inner_cone_angle, outer_cone_angle } => direction.map(|direction| LightKind::Spot {
-                    position,
-                    direction,
-                    cone: SpotCone { inner_cone: inner_cone_angle, outer_cone: outer_cone_angle },
-                }),
+                gltf::khr_lights_punctual::Kind::Directional => {
+                    direction.map(|direction| LightKind::Directional { direction })
+                }
+                gltf::khr_lights_punctual::Kind::Spot { inner_cone_angle, outer_cone_angle } => {
+                    direction.map(|direction| LightKind::Spot {
+                        position,
+                        direction,
+                        cone: SpotCone { inner_cone: inner_cone_angle, outer_cone: outer_cone_angle },
+                    })
+                }
             };
             match kind {
                 Some(kind) => parts.lights.push(Light { name, intensity, kind }),
                 None => return Err(ImportErrorKind::BadTransform { node: node_name.clone() }),
             }
             if light.range().is_some() {
-                report.warnings.push(format!("light \"{}\": range is ignored (light falls off as 1/d²)", parts.lights.last().unwrap().name));
+                report.warnings.push(format!(
+                    "light \"{}\": range is ignored (light falls off as 1/d²)",
+                    parts.lights.last().unwrap().name
+                ));
             }
         }
         if let Some(camera) = node.camera() {
             let name = camera.name().map_or_else(|| format!("camera #{}", camera.index()), str::to_owned);
             match camera.projection() {
-                gltf::camera::Projection::Perspective(perspective) => match Camera::from_transform(&name, affine, perspective.yfov()) {
-                    Some(c) => parts.cameras.push(c),
-                    None => return Err(ImportErrorKind::BadTransform { node: node_name }),
-                },
-                gltf::camera::Projection::Orthographic(_) => {
-                    report.warnings.push(format!("camera \"{name}\" is orthographic; relume renders perspective cameras only, skipped"))
+                gltf::camera::Projection::Perspective(perspective) => {
+                    match Camera::from_transform(&name, affine, perspective.yfov()) {
+                        Some(c) => parts.cameras.push(c),
+                        None => return Err(ImportErrorKind::BadTransform { node: node_name }),
+                    }
                 }
+                gltf::camera::Projection::Orthographic(_) => report.warnings.push(format!(
+                    "camera \"{name}\" is orthographic; relume renders perspective cameras only, skipped"
+                )),
             }
         }
     }
@@ -226,7 +264,14 @@ fn convert_material(material: &gltf::Material, report: &mut ImportReport) -> Mat
     } else {
         Specular::None
     };
-    Material { name, albedo: Vec3::new(r, g, b), albedo_texture: None, emission, double_sided: material.double_sided(), specular }
+    Material {
+        name,
+        albedo: Vec3::new(r, g, b),
+        albedo_texture: None,
+        emission,
+        double_sided: material.double_sided(),
+        specular,
+    }
 }
 
 /// sRGB-encoded 8/16-bit image → linear RGB texels.
@@ -291,8 +336,9 @@ fn add_primitive(
     use gltf::Semantic;
     use gltf::mesh::Mode;
     let reader = primitive.reader(|b| Some(&buffers[b.index()]));
-    let position_accessor =
-        primitive.get(&Semantic::Positions).ok_or_else(|| ImportErrorKind::MissingPositions { mesh: mesh.to_owned(), primitive: p })?;
+    let position_accessor = primitive
+        .get(&Semantic::Positions)
+        .ok_or_else(|| ImportErrorKind::MissingPositions { mesh: mesh.to_owned(), primitive: p })?;
     let n = position_accessor.count();
     let key = (
         node,
@@ -310,7 +356,13 @@ fn add_primitive(
     let triangles: Vec<[u32; 3]> = match primitive.mode() {
         Mode::Triangles => indices.chunks_exact(3).map(|t| [t[0], t[1], t[2]]).collect(),
         Mode::TriangleStrip => (2..indices.len())
-            .map(|i| if i % 2 == 0 { [indices[i - 2], indices[i - 1], indices[i]] } else { [indices[i - 1], indices[i - 2], indices[i]] })
+            .map(|i| {
+                if i % 2 == 0 {
+                    [indices[i - 2], indices[i - 1], indices[i]]
+                } else {
+                    [indices[i - 1], indices[i - 2], indices[i]]
+                }
+            })
             .collect(),
         Mode::TriangleFan => (2..indices.len()).map(|i| [indices[0], indices[i - 1], indices[i]]).collect(),
         other => {
@@ -329,9 +381,15 @@ fn add_primitive(
                 .map(Vec3::from)
                 .collect();
             if options.non_finite == NonFinitePolicy::Reject
-                && let Some(vertex) = positions.iter().position(|v| !v.is_finite()) {
-                    return Err(ImportErrorKind::NonFiniteVertex { mesh: mesh.to_owned(), primitive: p, vertex, position: positions[vertex] });
-                }
+                && let Some(vertex) = positions.iter().position(|v| !v.is_finite())
+            {
+                return Err(ImportErrorKind::NonFiniteVertex {
+                    mesh: mesh.to_owned(),
+                    primitive: p,
+                    vertex,
+                    position: positions[vertex],
+                });
+            }
             let normals: Option<Vec<Vec3>> = reader.read_normals().map(|n| n.map(Vec3::from).collect());
             let uvs: Option<Vec<Vec2>> = reader.read_tex_coords(0).map(|t| t.into_f32().map(Vec2::from).collect());
             // The identity is applied by not applying it, so that a file relume wrote reads

@@ -37,8 +37,8 @@ pub use bvh::{Bvh, Hit, Ray};
 pub use gltf_export::export_glb;
 pub use gltf_import::{ImportError, ImportErrorKind, ImportOptions, import_gltf, import_gltf_slice};
 pub use scene::{
-    Bounds, Camera, Emitter, ImagePlane, ImportReport, Light, LightKind, Material, NonFinitePolicy, Scene, SceneError, SceneParts,
-    Specular, SpotCone, SurfacePoint, Texture, TriangleId,
+    Bounds, Camera, Emitter, ImagePlane, ImportReport, Light, LightKind, Material, NonFinitePolicy, Scene, SceneError,
+    SceneParts, Specular, SpotCone, SurfacePoint, Texture, TriangleId,
 };
 
 /// Loads a scene named as the CLI accepts it: `builtin:NAME` or a `.gltf`/`.glb` path.

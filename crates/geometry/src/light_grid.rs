@@ -61,7 +61,13 @@ pub struct LightGrid {
 #[inline]
 fn face_coordinates(d: Vec3) -> (usize, f32, f32) {
     let a = d.abs();
-    let axis = if a.x >= a.y && a.x >= a.z { 0 } else if a.y >= a.z { 1 } else { 2 };
+    let axis = if a.x >= a.y && a.x >= a.z {
+        0
+    } else if a.y >= a.z {
+        1
+    } else {
+        2
+    };
     let major = d[axis];
     let face = 2 * axis + (major < 0.0) as usize;
     let inv = 1.0 / major.abs();
@@ -72,7 +78,8 @@ impl LightGrid {
     /// The grid of a light at `light`, `resolution`² texels per cube face.
     pub fn build(scene: &Scene, light: Vec3, resolution: u32) -> LightGrid {
         let res = resolution.max(1) as usize;
-        let vertices: Vec<[Vec3A; 3]> = (0..scene.n_triangles() as u32).map(|t| scene.vertices(t).map(Vec3A::from)).collect();
+        let vertices: Vec<[Vec3A; 3]> =
+            (0..scene.n_triangles() as u32).map(|t| scene.vertices(t).map(Vec3A::from)).collect();
         let near = scene.bounds().extent() * 1e-7;
         // Per triangle: the texel rectangles it touches on each face, and its distance bound.
         let rects: Vec<(f32, Rects)> = vertices
@@ -120,7 +127,9 @@ impl LightGrid {
                     }
                     // Texel range of the rectangle grown by MARGIN texels (rounding at texel
                     // and face edges, and the turn of a ray passing the light off-centre).
-                    let texel = |x: f32| ((((x + 1.0) * 0.5 * res as f32).floor()) as isize).clamp(0, res as isize - 1) as usize;
+                    let texel = |x: f32| {
+                        ((((x + 1.0) * 0.5 * res as f32).floor()) as isize).clamp(0, res as isize - 1) as usize
+                    };
                     let m = 2.0 * MARGIN / res as f32;
                     let (u0, v0, u1, v1) = (texel(lo[0] - m), texel(lo[1] - m), texel(hi[0] + m), texel(hi[1] + m));
                     faces.list[faces.n] = (face, [u0, u1, v0, v1]);
@@ -139,7 +148,8 @@ impl LightGrid {
         let coordinates = b.min.abs().max(b.max.abs()).max_element().max(light.abs().max_element());
         let delta = 4e-6 * (coordinates + b.extent()) + 1e-6 * b.extent();
         let near_radius = 2.0 * delta * 3.0 * res as f32 / (2.0 * MARGIN);
-        let near: Vec<u32> = rects.iter().enumerate().filter(|(_, r)| r.0 < near_radius).map(|(t, _)| t as u32).collect();
+        let near: Vec<u32> =
+            rects.iter().enumerate().filter(|(_, r)| r.0 < near_radius).map(|(t, _)| t as u32).collect();
         let n_texels = 6 * res * res;
         let mut counts = vec![0u32; n_texels + 1];
         for (_, faces) in &rects {
@@ -231,7 +241,12 @@ mod tests {
             let mut rng = Rng::for_index(7, 0);
             // Three lights in the open, one 10⁻⁴ extents in front of the back wall (its
             // triangles are in the grid's always-tested near list).
-            let mut lights: Vec<Vec3> = (0..3).map(|i| b.min + (b.max - b.min) * Vec3::new(0.2 + 0.3 * i as f32, 0.9 - 0.2 * i as f32, 0.3 + 0.2 * i as f32)).collect();
+            let mut lights: Vec<Vec3> = (0..3)
+                .map(|i| {
+                    b.min
+                        + (b.max - b.min) * Vec3::new(0.2 + 0.3 * i as f32, 0.9 - 0.2 * i as f32, 0.3 + 0.2 * i as f32)
+                })
+                .collect();
             lights.push(Vec3::new(0.5 * (b.min.x + b.max.x), 0.5 * (b.min.y + b.max.y), b.max.z - 1e-4 * b.extent()));
             for (light_index, &light) in lights.iter().enumerate() {
                 let grid = LightGrid::build(&scene, light, 128);
@@ -254,7 +269,10 @@ mod tests {
                     n += 1;
                 }
                 if light_index < 3 {
-                    assert!(occluded > n / 20 && occluded < n * 19 / 20, "{name}: a mix of lit and shadowed points ({occluded} of {n})");
+                    assert!(
+                        occluded > n / 20 && occluded < n * 19 / 20,
+                        "{name}: a mix of lit and shadowed points ({occluded} of {n})"
+                    );
                 }
             }
         }
@@ -262,7 +280,16 @@ mod tests {
 
     #[test]
     fn faces_cover_all_directions() {
-        for d in [Vec3::X, -Vec3::X, Vec3::Y, -Vec3::Y, Vec3::Z, -Vec3::Z, Vec3::new(1.0, 1.0, 1.0), Vec3::new(-0.3, 0.2, -0.9)] {
+        for d in [
+            Vec3::X,
+            -Vec3::X,
+            Vec3::Y,
+            -Vec3::Y,
+            Vec3::Z,
+            -Vec3::Z,
+            Vec3::new(1.0, 1.0, 1.0),
+            Vec3::new(-0.3, 0.2, -0.9),
+        ] {
             let (face, u, v) = face_coordinates(d);
             assert!(face < 6 && (-1.0..=1.0).contains(&u) && (-1.0..=1.0).contains(&v), "{d}");
         }

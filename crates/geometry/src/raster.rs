@@ -58,10 +58,14 @@ pub fn visible_triangles_at(scene: &Scene, camera: &Camera, width: u32, height: 
     // rasteriser tests.
     let (cx, cy) = (0.5 * width as f32 + 0.5 - offset.x, 0.5 * height as f32 + 0.5 - offset.y);
     let eye = camera.eye;
-    let view: Vec<Vec3> = scene.positions().par_iter().map(|&v| {
-        let d = v - eye;
-        Vec3::new(d.dot(right), d.dot(up), d.dot(forward))
-    }).collect();
+    let view: Vec<Vec3> = scene
+        .positions()
+        .par_iter()
+        .map(|&v| {
+            let d = v - eye;
+            Vec3::new(d.dot(right), d.dot(up), d.dot(forward))
+        })
+        .collect();
     let bounds = scene.bounds();
     let near = (bounds.extent() * 1e-6).max(f32::MIN_POSITIVE);
     let project = |v: Vec3| (Vec2::new(cx + sx * v.x / v.z, cy - sy * v.y / v.z), 1.0 / v.z);
@@ -134,7 +138,8 @@ fn rasterise(tri: &ScreenTriangle, ids: &mut [u32], depth: &mut [f32], w: usize,
         return; // edge-on: the rays pass it by (the caller traces what is behind)
     }
     // Orient counter-clockwise in screen space (y down), so "inside" is E ≥ −margin·|edge|.
-    let (b, c, zb, zc, area) = if area > 0.0 { (b, c, tri.inv_z[1], tri.inv_z[2], area) } else { (c, b, tri.inv_z[2], tri.inv_z[1], -area) };
+    let (b, c, zb, zc, area) =
+        if area > 0.0 { (b, c, tri.inv_z[1], tri.inv_z[2], area) } else { (c, b, tri.inv_z[2], tri.inv_z[1], -area) };
     let za = tri.inv_z[0];
     let edges = [(b, c), (c, a), (a, b)];
     let margins = edges.map(|(p, q)| COVERAGE_MARGIN * (q - p).length());
@@ -204,7 +209,10 @@ mod tests {
     fn primary_hits_equal_the_ray_tracers() {
         let scene = crate::builtin_scene("cornell-spheres").unwrap();
         let bvh = Bvh::build(&scene);
-        let cameras = [scene.cameras[0].clone(), Camera::look_at("inside", Vec3::new(0.1, 0.1, 0.2), Vec3::new(0.4, 0.3, 0.5), Vec3::Y, 1.4).unwrap()];
+        let cameras = [
+            scene.cameras[0].clone(),
+            Camera::look_at("inside", Vec3::new(0.1, 0.1, 0.2), Vec3::new(0.4, 0.3, 0.5), Vec3::Y, 1.4).unwrap(),
+        ];
         // Pixel centres, and sub-pixel points of a jittered sub-frame.
         let offsets = [Vec2::splat(0.5), Vec2::new(0.0, 0.0), Vec2::new(0.9, 0.15)];
         for (k, (camera, offset)) in cameras.iter().flat_map(|c| offsets.iter().map(move |o| (c, *o))).enumerate() {
@@ -224,7 +232,12 @@ mod tests {
                     match (hit, reference) {
                         (None, None) => {}
                         (Some(a), Some(b)) => {
-                            assert!((a.t - b.t).abs() <= 1e-5 * b.t, "view {k}, pixel ({x}, {y}): t = {} through the rasteriser, {} traced", a.t, b.t);
+                            assert!(
+                                (a.t - b.t).abs() <= 1e-5 * b.t,
+                                "view {k}, pixel ({x}, {y}): t = {} through the rasteriser, {} traced",
+                                a.t,
+                                b.t
+                            );
                             other_triangle += (a.triangle != b.triangle) as usize;
                         }
                         (a, b) => panic!("view {k}, pixel ({x}, {y}): {a:?} through the rasteriser, {b:?} traced"),
@@ -235,7 +248,10 @@ mod tests {
             // triangle is a candidate, which must be where the ray meets nothing.
             assert!(rejected * 500 < (w * h) as usize, "view {k}: {rejected} of {} candidates rejected", w * h);
             assert!(cracks == 0, "view {k}: {cracks} pixels without a candidate see a surface");
-            assert!(other_triangle * 100 < (w * h) as usize, "view {k}: {other_triangle} pixels hit another triangle at the same distance");
+            assert!(
+                other_triangle * 100 < (w * h) as usize,
+                "view {k}: {other_triangle} pixels hit another triangle at the same distance"
+            );
         }
     }
 

@@ -286,20 +286,17 @@ mod tests {
     fn gather_directions_are_cosine_distributed() {
         for n in [200u32, 1000, 4096] {
             for offset in [GatherOffset::Paper, GatherOffset::Midpoint] {
-                let mean_cos: f64 = (0..n)
-                    .map(|i| gather_direction_local(i, n, offset, 0.0).z as f64)
-                    .sum::<f64>()
-                    / n as f64;
+                let mean_cos: f64 =
+                    (0..n).map(|i| gather_direction_local(i, n, offset, 0.0).z as f64).sum::<f64>() / n as f64;
                 // Stratified in e0: the error of the mean is O(1/N).
                 assert!((mean_cos - 2.0 / 3.0).abs() < 1.0 / n as f64, "n={n} {offset:?}: {mean_cos}");
             }
         }
         // E[cos² θ] = 1/2 checks the shape beyond the mean.
         let n = 4096;
-        let mean_cos2: f64 = (0..n)
-            .map(|i| (gather_direction_local(i, n, GatherOffset::Midpoint, 0.0).z as f64).powi(2))
-            .sum::<f64>()
-            / n as f64;
+        let mean_cos2: f64 =
+            (0..n).map(|i| (gather_direction_local(i, n, GatherOffset::Midpoint, 0.0).z as f64).powi(2)).sum::<f64>()
+                / n as f64;
         assert!((mean_cos2 - 0.5).abs() < 1e-3, "{mean_cos2}");
     }
 

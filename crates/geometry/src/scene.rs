@@ -413,14 +413,32 @@ impl Scene {
     /// Validates `parts` and builds the scene: drops zero-area triangles (counted in the
     /// report), normalises or recomputes shading normals, finds the emissive triangles.
     pub fn from_parts(parts: SceneParts, policy: NonFinitePolicy) -> Result<(Scene, ImportReport), SceneError> {
-        let SceneParts { name, positions, mut normals, mut uvs, triangles, material_ids, materials, textures, lights, cameras } =
-            parts;
+        let SceneParts {
+            name,
+            positions,
+            mut normals,
+            mut uvs,
+            triangles,
+            material_ids,
+            materials,
+            textures,
+            lights,
+            cameras,
+        } = parts;
         let mut report = ImportReport::default();
         if triangles.len() != material_ids.len() {
-            return Err(SceneError::LengthMismatch { what: "triangle and material-id", a: triangles.len(), b: material_ids.len() });
+            return Err(SceneError::LengthMismatch {
+                what: "triangle and material-id",
+                a: triangles.len(),
+                b: material_ids.len(),
+            });
         }
         if !normals.is_empty() && normals.len() != positions.len() {
-            return Err(SceneError::LengthMismatch { what: "position and normal", a: positions.len(), b: normals.len() });
+            return Err(SceneError::LengthMismatch {
+                what: "position and normal",
+                a: positions.len(),
+                b: normals.len(),
+            });
         }
         if !uvs.is_empty() && uvs.len() != positions.len() {
             return Err(SceneError::LengthMismatch { what: "position and uv", a: positions.len(), b: uvs.len() });
@@ -431,20 +449,32 @@ impl Scene {
                 Specular::Dielectric { ior } => ior.is_finite() && ior > 0.0,
                 _ => true,
             };
-            if !ok(m.albedo) || !ok(m.emission) || !ior_ok || m.albedo_texture.is_some_and(|t| t as usize >= textures.len()) {
+            if !ok(m.albedo)
+                || !ok(m.emission)
+                || !ior_ok
+                || m.albedo_texture.is_some_and(|t| t as usize >= textures.len())
+            {
                 return Err(SceneError::BadMaterial { material: i, name: m.name.clone() });
             }
         }
         for (i, t) in textures.iter().enumerate() {
             if t.width == 0 || t.height == 0 || t.texels.len() != t.width as usize * t.height as usize {
-                return Err(SceneError::BadTexture { texture: i, texels: t.texels.len(), width: t.width, height: t.height });
+                return Err(SceneError::BadTexture {
+                    texture: i,
+                    texels: t.texels.len(),
+                    width: t.width,
+                    height: t.height,
+                });
             }
         }
         for (i, l) in lights.iter().enumerate() {
             let finite = match l.kind {
                 LightKind::Point { position } => position.is_finite(),
                 LightKind::Spot { position, direction, cone } => {
-                    position.is_finite() && direction.is_normalized() && cone.inner_cone.is_finite() && cone.outer_cone.is_finite()
+                    position.is_finite()
+                        && direction.is_normalized()
+                        && cone.inner_cone.is_finite()
+                        && cone.outer_cone.is_finite()
                 }
                 LightKind::Directional { direction } => direction.is_normalized(),
             };
@@ -468,7 +498,10 @@ impl Scene {
             if let Some(bad) = tri.iter().find(|&&i| !positions[i as usize].is_finite()) {
                 match policy {
                     NonFinitePolicy::Reject => {
-                        return Err(SceneError::NonFiniteVertex { vertex: *bad as usize, position: positions[*bad as usize] });
+                        return Err(SceneError::NonFiniteVertex {
+                            vertex: *bad as usize,
+                            position: positions[*bad as usize],
+                        });
                     }
                     NonFinitePolicy::Drop => {
                         report.non_finite_triangles += 1;
@@ -601,7 +634,12 @@ impl Scene {
         (0..self.triangles.len() as u32)
             .filter_map(|t| {
                 let m = self.material(t);
-                m.is_emissive().then(|| Emitter { triangle: t, radiance: m.emission, area: self.triangle_area(t), double_sided: m.double_sided })
+                m.is_emissive().then(|| Emitter {
+                    triangle: t,
+                    radiance: m.emission,
+                    area: self.triangle_area(t),
+                    double_sided: m.double_sided,
+                })
             })
             .collect()
     }
@@ -807,10 +845,16 @@ mod tests {
     fn bad_indices_and_nan_are_errors() {
         let mut parts = quad_parts();
         parts.triangles[1] = [0, 2, 9];
-        assert!(matches!(Scene::from_parts(parts, NonFinitePolicy::Reject), Err(SceneError::IndexOutOfRange { index: 9, .. })));
+        assert!(matches!(
+            Scene::from_parts(parts, NonFinitePolicy::Reject),
+            Err(SceneError::IndexOutOfRange { index: 9, .. })
+        ));
         let mut parts = quad_parts();
         parts.positions[3] = Vec3::new(f32::NAN, 0.0, 0.0);
-        assert!(matches!(Scene::from_parts(parts.clone(), NonFinitePolicy::Reject), Err(SceneError::NonFiniteVertex { vertex: 3, .. })));
+        assert!(matches!(
+            Scene::from_parts(parts.clone(), NonFinitePolicy::Reject),
+            Err(SceneError::NonFiniteVertex { vertex: 3, .. })
+        ));
         let (scene, report) = Scene::from_parts(parts, NonFinitePolicy::Drop).unwrap();
         assert_eq!((scene.n_triangles(), report.non_finite_triangles), (1, 1));
     }
@@ -819,7 +863,11 @@ mod tests {
     fn fingerprint_ignores_lights_and_emission_but_not_geometry() {
         let (a, _) = Scene::from_parts(quad_parts(), NonFinitePolicy::Reject).unwrap();
         let mut parts = quad_parts();
-        parts.lights.push(Light { name: "l".into(), intensity: Vec3::ONE, kind: LightKind::Point { position: Vec3::Z } });
+        parts.lights.push(Light {
+            name: "l".into(),
+            intensity: Vec3::ONE,
+            kind: LightKind::Point { position: Vec3::Z },
+        });
         let (b, _) = Scene::from_parts(parts, NonFinitePolicy::Reject).unwrap();
         assert_eq!(a.fingerprint(), b.fingerprint());
         let mut parts = quad_parts();
@@ -847,7 +895,10 @@ mod tests {
                 * 2.0
                 * std::f64::consts::PI;
             let closed = cone.solid_angle() as f64;
-            assert!((closed - quadrature).abs() < 1e-3 * closed.max(1e-3), "({inner}, {outer}): qmc {quadrature} closed-form {closed}");
+            assert!(
+                (closed - quadrature).abs() < 1e-3 * closed.max(1e-3),
+                "({inner}, {outer}): qmc {quadrature} closed-form {closed}"
+            );
         }
     }
 
@@ -866,7 +917,11 @@ mod tests {
         for (b, &count) in bins.iter().enumerate() {
             let c = lo + (b as f32 + 0.5) / n_bins as f32 * (1.0 - lo);
             let expected = cone.falloff(c) / total * (1.0 - lo) / n_bins as f32;
-            assert!((count as f32 / n as f32 - expected).abs() < 0.01, "bin {b}: {} vs {expected}", count as f32 / n as f32);
+            assert!(
+                (count as f32 / n as f32 - expected).abs() < 0.01,
+                "bin {b}: {} vs {expected}",
+                count as f32 / n as f32
+            );
         }
     }
 

@@ -26,7 +26,11 @@ fn committed_scenes_match_the_builtin_ones() {
         assert!(report.warnings.is_empty(), "{name}: {:?}", report.warnings);
         assert_eq!(scene.n_triangles(), builtin.n_triangles(), "{name}");
         // `cargo xtask assets` regenerates the files; a stale file fails here.
-        assert_eq!(scene.fingerprint(), builtin.fingerprint(), "{name}: assets/{name}.glb is stale, run `cargo xtask assets`");
+        assert_eq!(
+            scene.fingerprint(),
+            builtin.fingerprint(),
+            "{name}: assets/{name}.glb is stale, run `cargo xtask assets`"
+        );
         assert_eq!(scene.emitters().len(), 2);
         assert_eq!(scene.cameras.len(), 1);
         assert!((scene.cameras[0].yfov.to_degrees() - 39.3077).abs() < 1e-3);
@@ -116,7 +120,8 @@ fn a_good_hand_made_file_imports() {
 
 #[test]
 fn missing_external_buffer() {
-    let mut doc: serde_json::Value = serde_json::from_str(&gltf_json(&TRIANGLE, &[0, 1, 2], serde_json::json!({}))).unwrap();
+    let mut doc: serde_json::Value =
+        serde_json::from_str(&gltf_json(&TRIANGLE, &[0, 1, 2], serde_json::json!({}))).unwrap();
     doc["buffers"][0]["uri"] = serde_json::json!("geometry.bin");
     check_error("missing-buffer", "scene.gltf", doc.to_string().as_bytes(), &["buffer 0", "geometry.bin"]);
 }
@@ -124,13 +129,23 @@ fn missing_external_buffer() {
 #[test]
 fn unsupported_required_extension() {
     let extra = serde_json::json!({ "extensionsUsed": ["KHR_draco_mesh_compression"], "extensionsRequired": ["KHR_draco_mesh_compression"] });
-    check_error("extension", "draco.gltf", gltf_json(&TRIANGLE, &[0, 1, 2], extra).as_bytes(), &["KHR_draco_mesh_compression"]);
+    check_error(
+        "extension",
+        "draco.gltf",
+        gltf_json(&TRIANGLE, &[0, 1, 2], extra).as_bytes(),
+        &["KHR_draco_mesh_compression"],
+    );
 }
 
 #[test]
 fn nan_vertex() {
     let positions = [[0.0, 0.0, 0.0], [f32::NAN, 0.0, 0.0], [0.0, 1.0, 0.0]];
-    check_error("nan", "nan.gltf", gltf_json(&positions, &[0, 1, 2], serde_json::json!({})).as_bytes(), &["mesh tri", "vertex 1", "non-finite"]);
+    check_error(
+        "nan",
+        "nan.gltf",
+        gltf_json(&positions, &[0, 1, 2], serde_json::json!({})).as_bytes(),
+        &["mesh tri", "vertex 1", "non-finite"],
+    );
 }
 
 #[test]
@@ -146,7 +161,12 @@ fn nan_vertex_dropped_when_asked() {
 
 #[test]
 fn index_out_of_range() {
-    check_error("index", "index.gltf", gltf_json(&TRIANGLE, &[0, 1, 7], serde_json::json!({})).as_bytes(), &["index 7", "out of range"]);
+    check_error(
+        "index",
+        "index.gltf",
+        gltf_json(&TRIANGLE, &[0, 1, 7], serde_json::json!({})).as_bytes(),
+        &["index 7", "out of range"],
+    );
 }
 
 #[test]
@@ -215,7 +235,9 @@ fn lights_and_cameras_follow_node_transforms() {
         other => panic!("{other:?}"),
     }
     assert!((scene.lights[0].intensity - glam::Vec3::new(8.0, 4.0, 2.0)).length() < 1e-6);
-    assert!(matches!(scene.lights[1].kind, LightKind::Directional { direction } if (direction - glam::Vec3::Y).length() < 1e-5));
+    assert!(
+        matches!(scene.lights[1].kind, LightKind::Directional { direction } if (direction - glam::Vec3::Y).length() < 1e-5)
+    );
     let camera = &scene.cameras[0];
     assert!((camera.eye - glam::Vec3::new(1.0, 2.0, 8.0)).length() < 1e-6);
     assert!((camera.forward - -glam::Vec3::Z).length() < 1e-6);

@@ -36,7 +36,10 @@ pub struct EmittedPhoton {
 enum SourceKind {
     Light(usize),
     /// All emissive triangles: a stratified pick by power.
-    Area { cdf: Vec<f32>, counts: Vec<u32> },
+    Area {
+        cdf: Vec<f32>,
+        counts: Vec<u32>,
+    },
 }
 
 /// One unit of photon allocation.
@@ -83,7 +86,10 @@ impl Emission {
                 && match light.kind {
                     LightKind::Point { position } => position.is_finite(),
                     LightKind::Spot { position, direction, cone } => {
-                        position.is_finite() && direction.is_normalized() && cone.outer_cone.is_finite() && cone.inner_cone.is_finite()
+                        position.is_finite()
+                            && direction.is_normalized()
+                            && cone.outer_cone.is_finite()
+                            && cone.inner_cone.is_finite()
                     }
                     LightKind::Directional { direction } => direction.is_normalized(),
                 };
@@ -180,7 +186,10 @@ impl Emission {
                             + frame.tangent * d.x
                             + frame.bitangent * d.y;
                         let area = PI * self.scene_radius * self.scene_radius;
-                        EmittedPhoton { ray: Ray::new(origin, direction, f32::INFINITY), flux: light.intensity * area / n }
+                        EmittedPhoton {
+                            ray: Ray::new(origin, direction, f32::INFINITY),
+                            flux: light.intensity * area / n,
+                        }
                     }
                 }
             }

@@ -180,7 +180,15 @@ impl PhotonGrid {
     /// loop allocates nothing); returns the squared radius of the estimate's disk. Candidates
     /// within `max_radius` are collected and the k nearest selected in O(n)
     /// (`select_nth_unstable`), which measured faster than a heap at k = 50–100.
-    pub fn k_nearest_into(&self, p: Vec3, n: Vec3, k: usize, max_radius: f32, min_cos: f32, found: &mut Vec<(f32, u32)>) -> f32 {
+    pub fn k_nearest_into(
+        &self,
+        p: Vec3,
+        n: Vec3,
+        k: usize,
+        max_radius: f32,
+        min_cos: f32,
+        found: &mut Vec<(f32, u32)>,
+    ) -> f32 {
         found.clear();
         // First within 0.7 × max_radius (a smaller region of cells); when that already holds
         // k photons, the k nearest are among them. Otherwise search the whole radius.
@@ -226,7 +234,11 @@ mod tests {
     }
 
     fn brute_within(photons: &[Photon], p: Vec3, n: Vec3, r: f32, min_cos: f32) -> Vec<Photon> {
-        photons.iter().filter(|q| (q.position - p).length_squared() <= r * r && q.normal.dot(n) >= min_cos).copied().collect()
+        photons
+            .iter()
+            .filter(|q| (q.position - p).length_squared() <= r * r && q.normal.dot(n) >= min_cos)
+            .copied()
+            .collect()
     }
 
     proptest! {

@@ -31,7 +31,7 @@ pub mod emit;
 pub mod grid;
 pub mod trace;
 
-pub use emit::{EmitError, Emission, EmittedPhoton};
+pub use emit::{Emission, EmitError, EmittedPhoton};
 pub use grid::{Neighbours, Photon, PhotonGrid};
 pub use trace::PathStats;
 
@@ -69,7 +69,13 @@ pub struct PhotonParams {
 
 impl Default for PhotonParams {
     fn default() -> Self {
-        PhotonParams { emitted: 40_000, max_bounces: 1024, seed: 0x9e37_79b9, caustics: CausticMode::Auto, estimate: None }
+        PhotonParams {
+            emitted: 40_000,
+            max_bounces: 1024,
+            seed: 0x9e37_79b9,
+            caustics: CausticMode::Auto,
+            estimate: None,
+        }
     }
 }
 
@@ -174,7 +180,17 @@ impl PhotonMap {
                     let mut rng = Rng::for_index(params.seed, i as u64);
                     let photon = emission.emit(scene, bvh, i, &mut rng);
                     let caustic_out = if with_caustics { Some(&mut caustic) } else { None };
-                    trace::trace_photon(scene, bvh, photon.ray, photon.flux, &mut rng, params.max_bounces, &mut global, caustic_out, &mut stats);
+                    trace::trace_photon(
+                        scene,
+                        bvh,
+                        photon.ray,
+                        photon.flux,
+                        &mut rng,
+                        params.max_bounces,
+                        &mut global,
+                        caustic_out,
+                        &mut stats,
+                    );
                 }
                 (global, caustic, stats)
             })
@@ -230,7 +246,13 @@ pub fn density_estimate(grid: &PhotonGrid, p: Vec3, n: Vec3, params: &EstimatePa
 }
 
 /// [`density_estimate`] with a caller-owned scratch buffer.
-pub fn density_estimate_with(grid: &PhotonGrid, p: Vec3, n: Vec3, params: &EstimateParams, found: &mut Vec<(f32, u32)>) -> Vec3 {
+pub fn density_estimate_with(
+    grid: &PhotonGrid,
+    p: Vec3,
+    n: Vec3,
+    params: &EstimateParams,
+    found: &mut Vec<(f32, u32)>,
+) -> Vec3 {
     let r2 = grid.k_nearest_into(p, n, params.k, params.max_radius, params.min_cos, found);
     if found.is_empty() || r2 <= 0.0 {
         return Vec3::ZERO;

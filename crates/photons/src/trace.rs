@@ -76,10 +76,12 @@ pub fn trace_photon(
             Specular::None => {
                 let photon = Photon { position: point.position, normal: ng, flux };
                 global.push(photon);
-                if specular_only && n_specular > 0
-                    && let Some(caustic) = caustic.as_deref_mut() {
-                        caustic.push(photon);
-                    }
+                if specular_only
+                    && n_specular > 0
+                    && let Some(caustic) = caustic.as_deref_mut()
+                {
+                    caustic.push(photon);
+                }
                 specular_only = false;
                 Frame::from_normal(ns).to_world(cosine_hemisphere(rng.next_vec2()))
             }

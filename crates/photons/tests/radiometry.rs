@@ -4,12 +4,18 @@
 
 use geometry::{Bvh, Light, LightKind, Material, NonFinitePolicy, Scene, SceneParts, Specular, SpotCone};
 use glam::Vec3;
-use photons::{CausticStatus, EmitError, Emission, PhotonMap, PhotonParams};
+use photons::{CausticStatus, Emission, EmitError, PhotonMap, PhotonParams};
 use std::f32::consts::PI;
 
 /// Adds an axis-aligned box [lo, hi] with normals pointing inwards (`inward`) or outwards.
 fn add_box(parts: &mut SceneParts, lo: Vec3, hi: Vec3, material: u32, inward: bool) {
-    let corner = |i: u32| Vec3::new(if i & 1 == 0 { lo.x } else { hi.x }, if i & 2 == 0 { lo.y } else { hi.y }, if i & 4 == 0 { lo.z } else { hi.z });
+    let corner = |i: u32| {
+        Vec3::new(
+            if i & 1 == 0 { lo.x } else { hi.x },
+            if i & 2 == 0 { lo.y } else { hi.y },
+            if i & 4 == 0 { lo.z } else { hi.z },
+        )
+    };
     // Faces as corner quads, counter-clockwise seen from outside.
     let faces: [[u32; 4]; 6] = [[0, 2, 3, 1], [4, 5, 7, 6], [0, 1, 5, 4], [2, 6, 7, 3], [0, 4, 6, 2], [1, 3, 7, 5]];
     for quad in faces {
@@ -27,7 +33,8 @@ fn point_light(position: Vec3, intensity: f32) -> Light {
 }
 
 fn furnace(albedo: f32) -> Scene {
-    let mut parts = SceneParts { materials: vec![Material::diffuse("wall", Vec3::splat(albedo))], ..Default::default() };
+    let mut parts =
+        SceneParts { materials: vec![Material::diffuse("wall", Vec3::splat(albedo))], ..Default::default() };
     add_box(&mut parts, Vec3::ZERO, Vec3::ONE, 0, true);
     parts.lights.push(point_light(Vec3::new(0.31, 0.52, 0.47), 1.0));
     Scene::from_parts(parts, NonFinitePolicy::Reject).unwrap().0
@@ -50,9 +57,17 @@ fn emitted_flux_equals_light_power() {
     scene.lights.push(Light {
         name: "spot".into(),
         intensity: Vec3::new(1.0, 2.0, 3.0),
-        kind: LightKind::Spot { position: Vec3::new(0.3, 0.5, 0.3), direction: -Vec3::Y, cone: SpotCone { inner_cone: 0.2, outer_cone: 0.6 } },
+        kind: LightKind::Spot {
+            position: Vec3::new(0.3, 0.5, 0.3),
+            direction: -Vec3::Y,
+            cone: SpotCone { inner_cone: 0.2, outer_cone: 0.6 },
+        },
     });
-    scene.lights.push(Light { name: "sun".into(), intensity: Vec3::splat(2.0), kind: LightKind::Directional { direction: Vec3::new(0.1, -1.0, 0.2).normalize() } });
+    scene.lights.push(Light {
+        name: "sun".into(),
+        intensity: Vec3::splat(2.0),
+        kind: LightKind::Directional { direction: Vec3::new(0.1, -1.0, 0.2).normalize() },
+    });
     let bvh = Bvh::build(&scene);
     for n in [1_000usize, 33_333] {
         let emission = Emission::plan(&scene, n).unwrap();
@@ -72,7 +87,10 @@ fn emitted_flux_equals_light_power() {
     let cone = SpotCone { inner_cone: 0.2, outer_cone: 0.6 };
     let radius = 0.5 * scene.bounds().extent();
     let area: Vec3 = scene.emitters().iter().map(|e| e.radiance * PI * e.area).sum();
-    let expected = Vec3::splat(0.7 * 4.0 * PI) + Vec3::new(1.0, 2.0, 3.0) * cone.solid_angle() + Vec3::splat(2.0 * PI * radius * radius) + area;
+    let expected = Vec3::splat(0.7 * 4.0 * PI)
+        + Vec3::new(1.0, 2.0, 3.0) * cone.solid_angle()
+        + Vec3::splat(2.0 * PI * radius * radius)
+        + area;
     let planned = Emission::plan(&scene, 10).unwrap().total_power;
     assert!(((planned - expected) / expected).abs().max_element() < 1e-5);
 }
@@ -82,7 +100,12 @@ fn emitted_flux_equals_light_power() {
 fn plane_errors(emitted: usize) -> Vec<f32> {
     let h = 1.0f32;
     let mut parts = SceneParts { materials: vec![Material::diffuse("black", Vec3::ZERO)], ..Default::default() };
-    parts.positions = vec![Vec3::new(-100.0, 0.0, -100.0), Vec3::new(100.0, 0.0, -100.0), Vec3::new(100.0, 0.0, 100.0), Vec3::new(-100.0, 0.0, 100.0)];
+    parts.positions = vec![
+        Vec3::new(-100.0, 0.0, -100.0),
+        Vec3::new(100.0, 0.0, -100.0),
+        Vec3::new(100.0, 0.0, 100.0),
+        Vec3::new(-100.0, 0.0, 100.0),
+    ];
     parts.triangles = vec![[0, 2, 1], [0, 3, 2]];
     parts.material_ids = vec![0, 0];
     parts.lights.push(point_light(Vec3::new(0.0, h, 0.0), 1.0));
@@ -100,7 +123,8 @@ fn plane_errors(emitted: usize) -> Vec<f32> {
         for k in 0..16 {
             let angle = 2.0 * PI * k as f32 / 16.0;
             let p = Vec3::new(x * angle.cos(), 0.0, x * angle.sin());
-            let flux: Vec3 = map.global.within_radius(p, Vec3::Y, r, 0.7).iter().map(|&(_, i)| map.global.photon(i).flux).sum();
+            let flux: Vec3 =
+                map.global.within_radius(p, Vec3::Y, r, 0.7).iter().map(|&(_, i)| map.global.photon(i).flux).sum();
             let e = flux.x / (PI * r * r);
             errors.push((e - exact) / exact);
             ring += e / 16.0;
@@ -163,7 +187,8 @@ fn white_furnace() {
 fn bounce_cap_is_reported() {
     let scene = furnace(0.9);
     let bvh = Bvh::build(&scene);
-    let map = PhotonMap::build(&scene, &bvh, &PhotonParams { emitted: 20_000, max_bounces: 3, ..Default::default() }).unwrap();
+    let map = PhotonMap::build(&scene, &bvh, &PhotonParams { emitted: 20_000, max_bounces: 3, ..Default::default() })
+        .unwrap();
     let p = &map.report.paths;
     // P(path survives 3 bounces) = 0.9³ ≈ 0.73.
     let fraction = p.truncated_paths as f32 / 20_000.0;
@@ -191,7 +216,10 @@ fn light_touching_a_wall() {
 fn enclosed_light_stays_inside() {
     // A point light inside a small closed grey box inside a big white room: no photon escapes
     // the small box, nothing lands on the room.
-    let mut parts = SceneParts { materials: vec![Material::diffuse("grey", Vec3::splat(0.5)), Material::diffuse("white", Vec3::splat(0.8))], ..Default::default() };
+    let mut parts = SceneParts {
+        materials: vec![Material::diffuse("grey", Vec3::splat(0.5)), Material::diffuse("white", Vec3::splat(0.8))],
+        ..Default::default()
+    };
     add_box(&mut parts, Vec3::splat(0.4), Vec3::splat(0.6), 0, false);
     add_box(&mut parts, Vec3::ZERO, Vec3::ONE, 1, true);
     parts.lights.push(point_light(Vec3::splat(0.5), 1.0));
@@ -201,7 +229,10 @@ fn enclosed_light_stays_inside() {
     assert!(map.report.stored_global >= 20_000);
     for i in 0..map.global.len() as u32 {
         let p = map.global.photon(i).position;
-        assert!(p.cmpge(Vec3::splat(0.4 - 1e-4)).all() && p.cmple(Vec3::splat(0.6 + 1e-4)).all(), "photon escaped to {p}");
+        assert!(
+            p.cmpge(Vec3::splat(0.4 - 1e-4)).all() && p.cmple(Vec3::splat(0.6 + 1e-4)).all(),
+            "photon escaped to {p}"
+        );
     }
     assert_eq!(map.irradiance(Vec3::new(0.5, 0.0, 0.5), Vec3::Y), Vec3::ZERO);
 }
@@ -217,7 +248,10 @@ fn no_lights_is_a_clear_error_and_bad_lights_are_refused() {
     assert!(err.to_string().contains("no light"));
     // A light moved to NaN after loading is refused, not traced.
     scene.lights.push(point_light(Vec3::new(f32::NAN, 0.5, 0.5), 1.0));
-    assert!(matches!(PhotonMap::build(&scene, &bvh, &PhotonParams::default()), Err(EmitError::BadLight { index: 0, .. })));
+    assert!(matches!(
+        PhotonMap::build(&scene, &bvh, &PhotonParams::default()),
+        Err(EmitError::BadLight { index: 0, .. })
+    ));
     // A dark light gives an empty, finite map.
     scene.lights[0] = point_light(Vec3::splat(0.5), 0.0);
     let map = PhotonMap::build(&scene, &bvh, &PhotonParams::default()).unwrap();
@@ -235,7 +269,10 @@ fn caustic_map_only_for_specular_scenes() {
 
     // A mirror wall (z = 0) beside a point light: light it reflects onto the room is a caustic.
     let mut parts = SceneParts {
-        materials: vec![Material::diffuse("white", Vec3::splat(0.5)), Material { specular: Specular::Mirror, ..Material::diffuse("mirror", Vec3::splat(0.9)) }],
+        materials: vec![
+            Material::diffuse("white", Vec3::splat(0.5)),
+            Material { specular: Specular::Mirror, ..Material::diffuse("mirror", Vec3::splat(0.9)) },
+        ],
         ..Default::default()
     };
     add_box(&mut parts, Vec3::ZERO, Vec3::ONE, 0, true);

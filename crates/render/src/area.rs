@@ -81,7 +81,11 @@ impl AreaLights {
             let material = scene.material_ids()[emitter.triangle as usize];
             let normal = scene.geometric_normal(emitter.triangle).as_dvec3();
             let v0 = scene.vertices(emitter.triangle)[0].as_dvec3();
-            let found = pending.iter_mut().find(|g| g.material == material && g.normal.dot(normal) > COPLANAR_COS && (v0 - g.origin).dot(g.normal).abs() <= 1e-6 * extent);
+            let found = pending.iter_mut().find(|g| {
+                g.material == material
+                    && g.normal.dot(normal) > COPLANAR_COS
+                    && (v0 - g.origin).dot(g.normal).abs() <= 1e-6 * extent
+            });
             match found {
                 Some(g) => g.members.push(index),
                 None => pending.push(Pending { material, normal, origin: v0, members: vec![index] }),
@@ -104,7 +108,14 @@ impl AreaLights {
             if let Some(last) = lights.triangle_cdf.last_mut() {
                 *last = 1.0;
             }
-            let chains = boundary_chains(&g.members.iter().map(|&m| scene.vertices(emitters[m].triangle).map(|v| v.as_dvec3())).collect::<Vec<_>>(), g.normal, &mut lights.vertices);
+            let chains = boundary_chains(
+                &g.members
+                    .iter()
+                    .map(|&m| scene.vertices(emitters[m].triangle).map(|v| v.as_dvec3()))
+                    .collect::<Vec<_>>(),
+                g.normal,
+                &mut lights.vertices,
+            );
             lights.groups.push(EmitterGroup {
                 radiance: first.radiance,
                 double_sided: first.double_sided,
@@ -129,7 +140,11 @@ impl AreaLights {
     /// Boundary edges evaluated per receiver, over all groups (the cost of
     /// [`AreaLights::irradiance`]).
     pub fn n_boundary_edges(&self) -> usize {
-        self.groups.iter().flat_map(|g| &g.chains).map(|&(_, len, closed)| if closed { len } else { len - 1 } as usize).sum()
+        self.groups
+            .iter()
+            .flat_map(|g| &g.chains)
+            .map(|&(_, len, closed)| if closed { len } else { len - 1 } as usize)
+            .sum()
     }
 
     /// The unshadowed irradiance at a receiver at `p` with unit normal `n`, W/m², exact:
@@ -142,7 +157,9 @@ impl AreaLights {
     /// Per group, its unshadowed irradiance at (`p`, `n`), W/m², into `out` (cleared first).
     pub fn irradiance_by_group(&self, p: Vec3, n: Vec3, out: &mut Vec<Vec3>) {
         out.clear();
-        out.extend(self.groups.iter().map(|g| g.radiance * self.group_form_factor(g, p.as_dvec3(), n.as_dvec3()) as f32));
+        out.extend(
+            self.groups.iter().map(|g| g.radiance * self.group_form_factor(g, p.as_dvec3(), n.as_dvec3()) as f32),
+        );
     }
 
     /// π × the point-to-group form factor: E / L_e.
@@ -235,7 +252,11 @@ impl AreaLights {
         let cos = n.dot(wi);
         let cos_light = -(g.normal.as_vec3().dot(wi));
         let cos_light = if g.double_sided { cos_light.abs() } else { cos_light };
-        let irradiance = if cos > 0.0 && cos_light > 0.0 && distance2 > 0.0 { g.radiance * (cos * cos_light * g.area / (distance2 * p_group)) } else { Vec3::ZERO };
+        let irradiance = if cos > 0.0 && cos_light > 0.0 && distance2 > 0.0 {
+            g.radiance * (cos * cos_light * g.area / (distance2 * p_group))
+        } else {
+            Vec3::ZERO
+        };
         Some(LightSample { position: q, irradiance: if irradiance.is_finite() { irradiance } else { Vec3::ZERO } })
     }
 }
@@ -451,7 +472,10 @@ mod tests {
             let mut part = 0.0;
             for i in 0..per_side {
                 for j in 0..per_side {
-                    let u = ((i as f64 + rng.next_f32() as f64) / per_side as f64, (j as f64 + rng.next_f32() as f64) / per_side as f64);
+                    let u = (
+                        (i as f64 + rng.next_f32() as f64) / per_side as f64,
+                        (j as f64 + rng.next_f32() as f64) / per_side as f64,
+                    );
                     let su = u.0.sqrt();
                     let q = a * (1.0 - su) + b * (su * (1.0 - u.1)) + c * (su * u.1);
                     let d = q - p;
@@ -482,7 +506,17 @@ mod tests {
         let lights = AreaLights::new(&scene);
         // Receivers facing up, tilted, and tilted so far the triangle is partly (or wholly)
         // below the horizon.
-        for (k, n) in [Vec3::Y, Vec3::new(0.3, 1.0, 0.1), Vec3::new(1.0, 0.4, 0.0), Vec3::new(1.0, 0.05, 0.3), Vec3::new(-1.0, 0.1, 0.0), Vec3::new(0.0, -1.0, 0.2)].into_iter().enumerate() {
+        for (k, n) in [
+            Vec3::Y,
+            Vec3::new(0.3, 1.0, 0.1),
+            Vec3::new(1.0, 0.4, 0.0),
+            Vec3::new(1.0, 0.05, 0.3),
+            Vec3::new(-1.0, 0.1, 0.0),
+            Vec3::new(0.0, -1.0, 0.2),
+        ]
+        .into_iter()
+        .enumerate()
+        {
             let (p, n) = (Vec3::new(0.1, 0.0, 0.05), n.normalize());
             let got = lights.irradiance(p, n);
             let want = monte_carlo(&scene, p, n, 700);
@@ -527,11 +561,21 @@ mod tests {
         // πL, less the sliver of sky beyond the edges (< 1e-7 here).
         let huge = [Vec3::new(-1e4, 1.0, -1e4), Vec3::new(1e4, 1.0, -1e4), Vec3::new(0.0, 1.0, 2e4)];
         let lights = AreaLights::new(&emitters(&[huge], true));
-        assert_close(lights.irradiance(Vec3::new(0.0, 0.0, 1.0), Vec3::Y), RADIANCE * std::f32::consts::PI, 1e-4, "huge triangle");
+        assert_close(
+            lights.irradiance(Vec3::new(0.0, 0.0, 1.0), Vec3::Y),
+            RADIANCE * std::f32::consts::PI,
+            1e-4,
+            "huge triangle",
+        );
         // A vertical receiver under it, the horizon cutting it in two: an infinite ceiling
         // gives L·π/2; the part beyond the edges ~1e4 m away is missing from the sky near
         // the horizon, O(height / distance) = 1e-4 of it.
-        assert_close(lights.irradiance(Vec3::new(0.0, 0.0, 1.0), Vec3::X), RADIANCE * (std::f32::consts::PI / 2.0), 5e-4, "huge, vertical receiver");
+        assert_close(
+            lights.irradiance(Vec3::new(0.0, 0.0, 1.0), Vec3::X),
+            RADIANCE * (std::f32::consts::PI / 2.0),
+            5e-4,
+            "huge, vertical receiver",
+        );
     }
 
     /// A k×k tessellated square panel at height 1, facing down, [-0.5, 0.5]² in x and z.
@@ -561,8 +605,13 @@ mod tests {
         assert_eq!(lights.n_boundary_edges(), 4);
         assert!((lights.groups()[0].area - 1.0).abs() < 1e-5);
         // The same light as its 512 triangles evaluated one by one.
-        for (p, n) in [(Vec3::new(0.1, 0.0, 0.2), Vec3::Y), (Vec3::new(0.7, 0.5, 0.0), Vec3::new(-1.0, 0.2, 0.1).normalize()), (Vec3::new(0.0, 0.9, 0.0), Vec3::new(0.0, 0.3, 1.0).normalize())] {
-            let one_by_one: Vec3 = panel(16).iter().map(|t| AreaLights::new(&emitters(&[*t], false)).irradiance(p, n)).sum();
+        for (p, n) in [
+            (Vec3::new(0.1, 0.0, 0.2), Vec3::Y),
+            (Vec3::new(0.7, 0.5, 0.0), Vec3::new(-1.0, 0.2, 0.1).normalize()),
+            (Vec3::new(0.0, 0.9, 0.0), Vec3::new(0.0, 0.3, 1.0).normalize()),
+        ] {
+            let one_by_one: Vec3 =
+                panel(16).iter().map(|t| AreaLights::new(&emitters(&[*t], false)).irradiance(p, n)).sum();
             assert_close(lights.irradiance(p, n), one_by_one, 1e-4, &format!("panel at {p}"));
         }
     }
@@ -571,7 +620,12 @@ mod tests {
     fn a_concave_group_cut_by_the_horizon() {
         // An L-shaped panel (three quads) seen from a receiver whose horizon cuts it twice.
         let quad = |x0: f32, z0: f32| {
-            let (a, b, c, d) = (Vec3::new(x0, 1.0, z0), Vec3::new(x0 + 0.5, 1.0, z0), Vec3::new(x0 + 0.5, 1.0, z0 + 0.5), Vec3::new(x0, 1.0, z0 + 0.5));
+            let (a, b, c, d) = (
+                Vec3::new(x0, 1.0, z0),
+                Vec3::new(x0 + 0.5, 1.0, z0),
+                Vec3::new(x0 + 0.5, 1.0, z0 + 0.5),
+                Vec3::new(x0, 1.0, z0 + 0.5),
+            );
             [[a, b, c], [a, c, d]]
         };
         let triangles: Vec<[Vec3; 3]> = [quad(0.0, 0.0), quad(0.5, 0.0), quad(0.0, 0.5)].concat();
@@ -579,7 +633,9 @@ mod tests {
         let lights = AreaLights::new(&scene);
         assert_eq!(lights.groups().len(), 1);
         assert_eq!(lights.n_boundary_edges(), 6);
-        for n in [Vec3::new(1.0, 0.3, 1.0), Vec3::new(-1.0, 0.5, 0.4), Vec3::new(1.0, 1.0, -1.0), Vec3::new(0.2, -0.1, 1.0)] {
+        for n in
+            [Vec3::new(1.0, 0.3, 1.0), Vec3::new(-1.0, 0.5, 0.4), Vec3::new(1.0, 1.0, -1.0), Vec3::new(0.2, -0.1, 1.0)]
+        {
             let (p, n) = (Vec3::new(0.5, 0.2, 0.5), n.normalize());
             assert_close(lights.irradiance(p, n), monte_carlo(&scene, p, n, 600), 3e-3, &format!("L-shape, n = {n}"));
         }
@@ -612,7 +668,12 @@ mod tests {
         let weights: Vec<f32> = by_group.iter().map(|e| e.element_sum()).collect();
         let mut rng = Rng::for_index(1, 2);
         let n_samples = 200_000;
-        let mean = (0..n_samples).map(|_| lights.sample(p, n, &weights, [rng.next_f32(), rng.next_f32(), rng.next_f32()]).unwrap().irradiance).sum::<Vec3>() / n_samples as f32;
+        let mean = (0..n_samples)
+            .map(|_| {
+                lights.sample(p, n, &weights, [rng.next_f32(), rng.next_f32(), rng.next_f32()]).unwrap().irradiance
+            })
+            .sum::<Vec3>()
+            / n_samples as f32;
         assert_close(mean, lights.irradiance(p, n), 5e-3, "mean of samples");
     }
 }

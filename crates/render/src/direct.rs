@@ -2,8 +2,8 @@
 //! stratified samples over the emissive triangles for area lights.
 
 use crate::gbuffer::Surface;
-use geometry::sampling::{Rng, uniform_triangle};
 use geometry::light_grid::LightGrid;
+use geometry::sampling::{Rng, uniform_triangle};
 use geometry::{Bvh, LightKind, Ray, Scene};
 use glam::Vec3;
 use std::f32::consts::PI;
@@ -78,7 +78,9 @@ impl Shadows {
             .lights
             .iter()
             .map(|l| match l.kind {
-                LightKind::Point { position } | LightKind::Spot { position, .. } => Some(LightGrid::build(scene, position, SHADOW_GRID_RESOLUTION)),
+                LightKind::Point { position } | LightKind::Spot { position, .. } => {
+                    Some(LightGrid::build(scene, position, SHADOW_GRID_RESOLUTION))
+                }
                 LightKind::Directional { .. } => None,
             })
             .collect();
@@ -131,7 +133,16 @@ pub fn punctual_irradiance(scene: &Scene, bvh: &Bvh, shadows: &Shadows, p: Vec3,
 /// picked by power with `u_pick`, a uniform point on it with `u_point`;
 /// E ≈ L_e cos θ cos θ_l / d² / pdf_area, pdf_area = p_k / A_k.
 #[allow(clippy::too_many_arguments)]
-pub fn area_irradiance_sample(scene: &Scene, bvh: &Bvh, emitters: &EmitterSampler, p: Vec3, ng: Vec3, ns: Vec3, u_pick: f32, u_point: glam::Vec2) -> Vec3 {
+pub fn area_irradiance_sample(
+    scene: &Scene,
+    bvh: &Bvh,
+    emitters: &EmitterSampler,
+    p: Vec3,
+    ng: Vec3,
+    ns: Vec3,
+    u_pick: f32,
+    u_point: glam::Vec2,
+) -> Vec3 {
     let Some((k, pdf)) = emitters.sample(u_pick) else { return Vec3::ZERO };
     let emitter = &scene.emitters()[k];
     let b = uniform_triangle(u_point);
@@ -154,16 +165,34 @@ pub fn area_irradiance_sample(scene: &Scene, bvh: &Bvh, emitters: &EmitterSample
 /// W/(m²·sr): (ρ/π)·E with E from every punctual light and `area_samples` stratified
 /// samples of the area lights, drawn from `Rng::for_index(seed, pixel)`.
 #[allow(clippy::too_many_arguments)]
-pub fn direct_radiance(scene: &Scene, bvh: &Bvh, shadows: &Shadows, emitters: &EmitterSampler, surface: &Surface, area_samples: u32, seed: u64, pixel: u64) -> Vec3 {
+pub fn direct_radiance(
+    scene: &Scene,
+    bvh: &Bvh,
+    shadows: &Shadows,
+    emitters: &EmitterSampler,
+    surface: &Surface,
+    area_samples: u32,
+    seed: u64,
+    pixel: u64,
+) -> Vec3 {
     let (p, ng, ns) = (surface.position, surface.geometric_normal, surface.shading_normal);
-    let irradiance = punctual_irradiance(scene, bvh, shadows, p, ng, ns) + area_irradiance(scene, bvh, emitters, surface, area_samples, seed, pixel);
+    let irradiance = punctual_irradiance(scene, bvh, shadows, p, ng, ns)
+        + area_irradiance(scene, bvh, emitters, surface, area_samples, seed, pixel);
     surface.albedo / PI * irradiance
 }
 
 /// The area lights' irradiance at a diffuse surface, W/m²: the mean of `area_samples`
 /// samples stratified in the emitter choice (random on the triangle), drawn from
 /// `Rng::for_index(seed, pixel)`; zero without samples or emitters.
-pub fn area_irradiance(scene: &Scene, bvh: &Bvh, emitters: &EmitterSampler, surface: &Surface, area_samples: u32, seed: u64, pixel: u64) -> Vec3 {
+pub fn area_irradiance(
+    scene: &Scene,
+    bvh: &Bvh,
+    emitters: &EmitterSampler,
+    surface: &Surface,
+    area_samples: u32,
+    seed: u64,
+    pixel: u64,
+) -> Vec3 {
     if area_samples == 0 || emitters.is_empty() {
         return Vec3::ZERO;
     }

@@ -40,7 +40,12 @@ pub fn weight_false_colour(weight_sum: f32) -> Vec3 {
     }
     let t = (weight_sum.log10() / WEIGHT_DECADES).clamp(0.0, 1.0);
     // A short "inferno"-like ramp: stops at t = 0, 1/3, 2/3, 1.
-    const STOPS: [Vec3; 4] = [Vec3::new(0.05, 0.03, 0.35), Vec3::new(0.55, 0.1, 0.55), Vec3::new(0.95, 0.45, 0.1), Vec3::new(1.0, 1.0, 0.75)];
+    const STOPS: [Vec3; 4] = [
+        Vec3::new(0.05, 0.03, 0.35),
+        Vec3::new(0.55, 0.1, 0.55),
+        Vec3::new(0.95, 0.45, 0.1),
+        Vec3::new(1.0, 1.0, 0.75),
+    ];
     let x = t * 3.0;
     let i = (x as usize).min(2);
     STOPS[i].lerp(STOPS[i + 1], x - i as f32)

@@ -1,9 +1,9 @@
 //! Primary visibility: per pixel, the first diffuse surface seen (through up to
 //! `max_specular_depth` mirror/glass bounces), with what shading needs.
 
+use geometry::sampling::radical_inverse;
 use geometry::{Bvh, Camera, Hit, Ray, Scene, Specular};
 use glam::{Vec2, Vec3};
-use geometry::sampling::radical_inverse;
 use photons::trace::{fresnel_dielectric, reflect, refract};
 use std::sync::atomic::AtomicBool;
 
@@ -58,28 +58,49 @@ impl Jitter {
     pub fn offset(self) -> Vec2 {
         match self {
             Jitter::Centre => Vec2::splat(0.5),
-            Jitter::Subframe(j) => Vec2::new(radical_inverse(2, j as u64) as f32, radical_inverse(3, j as u64) as f32).min(Vec2::splat(1.0 - f32::EPSILON)),
+            Jitter::Subframe(j) => Vec2::new(radical_inverse(2, j as u64) as f32, radical_inverse(3, j as u64) as f32)
+                .min(Vec2::splat(1.0 - f32::EPSILON)),
         }
     }
 }
 
 impl GBuffer {
     /// The G-buffer through pixel centres.
-    pub fn build(scene: &Scene, bvh: &Bvh, camera: &Camera, width: u32, height: u32, max_specular_depth: u32) -> GBuffer {
-        GBuffer::build_jittered(scene, bvh, camera, width, height, max_specular_depth, Jitter::Centre, None).expect("not cancellable")
+    pub fn build(
+        scene: &Scene,
+        bvh: &Bvh,
+        camera: &Camera,
+        width: u32,
+        height: u32,
+        max_specular_depth: u32,
+    ) -> GBuffer {
+        GBuffer::build_jittered(scene, bvh, camera, width, height, max_specular_depth, Jitter::Centre, None)
+            .expect("not cancellable")
     }
 
     /// The G-buffer with rays placed in their pixels by `jitter`; `None` when `cancel` was
     /// raised.
     #[allow(clippy::too_many_arguments)]
-    pub fn build_jittered(scene: &Scene, bvh: &Bvh, camera: &Camera, width: u32, height: u32, max_specular_depth: u32, jitter: Jitter, cancel: Option<&AtomicBool>) -> Option<GBuffer> {
+    pub fn build_jittered(
+        scene: &Scene,
+        bvh: &Bvh,
+        camera: &Camera,
+        width: u32,
+        height: u32,
+        max_specular_depth: u32,
+        jitter: Jitter,
+        cancel: Option<&AtomicBool>,
+    ) -> Option<GBuffer> {
         let plane = camera.image_plane(width as f32 / height as f32);
         // The first hit of each camera ray: the rasteriser's candidate triangle (the nearest
         // covering the ray's point of the pixel), verified with the exact ray/triangle test,
         // or the BVH where it has none or the test fails.
         let offset = jitter.offset();
         let candidates = geometry::raster::visible_triangles_at(scene, camera, width, height, offset);
-        let mut pixels = crate::par_vec((width * height) as usize, GPixel { surface: None, emitted: Vec3::ZERO, throughput: Vec3::ONE });
+        let mut pixels = crate::par_vec(
+            (width * height) as usize,
+            GPixel { surface: None, emitted: Vec3::ZERO, throughput: Vec3::ONE },
+        );
         let done = crate::fill_tiled(&mut pixels, width as usize, cancel, |i| {
             let (x, y) = (i as u32 % width, i as u32 / width);
             let ndc = Vec2::new((x as f32 + offset.x) / width as f32, (y as f32 + offset.y) / height as f32);
@@ -107,12 +128,23 @@ fn trace_primary(scene: &Scene, bvh: &Bvh, mut ray: Ray, first: Option<Hit>, max
         let wo = -ray.direction;
         emitted += throughput * scene.emitted_radiance(hit.triangle, wo);
         let front = point.geometric_normal.dot(wo) >= 0.0;
-        let (ng, ns) = if front { (point.geometric_normal, point.shading_normal) } else { (-point.geometric_normal, -point.shading_normal) };
+        let (ng, ns) = if front {
+            (point.geometric_normal, point.shading_normal)
+        } else {
+            (-point.geometric_normal, -point.shading_normal)
+        };
         let material = scene.material(hit.triangle);
         let albedo = scene.albedo(&point);
         let direction = match material.specular {
             Specular::None => {
-                let surface = Surface { position: point.position, geometric_normal: ng, shading_normal: ns, triangle: hit.triangle, albedo, wo };
+                let surface = Surface {
+                    position: point.position,
+                    geometric_normal: ng,
+                    shading_normal: ns,
+                    triangle: hit.triangle,
+                    albedo,
+                    wo,
+                };
                 return GPixel { surface: Some(surface), emitted, throughput };
             }
             Specular::Mirror => {

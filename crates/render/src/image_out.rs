@@ -106,7 +106,14 @@ impl Image {
 /// An 8-bit sRGB picture (`rgb`: 3 bytes a pixel, row-major) as PNG.
 pub fn encode_png_rgb8(width: u32, height: u32, rgb: &[u8]) -> Vec<u8> {
     let mut bytes = Vec::new();
-    image::write_buffer_with_format(&mut std::io::Cursor::new(&mut bytes), rgb, width, height, image::ExtendedColorType::Rgb8, image::ImageFormat::Png)
-        .expect("encoding a PNG to memory cannot fail");
+    image::write_buffer_with_format(
+        &mut std::io::Cursor::new(&mut bytes),
+        rgb,
+        width,
+        height,
+        image::ExtendedColorType::Rgb8,
+        image::ImageFormat::Png,
+    )
+    .expect("encoding a PNG to memory cannot fail");
     bytes
 }

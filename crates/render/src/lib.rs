@@ -27,14 +27,14 @@ pub use gbuffer::{GBuffer, GPixel, Surface};
 pub use image_out::{Exposure, Image};
 pub use shots::{Shot, Shots, ShotsError};
 
-use cache::{Cache, GatherSite, Lighting};
 use area::AreaLights;
-use shadow::{Guide, ShadowSums};
+use cache::{Cache, GatherSite, Lighting};
 use geometry::{Bvh, Camera, Light, Scene};
 use glam::Vec3;
 use photons::{PhotonMap, PhotonParams};
 use rayon::prelude::*;
 use serde::Serialize;
+use shadow::{Guide, ShadowSums};
 use std::f32::consts::PI;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
@@ -263,7 +263,12 @@ pub(crate) fn par_vec<T: Clone + Send + Sync>(n: usize, value: T) -> Vec<T> {
 /// what the processor's caches hold. The order of evaluation never changes a value (each
 /// pixel depends only on its index). Returns `false`, with `out` partly written, when
 /// `cancel` was raised (checked before each band).
-pub(crate) fn fill_tiled<T: Send>(out: &mut [T], width: usize, cancel: Option<&AtomicBool>, f: impl Fn(usize) -> T + Sync) -> bool {
+pub(crate) fn fill_tiled<T: Send>(
+    out: &mut [T],
+    width: usize,
+    cancel: Option<&AtomicBool>,
+    f: impl Fn(usize) -> T + Sync,
+) -> bool {
     fill_tiled_with(out, width, cancel, || (), |_, i| f(i)).is_some()
 }
 
@@ -401,7 +406,14 @@ impl Renderer {
         if camera_changed {
             let t = Instant::now();
             let s = &self.settings;
-            self.previous_gbuffer = self.gbuffer.replace(GBuffer::build(&self.scene, &self.bvh, camera, s.width, s.height, s.max_specular_depth));
+            self.previous_gbuffer = self.gbuffer.replace(GBuffer::build(
+                &self.scene,
+                &self.bvh,
+                camera,
+                s.width,
+                s.height,
+                s.max_specular_depth,
+            ));
             stats.gbuffer_ms = t.elapsed().as_secs_f64() * 1e3;
         } else {
             stats.gbuffer_reused = true;
@@ -421,7 +433,8 @@ impl Renderer {
         if camera_changed {
             let t = Instant::now();
             let n = gbuffer.pixels.len();
-            let previous = (self.previous_gbuffer.take(), std::mem::take(&mut self.guides), std::mem::take(&mut self.shadow_sums));
+            let previous =
+                (self.previous_gbuffer.take(), std::mem::take(&mut self.guides), std::mem::take(&mut self.shadow_sums));
             (self.area_frames, self.shadow_samples) = (0, 0.0);
             if !self.area_lights.is_empty() {
                 self.area_sum = par_vec(n, Vec3::ZERO);
@@ -433,10 +446,13 @@ impl Renderer {
                     && self.settings.shadow_history > 0
                     && sums.len() == n
                 {
-                    (self.shadow_sums, self.shadow_samples) = shadow::reproject(&old, &guides, &sums, &gbuffer, &self.guides, self.settings.shadow_history);
+                    (self.shadow_sums, self.shadow_samples) =
+                        shadow::reproject(&old, &guides, &sums, &gbuffer, &self.guides, self.settings.shadow_history);
                 }
                 let block = self.settings.moving_shadow_block as usize;
-                let (unshadowed, sums) = self.area_pass(&gbuffer, |i| shadow::samples_in_block_pass(i, gbuffer.width as usize, block), None).expect("not cancellable");
+                let (unshadowed, sums) = self
+                    .area_pass(&gbuffer, |i| shadow::samples_in_block_pass(i, gbuffer.width as usize, block), None)
+                    .expect("not cancellable");
                 self.add_area(Some(unshadowed), sums, 1.0 / (block * block).max(1) as f32, None);
             }
             stats.area_direct_ms = t.elapsed().as_secs_f64() * 1e3;
@@ -475,7 +491,8 @@ impl Renderer {
         }
         fill_tiled(&mut punctual, gbuffer.width as usize, cancel, |i| {
             let Some(s) = gbuffer.pixels[i].surface.as_ref() else { return Vec3::ZERO };
-            s.albedo / PI * direct::punctual_irradiance(scene, bvh, shadows, s.position, s.geometric_normal, s.shading_normal)
+            s.albedo / PI
+                * direct::punctual_irradiance(scene, bvh, shadows, s.position, s.geometric_normal, s.shading_normal)
         })
         .then_some(punctual)
     }
@@ -484,23 +501,36 @@ impl Renderer {
     /// radiance as the camera sees it (exact), and `area_light_samples` shadow samples where
     /// `sampled(pixel)` — their estimates weighted by the same reflectance. `None` when
     /// cancelled.
-    fn area_pass(&self, gbuffer: &GBuffer, sampled: impl Fn(usize) -> bool + Sync, cancel: Option<&AtomicBool>) -> Option<(Vec<Vec3>, Vec<ShadowSums>)> {
-        let (lights, bvh, samples, sums) = (&self.area_lights, &self.bvh, self.settings.area_light_samples, &self.shadow_sums);
+    fn area_pass(
+        &self,
+        gbuffer: &GBuffer,
+        sampled: impl Fn(usize) -> bool + Sync,
+        cancel: Option<&AtomicBool>,
+    ) -> Option<(Vec<Vec3>, Vec<ShadowSums>)> {
+        let (lights, bvh, samples, sums) =
+            (&self.area_lights, &self.bvh, self.settings.area_light_samples, &self.shadow_sums);
         let mut pass = par_vec(gbuffer.pixels.len(), (Vec3::ZERO, ShadowSums::default()));
-        fill_tiled_with(&mut pass, gbuffer.width as usize, cancel, || (Vec::new(), Vec::new()), |(by_group, weights), i| {
-            let px = &gbuffer.pixels[i];
-            let Some(s) = px.surface.as_ref() else { return (Vec3::ZERO, ShadowSums::default()) };
-            lights.irradiance_by_group(s.position, s.shading_normal, by_group);
-            let unshadowed: Vec3 = by_group.iter().sum();
-            if unshadowed == Vec3::ZERO {
-                return (Vec3::ZERO, ShadowSums::default());
-            }
-            let reflectance = px.throughput * s.albedo / PI;
-            let count = if sampled(i) { samples } else { 0 };
-            let mut sums = shadow::shadow_samples(lights, bvh, s, by_group, weights, i as u64, sums[i].count as u64, count);
-            (sums.shadowed, sums.unshadowed) = (sums.shadowed * reflectance, sums.unshadowed * reflectance);
-            (reflectance * unshadowed, sums)
-        })?;
+        fill_tiled_with(
+            &mut pass,
+            gbuffer.width as usize,
+            cancel,
+            || (Vec::new(), Vec::new()),
+            |(by_group, weights), i| {
+                let px = &gbuffer.pixels[i];
+                let Some(s) = px.surface.as_ref() else { return (Vec3::ZERO, ShadowSums::default()) };
+                lights.irradiance_by_group(s.position, s.shading_normal, by_group);
+                let unshadowed: Vec3 = by_group.iter().sum();
+                if unshadowed == Vec3::ZERO {
+                    return (Vec3::ZERO, ShadowSums::default());
+                }
+                let reflectance = px.throughput * s.albedo / PI;
+                let count = if sampled(i) { samples } else { 0 };
+                let mut sums =
+                    shadow::shadow_samples(lights, bvh, s, by_group, weights, i as u64, sums[i].count as u64, count);
+                (sums.shadowed, sums.unshadowed) = (sums.shadowed * reflectance, sums.unshadowed * reflectance);
+                (reflectance * unshadowed, sums)
+            },
+        )?;
         Some(pass.into_par_iter().unzip())
     }
 
@@ -509,7 +539,13 @@ impl Renderer {
     /// ratio filtered again, and its unshadowed light as a new sub-frame if given. The new
     /// sums and ratio are made first (the filter is cancellable): `false`, and nothing
     /// changed, when cancelled.
-    fn add_area(&mut self, unshadowed: Option<Vec<Vec3>>, sums: Vec<ShadowSums>, spp: f32, cancel: Option<&AtomicBool>) -> bool {
+    fn add_area(
+        &mut self,
+        unshadowed: Option<Vec<Vec3>>,
+        sums: Vec<ShadowSums>,
+        spp: f32,
+        cancel: Option<&AtomicBool>,
+    ) -> bool {
         let mut combined = sums;
         combined.par_iter_mut().zip(&self.shadow_sums).for_each(|(new, old)| *new += *old);
         let mut ratio = par_vec(combined.len(), Vec3::ONE);
@@ -528,7 +564,11 @@ impl Renderer {
     /// The image: the mean of each part over its sub-frames, the area lights' times the
     /// visibility ratio.
     fn compose(&mut self) {
-        let (lit, indirect, area) = (1.0 / self.lit_frames.max(1) as f32, 1.0 / self.indirect_frames.max(1) as f32, 1.0 / self.area_frames.max(1) as f32);
+        let (lit, indirect, area) = (
+            1.0 / self.lit_frames.max(1) as f32,
+            1.0 / self.indirect_frames.max(1) as f32,
+            1.0 / self.area_frames.max(1) as f32,
+        );
         let has_area = !self.area_lights.is_empty();
         self.image.pixels = (0..self.punctual_sum.len())
             .into_par_iter()
@@ -561,12 +601,25 @@ impl Renderer {
         let centre = self.gbuffer.as_ref().expect("checked");
         let (camera, s) = (centre.camera.clone(), &self.settings);
         let subframe = if jitter {
-            Some(GBuffer::build_jittered(&self.scene, &self.bvh, &camera, s.width, s.height, s.max_specular_depth, gbuffer::Jitter::Subframe(self.area_frames.max(1)), Some(cancel))?)
+            Some(GBuffer::build_jittered(
+                &self.scene,
+                &self.bvh,
+                &camera,
+                s.width,
+                s.height,
+                s.max_specular_depth,
+                gbuffer::Jitter::Subframe(self.area_frames.max(1)),
+                Some(cancel),
+            )?)
         } else {
             None
         };
         let gbuffer = subframe.as_ref().unwrap_or(centre);
-        let area = if self.area_lights.is_empty() { None } else { Some(self.area_pass(gbuffer, |_| shadows, Some(cancel))?) };
+        let area = if self.area_lights.is_empty() {
+            None
+        } else {
+            Some(self.area_pass(gbuffer, |_| shadows, Some(cancel))?)
+        };
         let lit = match &subframe {
             Some(g) => Some(self.punctual_pass(g, Some(cancel))?),
             None => None,
@@ -591,7 +644,11 @@ impl Renderer {
         }
         self.refinements += 1;
         self.compose();
-        Some(Refinement { area_samples_per_pixel: self.area_samples_per_pixel(), subframes: self.subframes(), ms: t.elapsed().as_secs_f64() * 1e3 })
+        Some(Refinement {
+            area_samples_per_pixel: self.area_samples_per_pixel(),
+            subframes: self.subframes(),
+            ms: t.elapsed().as_secs_f64() * 1e3,
+        })
     }
 
     /// Refines (without cancellation) until the frame holds `subframes` sub-frames (with
@@ -632,7 +689,12 @@ impl Renderer {
     pub fn direct_image(&self) -> Vec<Vec3> {
         let (lit, area) = (1.0 / self.lit_frames.max(1) as f32, 1.0 / self.area_frames.max(1) as f32);
         let has_area = !self.area_lights.is_empty();
-        (0..self.punctual_sum.len()).into_par_iter().map(|i| self.punctual_sum[i] * lit + if has_area { self.area_sum[i] * area * self.ratio[i] } else { Vec3::ZERO }).collect()
+        (0..self.punctual_sum.len())
+            .into_par_iter()
+            .map(|i| {
+                self.punctual_sum[i] * lit + if has_area { self.area_sum[i] * area * self.ratio[i] } else { Vec3::ZERO }
+            })
+            .collect()
     }
 
     /// Indirect radiance per pixel as the camera sees it (cache + caustics, through the
@@ -693,15 +755,21 @@ impl Renderer {
         let (cache, lighting) = (&self.cache, &self.lighting);
         let mut first = par_vec(gbuffer.pixels.len(), Pass::Background);
         // Each band marks the cache points its pixels use in a bitset of its own.
-        let marks = fill_tiled_with(&mut first, gbuffer.width as usize, None, || vec![0u64; words], |used, i| {
-            let Some(s) = gbuffer.pixels[i].surface.as_ref() else { return Pass::Background };
-            let g = cache.gather_usable(lighting, s.position, s.shading_normal, a, used.as_mut_slice());
-            match (g.n_used > 0, g.stale) {
-                (false, _) => Pass::Hole,
-                (true, true) => Pass::Stale,
-                (true, false) => Pass::Done(s.albedo / PI * (g.weighted_irradiance / g.weight_sum)),
-            }
-        })
+        let marks = fill_tiled_with(
+            &mut first,
+            gbuffer.width as usize,
+            None,
+            || vec![0u64; words],
+            |used, i| {
+                let Some(s) = gbuffer.pixels[i].surface.as_ref() else { return Pass::Background };
+                let g = cache.gather_usable(lighting, s.position, s.shading_normal, a, used.as_mut_slice());
+                match (g.n_used > 0, g.stale) {
+                    (false, _) => Pass::Hole,
+                    (true, true) => Pass::Stale,
+                    (true, false) => Pass::Done(s.albedo / PI * (g.weighted_irradiance / g.weight_sum)),
+                }
+            },
+        )
         .expect("not cancellable");
         let mut used = vec![0u64; words];
         for band in &marks {
@@ -711,7 +779,8 @@ impl Renderer {
 
         // Relight the stale points pixels use.
         let t = Instant::now();
-        let mut used_ids: Vec<u32> = (0..self.cache.n_points() as u32).filter(|&k| used[(k >> 6) as usize] >> (k & 63) & 1 == 1).collect();
+        let mut used_ids: Vec<u32> =
+            (0..self.cache.n_points() as u32).filter(|&k| used[(k >> 6) as usize] >> (k & 63) & 1 == 1).collect();
         stats.cache_points_used = used_ids.len();
         let map = self.photon_map.as_ref().expect("built");
         let relit = self.lighting.relight(&self.cache, &self.scene, map, &used_ids);
@@ -723,7 +792,14 @@ impl Renderer {
             .iter()
             .zip(&gbuffer.pixels)
             .filter(|(p, _)| **p == Pass::Hole)
-            .filter_map(|(_, px)| px.surface.map(|s| GatherSite { position: s.position, geometric_normal: s.geometric_normal, shading_normal: s.shading_normal, triangle: s.triangle }))
+            .filter_map(|(_, px)| {
+                px.surface.map(|s| GatherSite {
+                    position: s.position,
+                    geometric_normal: s.geometric_normal,
+                    shading_normal: s.shading_normal,
+                    triangle: s.triangle,
+                })
+            })
             .collect();
         let mut budgeted = false;
         if !holes.is_empty() {
@@ -744,14 +820,23 @@ impl Renderer {
         // Second pass, over the pixels that had to wait only.
         let t = Instant::now();
         let (cache, lighting) = (&self.cache, &self.lighting);
-        let waiting: Vec<usize> = first.par_iter().enumerate().filter(|(_, p)| matches!(p, Pass::Stale | Pass::Hole)).map(|(i, _)| i).collect();
+        let waiting: Vec<usize> = first
+            .par_iter()
+            .enumerate()
+            .filter(|(_, p)| matches!(p, Pass::Stale | Pass::Hole))
+            .map(|(i, _)| i)
+            .collect();
         let late: Vec<Option<(Vec3, bool)>> = waiting
             .par_iter()
             .map(|&i| {
                 let s = gbuffer.pixels[i].surface.as_ref().expect("waiting pixels see a surface");
                 let exact = cache.interpolate(lighting, s.position, s.shading_normal, a);
                 // A hole deferred by the budget: the points usable at 2a or 4a stand in.
-                let stand_in = || [2.0, 4.0].into_iter().find_map(|k| cache.interpolate(lighting, s.position, s.shading_normal, k * a));
+                let stand_in = || {
+                    [2.0, 4.0]
+                        .into_iter()
+                        .find_map(|k| cache.interpolate(lighting, s.position, s.shading_normal, k * a))
+                };
                 match (exact, budgeted) {
                     (Some(e), _) => Some((s.albedo / PI * e.irradiance, false)),
                     (None, true) => stand_in().map(|e| (s.albedo / PI * e.irradiance, true)),
@@ -759,7 +844,8 @@ impl Renderer {
                 }
             })
             .collect();
-        let mut indirect: Vec<Vec3> = first.par_iter().map(|p| if let Pass::Done(l) = p { *l } else { Vec3::ZERO }).collect();
+        let mut indirect: Vec<Vec3> =
+            first.par_iter().map(|p| if let Pass::Done(l) = p { *l } else { Vec3::ZERO }).collect();
         for (&i, l) in waiting.iter().zip(&late) {
             indirect[i] = l.map_or(Vec3::ZERO, |(l, _)| l);
         }

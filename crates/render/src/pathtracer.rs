@@ -77,7 +77,14 @@ impl Progressive {
 }
 
 /// One path's estimate of the radiance arriving along `ray`.
-pub fn radiance(scene: &Scene, bvh: &Bvh, emitters: &EmitterSampler, mut ray: Ray, settings: &PathSettings, rng: &mut Rng) -> Vec3 {
+pub fn radiance(
+    scene: &Scene,
+    bvh: &Bvh,
+    emitters: &EmitterSampler,
+    mut ray: Ray,
+    settings: &PathSettings,
+    rng: &mut Rng,
+) -> Vec3 {
     let mut l = Vec3::ZERO;
     let mut throughput = Vec3::ONE;
     let mut count_emission = true;
@@ -92,7 +99,11 @@ pub fn radiance(scene: &Scene, bvh: &Bvh, emitters: &EmitterSampler, mut ray: Ra
             break;
         }
         let front = point.geometric_normal.dot(wo) >= 0.0;
-        let (ng, ns) = if front { (point.geometric_normal, point.shading_normal) } else { (-point.geometric_normal, -point.shading_normal) };
+        let (ng, ns) = if front {
+            (point.geometric_normal, point.shading_normal)
+        } else {
+            (-point.geometric_normal, -point.shading_normal)
+        };
         let albedo = scene.albedo(&point);
         let material = scene.material(hit.triangle);
         let direction = match material.specular {
@@ -139,7 +150,16 @@ pub fn radiance(scene: &Scene, bvh: &Bvh, emitters: &EmitterSampler, mut ray: Ra
 
 /// Irradiance at a diffuse point from all lights, W/m²: punctual lights exactly (one shadow
 /// ray each), area lights by one power-proportional sample.
-fn direct_irradiance(scene: &Scene, bvh: &Bvh, emitters: &EmitterSampler, p: Vec3, ng: Vec3, ns: Vec3, rng: &mut Rng) -> Vec3 {
+fn direct_irradiance(
+    scene: &Scene,
+    bvh: &Bvh,
+    emitters: &EmitterSampler,
+    p: Vec3,
+    ng: Vec3,
+    ns: Vec3,
+    rng: &mut Rng,
+) -> Vec3 {
     let (u_pick, u_point) = (rng.next_f32(), rng.next_vec2());
-    direct::punctual_irradiance(scene, bvh, &direct::Shadows::bvh_only(), p, ng, ns) + direct::area_irradiance_sample(scene, bvh, emitters, p, ng, ns, u_pick, u_point)
+    direct::punctual_irradiance(scene, bvh, &direct::Shadows::bvh_only(), p, ng, ns)
+        + direct::area_irradiance_sample(scene, bvh, emitters, p, ng, ns, u_pick, u_point)
 }

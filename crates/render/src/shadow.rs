@@ -75,7 +75,16 @@ fn sample_point(rotation: [f32; 3], j: u64) -> [f32; 3] {
 /// per-group unshadowed irradiance `by_group` (W/m², the sampling weights): the sums of the
 /// unshadowed estimates and of those whose shadow ray reaches the light.
 #[allow(clippy::too_many_arguments)]
-pub fn shadow_samples(lights: &AreaLights, bvh: &Bvh, s: &Surface, by_group: &[Vec3], weights: &mut Vec<f32>, pixel: u64, first: u64, count: u32) -> ShadowSums {
+pub fn shadow_samples(
+    lights: &AreaLights,
+    bvh: &Bvh,
+    s: &Surface,
+    by_group: &[Vec3],
+    weights: &mut Vec<f32>,
+    pixel: u64,
+    first: u64,
+    count: u32,
+) -> ShadowSums {
     weights.clear();
     weights.extend(by_group.iter().map(|e| e.element_sum()));
     let (p, ng, ns) = (s.position, s.geometric_normal, s.shading_normal);
@@ -167,11 +176,20 @@ const COLUMN_TAPS: usize = 4;
 /// view) keep their detail and pixels with few borrow from their neighbours. 1 where nothing
 /// was sampled (no light reaches the pixel's hemisphere, so the ratio multiplies zero).
 /// `false` when `cancel` was raised.
-pub fn visibility_ratio(sums: &[ShadowSums], guides: &[Guide], width: usize, out: &mut [Vec3], cancel: Option<&AtomicBool>) -> bool {
+pub fn visibility_ratio(
+    sums: &[ShadowSums],
+    guides: &[Guide],
+    width: usize,
+    out: &mut [Vec3],
+    cancel: Option<&AtomicBool>,
+) -> bool {
     // Per radius, (offset in pixels, Gaussian weight with σ = radius / 2) for each pass.
-    let kernel = |radius: usize, step: usize| -> Vec<(usize, f32)> { (1..=radius / step).map(|d| (d * step, (-2.0 * ((d * step) as f32 / radius as f32).powi(2)).exp())).collect() };
+    let kernel = |radius: usize, step: usize| -> Vec<(usize, f32)> {
+        (1..=radius / step).map(|d| (d * step, (-2.0 * ((d * step) as f32 / radius as f32).powi(2)).exp())).collect()
+    };
     let row_kernels: Vec<Vec<(usize, f32)>> = (0..=MAX_RADIUS).map(|r| kernel(r, 1)).collect();
-    let column_kernels: Vec<Vec<(usize, f32)>> = (0..=MAX_RADIUS).map(|r| kernel(r, r.div_ceil(COLUMN_TAPS).max(1))).collect();
+    let column_kernels: Vec<Vec<(usize, f32)>> =
+        (0..=MAX_RADIUS).map(|r| kernel(r, r.div_ceil(COLUMN_TAPS).max(1))).collect();
     let radius: Vec<u8> = sums.par_iter().map(|s| filter_radius(s.count as f32) as u8).collect();
     if radius.iter().all(|&r| r == 0) {
         out.par_iter_mut().zip(sums).for_each(|(r, s)| *r = ratio(s));
@@ -217,7 +235,11 @@ pub fn visibility_ratio(sums: &[ShadowSums], guides: &[Guide], width: usize, out
 /// ⟨S⟩/⟨U⟩ per colour channel, 1 where nothing was sampled.
 fn ratio(s: &ShadowSums) -> Vec3 {
     let ratio = |sh: f32, un: f32| if un > 0.0 { (sh / un).clamp(0.0, 1.0) } else { 1.0 };
-    Vec3::new(ratio(s.shadowed.x, s.unshadowed.x), ratio(s.shadowed.y, s.unshadowed.y), ratio(s.shadowed.z, s.unshadowed.z))
+    Vec3::new(
+        ratio(s.shadowed.x, s.unshadowed.x),
+        ratio(s.shadowed.y, s.unshadowed.y),
+        ratio(s.shadowed.z, s.unshadowed.z),
+    )
 }
 
 /// The shadow sums of the previous view carried to the current one: a pixel whose surface
@@ -227,7 +249,14 @@ fn ratio(s: &ShadowSums) -> Vec3 {
 /// the surface point, not of the view, so the carried samples stay valid; the cap bounds
 /// how long a sample borrowed from a neighbouring point stays in the estimate. Returns the
 /// sums and the mean carried sample count.
-pub fn reproject(previous: &GBuffer, previous_guides: &[Guide], previous_sums: &[ShadowSums], current: &GBuffer, current_guides: &[Guide], cap: u32) -> (Vec<ShadowSums>, f32) {
+pub fn reproject(
+    previous: &GBuffer,
+    previous_guides: &[Guide],
+    previous_sums: &[ShadowSums],
+    current: &GBuffer,
+    current_guides: &[Guide],
+    cap: u32,
+) -> (Vec<ShadowSums>, f32) {
     let (w, h) = (previous.width as usize, previous.height as usize);
     let camera = &previous.camera;
     // Camera::project with its basis and scale computed once.
@@ -251,13 +280,20 @@ pub fn reproject(previous: &GBuffer, previous_guides: &[Guide], previous_sums: &
             }
             let j = y as usize * w + x as usize;
             let old = &previous_guides[j];
-            let same = old.footprint >= 0.0 && old.material == g.material && old.normal.dot(g.normal) > 0.95 && (s.position - old.position).length() <= 2.0 * old.footprint;
+            let same = old.footprint >= 0.0
+                && old.material == g.material
+                && old.normal.dot(g.normal) > 0.95
+                && (s.position - old.position).length() <= 2.0 * old.footprint;
             let sums = previous_sums[j];
             if !same || sums.count == 0 {
                 return ShadowSums::default();
             }
             let scale = if sums.count > cap { cap as f32 / sums.count as f32 } else { 1.0 };
-            ShadowSums { shadowed: sums.shadowed * scale, unshadowed: sums.unshadowed * scale, count: sums.count.min(cap) }
+            ShadowSums {
+                shadowed: sums.shadowed * scale,
+                unshadowed: sums.unshadowed * scale,
+                count: sums.count.min(cap),
+            }
         })
         .collect();
     let n = current.pixels.par_iter().filter(|p| p.surface.is_some()).count().max(1);
@@ -304,16 +340,38 @@ mod tests {
         let camera = scene.cameras[0].clone();
         let gbuffer = GBuffer::build(&scene, &bvh, &camera, 64, 64, 8);
         let guides = guides(&scene, &gbuffer);
-        let sums: Vec<ShadowSums> = gbuffer.pixels.iter().map(|p| if p.surface.is_some() { ShadowSums { shadowed: Vec3::splat(1.0), unshadowed: Vec3::splat(2.0), count: 20 } } else { ShadowSums::default() }).collect();
+        let sums: Vec<ShadowSums> = gbuffer
+            .pixels
+            .iter()
+            .map(|p| {
+                if p.surface.is_some() {
+                    ShadowSums { shadowed: Vec3::splat(1.0), unshadowed: Vec3::splat(2.0), count: 20 }
+                } else {
+                    ShadowSums::default()
+                }
+            })
+            .collect();
         let (carried, mean) = reproject(&gbuffer, &guides, &sums, &gbuffer, &guides, 16);
         let seen = gbuffer.pixels.iter().filter(|p| p.surface.is_some()).count();
         let kept = carried.iter().filter(|s| s.count == 16).count();
         assert!(kept as f64 > 0.99 * seen as f64, "{kept} of {seen} carried");
         assert!((mean - 16.0).abs() < 0.2, "{mean}");
         // Scaled to the cap, the ratio is unchanged.
-        assert!(carried.iter().filter(|s| s.count > 0).all(|s| (s.shadowed / s.unshadowed - Vec3::splat(0.5)).abs().max_element() < 1e-6));
+        assert!(
+            carried
+                .iter()
+                .filter(|s| s.count > 0)
+                .all(|s| (s.shadowed / s.unshadowed - Vec3::splat(0.5)).abs().max_element() < 1e-6)
+        );
         // Looking back from behind the box's open side sees other surfaces (or their backs).
-        let behind = geometry::Camera::look_at("behind", Vec3::new(0.28, 0.27, 1.2), Vec3::new(0.28, 0.27, 0.0), Vec3::Y, camera.yfov).unwrap();
+        let behind = geometry::Camera::look_at(
+            "behind",
+            Vec3::new(0.28, 0.27, 1.2),
+            Vec3::new(0.28, 0.27, 0.0),
+            Vec3::Y,
+            camera.yfov,
+        )
+        .unwrap();
         let other = GBuffer::build(&scene, &bvh, &behind, 64, 64, 8);
         let (carried, _) = reproject(&gbuffer, &guides, &sums, &other, &super::guides(&scene, &other), 16);
         let kept = carried.iter().filter(|s| s.count > 0).count();

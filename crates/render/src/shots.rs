@@ -108,7 +108,10 @@ pub fn default_camera(scene: &geometry::Scene, bvh: &geometry::Bvh) -> Option<Ca
             .filter(|i| {
                 let ndc = glam::Vec2::new(((i % n) as f32 + 0.5) / n as f32, ((i / n) as f32 + 0.5) / n as f32);
                 let ray = geometry::Ray::new(camera.eye, camera.direction(ndc, 1.0), f32::INFINITY);
-                bvh.closest_hit(&ray).is_some_and(|hit| scene.geometric_normal(hit.triangle).dot(-ray.direction) > 0.0 || scene.material(hit.triangle).double_sided)
+                bvh.closest_hit(&ray).is_some_and(|hit| {
+                    scene.geometric_normal(hit.triangle).dot(-ray.direction) > 0.0
+                        || scene.material(hit.triangle).double_sided
+                })
             })
             .count()
     };
@@ -132,7 +135,15 @@ impl Shots {
                 let yaw = (-12.0 + 24.0 * t).to_radians();
                 let eye = centre + glam::Quat::from_rotation_y(yaw) * offset;
                 let target = eye + glam::Quat::from_rotation_y(yaw) * start.forward;
-                Shot { camera: Some(CameraSpec { eye: eye.to_array(), target: target.to_array(), up: start.up.to_array(), fov_deg: Some(start.yfov.to_degrees()) }), lights: Vec::new() }
+                Shot {
+                    camera: Some(CameraSpec {
+                        eye: eye.to_array(),
+                        target: target.to_array(),
+                        up: start.up.to_array(),
+                        fov_deg: Some(start.yfov.to_degrees()),
+                    }),
+                    lights: Vec::new(),
+                }
             })
             .collect();
         Shots { frames }
@@ -153,7 +164,9 @@ impl Shots {
                 let angle = 2.0 * std::f32::consts::PI * i as f32 / n.max(1) as f32;
                 let position = Vec3::new(centre.x + radius * angle.cos(), height, centre.z + radius * angle.sin());
                 let spec = match existing {
-                    Some(index) => LightSpec { index: Some(index), position: Some(position.to_array()), ..Default::default() },
+                    Some(index) => {
+                        LightSpec { index: Some(index), position: Some(position.to_array()), ..Default::default() }
+                    }
                     None => LightSpec {
                         name: Some(BULB.into()),
                         kind: Some("point".into()),
@@ -235,7 +248,12 @@ impl Shot {
         for spec in &self.lights {
             let found = match (&spec.name, spec.index) {
                 (_, Some(i)) if i < lights.len() => Some(i),
-                (_, Some(i)) => return Err(error(format!("light index {i} does not exist (the scene has {} lights)", lights.len()))),
+                (_, Some(i)) => {
+                    return Err(error(format!(
+                        "light index {i} does not exist (the scene has {} lights)",
+                        lights.len()
+                    )));
+                }
                 (Some(name), None) => lights.iter().position(|l| &l.name == name),
                 (None, None) => return Err(error("a light needs a name or an index".into())),
             };
@@ -243,12 +261,21 @@ impl Shot {
                 Some(i) => &mut lights[i],
                 None => {
                     let name = spec.name.clone().unwrap_or_default();
-                    let kind = spec.kind.as_deref().ok_or_else(|| error(format!("light \"{name}\" is not in the scene; give a type to add it")))?;
+                    let kind = spec
+                        .kind
+                        .as_deref()
+                        .ok_or_else(|| error(format!("light \"{name}\" is not in the scene; give a type to add it")))?;
                     let kind = match kind {
                         "point" => LightKind::Point { position: Vec3::ZERO },
-                        "spot" => LightKind::Spot { position: Vec3::ZERO, direction: -Vec3::Y, cone: SpotCone { inner_cone: 0.3, outer_cone: 0.5 } },
+                        "spot" => LightKind::Spot {
+                            position: Vec3::ZERO,
+                            direction: -Vec3::Y,
+                            cone: SpotCone { inner_cone: 0.3, outer_cone: 0.5 },
+                        },
                         "directional" => LightKind::Directional { direction: -Vec3::Y },
-                        other => return Err(error(format!("unknown light type \"{other}\" (point, spot, directional)"))),
+                        other => {
+                            return Err(error(format!("unknown light type \"{other}\" (point, spot, directional)")));
+                        }
                     };
                     lights.push(Light { name, intensity: Vec3::ONE, kind });
                     lights.last_mut().unwrap()
@@ -263,19 +290,28 @@ impl Shot {
 fn apply_light(spec: &LightSpec, light: &mut Light) -> Result<(), String> {
     let name = light.name.clone();
     if let Some(i) = spec.intensity {
-        let i = finite(i).filter(|i| i.min_element() >= 0.0).ok_or(format!("light \"{name}\": intensity must be finite and non-negative"))?;
+        let i = finite(i)
+            .filter(|i| i.min_element() >= 0.0)
+            .ok_or(format!("light \"{name}\": intensity must be finite and non-negative"))?;
         light.intensity = i;
     }
-    let position = spec.position.map(|p| finite(p).ok_or(format!("light \"{name}\": position is not finite"))).transpose()?;
+    let position =
+        spec.position.map(|p| finite(p).ok_or(format!("light \"{name}\": position is not finite"))).transpose()?;
     let direction = spec
         .direction
-        .map(|d| finite(d).and_then(Vec3::try_normalize).ok_or(format!("light \"{name}\": direction must be finite and non-zero")))
+        .map(|d| {
+            finite(d)
+                .and_then(Vec3::try_normalize)
+                .ok_or(format!("light \"{name}\": direction must be finite and non-zero"))
+        })
         .transpose()?;
     if let Some(kind) = spec.kind.as_deref() {
         let (p, d) = (light.position().unwrap_or(Vec3::ZERO), current_direction(&light.kind));
         light.kind = match kind {
             "point" => LightKind::Point { position: p },
-            "spot" => LightKind::Spot { position: p, direction: d, cone: SpotCone { inner_cone: 0.3, outer_cone: 0.5 } },
+            "spot" => {
+                LightKind::Spot { position: p, direction: d, cone: SpotCone { inner_cone: 0.3, outer_cone: 0.5 } }
+            }
             "directional" => LightKind::Directional { direction: d },
             other => return Err(format!("unknown light type \"{other}\" (point, spot, directional)")),
         };
@@ -299,7 +335,12 @@ fn apply_light(spec: &LightSpec, light: &mut Light) -> Result<(), String> {
             if let Some(outer) = spec.outer_cone_deg {
                 cone.outer_cone = outer.to_radians();
             }
-            if !(cone.inner_cone.is_finite() && cone.outer_cone.is_finite() && 0.0 <= cone.inner_cone && cone.inner_cone <= cone.outer_cone && cone.outer_cone <= std::f32::consts::PI) {
+            if !(cone.inner_cone.is_finite()
+                && cone.outer_cone.is_finite()
+                && 0.0 <= cone.inner_cone
+                && cone.inner_cone <= cone.outer_cone
+                && cone.outer_cone <= std::f32::consts::PI)
+            {
                 return Err(format!("light \"{name}\": cone angles must satisfy 0 ≤ inner ≤ outer ≤ 180°"));
             }
         }
@@ -351,27 +392,48 @@ mod tests {
 
     #[test]
     fn a_view_written_as_a_shot_reproduces_itself() {
-        let scene_lights = vec![Light { name: "key".into(), intensity: Vec3::new(1.0, 2.0, 3.0), kind: LightKind::Point { position: Vec3::new(0.1, 0.9, 0.2) } }];
+        let scene_lights = vec![Light {
+            name: "key".into(),
+            intensity: Vec3::new(1.0, 2.0, 3.0),
+            kind: LightKind::Point { position: Vec3::new(0.1, 0.9, 0.2) },
+        }];
         let mut lights = scene_lights.clone();
-        lights[0].kind = LightKind::Spot { position: Vec3::new(0.3, 0.8, 0.1), direction: Vec3::new(0.0, -0.6, 0.8), cone: SpotCone { inner_cone: 0.2, outer_cone: 0.6 } };
-        lights.push(Light { name: "sun".into(), intensity: Vec3::splat(5.0), kind: LightKind::Directional { direction: Vec3::new(0.6, -0.8, 0.0) } });
+        lights[0].kind = LightKind::Spot {
+            position: Vec3::new(0.3, 0.8, 0.1),
+            direction: Vec3::new(0.0, -0.6, 0.8),
+            cone: SpotCone { inner_cone: 0.2, outer_cone: 0.6 },
+        };
+        lights.push(Light {
+            name: "sun".into(),
+            intensity: Vec3::splat(5.0),
+            kind: LightKind::Directional { direction: Vec3::new(0.6, -0.8, 0.0) },
+        });
         let view = Camera::look_at("c", Vec3::new(0.2, 0.5, -2.0), Vec3::new(0.1, 0.4, 0.0), Vec3::Y, 0.9).unwrap();
         let shot = Shot::from_view(&view, &lights, scene_lights.len());
         let json = Shots { frames: vec![shot] }.to_json();
         let (mut cam, mut got) = (camera(), scene_lights);
         Shots::parse(&json).unwrap().frames[0].apply(0, &mut cam, &mut got).unwrap();
-        assert!((cam.eye - view.eye).length() < 1e-6 && (cam.forward - view.forward).length() < 1e-6 && (cam.up - view.up).length() < 1e-6);
+        assert!(
+            (cam.eye - view.eye).length() < 1e-6
+                && (cam.forward - view.forward).length() < 1e-6
+                && (cam.up - view.up).length() < 1e-6
+        );
         assert!((cam.yfov - view.yfov).abs() < 1e-6);
         assert_eq!(got.len(), 2);
         for (a, b) in got.iter().zip(&lights) {
             assert_eq!(a.name, b.name);
             assert_eq!(a.intensity, b.intensity);
             match (a.kind, b.kind) {
-                (LightKind::Spot { position: p, direction: d, cone: c }, LightKind::Spot { position: q, direction: e, cone: f }) => {
+                (
+                    LightKind::Spot { position: p, direction: d, cone: c },
+                    LightKind::Spot { position: q, direction: e, cone: f },
+                ) => {
                     assert!((p - q).length() < 1e-6 && (d - e).length() < 1e-6);
                     assert!((c.inner_cone - f.inner_cone).abs() < 1e-6 && (c.outer_cone - f.outer_cone).abs() < 1e-6);
                 }
-                (LightKind::Directional { direction: d }, LightKind::Directional { direction: e }) => assert!((d - e).length() < 1e-6),
+                (LightKind::Directional { direction: d }, LightKind::Directional { direction: e }) => {
+                    assert!((d - e).length() < 1e-6)
+                }
                 (x, y) => panic!("{x:?} ≠ {y:?}"),
             }
         }
@@ -389,6 +451,9 @@ mod tests {
         assert!(bad(r#"{ "frames": [ { "lights": [ { "name": "x" } ] } ] }"#).contains("give a type"));
         assert!(bad(r#"{ "frames": [ { "lights": [ { "index": 3 } ] } ] }"#).contains("index 3"));
         assert!(bad(r#"{ "frames": [ { "lights": [ { "name": "s", "type": "spot", "inner_cone_deg": 50, "outer_cone_deg": 20 } ] } ] }"#).contains("cone"));
-        assert!(bad(r#"{ "frames": [ { "lights": [ { "name": "p", "type": "point", "intensity": [-1, 0, 0] } ] } ] }"#).contains("intensity"));
+        assert!(
+            bad(r#"{ "frames": [ { "lights": [ { "name": "p", "type": "point", "intensity": [-1, 0, 0] } ] } ] }"#)
+                .contains("intensity")
+        );
     }
 }

@@ -7,7 +7,13 @@ use render::pathtracer::{PathSettings, Progressive};
 use std::f32::consts::PI;
 
 fn add_box(parts: &mut SceneParts, lo: Vec3, hi: Vec3, material: u32) {
-    let corner = |i: u32| Vec3::new(if i & 1 == 0 { lo.x } else { hi.x }, if i & 2 == 0 { lo.y } else { hi.y }, if i & 4 == 0 { lo.z } else { hi.z });
+    let corner = |i: u32| {
+        Vec3::new(
+            if i & 1 == 0 { lo.x } else { hi.x },
+            if i & 2 == 0 { lo.y } else { hi.y },
+            if i & 4 == 0 { lo.z } else { hi.z },
+        )
+    };
     for quad in [[0, 2, 3, 1], [4, 5, 7, 6], [0, 1, 5, 4], [2, 6, 7, 3], [0, 4, 6, 2], [1, 3, 7, 5]] {
         let base = parts.positions.len() as u32;
         parts.positions.extend(quad.map(corner));
@@ -45,10 +51,19 @@ fn white_furnace() {
 fn point_light_over_a_plane() {
     let (h, rho, intensity) = (1.0f32, 0.5f32, 2.0f32);
     let mut parts = SceneParts { materials: vec![Material::diffuse("plane", Vec3::splat(rho))], ..Default::default() };
-    parts.positions = vec![Vec3::new(-50.0, 0.0, -50.0), Vec3::new(50.0, 0.0, -50.0), Vec3::new(50.0, 0.0, 50.0), Vec3::new(-50.0, 0.0, 50.0)];
+    parts.positions = vec![
+        Vec3::new(-50.0, 0.0, -50.0),
+        Vec3::new(50.0, 0.0, -50.0),
+        Vec3::new(50.0, 0.0, 50.0),
+        Vec3::new(-50.0, 0.0, 50.0),
+    ];
     parts.triangles = vec![[0, 2, 1], [0, 3, 2]];
     parts.material_ids = vec![0, 0];
-    parts.lights.push(Light { name: "p".into(), intensity: Vec3::splat(intensity), kind: LightKind::Point { position: Vec3::new(0.0, h, 0.0) } });
+    parts.lights.push(Light {
+        name: "p".into(),
+        intensity: Vec3::splat(intensity),
+        kind: LightKind::Point { position: Vec3::new(0.0, h, 0.0) },
+    });
     let scene = Scene::from_parts(parts, NonFinitePolicy::Reject).unwrap().0;
     let bvh = Bvh::build(&scene);
     let camera = Camera::look_at("top", Vec3::new(0.0, 3.0, 0.0), Vec3::ZERO, Vec3::Z, 1.6).unwrap();
@@ -65,7 +80,10 @@ fn point_light_over_a_plane() {
             let mut exact = 0.0;
             for sy in 0..8 {
                 for sx in 0..8 {
-                    let ndc = glam::Vec2::new((x as f32 + (sx as f32 + 0.5) / 8.0) / size as f32, (y as f32 + (sy as f32 + 0.5) / 8.0) / size as f32);
+                    let ndc = glam::Vec2::new(
+                        (x as f32 + (sx as f32 + 0.5) / 8.0) / size as f32,
+                        (y as f32 + (sy as f32 + 0.5) / 8.0) / size as f32,
+                    );
                     let d = camera.direction(ndc, 1.0);
                     let p = camera.eye + d * (-camera.eye.y / d.y);
                     let r2 = h * h + p.x * p.x + p.z * p.z;
@@ -83,7 +101,10 @@ fn point_light_over_a_plane() {
     // samples per pixel against the exact pixel average); no bias on average.
     let n = (size * size) as f32;
     let (mean, bias) = (sum / n, signed / n);
-    assert!(mean < 0.005 && worst < 0.03 && bias.abs() < 0.001, "relative error: mean {mean}, bias {bias}, worst {worst}");
+    assert!(
+        mean < 0.005 && worst < 0.03 && bias.abs() < 0.001,
+        "relative error: mean {mean}, bias {bias}, worst {worst}"
+    );
 }
 
 /// The photon-mapping renderer agrees with the path tracer on scene a with a point light,
@@ -91,7 +112,11 @@ fn point_light_over_a_plane() {
 #[test]
 fn renderer_agrees_with_the_path_tracer_on_scene_a() {
     let mut scene = geometry::builtin_scene("cornell-spheres").unwrap();
-    scene.lights.push(Light { name: "bulb".into(), intensity: Vec3::splat(0.05), kind: LightKind::Point { position: Vec3::new(0.278, 0.4, 0.28) } });
+    scene.lights.push(Light {
+        name: "bulb".into(),
+        intensity: Vec3::splat(0.05),
+        kind: LightKind::Point { position: Vec3::new(0.278, 0.4, 0.28) },
+    });
     let bvh = Bvh::build(&scene);
     let size = 48;
     let camera = scene.cameras[0].clone();
@@ -111,14 +136,18 @@ fn renderer_agrees_with_the_path_tracer_on_scene_a() {
     let g = renderer.gbuffer().unwrap();
     let s = size as i32;
     let near_light = |x: i32, y: i32| {
-        (-1..=1).any(|dy| (-1..=1).any(|dx| {
-            let (u, v) = (x + dx, y + dy);
-            (0..s).contains(&u) && (0..s).contains(&v) && g.pixels[(v * s + u) as usize].emitted.max_element() > 0.0
-        }))
+        (-1..=1).any(|dy| {
+            (-1..=1).any(|dx| {
+                let (u, v) = (x + dx, y + dy);
+                (0..s).contains(&u) && (0..s).contains(&v) && g.pixels[(v * s + u) as usize].emitted.max_element() > 0.0
+            })
+        })
     };
     let mask: Vec<bool> = (0..s * s).map(|i| !near_light(i % s, i / s)).collect();
     let n = mask.iter().filter(|&&m| m).count() as f64;
-    let mean = |img: &render::Image| img.pixels.iter().zip(&mask).filter(|(_, m)| **m).map(|(p, _)| p.as_dvec3()).sum::<glam::DVec3>() / n;
+    let mean = |img: &render::Image| {
+        img.pixels.iter().zip(&mask).filter(|(_, m)| **m).map(|(p, _)| p.as_dvec3()).sum::<glam::DVec3>() / n
+    };
     let (m_ref, m_ours) = (mean(&reference), mean(ours));
     let relative = ((m_ours - m_ref) / m_ref).abs().max_element();
     // relMSE with ε = 1e-2 over the compared pixels.
@@ -131,9 +160,10 @@ fn renderer_agrees_with_the_path_tracer_on_scene_a() {
         .map(|((a, b), _)| ((*a - *b).powf(2.0) / (*b * *b + Vec3::splat(1e-2))).element_sum() as f64 / 3.0)
         .sum::<f64>()
         / n;
-    eprintln!("scene a 48²: mean radiance ours {m_ours:.4} vs path tracer {m_ref:.4} (relative {relative:.3}), relMSE {rel_mse:.4}");
+    eprintln!(
+        "scene a 48²: mean radiance ours {m_ours:.4} vs path tracer {m_ref:.4} (relative {relative:.3}), relMSE {rel_mse:.4}"
+    );
     // Measured: 1.0% and 0.006.
     assert!(relative < 0.03, "mean radiance differs by {relative}");
     assert!(rel_mse < 0.015, "relMSE {rel_mse}");
 }
-

@@ -52,7 +52,8 @@ pub enum ViewMode {
 }
 
 impl ViewMode {
-    pub const ALL: [ViewMode; 5] = [ViewMode::Full, ViewMode::DirectOnly, ViewMode::IndirectOnly, ViewMode::CachePoints, ViewMode::WardWeights];
+    pub const ALL: [ViewMode; 5] =
+        [ViewMode::Full, ViewMode::DirectOnly, ViewMode::IndirectOnly, ViewMode::CachePoints, ViewMode::WardWeights];
 
     pub fn next(self) -> ViewMode {
         let i = ViewMode::ALL.iter().position(|&v| v == self).expect("listed");
@@ -98,7 +99,13 @@ impl Orbit {
     /// The orbit that reproduces `camera`, turning about a target at `distance` in front of it.
     pub fn from_camera(camera: &Camera, distance: f32) -> Orbit {
         let f = camera.forward;
-        Orbit { target: camera.eye + f * distance, distance, yaw: f.x.atan2(f.z), pitch: f.y.clamp(-1.0, 1.0).asin().clamp(-MAX_PITCH, MAX_PITCH), yfov: camera.yfov }
+        Orbit {
+            target: camera.eye + f * distance,
+            distance,
+            yaw: f.x.atan2(f.z),
+            pitch: f.y.clamp(-1.0, 1.0).asin().clamp(-MAX_PITCH, MAX_PITCH),
+            yfov: camera.yfov,
+        }
     }
 
     /// Unit viewing direction.
@@ -223,13 +230,20 @@ impl Controls {
         let dt = dt.min(0.25);
         let boost = if self.held.contains(&Key::Shift) { 4.0 } else { 1.0 };
         let camera = self.camera();
-        let fly = camera.forward * (self.held(Key::W) - self.held(Key::S)) + camera.right() * (self.held(Key::D) - self.held(Key::A)) + Vec3::Y * (self.held(Key::E) - self.held(Key::Q));
+        let fly = camera.forward * (self.held(Key::W) - self.held(Key::S))
+            + camera.right() * (self.held(Key::D) - self.held(Key::A))
+            + Vec3::Y * (self.held(Key::E) - self.held(Key::Q));
         self.orbit.target += fly * (FLY_SPEED * boost * self.extent * dt);
 
-        let (across, away, up) = (self.held(Key::Right) - self.held(Key::Left), self.held(Key::Up) - self.held(Key::Down), self.held(Key::PageUp) - self.held(Key::PageDown));
+        let (across, away, up) = (
+            self.held(Key::Right) - self.held(Key::Left),
+            self.held(Key::Up) - self.held(Key::Down),
+            self.held(Key::PageUp) - self.held(Key::PageDown),
+        );
         let (tilt, turn) = (self.held(Key::I) - self.held(Key::K), self.held(Key::J) - self.held(Key::L));
         let (horizontal_right, horizontal_forward) = floor_axes(&camera);
-        let step = (horizontal_right * across + horizontal_forward * away + Vec3::Y * up) * (LIGHT_SPEED * boost * self.extent * dt);
+        let step = (horizontal_right * across + horizontal_forward * away + Vec3::Y * up)
+            * (LIGHT_SPEED * boost * self.extent * dt);
         if step != Vec3::ZERO {
             self.translate_light(step);
         }
@@ -296,9 +310,25 @@ mod tests {
     fn controls() -> Controls {
         let camera = Camera::look_at("c", Vec3::new(0.0, 0.5, -2.0), Vec3::new(0.0, 0.5, 0.0), Vec3::Y, 0.7).unwrap();
         let lights = vec![
-            Light { name: "bulb".into(), intensity: Vec3::ONE, kind: LightKind::Point { position: Vec3::new(0.0, 0.9, 0.0) } },
-            Light { name: "spot".into(), intensity: Vec3::ONE, kind: LightKind::Spot { position: Vec3::new(0.2, 0.9, 0.0), direction: -Vec3::Y, cone: SpotCone { inner_cone: 0.3, outer_cone: 0.5 } } },
-            Light { name: "sun".into(), intensity: Vec3::ONE, kind: LightKind::Directional { direction: Vec3::new(0.0, -0.8, 0.6) } },
+            Light {
+                name: "bulb".into(),
+                intensity: Vec3::ONE,
+                kind: LightKind::Point { position: Vec3::new(0.0, 0.9, 0.0) },
+            },
+            Light {
+                name: "spot".into(),
+                intensity: Vec3::ONE,
+                kind: LightKind::Spot {
+                    position: Vec3::new(0.2, 0.9, 0.0),
+                    direction: -Vec3::Y,
+                    cone: SpotCone { inner_cone: 0.3, outer_cone: 0.5 },
+                },
+            },
+            Light {
+                name: "sun".into(),
+                intensity: Vec3::ONE,
+                kind: LightKind::Directional { direction: Vec3::new(0.0, -0.8, 0.6) },
+            },
         ];
         Controls::new(&camera, lights, Vec3::new(0.0, 0.5, 0.0), 2.0)
     }
@@ -430,7 +460,11 @@ mod tests {
         let before = camera.project(p0, 1.0).unwrap();
         c.drag_light(-40.0, 25.0, 400.0);
         let after = camera.project(c.lights[1].position().unwrap(), 1.0).unwrap();
-        assert!(((after - before) * 400.0 - glam::Vec2::new(-40.0, 25.0)).length() < 0.05, "{}", (after - before) * 400.0);
+        assert!(
+            ((after - before) * 400.0 - glam::Vec2::new(-40.0, 25.0)).length() < 0.05,
+            "{}",
+            (after - before) * 400.0
+        );
         // Depth unchanged.
         assert!(((c.lights[1].position().unwrap() - p0).dot(camera.forward)).abs() < 1e-5);
     }

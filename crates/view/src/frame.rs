@@ -23,7 +23,13 @@ const POINT_COLOUR: u32 = 0x0014_28ff;
 /// multiplier on radiance). `cache_points` are the pixels where a cache point is visible
 /// (see `render::figures::visible_cache_points`), `weight_sums` the frame's
 /// `Renderer::ward_weight_sums`; only the cache-point and the weight view use them.
-pub fn picture(renderer: &Renderer, mode: ViewMode, exposure: f32, cache_points: &[(u32, u32)], weight_sums: &[f32]) -> Picture {
+pub fn picture(
+    renderer: &Renderer,
+    mode: ViewMode,
+    exposure: f32,
+    cache_points: &[(u32, u32)],
+    weight_sums: &[f32],
+) -> Picture {
     let full = renderer.image();
     let (width, height) = (full.width, full.height);
     let mut linear = Image::new(width, height);
@@ -38,9 +44,21 @@ pub fn picture(renderer: &Renderer, mode: ViewMode, exposure: f32, cache_points:
         }
     };
     let pixels: Vec<u32> = if weights {
-        linear.pixels.iter().map(|w| pack(render::figures::weight_false_colour(w.x).map(|c| (c * 255.0 + 0.5).clamp(0.0, 255.0) as u8 as f32))).collect()
+        linear
+            .pixels
+            .iter()
+            .map(|w| {
+                pack(
+                    render::figures::weight_false_colour(w.x).map(|c| (c * 255.0 + 0.5).clamp(0.0, 255.0) as u8 as f32),
+                )
+            })
+            .collect()
     } else {
-        linear.to_srgb8(Exposure::Fixed(exposure)).chunks_exact(3).map(|c| u32::from(c[0]) << 16 | u32::from(c[1]) << 8 | u32::from(c[2])).collect()
+        linear
+            .to_srgb8(Exposure::Fixed(exposure))
+            .chunks_exact(3)
+            .map(|c| u32::from(c[0]) << 16 | u32::from(c[1]) << 8 | u32::from(c[2]))
+            .collect()
     };
     let mut picture = Picture { width, height, pixels, linear };
     if mode == ViewMode::CachePoints {

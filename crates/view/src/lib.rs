@@ -45,7 +45,9 @@ pub struct ViewOptions {
 /// Why the viewer could not run.
 #[derive(Debug, thiserror::Error)]
 pub enum ViewError {
-    #[error("no display to open a window on ({0}); `relume view` needs an X11 or Wayland display — without one, `relume render` writes the frames to files")]
+    #[error(
+        "no display to open a window on ({0}); `relume view` needs an X11 or Wayland display — without one, `relume render` writes the frames to files"
+    )]
     NoDisplay(String),
     #[error("window: {0}")]
     Window(String),
@@ -67,9 +69,10 @@ pub fn connect() -> Result<Display, ViewError> {
     }
     // winit reports a display it cannot reach as an error; a missing system library can
     // still panic inside it, which is the same problem for the user.
-    let event_loop = std::panic::catch_unwind(|| winit::event_loop::EventLoop::<window::PictureReady>::with_user_event().build())
-        .map_err(|_| ViewError::NoDisplay("the windowing system could not be initialised".into()))?
-        .map_err(|e| ViewError::NoDisplay(e.to_string()))?;
+    let event_loop =
+        std::panic::catch_unwind(|| winit::event_loop::EventLoop::<window::PictureReady>::with_user_event().build())
+            .map_err(|_| ViewError::NoDisplay("the windowing system could not be initialised".into()))?
+            .map_err(|e| ViewError::NoDisplay(e.to_string()))?;
     Ok(Display { event_loop })
 }
 
@@ -103,9 +106,14 @@ pub fn initial_lights(scene: &geometry::Scene) -> Vec<Light> {
 /// `out/view-NNN.exr` (the linear quantity behind it), NNN the first unused number.
 pub fn save_picture(out: &Path, picture: &Picture) -> std::io::Result<(PathBuf, PathBuf)> {
     std::fs::create_dir_all(out)?;
-    let n = (0..).find(|n| !out.join(format!("view-{n:03}.png")).exists() && !out.join(format!("view-{n:03}.exr")).exists()).expect("a free number");
+    let n = (0..)
+        .find(|n| !out.join(format!("view-{n:03}.png")).exists() && !out.join(format!("view-{n:03}.exr")).exists())
+        .expect("a free number");
     let (png, exr) = (out.join(format!("view-{n:03}.png")), out.join(format!("view-{n:03}.exr")));
-    geometry::fs::write_atomic(&png, &render::image_out::encode_png_rgb8(picture.width, picture.height, &picture.rgb8()))?;
+    geometry::fs::write_atomic(
+        &png,
+        &render::image_out::encode_png_rgb8(picture.width, picture.height, &picture.rgb8()),
+    )?;
     picture.linear.save_exr(&exr)?;
     Ok((png, exr))
 }
@@ -116,7 +124,12 @@ pub const SHOTS_FILE: &str = "view-shots.json";
 /// Appends the view (camera and every light) as a frame of `out/view-shots.json`, creating
 /// it if needed; returns the file and the frame's number. A file that is not a shots file is
 /// left alone and reported.
-pub fn append_shot(out: &Path, camera: &Camera, lights: &[Light], n_scene_lights: usize) -> Result<(PathBuf, usize), String> {
+pub fn append_shot(
+    out: &Path,
+    camera: &Camera,
+    lights: &[Light],
+    n_scene_lights: usize,
+) -> Result<(PathBuf, usize), String> {
     std::fs::create_dir_all(out).map_err(|e| format!("{}: {e}", out.display()))?;
     let path = out.join(SHOTS_FILE);
     let mut shots = match std::fs::read_to_string(&path) {
@@ -137,8 +150,14 @@ mod tests {
     fn shots_entries_append_and_a_foreign_file_is_not_overwritten() {
         let dir = std::env::temp_dir().join(format!("relume-view-shots-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
-        let camera = Camera::look_at("c", glam::Vec3::new(0.0, 0.5, -2.0), glam::Vec3::new(0.0, 0.5, 0.0), glam::Vec3::Y, 0.7).unwrap();
-        let lights = vec![Light { name: "bulb".into(), intensity: glam::Vec3::ONE, kind: geometry::LightKind::Point { position: glam::Vec3::Y } }];
+        let camera =
+            Camera::look_at("c", glam::Vec3::new(0.0, 0.5, -2.0), glam::Vec3::new(0.0, 0.5, 0.0), glam::Vec3::Y, 0.7)
+                .unwrap();
+        let lights = vec![Light {
+            name: "bulb".into(),
+            intensity: glam::Vec3::ONE,
+            kind: geometry::LightKind::Point { position: glam::Vec3::Y },
+        }];
         assert_eq!(append_shot(&dir, &camera, &lights, 0).unwrap().1, 0);
         let (path, frame) = append_shot(&dir, &camera, &lights, 0).unwrap();
         assert_eq!(frame, 1);

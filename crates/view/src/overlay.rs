@@ -21,7 +21,11 @@ pub fn draw_lines(buffer: &mut [u32], width: usize, height: usize, lines: &[Stri
     }
     for (row, line) in lines.iter().enumerate() {
         for (column, ch) in line.chars().enumerate() {
-            let glyph = BASIC_FONTS.get(ch).or_else(|| LATIN_FONTS.get(ch)).or_else(|| BASIC_FONTS.get('?')).expect("'?' is in the basic set");
+            let glyph = BASIC_FONTS
+                .get(ch)
+                .or_else(|| LATIN_FONTS.get(ch))
+                .or_else(|| BASIC_FONTS.get('?'))
+                .expect("'?' is in the basic set");
             let (x0, y0) = ((4 + column * GLYPH) * scale, (4 + row * LINE) * scale);
             for (gy, bits) in glyph.iter().enumerate() {
                 for gx in 0..GLYPH {

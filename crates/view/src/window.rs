@@ -143,11 +143,22 @@ impl App {
             KeyCode::KeyP => self.message = Some(self.save_picture()),
             KeyCode::KeyC => self.message = Some(self.save_shot()),
             code => {
-                let digits = [KeyCode::Digit1, KeyCode::Digit2, KeyCode::Digit3, KeyCode::Digit4, KeyCode::Digit5, KeyCode::Digit6, KeyCode::Digit7, KeyCode::Digit8, KeyCode::Digit9];
+                let digits = [
+                    KeyCode::Digit1,
+                    KeyCode::Digit2,
+                    KeyCode::Digit3,
+                    KeyCode::Digit4,
+                    KeyCode::Digit5,
+                    KeyCode::Digit6,
+                    KeyCode::Digit7,
+                    KeyCode::Digit8,
+                    KeyCode::Digit9,
+                ];
                 if let Some(i) = digits.iter().position(|&d| d == code)
                     && !self.controls.select_light(i)
                 {
-                    self.message = Some(format!("there is no light {} (the view has {})", i + 1, self.controls.lights.len()));
+                    self.message =
+                        Some(format!("there is no light {} (the view has {})", i + 1, self.controls.lights.len()));
                 }
             }
         }
@@ -167,7 +178,12 @@ impl App {
     }
 
     fn save_shot(&self) -> String {
-        match crate::append_shot(&self.options.out, &self.controls.camera(), &self.controls.lights, self.options.n_scene_lights) {
+        match crate::append_shot(
+            &self.options.out,
+            &self.controls.camera(),
+            &self.controls.lights,
+            self.options.n_scene_lights,
+        ) {
             Ok((path, frame)) => {
                 let message = format!("wrote frame {frame} of {}", path.display());
                 println!("{message}");
@@ -186,7 +202,8 @@ impl App {
     fn fps(&self) -> Option<f64> {
         let (first, last) = (self.frame_times.front()?, self.frame_times.back()?);
         let span = last.duration_since(*first).as_secs_f64();
-        (self.frame_times.len() >= 2 && span > 0.0 && last.elapsed() < Duration::from_secs(1)).then(|| (self.frame_times.len() - 1) as f64 / span)
+        (self.frame_times.len() >= 2 && span > 0.0 && last.elapsed() < Duration::from_secs(1))
+            .then(|| (self.frame_times.len() - 1) as f64 / span)
     }
 
     fn overlay_lines(&self) -> Vec<String> {
@@ -198,9 +215,15 @@ impl App {
             let fps = self.fps().map_or("  - fps".into(), |f| format!("{f:5.1} fps"));
             let change = s.change.map_or("-".into(), |c| format!("{c:?}").to_lowercase());
             lines.push(format!("{fps} - GI {:.1} ms - total {:.1} ms ({change})", s.gi_ms, s.total_ms));
-            lines.push(format!("cache points {} used / {} relit of {} - photons {}", s.cache_points_used, s.cache_points_relit, s.cache_points, s.photons_stored));
+            lines.push(format!(
+                "cache points {} used / {} relit of {} - photons {}",
+                s.cache_points_used, s.cache_points_relit, s.cache_points, s.photons_stored
+            ));
             let state = if shown.converged { "converged" } else { "refining" };
-            lines.push(format!("{} spp - area shadows {:.1} spp, filter {} px - {state}", shown.subframes, shown.area_samples_per_pixel, shown.shadow_filter_radius));
+            lines.push(format!(
+                "{} spp - area shadows {:.1} spp, filter {} px - {state}",
+                shown.subframes, shown.area_samples_per_pixel, shown.shadow_filter_radius
+            ));
         } else {
             lines.push("rendering the first frame...".into());
         }
@@ -211,7 +234,12 @@ impl App {
                     geometry::LightKind::Spot { .. } => "spot",
                     geometry::LightKind::Directional { .. } => "directional",
                 };
-                format!("light {}/{} \"{}\" ({kind}) [Tab, 1-9]", self.controls.selected.unwrap_or(0) + 1, self.controls.lights.len(), l.name)
+                format!(
+                    "light {}/{} \"{}\" ({kind}) [Tab, 1-9]",
+                    self.controls.selected.unwrap_or(0) + 1,
+                    self.controls.lights.len(),
+                    l.name
+                )
             }
             None => "no punctual light to move".into(),
         };
@@ -247,7 +275,14 @@ impl App {
         let mut buffer = surface.buffer_mut().map_err(|e| e.to_string())?;
         let (dw, dh) = (size.width as usize, size.height as usize);
         match &self.shown {
-            Some(shown) => blit(&shown.picture.pixels, shown.picture.width as usize, shown.picture.height as usize, &mut buffer, dw, dh),
+            Some(shown) => blit(
+                &shown.picture.pixels,
+                shown.picture.width as usize,
+                shown.picture.height as usize,
+                &mut buffer,
+                dw,
+                dh,
+            ),
             None => buffer.fill(0),
         }
         if !lines.is_empty() {
@@ -266,7 +301,8 @@ pub fn blit(src: &[u32], sw: usize, sh: usize, dst: &mut [u32], dw: usize, dh: u
         return;
     }
     let scale = (dw as f64 / sw as f64).min(dh as f64 / sh as f64);
-    let (w, h) = (((sw as f64 * scale).round() as usize).clamp(1, dw), ((sh as f64 * scale).round() as usize).clamp(1, dh));
+    let (w, h) =
+        (((sw as f64 * scale).round() as usize).clamp(1, dw), ((sh as f64 * scale).round() as usize).clamp(1, dh));
     let (x0, y0) = ((dw - w) / 2, (dh - h) / 2);
     for y in 0..h {
         let sy = (y * sh / h).min(sh - 1);
@@ -290,7 +326,8 @@ impl ApplicationHandler<PictureReady> for App {
             Ok(w) => Rc::new(w),
             Err(e) => return self.fail(event_loop, ViewError::Window(e.to_string())),
         };
-        let surface = softbuffer::Context::new(window.clone()).and_then(|context| softbuffer::Surface::new(&context, window.clone()));
+        let surface = softbuffer::Context::new(window.clone())
+            .and_then(|context| softbuffer::Surface::new(&context, window.clone()));
         match surface {
             Ok(s) => self.surface = Some(s),
             Err(e) => return self.fail(event_loop, ViewError::Window(e.to_string())),

@@ -95,10 +95,17 @@ pub struct WorkerSettings {
 impl Worker {
     /// Starts the render thread; `notify` is called (from it) whenever a picture is ready.
     pub fn spawn(renderer: Renderer, settings: WorkerSettings, notify: impl Fn() + Send + 'static) -> Worker {
-        let shared = Arc::new(Shared { state: Mutex::new(State::default()), wake: Condvar::new(), cancel: AtomicBool::new(false) });
+        let shared = Arc::new(Shared {
+            state: Mutex::new(State::default()),
+            wake: Condvar::new(),
+            cancel: AtomicBool::new(false),
+        });
         let thread = {
             let shared = shared.clone();
-            std::thread::Builder::new().name("relume-render".into()).spawn(move || render_loop(renderer, settings, &shared, &notify)).expect("spawn the render thread")
+            std::thread::Builder::new()
+                .name("relume-render".into())
+                .spawn(move || render_loop(renderer, settings, &shared, &notify))
+                .expect("spawn the render thread")
         };
         Worker { shared, thread: Some(thread) }
     }
@@ -121,7 +128,9 @@ impl Worker {
         let error = self.shared.lock().error.clone();
         match error {
             Some(e) => Some(e),
-            None if self.thread.as_ref().is_some_and(|t| t.is_finished()) => Some("the render thread stopped unexpectedly".into()),
+            None if self.thread.as_ref().is_some_and(|t| t.is_finished()) => {
+                Some("the render thread stopped unexpectedly".into())
+            }
             None => None,
         }
     }
@@ -186,7 +195,12 @@ fn render_loop(mut renderer: Renderer, settings: WorkerSettings, shared: &Shared
                         let change = stats.change.map_or("-".into(), |c| format!("{c:?}").to_lowercase());
                         println!(
                             "frame {} {change}: GI {:.1} ms, total {:.1} ms, cache points used {} relit {}, photons {}",
-                            stats.frame, stats.gi_ms, stats.total_ms, stats.cache_points_used, stats.cache_points_relit, stats.photons_stored
+                            stats.frame,
+                            stats.gi_ms,
+                            stats.total_ms,
+                            stats.cache_points_used,
+                            stats.cache_points_relit,
+                            stats.photons_stored
                         );
                     }
                     refining = true;
@@ -201,7 +215,11 @@ fn render_loop(mut renderer: Renderer, settings: WorkerSettings, shared: &Shared
                     }
                     refining = false;
                     if settings.log {
-                        println!("converged: {} samples per pixel, {} area-light shadow samples per pixel", renderer.subframes(), renderer.area_samples_per_pixel());
+                        println!(
+                            "converged: {} samples per pixel, {} area-light shadow samples per pixel",
+                            renderer.subframes(),
+                            renderer.area_samples_per_pixel()
+                        );
                     }
                 }
                 (Origin::Refinement, request)
@@ -210,17 +228,35 @@ fn render_loop(mut renderer: Renderer, settings: WorkerSettings, shared: &Shared
         let ms = t.elapsed().as_secs_f64() * 1e3;
         let base = *base_exposure.get_or_insert_with(|| renderer.image().exposure_scale(Exposure::Auto));
         let exposure = base * request.ev.exp2();
-        if request.mode == crate::controls::ViewMode::CachePoints && points.as_ref().is_none_or(|(c, _)| *c != request.camera) {
+        if request.mode == crate::controls::ViewMode::CachePoints
+            && points.as_ref().is_none_or(|(c, _)| *c != request.camera)
+        {
             let (w, h) = (renderer.settings().width, renderer.settings().height);
-            points = Some((request.camera.clone(), render::figures::visible_cache_points(renderer.bvh(), renderer.cache(), &request.camera, w, h)));
+            points = Some((
+                request.camera.clone(),
+                render::figures::visible_cache_points(renderer.bvh(), renderer.cache(), &request.camera, w, h),
+            ));
         }
-        if request.mode == crate::controls::ViewMode::WardWeights && weights.as_ref().is_none_or(|(f, _)| *f != stats.frame) {
+        if request.mode == crate::controls::ViewMode::WardWeights
+            && weights.as_ref().is_none_or(|(f, _)| *f != stats.frame)
+        {
             weights = Some((stats.frame, renderer.ward_weight_sums()));
         }
         let dots = points.as_ref().map_or(&[][..], |(_, p)| &p[..]);
         let sums = weights.as_ref().map_or(&[][..], |(_, w)| &w[..]);
         let picture = picture(&renderer, request.mode, exposure, dots, sums);
-        let shown = Shown { picture, origin, stats: stats.clone(), area_samples_per_pixel: renderer.area_samples_per_pixel(), shadow_filter_radius: renderer.shadow_filter_radius(), subframes: renderer.subframes(), converged: !refining, exposure, ms, request: request.clone() };
+        let shown = Shown {
+            picture,
+            origin,
+            stats: stats.clone(),
+            area_samples_per_pixel: renderer.area_samples_per_pixel(),
+            shadow_filter_radius: renderer.shadow_filter_radius(),
+            subframes: renderer.subframes(),
+            converged: !refining,
+            exposure,
+            ms,
+            request: request.clone(),
+        };
         shared.lock().shown = Some(shown);
         current = Some(request);
         notify();

@@ -46,6 +46,7 @@ pub fn temp_dir(name: &str) -> std::path::PathBuf {
     dir
 }
 
+pub mod fuzz;
 pub mod regress;
 pub mod stiff;
 pub mod xvfb;

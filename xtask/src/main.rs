@@ -8,6 +8,8 @@
 //! - `report [--size N] [--ref-spp N]` — error against run time (`report.rs`), docs/REPORT.md;
 //! - `screenshot` — runs `relume view` on a virtual display (Xvfb) and writes the
 //!   screenshots in docs/ (`viewer.rs`);
+//! - `fuzz [--cases N] [--seed S]` — the fuzz targets of `tests/fuzz.rs` (mutated cache and
+//!   `.glb` files) with more cases than the test suite runs;
 //! - `stiff` — the stiff and extreme cases (`tests/stiff.rs`), pass/fail with the measured
 //!   error; exits non-zero if any fails.
 //!
@@ -27,6 +29,28 @@ fn main() {
         eprintln!("error: {e:#}");
         std::process::exit(1);
     }
+}
+
+/// `cargo xtask fuzz`: the test suite's fuzz targets with `--cases` per reader.
+fn fuzz(args: &[&str]) -> Result<()> {
+    let value = |flag: &str| {
+        args.iter()
+            .position(|a| *a == flag)
+            .map(|i| args.get(i + 1).copied().ok_or_else(|| anyhow::anyhow!("{flag} needs a value")))
+    };
+    let cases: u32 = value("--cases").transpose()?.map_or(Ok(20_000), str::parse).context("--cases needs a number")?;
+    let seed: u64 = value("--seed").transpose()?.map_or(Ok(0x5eed), str::parse).context("--seed needs a number")?;
+    let status = std::process::Command::new(std::env::var("CARGO").unwrap_or_else(|_| "cargo".into()))
+        .args(["test", "--release", "-p", "tests", "--test", "fuzz", "--", "--nocapture", "--test-threads", "1"])
+        .env("RELUME_FUZZ_CASES", cases.to_string())
+        .env("RELUME_FUZZ_SEED", seed.to_string())
+        .current_dir(workspace_root())
+        .status()
+        .context("running cargo test")?;
+    if !status.success() {
+        bail!("the fuzz targets failed (cases {cases}, seed {seed})");
+    }
+    Ok(())
 }
 
 fn run() -> Result<()> {
@@ -61,6 +85,7 @@ fn run() -> Result<()> {
             pool.install(|| report::report(number("--size", 512)?, number("--ref-spp", 1024)?))
         }
         ["screenshot"] => viewer::screenshots(),
+        ["fuzz", rest @ ..] => fuzz(rest),
         ["bench", what, rest @ ..] => {
             let options = bench::Options::parse(rest)?;
             bench::run(what, &options)
@@ -69,6 +94,7 @@ fn run() -> Result<()> {
             "usage: cargo xtask <command>\n\
              commands:\n  assets                 regenerate assets/*.glb from assets/source\n  \
              bench rays|photons|cache|frames|lookups|area|view [--json]   measured figures on scenes a and b\n  \
+             fuzz [--cases N] [--seed S]   mutated cache and .glb files (default 20000 cases per reader)\n  \
              stiff                  the stiff and extreme cases, pass/fail with what was measured\n  \
              refs [--full] [--spp N]   path-traced references for the regression suite (assets/refs)\n  \
              regress [--full] [--json]  the regression suite against the references; report in target/regress\n  \

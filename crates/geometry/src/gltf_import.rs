@@ -41,6 +41,8 @@ pub enum ImportErrorKind {
     MissingBuffer { buffer: usize, uri: String, reason: String },
     #[error("the file requires the extension {0}, which relume does not support (supported: {supported})", supported = SUPPORTED_EXTENSIONS.join(", "))]
     UnsupportedExtension(String),
+    #[error("mesh {mesh} primitive {primitive}: {problem}")]
+    BadAccessor { mesh: usize, primitive: usize, problem: String },
     #[error("mesh {mesh} primitive {primitive} has no POSITION attribute")]
     MissingPositions { mesh: String, primitive: usize },
     #[error("mesh {mesh} primitive {primitive}: index {index} is out of range ({n_vertices} vertices)")]
@@ -66,7 +68,8 @@ pub struct ImportOptions {
 /// Reads a `.gltf` or `.glb` file.
 pub fn import_gltf(path: &Path, options: ImportOptions) -> Result<(Scene, ImportReport), ImportError> {
     let error = |kind: ImportErrorKind| ImportError { path: path.to_owned(), kind };
-    let gltf = gltf::Gltf::open(path).map_err(|e| error(e.into()))?;
+    let bytes = std::fs::read(path).map_err(|e| error(ImportErrorKind::Gltf(gltf::Error::Io(e))))?;
+    let gltf = parse(&bytes).map_err(error)?;
     let base = path.parent().unwrap_or(Path::new("."));
     import_document(gltf, Some(base), options).map_err(error)
 }
@@ -78,8 +81,93 @@ pub fn import_gltf_slice(
     options: ImportOptions,
 ) -> Result<(Scene, ImportReport), ImportError> {
     let error = |kind: ImportErrorKind| ImportError { path: PathBuf::from(name), kind };
-    let gltf = gltf::Gltf::from_slice(bytes).map_err(|e| error(e.into()))?;
+    let gltf = parse(bytes).map_err(error)?;
     import_document(gltf, None, options).map_err(error)
+}
+
+/// Parses and validates a `.gltf` or `.glb`. The glTF crate's own validation indexes some
+/// arrays before checking the indices and its reader assumes what the validation leaves
+/// out (both panic on a malformed file; the fuzz targets in `tests/fuzz.rs` found them), so
+/// the primitives' accessors are checked here first ([`check_primitives`]).
+fn parse(bytes: &[u8]) -> Result<gltf::Gltf, ImportErrorKind> {
+    let gltf::Gltf { document, blob } = gltf::Gltf::from_slice_without_validation(bytes)?;
+    let json = document.into_json();
+    check_primitives(&json)?;
+    Ok(gltf::Gltf { document: gltf::Document::from_json(json)?, blob })
+}
+
+/// Every accessor relume reads from a mesh primitive (POSITION, NORMAL, TEXCOORD_0, indices) exists, has a buffer view, and lies within the
+/// view and the view within its buffer (so no count can make the reader allocate beyond the
+/// file's own byte lengths); index accessors are unsigned integer scalars.
+fn check_primitives(root: &gltf::json::Root) -> Result<(), ImportErrorKind> {
+    use gltf::json::accessor::{ComponentType, Type};
+    use gltf::json::mesh::Semantic;
+    use gltf::json::validation::Checked;
+    for (m, mesh) in root.meshes.iter().enumerate() {
+        for (p, primitive) in mesh.primitives.iter().enumerate() {
+            let bad = |problem: String| ImportErrorKind::BadAccessor { mesh: m, primitive: p, problem };
+            // The attributes relume reads, and the indices.
+            let read = primitive
+                .attributes
+                .iter()
+                .filter(|(semantic, _)| {
+                    matches!(semantic, Checked::Valid(Semantic::Positions | Semantic::Normals | Semantic::TexCoords(0)))
+                })
+                .map(|(_, a)| (a.value(), false))
+                .chain(primitive.indices.iter().map(|a| (a.value(), true)));
+            for (a, is_indices) in read {
+                let accessor = root
+                    .accessors
+                    .get(a)
+                    .ok_or_else(|| bad(format!("accessor {a} does not exist ({} accessors)", root.accessors.len())))?;
+                let (Checked::Valid(component), Checked::Valid(kind)) = (&accessor.component_type, &accessor.type_)
+                else {
+                    return Err(bad(format!("accessor {a} has an invalid component type or type")));
+                };
+                if is_indices
+                    && !(matches!(component.0, ComponentType::U8 | ComponentType::U16 | ComponentType::U32)
+                        && *kind == Type::Scalar)
+                {
+                    return Err(bad(format!("indices accessor {a} is not of unsigned byte, short or int scalars")));
+                }
+                let view_index = accessor
+                    .buffer_view
+                    .ok_or_else(|| bad(format!("accessor {a} has no buffer view (not supported)")))?
+                    .value();
+                let view = root
+                    .buffer_views
+                    .get(view_index)
+                    .ok_or_else(|| bad(format!("accessor {a}: buffer view {view_index} does not exist")))?;
+                let buffer = root.buffers.get(view.buffer.value()).ok_or_else(|| {
+                    bad(format!("buffer view {view_index}: buffer {} does not exist", view.buffer.value()))
+                })?;
+                let view_end = view.byte_offset.map_or(0, |o| o.0).checked_add(view.byte_length.0);
+                if view_end.is_none_or(|end| end > buffer.byte_length.0) {
+                    return Err(bad(format!(
+                        "buffer view {view_index} reaches beyond its buffer ({} bytes)",
+                        buffer.byte_length.0
+                    )));
+                }
+                let element = (component.0.size() * kind.multiplicity()) as u64;
+                let stride = view.byte_stride.map_or(element, |s| s.0 as u64);
+                let count = accessor.count.0;
+                let need = match count {
+                    0 => Some(0),
+                    _ => (count - 1)
+                        .checked_mul(stride)
+                        .and_then(|b| b.checked_add(element))
+                        .and_then(|b| b.checked_add(accessor.byte_offset.map_or(0, |o| o.0))),
+                };
+                if need.is_none_or(|need| need > view.byte_length.0) {
+                    return Err(bad(format!(
+                        "accessor {a}: {count} elements do not fit its buffer view ({} bytes)",
+                        view.byte_length.0
+                    )));
+                }
+            }
+        }
+    }
+    Ok(())
 }
 
 fn import_document(

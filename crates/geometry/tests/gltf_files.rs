@@ -169,6 +169,44 @@ fn index_out_of_range() {
     );
 }
 
+/// The structure the glTF crate's validation leaves out and its reader panics on (found by
+/// the fuzz targets of `tests/fuzz.rs`): each must be a clear error.
+#[test]
+fn malformed_accessors_are_errors_not_panics() {
+    let with_primitive = |primitive: serde_json::Value| {
+        let mut doc: serde_json::Value =
+            serde_json::from_str(&gltf_json(&TRIANGLE, &[0, 1, 2], serde_json::json!({}))).unwrap();
+        doc["meshes"][0]["primitives"][0] = primitive;
+        doc.to_string()
+    };
+    let cases = [
+        (
+            "position",
+            with_primitive(serde_json::json!({ "attributes": { "POSITION": 2147483647 }, "indices": 1 })),
+            "accessor 2147483647 does not exist",
+        ),
+        (
+            "indices-float",
+            with_primitive(serde_json::json!({ "attributes": { "POSITION": 0 }, "indices": 0 })),
+            "indices accessor 0 is not of unsigned",
+        ),
+        (
+            "indices-missing",
+            with_primitive(serde_json::json!({ "attributes": { "POSITION": 0 }, "indices": 9 })),
+            "accessor 9 does not exist",
+        ),
+    ];
+    for (test, text, expected) in cases {
+        check_error(test, "bad.gltf", text.as_bytes(), &["mesh 0 primitive 0", expected]);
+    }
+    // A count far beyond the buffer: refused before anything is allocated for it.
+    let mut doc: serde_json::Value =
+        serde_json::from_str(&gltf_json(&TRIANGLE, &[0, 1, 2], serde_json::json!({}))).unwrap();
+    doc["accessors"][0]["count"] = serde_json::json!(1u64 << 40);
+    doc["meshes"][0]["primitives"][0] = serde_json::json!({ "attributes": { "POSITION": 0 } });
+    check_error("huge-count", "huge.gltf", doc.to_string().as_bytes(), &["accessor 0", "do not fit its buffer view"]);
+}
+
 #[test]
 fn degenerate_triangles_are_dropped_and_counted() {
     let dir = temp_dir("degenerate");

@@ -16,7 +16,7 @@
 
 use cache::{BakeParams, Cache};
 use geometry::sampling::Rng;
-use geometry::{Bvh, Camera, ImportOptions, Light, LightKind, Material, NonFinitePolicy, Scene, SceneParts};
+use geometry::{Bvh, Camera, ImportOptions, Material, NonFinitePolicy, Scene, SceneParts};
 use glam::{Vec2, Vec3};
 use std::panic::{AssertUnwindSafe, catch_unwind};
 
@@ -188,11 +188,7 @@ fn small_scene() -> Scene {
     let mut mirror = Material::diffuse("mirror", Vec3::splat(0.9));
     mirror.specular = geometry::Specular::Mirror;
     parts.materials = vec![Material::diffuse("white", Vec3::splat(0.7)), emitter, mirror];
-    parts.lights.push(Light {
-        name: "bulb".into(),
-        intensity: Vec3::splat(0.05),
-        kind: LightKind::Point { position: Vec3::splat(0.5) },
-    });
+    parts.lights.push(render::shots::bulb(Vec3::splat(0.5)));
     parts.cameras.push(
         Camera::look_at("camera", Vec3::new(0.5, 0.5, 3.0), Vec3::splat(0.5), Vec3::Y, 0.7).expect("valid camera"),
     );

@@ -2,14 +2,14 @@
 //! they share.
 
 use cache::{BakeParams, Cache};
-use geometry::{Bvh, Camera, Light, LightKind, Scene};
+use geometry::{Bvh, Camera, Scene};
 use glam::Vec3;
 use render::{RenderSettings, Renderer};
 
 /// Scene a with a point light "bulb" added.
 pub fn scene_a_with_bulb(position: Vec3) -> Scene {
     let mut scene = geometry::builtin_scene("cornell-spheres").unwrap();
-    scene.lights.push(Light { name: "bulb".into(), intensity: Vec3::splat(0.05), kind: LightKind::Point { position } });
+    scene.lights.push(render::shots::bulb(position));
     scene
 }
 

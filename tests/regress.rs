@@ -4,7 +4,7 @@
 //! Run by `cargo xtask regress [--full]`; the scene-a cases at the CI size run in the tests.
 
 use cache::{BakeParams, Cache};
-use geometry::{Bvh, Light, LightKind, Scene};
+use geometry::{Bvh, Scene};
 use glam::Vec3;
 use render::pathtracer::{PathSettings, Progressive};
 use render::{Exposure, Image, RenderSettings, Renderer};
@@ -40,7 +40,7 @@ pub fn cases() -> Vec<RegressCase> {
 /// The scene of a case with its bulb at `position` (the Cornell area light stays on).
 pub fn case_scene(case: &RegressCase, position: Vec3) -> Scene {
     let mut scene = geometry::builtin_scene(case.scene).expect("built-in scene");
-    scene.lights.push(Light { name: "bulb".into(), intensity: Vec3::splat(0.05), kind: LightKind::Point { position } });
+    scene.lights.push(render::shots::bulb(position));
     scene
 }
 
@@ -192,13 +192,7 @@ fn luminance(c: Vec3) -> f64 {
 /// The metrics, and the FLIP error map (magma colours) as sRGB bytes. `emitter_mask` marks
 /// the pixels the masked metrics leave out (empty: none).
 pub fn compare(ours: &Image, reference: &Image, emitter_mask: &[bool]) -> (Metrics, Vec<u8>) {
-    let rel_mse = ours
-        .pixels
-        .iter()
-        .zip(&reference.pixels)
-        .map(|(a, b)| ((*a - *b).powf(2.0) / (*b * *b + Vec3::splat(1e-2))).element_sum() as f64 / 3.0)
-        .sum::<f64>()
-        / ours.pixels.len() as f64;
+    let rel_mse = ours.rel_mse(reference);
     let masked = |i: usize| emitter_mask.get(i).copied().unwrap_or(false);
     let (mut squared, mut sum_ref, mut lum_ours, mut lum_ref, mut n) = (0.0f64, 0.0f64, 0.0f64, 0.0f64, 0usize);
     for (i, (a, b)) in ours.pixels.iter().zip(&reference.pixels).enumerate().filter(|(i, _)| !masked(*i)) {

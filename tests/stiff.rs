@@ -127,15 +127,6 @@ fn point(name: &str, position: Vec3, intensity: f32) -> Light {
     Light { name: name.into(), intensity: Vec3::splat(intensity), kind: LightKind::Point { position } }
 }
 
-fn relmse(a: &Image, b: &Image) -> f64 {
-    a.pixels
-        .iter()
-        .zip(&b.pixels)
-        .map(|(x, y)| ((*x - *y).powf(2.0) / (*y * *y + Vec3::splat(1e-2))).element_sum() as f64 / 3.0)
-        .sum::<f64>()
-        / a.pixels.len() as f64
-}
-
 fn quick_bake(scene: &Scene, bvh: &Bvh, params: BakeParams) -> Cache {
     Cache::bake(scene, bvh, &params, &|_, _, _| {}).expect("bake")
 }
@@ -245,7 +236,7 @@ fn scale_invariance() -> Outcome {
     let reference = render_at(1.0);
     let (small, large) = (render_at(1e-4), render_at(1e4));
     // Radiance is scale-invariant: point intensities scale by factor², emission stays.
-    let (e_small, e_large) = (relmse(&small, &reference), relmse(&large, &reference));
+    let (e_small, e_large) = (small.rel_mse(&reference), large.rel_mse(&reference));
     outcome(
         e_small < 1e-3 && e_large < 1e-3 && small.is_finite() && large.is_finite(),
         format!("relMSE ×1e-4 {e_small:.2e}, ×1e4 {e_large:.2e}"),
@@ -256,9 +247,13 @@ fn grazing_gather_ray() -> Outcome {
     let scene = crate::scene_a_with_bulb(Vec3::new(0.3, 0.4, 0.3));
     let bvh = Bvh::build(&scene);
     let midpoint = quick_bake(&scene, &bvh, small_params());
-    let mut paper = midpoint.clone();
-    paper.params.gather_offset = geometry::sampling::GatherOffset::Paper;
-    let paper = paper.regather(&scene, &bvh);
+    let p = midpoint.params();
+    let pattern = cache::GatherPattern {
+        n: p.gather_rays,
+        offset: geometry::sampling::GatherOffset::Paper,
+        rotate: p.rotate_pattern,
+    };
+    let paper = midpoint.regather_with(&scene, &bvh, pattern);
     // Ray 0 of each point: no self-hit (it would hit the point's own triangle).
     let self_hits = (0..paper.n_points() as u32)
         .filter(|&k| paper.hits_of(k)[0].triangle == paper.points()[k as usize].triangle)
@@ -348,7 +343,7 @@ fn hdr_extremes() -> Outcome {
     };
     let reference = render_scaled(1.0);
     let (low, high) = (render_scaled(1e-6), render_scaled(1e6));
-    let (e_low, e_high) = (relmse(&low, &reference), relmse(&high, &reference));
+    let (e_low, e_high) = (low.rel_mse(&reference), high.rel_mse(&reference));
     outcome(e_low < 1e-4 && e_high < 1e-4, format!("relMSE ×1e-6 {e_low:.2e}, ×1e6 {e_high:.2e}"))
 }
 

@@ -1,51 +1,13 @@
 //! `cargo xtask bench …`: measured figures, medians of several runs, on a pool of exactly
 //! the thread count the targets are stated for (2).
 
+use crate::measure::{Options, median, median_seconds};
 use anyhow::{Result, bail};
 use geometry::sampling::{Rng, uniform_sphere};
 use geometry::{Bvh, Ray, Scene};
 use glam::{Vec2, Vec3};
 use rayon::prelude::*;
 use std::time::Instant;
-
-pub struct Options {
-    pub json: bool,
-    pub threads: usize,
-    /// `--scene a|b`: only this one of the paper's scenes (all when `None`).
-    pub scene: Option<String>,
-}
-
-impl Options {
-    pub fn parse(args: &[&str]) -> Result<Options> {
-        let mut options = Options { json: false, threads: 2, scene: None };
-        let mut rest = args.iter();
-        while let Some(&arg) = rest.next() {
-            match arg {
-                "--json" => options.json = true,
-                "--threads" => {
-                    options.threads = rest
-                        .next()
-                        .and_then(|t| t.parse().ok())
-                        .ok_or_else(|| anyhow::anyhow!("--threads needs a number"))?
-                }
-                "--scene" => {
-                    let label = rest.next().ok_or_else(|| anyhow::anyhow!("--scene needs a or b"))?;
-                    if !crate::PAPER_SCENES.iter().any(|(l, _)| l == label) {
-                        bail!("--scene {label}: the benches run on scenes a and b");
-                    }
-                    options.scene = Some(label.to_string());
-                }
-                other => bail!("unknown option {other}"),
-            }
-        }
-        Ok(options)
-    }
-
-    /// The paper's scenes this run covers, as (label, built-in name).
-    pub fn scenes(&self) -> impl Iterator<Item = (&'static str, &'static str)> + '_ {
-        crate::PAPER_SCENES.iter().copied().filter(|(label, _)| self.scene.as_deref().is_none_or(|s| s == *label))
-    }
-}
 
 pub fn run(what: &str, options: &Options) -> Result<()> {
     let pool = rayon::ThreadPoolBuilder::new().num_threads(options.threads).build()?;
@@ -56,28 +18,8 @@ pub fn run(what: &str, options: &Options) -> Result<()> {
         "frames" => frames_bench(options),
         "lookups" => lookups_bench(options),
         "area" => area_bench(options),
-        "view" => crate::viewer::bench(options),
         other => bail!("unknown benchmark {other} (known: rays, photons, cache, frames, lookups, area, view)"),
     })
-}
-
-pub fn median(mut values: Vec<f64>) -> f64 {
-    values.sort_by(f64::total_cmp);
-    let n = values.len();
-    if n % 2 == 1 { values[n / 2] } else { 0.5 * (values[n / 2 - 1] + values[n / 2]) }
-}
-
-/// Runs `f` `runs` times and returns the median wall time in seconds.
-pub fn median_seconds(runs: usize, mut f: impl FnMut()) -> f64 {
-    median(
-        (0..runs)
-            .map(|_| {
-                let start = Instant::now();
-                f();
-                start.elapsed().as_secs_f64()
-            })
-            .collect(),
-    )
 }
 
 fn load(name: &str) -> Scene {
@@ -305,7 +247,6 @@ pub fn visible_sites(scene: &Scene, bvh: &Bvh, size: u32) -> Vec<Option<cache::G
 }
 
 fn cache_bench(options: &Options) -> Result<()> {
-    let paper_points = [("a", 7_382), ("b", 13_092)];
     if !options.json {
         println!(
             "bench cache — {} threads, N = 200 (BakeParams::paper), lookups and relight medians of 5 runs",
@@ -370,7 +311,7 @@ fn cache_bench(options: &Options) -> Result<()> {
             })
             .sum::<usize>() as f64
             / sites.len() as f64;
-        let paper = paper_points.iter().find(|p| p.0 == label).map_or(0, |p| p.1);
+        let paper = render::paper::scene(label).map_or(0, |p| p.cache_points);
         if options.json {
             println!(
                 "{}",
@@ -380,7 +321,7 @@ fn cache_bench(options: &Options) -> Result<()> {
                     "samples": baked.samples().len(), "bake_s": bake_s, "file_bytes": file_bytes, "load_ms": load_ms,
                     "lookup_512_ms": lookup_512_ms, "lookup_misses": misses, "relight_all_ms": relight_all_ms,
                     "holes_fraction": holes, "holes_before_fill": baked.report.holes_before_fill,
-                    "mean_candidates": mean_candidates, "mean_usable": mean_usable, "index_entries": baked.index().entries.len(),
+                    "mean_candidates": mean_candidates, "mean_usable": mean_usable, "index_entries": baked.index().entries().len(),
                     "gather_variant_rel_rms": variants.iter().map(|(name, e)| (name.to_string(), serde_json::json!(e))).collect::<serde_json::Map<_, _>>(),
                     "gathers": baked.report.placement.gathers, "discarded_gathers": baked.report.placement.discarded_gathers,
                     "clamped_min": baked.report.placement.clamped_min, "clamped_max": baked.report.placement.clamped_max,
@@ -414,7 +355,7 @@ fn cache_bench(options: &Options) -> Result<()> {
             );
             println!(
                 "       per lookup: {mean_candidates:.1} candidates, {mean_usable:.1} usable; index {} entries",
-                baked.index().entries.len()
+                baked.index().entries().len()
             );
             let listed: Vec<String> = variants.iter().map(|(name, e)| format!("{name} {:.2}%", 100.0 * e)).collect();
             println!(
@@ -481,7 +422,6 @@ fn frame_run(
 }
 
 fn frames_bench(options: &Options) -> Result<()> {
-    let paper = [("a", 1.3, 2.7), ("b", 1.7, 7.4)];
     let size = 512;
     let n = 9;
     if !options.json {
@@ -490,8 +430,10 @@ fn frames_bench(options: &Options) -> Result<()> {
             options.threads,
             n - 1
         );
+        let [a, b] = render::paper::TABLE_1;
         println!(
-            "paper's table 1 (GI per frame): a 1.3 s camera / 2.7 s light; b 1.7 s / 7.4 s. Targets: camera GI ≤ 10 ms, camera total ≤ 50 ms (point light), light GI ≤ 100 ms."
+            "paper's table 1 (GI per frame): a {} s camera / {} s light; b {} s / {} s. Targets: camera GI ≤ 10 ms, camera total ≤ 60 ms (area light + bulb), light GI ≤ 100 ms.",
+            a.camera_gi_s, a.light_gi_s, b.camera_gi_s, b.light_gi_s
         );
     }
     for (label, name) in options.scenes() {
@@ -508,7 +450,7 @@ fn frames_bench(options: &Options) -> Result<()> {
             let (lg, lt) = (spread(&light, |s| s.gi_ms), spread(&light, |s| s.total_ms));
             let stage = |frames: &[&render::FrameStats], f: fn(&render::FrameStats) -> f64| spread(frames, f).median;
             let lights = if point_only { "point" } else { "point+area" };
-            let (p_cam, p_light) = paper.iter().find(|p| p.0 == label).map_or((0.0, 0.0), |p| (p.1, p.2));
+            let (p_cam, p_light) = render::paper::scene(label).map_or((0.0, 0.0), |p| (p.camera_gi_s, p.light_gi_s));
             if options.json {
                 println!(
                     "{}",
@@ -571,11 +513,7 @@ fn gather_variant_errors(
 ) -> Vec<(&'static str, f64)> {
     use geometry::sampling::GatherOffset;
     let irradiance = |offset: GatherOffset, rotate: bool, n: u32| -> Vec<Vec3> {
-        let mut c = baked.clone();
-        c.params.gather_offset = offset;
-        c.params.rotate_pattern = rotate;
-        c.params.gather_rays = n;
-        let c = c.regather(scene, bvh);
+        let c = baked.regather_with(scene, bvh, cache::GatherPattern { n, offset, rotate });
         let mut lighting = cache::Lighting::new(&c);
         lighting.lookup = cache::HitLookup::Direct;
         lighting.relight_all(&c, scene, map);
@@ -611,10 +549,10 @@ fn lookups_bench(options: &Options) -> Result<()> {
     let mut lighting = cache::Lighting::new(&baked);
     lighting.relight_all(&baked, &scene, &map);
     let all = visible_sites(&scene, &bvh, 512);
-    let tiled: Vec<usize> =
-        if std::env::var_os("TILED").is_some() { render::tile_order(512, 512, 16) } else { (0..all.len()).collect() };
-    let sites: Vec<cache::GatherSite> = tiled.iter().filter_map(|&i| all[i]).collect();
-    let a = baked.params.a_render;
+    // In the order a frame's pixels are computed.
+    let sites: Vec<cache::GatherSite> =
+        render::tile_order(512, 512, render::TILE as u32).iter().filter_map(|&i| all[i]).collect();
+    let a = baked.params().a_render;
     let ms = median_seconds(41, || {
         let n = sites
             .par_iter()

@@ -17,6 +17,7 @@
 //! line, so figures can be compared across commits.
 
 mod bench;
+mod measure;
 mod regress;
 mod report;
 mod viewer;
@@ -86,10 +87,8 @@ fn run() -> Result<()> {
         }
         ["screenshot"] => viewer::screenshots(),
         ["fuzz", rest @ ..] => fuzz(rest),
-        ["bench", what, rest @ ..] => {
-            let options = bench::Options::parse(rest)?;
-            bench::run(what, &options)
-        }
+        ["bench", "view", rest @ ..] => viewer::bench(&measure::Options::parse(rest)?),
+        ["bench", what, rest @ ..] => bench::run(what, &measure::Options::parse(rest)?),
         _ => bail!(
             "usage: cargo xtask <command>\n\
              commands:\n  assets                 regenerate assets/*.glb from assets/source\n  \
@@ -110,7 +109,10 @@ pub fn workspace_root() -> PathBuf {
 }
 
 /// The paper's scenes as (name, file stem).
-pub const PAPER_SCENES: &[(&str, &str)] = &[("a", "cornell-spheres"), ("b", "cornell-dragon")];
+pub const PAPER_SCENES: &[(&str, &str)] = &[
+    (render::paper::TABLE_1[0].label, render::paper::TABLE_1[0].builtin),
+    (render::paper::TABLE_1[1].label, render::paper::TABLE_1[1].builtin),
+];
 
 fn assets() -> Result<()> {
     let dir = workspace_root().join("assets");

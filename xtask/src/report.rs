@@ -9,7 +9,7 @@
 
 use anyhow::Result;
 use cache::{BakeParams, Cache, GatherSite, Lighting};
-use geometry::{Bvh, Light, LightKind, Scene};
+use geometry::{Bvh, LightKind, Scene};
 use glam::Vec3;
 use render::pathtracer::{PathSettings, Progressive};
 use render::{Exposure, Image, RenderSettings, Renderer};
@@ -29,23 +29,12 @@ struct Point {
 
 fn with_bulb(name: &str, position: Vec3) -> Scene {
     let mut scene = geometry::builtin_scene(name).expect("built-in scene");
-    scene.lights.push(Light { name: "bulb".into(), intensity: Vec3::splat(0.05), kind: LightKind::Point { position } });
+    scene.lights.push(render::shots::bulb(position));
     scene
 }
 
-fn rel_mse(a: &Image, r: &Image) -> f64 {
-    a.pixels
-        .iter()
-        .zip(&r.pixels)
-        .map(|(x, y)| ((*x - *y).powf(2.0) / (*y * *y + Vec3::splat(1e-2))).element_sum() as f64 / 3.0)
-        .sum::<f64>()
-        / a.pixels.len() as f64
-}
-
 fn median3(mut f: impl FnMut() -> f64) -> f64 {
-    let mut v = [f(), f(), f()];
-    v.sort_by(f64::total_cmp);
-    v[1]
+    crate::measure::median(vec![f(), f(), f()])
 }
 
 /// Our method at one setting: (bake s, camera-move frame s, light-move frame s, error of
@@ -75,14 +64,14 @@ fn ours(
         renderer.render(&other, &lights).unwrap();
         renderer.render(&camera, &lights).unwrap().total_ms / 1e3
     });
-    let camera_error = rel_mse(renderer.image(), reference);
+    let camera_error = renderer.image().rel_mse(reference);
     let mut away = lights.clone();
     away.last_mut().unwrap().kind = LightKind::Point { position: AWAY };
     let light_s = median3(|| {
         renderer.render(&camera, &away).unwrap();
         renderer.render(&camera, &lights).unwrap().total_ms / 1e3
     });
-    let light_error = rel_mse(renderer.image(), reference);
+    let light_error = renderer.image().rel_mse(reference);
     (bake, camera_s, light_s, camera_error, light_error, renderer.cache().clone())
 }
 
@@ -132,7 +121,7 @@ fn shade_view(
 
 /// An image from a given cache and lighting.
 fn image_from_cache(scene: &Scene, bvh: &Bvh, cache: &Cache, lighting: &Lighting, size: u32) -> Image {
-    let a = cache.params.a_render;
+    let a = cache.params().a_render;
     shade_view(scene, bvh, size, |_, s| {
         cache.interpolate(lighting, s.position, s.shading_normal, a).map_or(Vec3::ZERO, |e| e.irradiance)
     })
@@ -470,7 +459,7 @@ pub fn report(size: u32, ref_spp: u32) -> Result<()> {
             lighting.relight_all(&again, &scene, &map);
             let _ = image_from_cache(&scene, &bvh, &again, &lighting, size);
             let light_s = start.elapsed().as_secs_f64() + map.report.trace_ms / 1e3 + map.report.build_ms / 1e3;
-            let e = rel_mse(&image, &reference);
+            let e = image.rel_mse(&reference);
             println!(
                 "scene {label} Ward N={n}: first frame {first:.2} s, light move {light_s:.2} s, error {e:.2e}, {} points",
                 ward.n_points()
@@ -492,7 +481,7 @@ pub fn report(size: u32, ref_spp: u32) -> Result<()> {
             let start = Instant::now();
             let image = final_gather_image(&scene, &bvh, &map, n, size);
             let s = start.elapsed().as_secs_f64();
-            let e = rel_mse(&image, &reference);
+            let e = image.rel_mse(&reference);
             println!("scene {label} final gathering N={n}: {s:.2} s, error {e:.2e}");
             points.push(Point {
                 scene: label,
@@ -517,7 +506,7 @@ pub fn report(size: u32, ref_spp: u32) -> Result<()> {
                 spp - progressive.spp,
             );
             spent += start.elapsed().as_secs_f64();
-            let e = rel_mse(&progressive.image(), &reference);
+            let e = progressive.image().rel_mse(&reference);
             println!("scene {label} path tracer {spp} spp: {spent:.2} s, error {e:.2e}");
             points.push(Point {
                 scene: label,

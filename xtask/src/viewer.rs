@@ -4,7 +4,7 @@
 //! - `cargo xtask bench view [--json] [--threads N]`: frames per second and per-frame GI and
 //!   total ms while a held key moves a light, then the camera, on scenes a and b at 512².
 
-use crate::bench::{Options, median};
+use crate::measure::{Options, median};
 use crate::{PAPER_SCENES, workspace_root};
 use anyhow::{Context, Result, anyhow, bail};
 use std::path::PathBuf;

@@ -225,18 +225,18 @@ pub fn to_bytes(cache: &Cache, n_triangles: usize) -> Vec<u8> {
         extent: cache.extent,
         params: params_record(&cache.params),
         report: report_record(&cache.report),
-        grid: index.grid,
+        grid: *index.grid(),
         n_points: cache.n_points() as u64,
         n_hits: cache.hits().len() as u64,
         n_samples: cache.samples().len() as u64,
-        n_surface_voxels: index.surface.len() as u64,
-        n_index_entries: index.entries.len() as u64,
+        n_surface_voxels: index.surface().len() as u64,
+        n_index_entries: index.entries().len() as u64,
         points: bytemuck::cast_slice(cache.points()).into(),
         hits: bytemuck::cast_slice(cache.hits()).into(),
         samples: bytemuck::cast_slice(cache.samples()).into(),
-        surface_voxels: bytemuck::cast_slice(&index.surface).into(),
-        index_offsets: bytemuck::cast_slice(&index.offsets).into(),
-        index_entries: bytemuck::cast_slice(&index.entries).into(),
+        surface_voxels: bytemuck::cast_slice(index.surface()).into(),
+        index_offsets: bytemuck::cast_slice(index.offsets()).into(),
+        index_entries: bytemuck::cast_slice(index.entries()).into(),
     };
     let encoded = rmp_serde::to_vec_named(&body).expect("serialising to memory cannot fail");
     let mut bytes = Vec::with_capacity(PREFIX + encoded.len());
@@ -363,7 +363,7 @@ pub fn load(path: &Path, scene: &Scene) -> Result<Cache, FileError> {
         return Err(error(FileErrorKind::Truncated { len: 0 }));
     }
     // Mapped rather than read: the records are copied out of the mapping once, saving a
-    // copy of the whole file (the largest part of the load time; 59 → 37 ms on scene b).
+    // copy of the whole file, the largest part of the load time (docs/CHOICES.md).
     // SAFETY: the mapping is read-only, lives only during this call, and its bytes are read
     // only through checked, copying decoders; records are validated after the copy. A file
     // *truncated* by another process while mapped would fault (SIGBUS); relume itself never

@@ -1,5 +1,5 @@
 //! Final gathering at a cache point: N gather rays in the paper's quasi-Monte Carlo
-//! directions (METHOD.md eqs. 1–6), recorded as hit records.
+//! directions (docs/METHOD.md eqs. 1–6), recorded as hit records.
 
 use crate::point::HitRecord;
 use crate::ward::harmonic_mean_distance;

@@ -164,13 +164,13 @@ impl GrowingIndex {
 /// The frozen index: compressed candidate lists (CSR) per surface voxel.
 #[derive(Clone, Debug, PartialEq)]
 pub struct CandidateIndex {
-    pub grid: VoxelGrid,
+    grid: VoxelGrid,
     /// Sorted surface voxel ids.
-    pub surface: Vec<u32>,
+    surface: Vec<u32>,
     slot_of: Vec<u32>,
     /// `entries[offsets[s]..offsets[s + 1]]` are the candidates of slot s.
-    pub offsets: Vec<u32>,
-    pub entries: Vec<u32>,
+    offsets: Vec<u32>,
+    entries: Vec<u32>,
 }
 
 /// Why stored index arrays are inconsistent.
@@ -179,15 +179,25 @@ pub struct CandidateIndex {
 pub struct IndexError(pub String);
 
 impl CandidateIndex {
-    /// An index with no voxels and no points (allocates nothing).
-    pub fn empty() -> CandidateIndex {
-        CandidateIndex {
-            grid: VoxelGrid { origin: [0.0; 3], voxel_size: 1.0, dims: [1, 1, 1] },
-            surface: Vec::new(),
-            slot_of: vec![u32::MAX],
-            offsets: vec![0],
-            entries: Vec::new(),
-        }
+    /// The voxel grid.
+    pub fn grid(&self) -> &VoxelGrid {
+        &self.grid
+    }
+
+    /// The surface voxels' ids, sorted; slot s is voxel `surface()[s]`.
+    pub fn surface(&self) -> &[u32] {
+        &self.surface
+    }
+
+    /// Per slot, where its candidates start in [`CandidateIndex::entries`] (one more than
+    /// slots: slot s's are `entries()[offsets()[s]..offsets()[s + 1]]`).
+    pub fn offsets(&self) -> &[u32] {
+        &self.offsets
+    }
+
+    /// The candidate lists' cache point ids, slot after slot.
+    pub fn entries(&self) -> &[u32] {
+        &self.entries
     }
 
     /// Rebuilds an index from its stored arrays, checking every invariant a lookup relies on.

@@ -22,7 +22,7 @@
 //! let mut lighting = Lighting::new(&cache);
 //! lighting.relight_all(&cache, &scene, &map);
 //! // Indirect irradiance on the floor, interpolated from usable cache points.
-//! let e = cache.interpolate(&lighting, glam::Vec3::new(0.28, 0.0, 0.28), glam::Vec3::Y, cache.params.a_render);
+//! let e = cache.interpolate(&lighting, glam::Vec3::new(0.28, 0.0, 0.28), glam::Vec3::Y, cache.params().a_render);
 //! assert!(e.is_some_and(|e| e.irradiance.min_element() > 0.0));
 //! ```
 
@@ -58,11 +58,9 @@ pub struct BakeParams {
     pub gather_offset: GatherOffset,
     /// Rotate each point's gather pattern by a per-point random turn.
     pub rotate_pattern: bool,
-    // The defaults (midpoint, not rotated) measured best: `cargo xtask bench cache` prints
-    // the relative RMS error of E_k at N = 200 against N = 2048 for the four patterns
-    // (scene a: i/N 1.45%, i/N rotated 1.45%, midpoint 1.41%, midpoint rotated 1.42%;
-    // scene b: 1.61 / 1.63 / 1.59 / 1.61%). The paper's i/N is kept as an option; its ray 0
-    // grazes the surface (handled, but it contributes nothing).
+    // The defaults (midpoint, not rotated) measured best in `cargo xtask bench cache`
+    // (docs/CHOICES.md). The paper's i/N is kept as an option; its ray 0 grazes the surface
+    // (handled, but it contributes nothing).
     /// Ward's threshold in the preprocess (smaller → more cache points).
     pub a_pre: f32,
     /// Ward's threshold when rendering (larger than `a_pre`, so every visible point finds
@@ -147,7 +145,8 @@ pub struct BakeReport {
 /// every candidate in the index names an existing point.
 #[derive(Clone, Debug)]
 pub struct Cache {
-    pub params: BakeParams,
+    /// Private: the hit records are sliced by `params.gather_rays` ([`Cache::hits_of`]).
+    params: BakeParams,
     /// `Scene::fingerprint` of the scene baked.
     pub fingerprint: u64,
     /// The scene's extent when baked, m.
@@ -207,7 +206,7 @@ fn pack(points: &[CachePoint], index: &CandidateIndex) -> (Vec<Block4>, Vec<u32>
         inv_r0: [1.0; 4],
         id: [EMPTY_LANE; 4],
     };
-    let n_slots = index.surface.len();
+    let n_slots = index.surface().len();
     // One allocation: block offsets first, then every slot fills its own blocks in parallel.
     let mut offsets = Vec::with_capacity(n_slots + 1);
     offsets.push(0u32);
@@ -224,7 +223,7 @@ fn pack(points: &[CachePoint], index: &CandidateIndex) -> (Vec<Block4>, Vec<u32>
         rest = tail;
     }
     per_slot.into_par_iter().for_each(|(s, out)| {
-        for (b, chunk) in out.iter_mut().zip(index.entries[index.slot_range(s)].chunks(4)) {
+        for (b, chunk) in out.iter_mut().zip(index.entries()[index.slot_range(s)].chunks(4)) {
             for (j, &id) in chunk.iter().enumerate() {
                 let p = &points[id as usize];
                 (b.x[j], b.y[j], b.z[j]) = (p.position[0], p.position[1], p.position[2]);
@@ -300,6 +299,11 @@ pub struct Interpolated {
 const COVERAGE_STREAM: u64 = 0xc0fe;
 
 impl Cache {
+    /// The parameters the cache was baked with.
+    pub fn params(&self) -> &BakeParams {
+        &self.params
+    }
+
     /// Places cache points over the whole scene and gathers at each (no photon map needed).
     /// `progress(stage, done, total)` reports long work.
     pub fn bake(
@@ -515,7 +519,18 @@ impl Cache {
     /// The same cache points with their gather rays traced again (what Ward's method must do
     /// after a light move, and the reference of the relight identity).
     pub fn regather(&self, scene: &Scene, bvh: &Bvh) -> Cache {
-        let pattern = self.placement_params().pattern;
+        self.regather_with(scene, bvh, self.placement_params().pattern)
+    }
+
+    /// The same cache points gathered again with another gather pattern (N, offset,
+    /// rotation): the measurement of which pattern to bake with (`cargo xtask bench cache`).
+    pub fn regather_with(&self, scene: &Scene, bvh: &Bvh, pattern: GatherPattern) -> Cache {
+        let params = BakeParams {
+            gather_rays: pattern.n,
+            gather_offset: pattern.offset,
+            rotate_pattern: pattern.rotate,
+            ..self.params.clone()
+        };
         let mut hits: Vec<HitRecord> = self
             .points
             .par_iter()
@@ -528,19 +543,18 @@ impl Cache {
             scene,
             &self.points,
             &mut hits,
-            self.params.gather_rays as usize,
-            self.params.sample_spacing_fraction * self.extent,
+            params.gather_rays as usize,
+            params.sample_spacing_fraction * self.extent,
         );
-        Cache { hits, samples, ..self.clone() }
+        Cache { hits, samples, params, ..self.clone() }
     }
 
     /// Fills holes at render time: new cache points at `sites` (in pixel order) until every
-    /// site has a usable point at `a_render`, or `budget` points were added. Returns the
-    /// number added.
+    /// site has a usable point at `a_render`, or `budget` points were added.
     ///
     /// A hole is usually many pixels on a surface that one or a few points cover, so sites
-    /// are not gathered one by one nor all at once (thousands of hole pixels gathered for a
-    /// hundred points was the old cost). Rounds instead: the still uncovered sites (checked
+    /// are neither gathered one by one nor all at once (thousands of gathers for a hundred
+    /// points). Rounds instead: the still uncovered sites (checked
     /// in parallel) are thinned to a Poisson-disk set in pixel order — a site is taken unless
     /// one already taken lies within the round's spacing and faces the same way — whose
     /// gathers run in parallel; the points are then added in that order, each only where
@@ -558,7 +572,7 @@ impl Cache {
         // Seeds past every bake candidate, one per site.
         let first_seed = (u32::MAX / 2).wrapping_add(before as u32);
         if self.extra.is_empty() {
-            self.extra = vec![Vec::new(); self.index.surface.len()];
+            self.extra = vec![Vec::new(); self.index.surface().len()];
         }
         let mut new_hits = Vec::new();
         let mut gathered_sites = 0;
@@ -737,10 +751,8 @@ const VOXEL_PER_MIN_INFLUENCE: f32 = 2.0;
 /// A placement with no points yet, over the scene's surface voxels.
 fn empty_placement<'a>(scene: &'a Scene, bvh: &'a Bvh, params: PlacementParams) -> Placement<'a> {
     let b = scene.bounds();
-    // Voxels of twice the smallest sphere of influence (a_render · r_min): measured on scene
-    // b's 512² lookups (2 threads), ×1 15.6 ms, ×1.5 13.5, ×2 13.1, ×3 13.5, ×4 14.3 — finer
-    // voxels mean fewer candidates per lookup but a larger index (each point listed in more
-    // voxels) that the processor's caches hold less of.
+    // Voxels of twice the smallest sphere of influence (a_render · r_min), the fastest
+    // lookups measured (docs/CHOICES.md).
     let grid = index::VoxelGrid::new(b.min, b.max, VOXEL_PER_MIN_INFLUENCE * params.a_render * params.r_min);
     let surface = index::surface_voxels(scene, &grid);
     Placement::new(scene, bvh, params, index::GrowingIndex::new(grid, surface))

@@ -49,8 +49,9 @@ impl HitRecord {
 }
 
 /// A cache point: the paper's struct without the lighting-dependent fields. Irradiance and
-/// the "relit for the current lights" flag live in [`crate::Lighting`], so the baked data is
-/// immutable and shared, and one cache can be lit by several light configurations.
+/// the "relit for the current lights" flag live in [`crate::Lighting`], so a point never
+/// changes once made (render-time hole filling only appends points) and one cache can be lit
+/// by several light configurations.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
 pub struct CachePoint {

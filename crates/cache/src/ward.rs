@@ -1,4 +1,4 @@
-//! Ward's error criterion and weights (METHOD.md, "Ward's error criterion and interpolation").
+//! Ward's error criterion and weights (docs/METHOD.md, "Ward's error criterion and interpolation").
 
 use glam::Vec3;
 

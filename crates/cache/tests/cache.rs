@@ -45,7 +45,8 @@ fn bake_is_sane() {
     assert!(c.report.holes_fraction <= c.report.holes_before_fill);
     for p in c.points() {
         assert!(
-            p.r0 >= c.params.r_min_fraction * c.extent * 0.999 && p.r0 <= c.params.r_max_fraction * c.extent * 1.001
+            p.r0 >= c.params().r_min_fraction * c.extent * 0.999
+                && p.r0 <= c.params().r_max_fraction * c.extent * 1.001
         );
         assert!(p.normal().is_normalized());
     }
@@ -109,7 +110,7 @@ fn lazy_relight_touches_only_what_is_asked() {
     // A stale usable point makes interpolation refuse (the renderer relights first).
     let p = f.cache.points()[1];
     assert!(
-        some.is_fresh(1) || f.cache.interpolate(&some, p.position(), p.normal(), f.cache.params.a_render).is_none()
+        some.is_fresh(1) || f.cache.interpolate(&some, p.position(), p.normal(), f.cache.params().a_render).is_none()
     );
 }
 
@@ -123,7 +124,7 @@ fn interpolation_at_a_cache_point_returns_its_irradiance() {
         let p = f.cache.points()[k as usize];
         let e = f
             .cache
-            .interpolate(&lighting, p.position(), p.normal(), f.cache.params.a_render)
+            .interpolate(&lighting, p.position(), p.normal(), f.cache.params().a_render)
             .expect("a cache point is usable at itself");
         let own = lighting.irradiance(k);
         assert!(
@@ -188,7 +189,7 @@ fn file_round_trip() {
     assert_eq!(loaded.hits(), f.cache.hits());
     assert_eq!(loaded.samples(), f.cache.samples());
     assert_eq!(loaded.index(), f.cache.index());
-    assert_eq!(loaded.params, f.cache.params);
+    assert_eq!(loaded.params(), f.cache.params());
     assert_eq!(loaded.report, f.cache.report);
     let info = file::info(&path).unwrap();
     assert_eq!(info.n_points, f.cache.n_points() as u64);
@@ -260,7 +261,7 @@ fn ward_baseline_covers_its_view() {
     assert!(ward.n_points() > 10);
     let uncovered = sites.iter().filter(|s| {
         let mut found = false;
-        ward.for_each_usable(s.position, s.shading_normal, ward.params.a_render, |_, _| found = true);
+        ward.for_each_usable(s.position, s.shading_normal, ward.params().a_render, |_, _| found = true);
         !found
     });
     assert_eq!(uncovered.count(), 0, "every visible point of the view is covered");
@@ -280,7 +281,7 @@ fn render_time_hole_filling_adds_usable_points() {
     let before = cache.n_points();
     let added = cache.add_points(&f.scene, &f.bvh, &[site], usize::MAX).added;
     let mut found = false;
-    cache.for_each_usable(site.position, site.shading_normal, cache.params.a_render, |_, _| found = true);
+    cache.for_each_usable(site.position, site.shading_normal, cache.params().a_render, |_, _| found = true);
     assert!(found);
     assert_eq!(cache.n_points(), before + added);
     assert_eq!(cache.hits().len(), cache.n_points() * 64);
@@ -289,7 +290,7 @@ fn render_time_hole_filling_adds_usable_points() {
     let mut lighting = Lighting::new(&f.cache);
     lighting.grow(&cache);
     lighting.relight_all(&cache, &f.scene, &map);
-    assert!(cache.interpolate(&lighting, site.position, site.shading_normal, cache.params.a_render).is_some());
+    assert!(cache.interpolate(&lighting, site.position, site.shading_normal, cache.params().a_render).is_some());
 }
 
 /// Many hole sites at once (a view of surfaces a sparse cache hardly covers): every site
@@ -310,7 +311,7 @@ fn hole_filling_covers_every_site_with_few_gathers() {
     assert_eq!(cache.n_points(), sparse.n_points() + fill.added);
     let uncovered = sites.iter().filter(|s| {
         let mut found = false;
-        cache.for_each_usable(s.position, s.shading_normal, cache.params.a_render, |_, _| found = true);
+        cache.for_each_usable(s.position, s.shading_normal, cache.params().a_render, |_, _| found = true);
         !found
     });
     assert_eq!(uncovered.count(), 0);
@@ -331,7 +332,7 @@ fn index_lookup_equals_brute_force() {
     let f = fixture();
     let c = &f.cache;
     let sites = cache::placement::area_samples(&f.scene, 3000, 77);
-    for a in [c.params.a_pre, c.params.a_render] {
+    for a in [c.params().a_pre, c.params().a_render] {
         for site in &sites {
             let mut found: Vec<(u32, f32)> = Vec::new();
             c.for_each_usable(site.position, site.shading_normal, a, |k, w| found.push((k, w)));
@@ -368,7 +369,7 @@ fn gather_usable_equals_brute_force() {
     lighting.invalidate();
     let ids: Vec<u32> = (0..c.n_points() as u32).filter(|k| k % 3 != 0).collect();
     lighting.relight(c, &f.scene, &map, &ids);
-    let a = c.params.a_render;
+    let a = c.params().a_render;
     for site in cache::placement::area_samples(&f.scene, 2000, 78) {
         let mut marks = vec![0u64; c.n_points().div_ceil(64)];
         let g = c.gather_usable(&lighting, site.position, site.shading_normal, a, marks.as_mut_slice());

@@ -561,7 +561,7 @@ fn demo_command(spec: &str, out: &Path, frames: usize, size: &str) -> Result<()>
     let params = BakeParams::paper();
     // Reuse an earlier bake of the same scene with the same parameters.
     let cache = match cache::file::load(&cache_path, &scene) {
-        Ok(cache) if cache.params == params => {
+        Ok(cache) if *cache.params() == params => {
             println!("reusing {} ({} cache points)", cache_path.display(), cache.n_points());
             cache
         }
@@ -607,18 +607,20 @@ fn demo_command(spec: &str, out: &Path, frames: usize, size: &str) -> Result<()>
         "table 1 — mean global-illumination time per frame at {width}×{height} ({threads} threads; paper: 512×512 on a 2007 PC)"
     );
     println!("{:<22} {:>14} {:>14} {:>12} {:>12}", "", "camera moving", "light moving", "paper cam.", "paper light");
+    let paper = render::paper::scene("a").expect("the paper's scene a");
     println!(
         "{:<22} {:>11.1} ms {:>11.1} ms {:>9} s {:>9} s",
         format!("scene {name}, GI"),
         cam_gi,
         light_gi,
-        "1.3",
-        "2.7"
+        paper.camera_gi_s,
+        paper.light_gi_s
     );
     println!("{:<22} {:>11.1} ms {:>11.1} ms", "  whole frame", cam_total, light_total);
     println!(
-        "cache: {} points (paper's scene a: 7,382), N = {}; photons stored per light move: {}",
+        "cache: {} points (paper's scene a: {}), N = {}; photons stored per light move: {}",
         renderer.cache().n_points(),
+        paper.cache_points,
         renderer.cache().gather_rays(),
         stats.last().map_or(0, |s| s.photons_stored)
     );

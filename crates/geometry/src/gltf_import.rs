@@ -1,6 +1,6 @@
 //! glTF 2.0 import (`.gltf` with external or embedded buffers, and `.glb`) into a [`Scene`].
 //!
-//! Mapping (see also `docs/SCENES.md` and `shared/CONVENTIONS.md`):
+//! Mapping (see also `docs/SCENES.md` and `docs/CONVENTIONS.md`):
 //! - meshes of the default scene (or the first) are flattened with their node transforms;
 //!   a mirroring transform flips the winding so the front face stays the front face;
 //! - `baseColorFactor` × `baseColorTexture` (sRGB → linear) is the diffuse albedo;

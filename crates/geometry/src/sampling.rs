@@ -7,7 +7,7 @@
 use glam::{Vec2, Vec3};
 use std::f32::consts::PI;
 
-/// The radical inverse of `i` in `base` (METHOD.md eqs. 3–4): the base-`base` digits of `i`
+/// The radical inverse of `i` in `base` (docs/METHOD.md eqs. 3–4): the base-`base` digits of `i`
 /// mirrored about the radix point. `radical_inverse(2, 1) = 0.5`, `(2, 2) = 0.25`,
 /// `(2, 3) = 0.75`. Always in `[0, 1)`.
 pub fn radical_inverse(base: u32, i: u64) -> f64 {
@@ -76,13 +76,13 @@ impl Frame {
 /// by measured error in the cache crate, not here.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub enum GatherOffset {
-    /// e0 = i / N, exactly METHOD.md eq. 1.
+    /// e0 = i / N, exactly docs/METHOD.md eq. 1.
     Paper,
     /// e0 = (i + ½) / N, the stratum midpoints.
     Midpoint,
 }
 
-/// Gather direction i of n in the local frame (z = normal), METHOD.md eqs. 1–6:
+/// Gather direction i of n in the local frame (z = normal), docs/METHOD.md eqs. 1–6:
 /// e0 = i/N (or (i+½)/N), e1 = radical_inverse(2, i), θ = acos √e0, φ = 2π e1 (+ `rotation`,
 /// a per-point rotation of the pattern in [0, 1) turns). Cosine-distributed: pdf = cos θ / π.
 ///

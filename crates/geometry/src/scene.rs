@@ -1,6 +1,6 @@
 //! The scene model: triangles flattened to world space, materials, lights, cameras.
 //!
-//! Units (see `shared/CONVENTIONS.md`, which relume follows):
+//! Units (see `docs/CONVENTIONS.md`, which relume follows):
 //! - lengths in metres, as written in the file;
 //! - point/spot light `intensity` in W/sr (glTF's candela taken as the number written, no
 //!   683 lm/W factor), so a point light's power is Φ = 4π·I W;
@@ -94,7 +94,7 @@ impl Texture {
     }
 }
 
-/// glTF's spot cone falloff (CONVENTIONS.md): a smoothstep-like curve in cos θ, not a linear
+/// glTF's spot cone falloff (docs/CONVENTIONS.md): a smoothstep-like curve in cos θ, not a linear
 /// ramp in angle.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct SpotCone {

@@ -8,8 +8,7 @@
 //! share in opposite directions cancel in Lambert's sum, and runs of collinear boundary
 //! edges merge into one — so a panel tessellated into thousands of triangles costs what its
 //! four corners cost. Curved emissive meshes do not merge (each triangle is a group); their
-//! cost per receiver grows with their triangle count (measured in `cargo xtask bench frames`
-//! and the tests here).
+//! cost per receiver grows with their triangle count (`cargo xtask bench area` measures it).
 //!
 //! Units: radiance W/(m²·sr), irradiance W/m².
 

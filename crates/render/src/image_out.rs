@@ -20,6 +20,20 @@ pub enum Exposure {
     Fixed(f32),
 }
 
+impl Image {
+    /// relMSE against `reference` (same size): the mean over pixels and colour channels of
+    /// (x − r)² / (r² + 0.01), the error measure of the paper's comparisons and of the report.
+    pub fn rel_mse(&self, reference: &Image) -> f64 {
+        assert_eq!(self.pixels.len(), reference.pixels.len(), "relMSE of images of different sizes");
+        self.pixels
+            .iter()
+            .zip(&reference.pixels)
+            .map(|(x, r)| ((*x - *r).powf(2.0) / (*r * *r + Vec3::splat(1e-2))).element_sum() as f64 / 3.0)
+            .sum::<f64>()
+            / self.pixels.len().max(1) as f64
+    }
+}
+
 fn luminance(c: Vec3) -> f32 {
     c.dot(Vec3::new(0.2126, 0.7152, 0.0722))
 }

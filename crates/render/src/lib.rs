@@ -19,6 +19,7 @@ pub mod direct;
 pub mod figures;
 pub mod gbuffer;
 pub mod image_out;
+pub mod paper;
 pub mod pathtracer;
 pub mod shadow;
 pub mod shots;
@@ -237,6 +238,8 @@ pub const TILE: usize = 16;
 
 /// Pixel indices of a `width`×`height` image in `tile`×`tile` tiles (row-major tiles, each
 /// row-major): consecutive pixels stay close, so cache lookups reuse the same voxel lists.
+/// With `tile` = [`TILE`] it is the order one thread of [`fill_tiled`] computes a band in
+/// (`cargo xtask bench lookups` replays it).
 pub fn tile_order(width: u32, height: u32, tile: u32) -> Vec<usize> {
     let mut order = Vec::with_capacity((width * height) as usize);
     for ty in (0..height).step_by(tile as usize) {
@@ -714,7 +717,7 @@ impl Renderer {
     /// at a_render (0 for the background, or where no point is usable).
     pub fn ward_weight_sums(&self) -> Vec<f32> {
         let Some(gbuffer) = self.gbuffer.as_ref() else { return Vec::new() };
-        let a = self.settings.a_render.unwrap_or(self.cache.params.a_render);
+        let a = self.settings.a_render.unwrap_or(self.cache.params().a_render);
         gbuffer
             .pixels
             .par_iter()
@@ -742,7 +745,7 @@ impl Renderer {
             early_relight_ms = t.elapsed().as_secs_f64() * 1e3;
         }
         let t = Instant::now();
-        let a = self.settings.a_render.unwrap_or(self.cache.params.a_render);
+        let a = self.settings.a_render.unwrap_or(self.cache.params().a_render);
         let words = self.cache.n_points().div_ceil(64);
 
         #[derive(Clone, Copy, PartialEq)]

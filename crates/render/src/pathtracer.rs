@@ -19,7 +19,7 @@ use std::f32::consts::PI;
 /// Path tracer settings.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct PathSettings {
-    /// Path segments from the camera at most (CONVENTIONS.md: 2 = direct light only).
+    /// Path segments from the camera at most (docs/CONVENTIONS.md: 2 = direct light only).
     pub max_depth: u32,
     /// Segments after which Russian roulette starts.
     pub roulette_depth: u32,

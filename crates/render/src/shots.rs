@@ -75,11 +75,24 @@ pub enum ShotsError {
 /// Name of the point light the orbit shots add when a scene has no punctual light.
 pub const BULB: &str = "bulb";
 
-/// A bulb as powerful as the scene's area lights together (Φ = 4π·I), white; 0.05 W/sr in a
-/// scene without any.
+/// Radiant intensity of the white bulb the tests, benches and report add to the built-in
+/// scenes, W/sr (and of the orbit shots' bulb in a scene without area lights).
+pub const DEFAULT_BULB_INTENSITY: f32 = 0.05;
+
+/// A white point light [`BULB`] of [`DEFAULT_BULB_INTENSITY`] at `position` (m).
+pub fn bulb(position: Vec3) -> geometry::Light {
+    geometry::Light {
+        name: BULB.into(),
+        intensity: Vec3::splat(DEFAULT_BULB_INTENSITY),
+        kind: geometry::LightKind::Point { position },
+    }
+}
+
+/// A bulb as powerful as the scene's area lights together (Φ = 4π·I), white;
+/// [`DEFAULT_BULB_INTENSITY`] in a scene without any.
 pub fn bulb_intensity(scene: &geometry::Scene) -> Vec3 {
     let area: f32 = scene.emitters().iter().map(|e| e.power().element_sum() / 3.0).sum();
-    Vec3::splat(if area > 0.0 { area / (4.0 * std::f32::consts::PI) } else { 0.05 })
+    Vec3::splat(if area > 0.0 { area / (4.0 * std::f32::consts::PI) } else { DEFAULT_BULB_INTENSITY })
 }
 
 /// The camera for a scene that has none: on the side of the bounds from which most of what

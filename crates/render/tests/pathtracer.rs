@@ -112,11 +112,7 @@ fn point_light_over_a_plane() {
 #[test]
 fn renderer_agrees_with_the_path_tracer_on_scene_a() {
     let mut scene = geometry::builtin_scene("cornell-spheres").unwrap();
-    scene.lights.push(Light {
-        name: "bulb".into(),
-        intensity: Vec3::splat(0.05),
-        kind: LightKind::Point { position: Vec3::new(0.278, 0.4, 0.28) },
-    });
+    scene.lights.push(render::shots::bulb(Vec3::new(0.278, 0.4, 0.28)));
     let bvh = Bvh::build(&scene);
     let size = 48;
     let camera = scene.cameras[0].clone();

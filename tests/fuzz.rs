@@ -207,7 +207,7 @@ fn glb_chunks(glb: &[u8]) -> Option<(Vec<u8>, Vec<u8>)> {
 }
 
 /// A `.glb` container around `json` and `bin`, each padded to four bytes as the format wants.
-fn glb_pack(mut json: Vec<u8>, mut bin: Vec<u8>) -> Vec<u8> {
+pub fn glb_pack(mut json: Vec<u8>, mut bin: Vec<u8>) -> Vec<u8> {
     json.resize(json.len().next_multiple_of(4), b' ');
     bin.resize(bin.len().next_multiple_of(4), 0);
     let total = 12 + 8 + json.len() + 8 + bin.len();

@@ -3,6 +3,8 @@
 //! Mapping (see also `docs/SCENES.md` and `docs/CONVENTIONS.md`):
 //! - meshes of the default scene (or the first) are flattened with their node transforms;
 //!   a mirroring transform flips the winding so the front face stays the front face;
+//! - a primitive without `NORMAL` is shaded flat, as the glTF spec requires (each triangle
+//!   gets vertices of its own with its face normal);
 //! - `baseColorFactor` × `baseColorTexture` (sRGB → linear) is the diffuse albedo;
 //! - `emissiveFactor` × `KHR_materials_emissive_strength` is emitted radiance, W/(m²·sr);
 //! - `KHR_materials_transmission` factor ≥ 0.5 makes a smooth dielectric with
@@ -459,55 +461,72 @@ fn add_primitive(
         }
     };
     let mirrored = Mat3::from_mat4(world).determinant() < 0.0;
+    let triangles: Vec<[u32; 3]> =
+        triangles.into_iter().map(|t| if mirrored { [t[0], t[2], t[1]] } else { t }).collect();
+    // The identity is applied by not applying it, so that a file relume wrote reads back bit
+    // for bit.
+    let identity = world == Mat4::IDENTITY;
+    let read_positions = || -> Result<Vec<Vec3>, ImportErrorKind> {
+        let positions: Vec<Vec3> = reader
+            .read_positions()
+            .ok_or_else(|| ImportErrorKind::MissingPositions { mesh: mesh.to_owned(), primitive: p })?
+            .map(Vec3::from)
+            .collect();
+        if options.non_finite == NonFinitePolicy::Reject
+            && let Some(vertex) = positions.iter().position(|v| !v.is_finite())
+        {
+            return Err(ImportErrorKind::NonFiniteVertex {
+                mesh: mesh.to_owned(),
+                primitive: p,
+                vertex,
+                position: positions[vertex],
+            });
+        }
+        Ok(if identity { positions } else { positions.iter().map(|&v| world.transform_point3(v)).collect() })
+    };
+    // Missing uvs are zero: every vertex array stays as long as `positions`.
+    let read_uvs = || -> Vec<Vec2> {
+        match reader.read_tex_coords(0).map(|t| t.into_f32().map(Vec2::from).collect::<Vec<_>>()) {
+            Some(uvs) if uvs.len() == n => uvs,
+            _ => vec![Vec2::ZERO; n],
+        }
+    };
+
+    let Some(normals) = reader.read_normals().map(|n| n.map(Vec3::from).collect::<Vec<_>>()) else {
+        // No NORMAL: the glTF spec says flat normals, so every triangle gets vertices of its
+        // own carrying its face normal (the winding's, after the transform).
+        let (positions, uvs) = (read_positions()?, read_uvs());
+        for t in triangles {
+            let base = parts.positions.len() as u32;
+            let corners = t.map(|i| positions[i as usize]);
+            let face = (corners[1] - corners[0]).cross(corners[2] - corners[0]).normalize_or_zero();
+            parts.positions.extend(corners);
+            parts.normals.extend([face; 3]);
+            parts.uvs.extend(t.map(|i| uvs[i as usize]));
+            parts.triangles.push([base, base + 1, base + 2]);
+            parts.material_ids.push(material);
+        }
+        return Ok(());
+    };
     let base = match vertex_bases.get(&key) {
         Some(&base) => base,
         None => {
             let base = parts.positions.len() as u32;
-            let positions: Vec<Vec3> = reader
-                .read_positions()
-                .ok_or_else(|| ImportErrorKind::MissingPositions { mesh: mesh.to_owned(), primitive: p })?
-                .map(Vec3::from)
-                .collect();
-            if options.non_finite == NonFinitePolicy::Reject
-                && let Some(vertex) = positions.iter().position(|v| !v.is_finite())
-            {
-                return Err(ImportErrorKind::NonFiniteVertex {
-                    mesh: mesh.to_owned(),
-                    primitive: p,
-                    vertex,
-                    position: positions[vertex],
-                });
-            }
-            let normals: Option<Vec<Vec3>> = reader.read_normals().map(|n| n.map(Vec3::from).collect());
-            let uvs: Option<Vec<Vec2>> = reader.read_tex_coords(0).map(|t| t.into_f32().map(Vec2::from).collect());
-            // The identity is applied by not applying it, so that a file relume wrote reads
-            // back bit for bit.
-            let identity = world == Mat4::IDENTITY;
-            if identity {
-                parts.positions.extend(positions);
-            } else {
-                parts.positions.extend(positions.iter().map(|&v| world.transform_point3(v)));
-            }
-            // Missing normals are zero (the scene builder recomputes them from the faces),
-            // missing uvs are zero: every vertex array stays as long as `positions`.
+            parts.positions.extend(read_positions()?);
+            // Normals of the wrong count are zero: the scene builder recomputes them from
+            // the faces.
             let normal_matrix = Mat3::from_mat4(world).inverse().transpose();
-            match normals {
-                Some(normals) if normals.len() == n && identity => parts.normals.extend(normals),
-                Some(normals) if normals.len() == n => {
-                    parts.normals.extend(normals.iter().map(|&v| (normal_matrix * v).normalize_or_zero()))
-                }
-                _ => parts.normals.resize(base as usize + n, Vec3::ZERO),
+            match normals.len() == n {
+                true if identity => parts.normals.extend(normals),
+                true => parts.normals.extend(normals.iter().map(|&v| (normal_matrix * v).normalize_or_zero())),
+                false => parts.normals.resize(base as usize + n, Vec3::ZERO),
             }
-            match uvs {
-                Some(uvs) if uvs.len() == n => parts.uvs.extend(uvs),
-                _ => parts.uvs.resize(base as usize + n, Vec2::ZERO),
-            }
+            parts.uvs.extend(read_uvs());
             vertex_bases.insert(key, base);
             base
         }
     };
     for t in triangles {
-        let t = if mirrored { [t[0], t[2], t[1]] } else { t };
         parts.triangles.push(t.map(|i| base + i));
         parts.material_ids.push(material);
     }

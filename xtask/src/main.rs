@@ -116,7 +116,7 @@ pub const PAPER_SCENES: &[(&str, &str)] = &[
 
 fn assets() -> Result<()> {
     let dir = workspace_root().join("assets");
-    for (label, name) in PAPER_SCENES {
+    for (label, name) in PAPER_SCENES.iter().chain(&[("c", "cornell-specular")]) {
         let scene = geometry::builtin_scene(name).context("built-in scene")?;
         let path = dir.join(format!("{name}.glb"));
         let bytes = geometry::export_glb(&scene);

@@ -14,7 +14,7 @@
 
 use crate::index::{CandidateIndex, VoxelGrid};
 use crate::placement::PlacementCounts;
-use crate::point::{CachePoint, HitRecord, SamplePoint};
+use crate::point::{CachePoint, ChainRecord, HitRecord, SamplePoint};
 use crate::{BakeParams, BakeReport, Cache};
 use geometry::Scene;
 use geometry::sampling::GatherOffset;
@@ -24,8 +24,9 @@ use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
 pub const MAGIC: [u8; 8] = *b"RELUMEC\0";
-/// The format this build writes and reads.
-pub const FORMAT_VERSION: u32 = 1;
+/// The format this build writes and reads. 2: hit records keep their specular chains
+/// (`ChainRecord`s); version 1 files stopped gather rays at mirrors and glass.
+pub const FORMAT_VERSION: u32 = 2;
 const PREFIX: usize = 20;
 
 #[derive(Serialize, Deserialize)]
@@ -72,6 +73,7 @@ struct Body<'a> {
     n_samples: u64,
     n_surface_voxels: u64,
     n_index_entries: u64,
+    n_chains: u64,
     #[serde(with = "serde_bytes", borrow)]
     points: std::borrow::Cow<'a, [u8]>,
     #[serde(with = "serde_bytes", borrow)]
@@ -84,6 +86,8 @@ struct Body<'a> {
     index_offsets: std::borrow::Cow<'a, [u8]>,
     #[serde(with = "serde_bytes", borrow)]
     index_entries: std::borrow::Cow<'a, [u8]>,
+    #[serde(with = "serde_bytes", borrow)]
+    chains: std::borrow::Cow<'a, [u8]>,
 }
 
 /// A cache file that cannot be used, with its path.
@@ -231,12 +235,14 @@ pub fn to_bytes(cache: &Cache, n_triangles: usize) -> Vec<u8> {
         n_samples: cache.samples().len() as u64,
         n_surface_voxels: index.surface().len() as u64,
         n_index_entries: index.entries().len() as u64,
+        n_chains: cache.chains().len() as u64,
         points: bytemuck::cast_slice(cache.points()).into(),
         hits: bytemuck::cast_slice(cache.hits()).into(),
         samples: bytemuck::cast_slice(cache.samples()).into(),
         surface_voxels: bytemuck::cast_slice(index.surface()).into(),
         index_offsets: bytemuck::cast_slice(index.offsets()).into(),
         index_entries: bytemuck::cast_slice(index.entries()).into(),
+        chains: bytemuck::cast_slice(cache.chains()).into(),
     };
     let encoded = rmp_serde::to_vec_named(&body).expect("serialising to memory cannot fail");
     let mut bytes = Vec::with_capacity(PREFIX + encoded.len());
@@ -311,6 +317,7 @@ fn cache_from_bytes(bytes: &[u8], scene: &Scene) -> Result<Cache, FileErrorKind>
     let surface: Vec<u32> = records(&body.surface_voxels, body.n_surface_voxels, "surface voxels")?;
     let offsets: Vec<u32> = records(&body.index_offsets, body.n_surface_voxels + 1, "index offsets")?;
     let entries: Vec<u32> = records(&body.index_entries, body.n_index_entries, "index entries")?;
+    let chains: Vec<ChainRecord> = records(&body.chains, body.n_chains, "specular chains")?;
     if body.n_hits != body.n_points * n {
         return Err(FileErrorKind::Corrupt(format!(
             "{} hit records for {} points of {n} rays",
@@ -336,6 +343,18 @@ fn cache_from_bytes(bytes: &[u8], scene: &Scene) -> Result<Cache, FileErrorKind>
             "hit record {i} refers to a triangle or sample that does not exist"
         )));
     }
+    // Chains: strictly ascending hit indices of hits that are not misses, finite
+    // non-negative throughputs, a side flag.
+    let bad_chain = |(i, c): (usize, &ChainRecord)| {
+        !((c.hit as usize) < hits.len()
+            && !hits[c.hit as usize].is_miss()
+            && (i == 0 || chains[i - 1].hit < c.hit)
+            && c.throughput.iter().all(|t| t.is_finite() && *t >= 0.0)
+            && c.front <= 1)
+    };
+    if let Some(i) = chains.iter().enumerate().position(bad_chain) {
+        return Err(FileErrorKind::Corrupt(format!("specular chain record {i} is invalid")));
+    }
     if !(body.extent.is_finite() && body.extent > 0.0) {
         return Err(FileErrorKind::Corrupt("scene extent is not finite".into()));
     }
@@ -347,6 +366,7 @@ fn cache_from_bytes(bytes: &[u8], scene: &Scene) -> Result<Cache, FileErrorKind>
         body.extent,
         points,
         hits,
+        chains,
         samples,
         index,
         report_from(&body.report),

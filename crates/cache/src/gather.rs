@@ -1,11 +1,12 @@
 //! Final gathering at a cache point: N gather rays in the paper's quasi-Monte Carlo
 //! directions (docs/METHOD.md eqs. 1–6), recorded as hit records.
 
-use crate::point::HitRecord;
+use crate::point::{ChainRecord, HitRecord};
 use crate::ward::harmonic_mean_distance;
-use geometry::Bvh;
 use geometry::sampling::{Frame, GatherOffset, Rng, gather_direction_local};
+use geometry::{Bvh, Hit, Ray, Scene, Specular};
 use glam::Vec3;
+use photons::trace::{fresnel_dielectric, reflect, refract};
 
 /// How gather directions are laid out.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
@@ -21,6 +22,13 @@ pub struct GatherPattern {
 /// Stream for per-point pattern rotations.
 const ROTATION_STREAM: u64 = 0x6761_7468_6572; // "gather"
 
+/// Stream for the glass choices of specular chains (per point and ray).
+const CHAIN_STREAM: u64 = 0x6368_6169_6e73; // "chains"
+
+/// Mirror and glass bounces a gather ray follows to a diffuse surface; a longer chain is
+/// recorded as a miss (it carries at most the product of that many reflectances).
+pub const MAX_CHAIN: u32 = 8;
+
 /// A point where gathering happens: position and normals turned to the gathered side.
 #[derive(Clone, Copy, Debug)]
 pub struct GatherSite {
@@ -33,20 +41,24 @@ pub struct GatherSite {
     pub triangle: u32,
 }
 
-/// The result of gathering: the hit records (sample fields still unset) and the raw
-/// harmonic mean distance, m.
+/// The result of gathering: the hit records (sample fields still unset), the specular chains
+/// of the rays that had one (`hit` = the ray's index here), and the raw harmonic mean
+/// distance, m.
 pub struct Gathered {
     pub hits: Vec<HitRecord>,
+    pub chains: Vec<ChainRecord>,
     pub harmonic_mean_distance: f32,
 }
 
-/// Traces the N gather rays at `site`. `seed` (the placement candidate's index) picks the
-/// pattern rotation, so the same seed always traces the same rays.
-pub fn gather(bvh: &Bvh, site: &GatherSite, pattern: &GatherPattern, seed: u32) -> Gathered {
+/// Traces the N gather rays at `site`, each through mirrors and glass to its first diffuse
+/// surface ([`follow_chain`]). `seed` (the placement candidate's index) picks the pattern
+/// rotation and the glass choices, so the same seed always traces the same rays.
+pub fn gather(scene: &Scene, bvh: &Bvh, site: &GatherSite, pattern: &GatherPattern, seed: u32) -> Gathered {
     let rotation = if pattern.rotate { Rng::for_index(ROTATION_STREAM, seed as u64).next_f32() } else { 0.0 };
     let frame = Frame::from_normal(site.shading_normal);
     let ng = site.geometric_normal;
     let mut hits = Vec::with_capacity(pattern.n as usize);
+    let mut chains = Vec::new();
     let mut distances = Vec::with_capacity(pattern.n as usize);
     for i in 0..pattern.n {
         let mut direction = frame.to_world(gather_direction_local(i, pattern.n, pattern.offset, rotation));
@@ -60,18 +72,78 @@ pub fn gather(bvh: &Bvh, site: &GatherSite, pattern: &GatherPattern, seed: u32) 
         // The paper's ray i = 0 lies in the tangent plane: spawn_ray offsets it to the
         // gathered side, so it neither hits its own surface nor produces a NaN.
         let ray = bvh.spawn_ray(site.position, ng, direction);
-        match bvh.closest_hit(&ray) {
-            Some(hit) => {
+        // R_k is the distance to the geometry around the point: the first surface met,
+        // specular or not.
+        let first = bvh.closest_hit(&ray);
+        distances.push(first.map_or(f32::INFINITY, |h| h.t));
+        match first.map(|hit| follow_chain(scene, bvh, ray, hit, seed, i)) {
+            Some(Chain::Diffuse { hit, throughput: None, .. }) => {
+                hits.push(HitRecord::new(hit.triangle, hit.b1, hit.b2))
+            }
+            Some(Chain::Diffuse { hit, throughput: Some(throughput), front }) => {
+                chains.push(ChainRecord { hit: i, throughput: throughput.to_array(), front: front as u32 });
                 hits.push(HitRecord::new(hit.triangle, hit.b1, hit.b2));
-                distances.push(hit.t);
             }
-            None => {
-                hits.push(HitRecord::miss());
-                distances.push(f32::INFINITY);
-            }
+            Some(Chain::Lost) | None => hits.push(HitRecord::miss()),
         }
     }
-    Gathered { hits, harmonic_mean_distance: harmonic_mean_distance(distances) }
+    Gathered { hits, chains, harmonic_mean_distance: harmonic_mean_distance(distances) }
+}
+
+/// Where a gather ray ends.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Chain {
+    /// At a diffuse surface; `throughput` is `None` when the ray hit it directly, else the
+    /// product of the specular reflectances on the way, and `front` whether the last segment
+    /// arrived on the side of the triangle's geometric normal.
+    Diffuse { hit: Hit, throughput: Option<Vec3>, front: bool },
+    /// Left the scene after a specular bounce, or exceeded [`MAX_CHAIN`] bounces.
+    Lost,
+}
+
+/// Follows gather ray `i` of the point with `seed`, whose first hit is `first`, through
+/// mirrors (reflect, weight = albedo) and glass (reflect with the Fresnel probability, else
+/// refract, weight = albedo: the choice's probability cancels its Fresnel factor; total
+/// internal reflection reflects) to its first diffuse surface. The choices draw from
+/// `Rng::for_index(CHAIN_STREAM ^ seed, i)`, so the chain depends only on the scene and the
+/// ray's index.
+pub fn follow_chain(scene: &Scene, bvh: &Bvh, mut ray: Ray, first: Hit, seed: u32, i: u32) -> Chain {
+    let mut hit = first;
+    let mut throughput = Vec3::ONE;
+    let mut rng = None;
+    for bounce in 0..=MAX_CHAIN {
+        let material = scene.material(hit.triangle);
+        if material.specular == Specular::None {
+            let front = scene.geometric_normal(hit.triangle).dot(ray.direction) < 0.0;
+            return Chain::Diffuse { hit, throughput: (bounce > 0).then_some(throughput), front };
+        }
+        if bounce == MAX_CHAIN {
+            break;
+        }
+        let point = scene.surface_point(hit.triangle, hit.b1, hit.b2);
+        let wo = -ray.direction;
+        let front = point.geometric_normal.dot(wo) >= 0.0;
+        let ns = if front { point.shading_normal } else { -point.shading_normal };
+        throughput *= scene.albedo(&point);
+        let direction = match material.specular {
+            Specular::Dielectric { ior } => {
+                let eta = if front { 1.0 / ior } else { ior };
+                let u = rng.get_or_insert_with(|| Rng::for_index(CHAIN_STREAM ^ seed as u64, i as u64)).next_f32();
+                match refract(ray.direction, ns, eta) {
+                    Some(t) if u >= fresnel_dielectric(wo.dot(ns).clamp(0.0, 1.0), eta) => t,
+                    _ => reflect(ray.direction, ns),
+                }
+            }
+            _ => reflect(ray.direction, ns),
+        };
+        let Some(direction) = direction.try_normalize() else { break };
+        ray = bvh.spawn_ray(point.position, point.geometric_normal, direction);
+        match bvh.closest_hit(&ray) {
+            Some(next) => hit = next,
+            None => break,
+        }
+    }
+    Chain::Lost
 }
 
 #[cfg(test)]
@@ -90,7 +162,7 @@ mod tests {
             triangle: 0,
         };
         let pattern = GatherPattern { n: 64, offset: GatherOffset::Paper, rotate: false };
-        let g = gather(&bvh, &site, &pattern, 0);
+        let g = gather(&scene, &bvh, &site, &pattern, 0);
         assert_eq!(g.hits.len(), 64);
         // Floor triangles are 0 and 1: no gather ray hits the floor it leaves.
         assert!(g.hits.iter().all(|h| h.triangle > 1));

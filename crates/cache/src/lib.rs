@@ -37,7 +37,7 @@ pub mod ward;
 
 pub use gather::{GatherPattern, GatherSite};
 pub use index::CandidateIndex;
-pub use point::{CachePoint, HitRecord, SamplePoint};
+pub use point::{CachePoint, ChainRecord, HitRecord, SamplePoint};
 pub use relight::{HitLookup, Lighting, RelightStats};
 pub use ward::{harmonic_mean_distance, usable_weight, ward_weight};
 
@@ -153,6 +153,8 @@ pub struct Cache {
     pub extent: f32,
     points: Vec<CachePoint>,
     hits: Vec<HitRecord>,
+    /// The specular chains of the hits that have one, sorted by hit index.
+    chains: Vec<ChainRecord>,
     samples: Vec<SamplePoint>,
     index: CandidateIndex,
     /// The index's candidate lists with their points' data inline, in blocks of four
@@ -359,11 +361,12 @@ impl Cache {
         }
         let holes_fraction = fraction(hole_ids.len());
 
-        let Placement { points, mut hits, index, counts, .. } = placement;
+        let Placement { points, mut hits, chains, index, counts, .. } = placement;
         let samples = samples::assign_samples(
             scene,
             &points,
             &mut hits,
+            &chains,
             params.gather_rays as usize,
             params.sample_spacing_fraction * extent,
         );
@@ -380,6 +383,7 @@ impl Cache {
             extent,
             points,
             hits,
+            chains,
             samples,
             index.freeze(),
             report,
@@ -403,6 +407,20 @@ impl Cache {
     pub fn hits_of(&self, k: u32) -> &[HitRecord] {
         let n = self.params.gather_rays as usize;
         &self.hits[k as usize * n..(k as usize + 1) * n]
+    }
+    /// Every hit record's specular chain, for the hits that have one, sorted by hit index.
+    pub fn chains(&self) -> &[ChainRecord] {
+        &self.chains
+    }
+    /// The specular chains of cache point `k`'s hit records (`hit` is the flat index,
+    /// k·N + i).
+    #[inline]
+    pub fn chains_of(&self, k: u32) -> &[ChainRecord] {
+        let n = self.params.gather_rays;
+        let (first, end) = (k * n, (k + 1) * n);
+        let start = self.chains.partition_point(|c| c.hit < first);
+        let len = self.chains[start..].partition_point(|c| c.hit < end);
+        &self.chains[start..start + len]
     }
     pub fn samples(&self) -> &[SamplePoint] {
         &self.samples
@@ -531,22 +549,25 @@ impl Cache {
             rotate_pattern: pattern.rotate,
             ..self.params.clone()
         };
-        let mut hits: Vec<HitRecord> = self
+        let gathered: Vec<gather::Gathered> = self
             .points
             .par_iter()
-            .flat_map_iter(|point| {
-                let site = point_site(scene, point);
-                gather::gather(bvh, &site, &pattern, point.gather_seed).hits
-            })
+            .map(|point| gather::gather(scene, bvh, &point_site(scene, point), &pattern, point.gather_seed))
             .collect();
+        let (mut hits, mut chains) = (Vec::with_capacity(self.points.len() * pattern.n as usize), Vec::new());
+        for g in gathered {
+            placement::push_chains(&mut chains, hits.len() as u32, &g.chains);
+            hits.extend(g.hits);
+        }
         let samples = samples::assign_samples(
             scene,
             &self.points,
             &mut hits,
+            &chains,
             params.gather_rays as usize,
             params.sample_spacing_fraction * self.extent,
         );
-        Cache { hits, samples, params, ..self.clone() }
+        Cache { hits, chains, samples, params, ..self.clone() }
     }
 
     /// Fills holes at render time: new cache points at `sites` (in pixel order) until every
@@ -574,7 +595,7 @@ impl Cache {
         if self.extra.is_empty() {
             self.extra = vec![Vec::new(); self.index.surface().len()];
         }
-        let mut new_hits = Vec::new();
+        let (mut new_hits, mut new_chains) = (Vec::new(), Vec::new());
         let mut gathered_sites = 0;
         let mut uncovered: Vec<usize> = (0..sites.len()).collect();
         let mut spacing = 0.5 * a * params.r_max;
@@ -596,7 +617,7 @@ impl Cache {
             gathered_sites += taken.len();
             let gathered: Vec<gather::Gathered> = taken
                 .par_iter()
-                .map(|&i| gather::gather(bvh, &sites[i], &params.pattern, first_seed.wrapping_add(i as u32)))
+                .map(|&i| gather::gather(scene, bvh, &sites[i], &params.pattern, first_seed.wrapping_add(i as u32)))
                 .collect();
             for (&i, g) in taken.iter().zip(gathered) {
                 let site = &sites[i];
@@ -615,6 +636,7 @@ impl Cache {
                     triangle: site.triangle,
                 };
                 self.points.push(point);
+                placement::push_chains(&mut new_chains, (self.hits.len() + new_hits.len()) as u32, &g.chains);
                 new_hits.extend(g.hits);
                 let packed =
                     PackedCandidate { position: site.position, inv_r0: 1.0 / r0, normal: site.shading_normal, id };
@@ -626,8 +648,19 @@ impl Cache {
         // New hits read existing samples where there are some, else new ones (appended).
         let spacing = self.params.sample_spacing_fraction * self.extent;
         let keys = self.sample_keys.get_or_insert_with(|| samples::sample_keys(&self.samples, spacing));
-        samples::assign_samples_to(scene, &self.points[before..], &mut new_hits, n, spacing, keys, &mut self.samples);
+        let first_hit = self.hits.len() as u32;
+        samples::assign_samples_to(
+            scene,
+            &self.points[before..],
+            &mut new_hits,
+            (first_hit, &new_chains),
+            n,
+            spacing,
+            keys,
+            &mut self.samples,
+        );
         self.hits.extend(new_hits);
+        self.chains.extend(new_chains);
         HoleFill { added: self.points.len() - before, gathered: gathered_sites }
     }
 
@@ -647,17 +680,18 @@ impl Cache {
         let candidates: Vec<Candidate> =
             sites.iter().enumerate().map(|(i, &site)| Candidate { site, seed: i as u32 }).collect();
         placement.run(&candidates, &|_, _| {});
-        let Placement { points, mut hits, index, counts, .. } = placement;
+        let Placement { points, mut hits, chains, index, counts, .. } = placement;
         let samples = samples::assign_samples(
             scene,
             &points,
             &mut hits,
+            &chains,
             params.gather_rays as usize,
             params.sample_spacing_fraction * extent,
         );
         let report =
             BakeReport { placement: counts, bake_seconds: start.elapsed().as_secs_f64(), ..Default::default() };
-        Cache::from_parts(single, scene.fingerprint(), extent, points, hits, samples, index.freeze(), report)
+        Cache::from_parts(single, scene.fingerprint(), extent, points, hits, chains, samples, index.freeze(), report)
     }
 
     /// Builds a cache from its parts (the bake, the file loader); the parts' invariants are
@@ -669,6 +703,7 @@ impl Cache {
         extent: f32,
         points: Vec<CachePoint>,
         hits: Vec<HitRecord>,
+        chains: Vec<ChainRecord>,
         samples: Vec<SamplePoint>,
         index: CandidateIndex,
         report: BakeReport,
@@ -680,6 +715,7 @@ impl Cache {
             extent,
             points,
             hits,
+            chains,
             samples,
             index,
             blocks,
@@ -691,7 +727,6 @@ impl Cache {
     }
 }
 
-/// What placement needs from the bake parameters, for a scene of `extent` m.
 /// What [`Cache::add_points`] did.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct HoleFill {
@@ -735,6 +770,7 @@ fn poisson_disk(sites: &[GatherSite], candidates: &[usize], spacing: f32, limit:
     taken
 }
 
+/// What placement needs from the bake parameters, for a scene of `extent` m.
 fn placement_params(params: &BakeParams, extent: f32) -> PlacementParams {
     PlacementParams {
         pattern: GatherPattern { n: params.gather_rays, offset: params.gather_offset, rotate: params.rotate_pattern },

@@ -15,9 +15,9 @@
 //! Batch boundaries are fixed, so the result does not depend on the thread count; the
 //! price is the occasional gather thrown away in step 3 (counted in the report).
 
-use crate::gather::{GatherPattern, GatherSite, gather};
+use crate::gather::{GatherPattern, GatherSite, Gathered, gather};
 use crate::index::GrowingIndex;
-use crate::point::{CachePoint, HitRecord};
+use crate::point::{CachePoint, ChainRecord, HitRecord};
 use crate::ward::usable_weight;
 use geometry::sampling::{Rng, radical_inverse, uniform_sphere};
 use geometry::{Bvh, Ray, Scene, Specular};
@@ -154,10 +154,17 @@ pub struct Placement<'a> {
     pub params: PlacementParams,
     pub points: Vec<CachePoint>,
     pub hits: Vec<HitRecord>,
+    /// The specular chains of the hits, sorted by hit index.
+    pub chains: Vec<ChainRecord>,
     pub index: GrowingIndex,
     pub counts: PlacementCounts,
     scene: &'a Scene,
     bvh: &'a Bvh,
+}
+
+/// Appends the chains of one gathered point whose hit records start at `first_hit`.
+pub fn push_chains(chains: &mut Vec<ChainRecord>, first_hit: u32, gathered: &[ChainRecord]) {
+    chains.extend(gathered.iter().map(|c| ChainRecord { hit: first_hit + c.hit, ..*c }));
 }
 
 /// Candidates per batch: fixed, so results do not depend on the thread count.
@@ -169,6 +176,7 @@ impl<'a> Placement<'a> {
             params,
             points: Vec::new(),
             hits: Vec::new(),
+            chains: Vec::new(),
             index,
             counts: PlacementCounts::default(),
             scene,
@@ -194,8 +202,10 @@ impl<'a> Placement<'a> {
                 let flags: Vec<bool> = batch.par_iter().map(|c| !self.covered(&c.site, a_pre)).collect();
                 batch.iter().zip(flags).filter(|(_, f)| *f).map(|(c, _)| c).collect()
             };
-            let gathered: Vec<_> =
-                uncovered.par_iter().map(|c| gather(self.bvh, &c.site, &self.params.pattern, c.seed)).collect();
+            let gathered: Vec<_> = uncovered
+                .par_iter()
+                .map(|c| gather(self.scene, self.bvh, &c.site, &self.params.pattern, c.seed))
+                .collect();
             self.counts.gathers += gathered.len() as u64;
             for (candidate, result) in uncovered.iter().zip(gathered) {
                 // Points accepted earlier in this batch are in the index already.
@@ -203,13 +213,14 @@ impl<'a> Placement<'a> {
                     self.counts.discarded_gathers += 1;
                     continue;
                 }
-                self.accept(candidate, result.hits, result.harmonic_mean_distance);
+                self.accept(candidate, result);
             }
             progress(((b + 1) * BATCH).min(candidates.len()), candidates.len());
         }
     }
 
-    fn accept(&mut self, candidate: &Candidate, hits: Vec<HitRecord>, harmonic_mean: f32) {
+    fn accept(&mut self, candidate: &Candidate, gathered: Gathered) {
+        let harmonic_mean = gathered.harmonic_mean_distance;
         let p = &self.params;
         let r0 = if harmonic_mean < p.r_min {
             self.counts.clamped_min += 1;
@@ -229,7 +240,8 @@ impl<'a> Placement<'a> {
             triangle: candidate.site.triangle,
         };
         self.points.push(point);
-        self.hits.extend(hits);
+        push_chains(&mut self.chains, self.hits.len() as u32, &gathered.chains);
+        self.hits.extend(gathered.hits);
         self.index.insert(id, candidate.site.position, self.params.a_render * r0);
     }
 

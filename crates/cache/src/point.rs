@@ -48,6 +48,35 @@ impl HitRecord {
     }
 }
 
+/// A gather ray that reached its hit through mirrors and glass: the hit record holds the first
+/// diffuse surface at the chain's end, this record what the chain did on the way. Only such
+/// rays have one (a scene without specular surfaces has none), sorted by `hit`.
+///
+/// The chain depends on geometry and materials only (glass chooses reflection or refraction
+/// by a number drawn from the ray's index, with the Fresnel probability), so a relight reads
+/// it as it reads the hit: the relight identity holds through it.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
+pub struct ChainRecord {
+    /// The hit record's index in the cache's flat array (point k's ray i: k·N + i).
+    pub hit: u32,
+    /// Product of the specular reflectances along the chain (a mirror's albedo; glass's
+    /// albedo, its Fresnel choice weighing 1), linear RGB: the hit's radiance times this is
+    /// what arrives at the cache point.
+    pub throughput: [f32; 3],
+    /// 1 when the chain's last segment arrived on the side the hit triangle's geometric
+    /// normal points to, 0 from behind: the side whose irradiance the hit reads.
+    pub front: u32,
+}
+
+const _: () = assert!(std::mem::size_of::<ChainRecord>() == 20);
+
+impl ChainRecord {
+    pub fn throughput(&self) -> Vec3 {
+        Vec3::from(self.throughput)
+    }
+}
+
 /// A cache point: the paper's struct without the lighting-dependent fields. Irradiance and
 /// the "relit for the current lights" flag live in [`crate::Lighting`], so a point never
 /// changes once made (render-time hole filling only appends points) and one cache can be lit

@@ -6,7 +6,7 @@
 //! flag is 0 are recomputed — from their stored hit records, without tracing a ray.
 
 use crate::Cache;
-use crate::point::HitRecord;
+use crate::point::{ChainRecord, HitRecord};
 use geometry::Scene;
 use glam::{Vec3, Vec4};
 use photons::PhotonMap;
@@ -62,13 +62,39 @@ pub fn hit_albedo(scene: &Scene, hit: &HitRecord) -> Vec3 {
 }
 
 /// ρ·E at a hit record, the photon map's density estimate at the hit point itself on the
-/// side facing `from` (the point that gathered); (ρ/π)·E is the radiance towards `from`.
-pub fn hit_albedo_irradiance(scene: &Scene, photons: &PhotonMap, from: Vec3, hit: &HitRecord) -> Vec3 {
+/// side facing `from` (the point that gathered) — or, for a hit reached through a specular
+/// chain, the side the chain arrived on; (ρ/π)·E is the radiance the ray carries back.
+pub fn hit_albedo_irradiance(
+    scene: &Scene,
+    photons: &PhotonMap,
+    from: Vec3,
+    hit: &HitRecord,
+    chain: Option<&ChainRecord>,
+) -> Vec3 {
     let (b1, b2) = hit.barycentrics();
     let at = scene.surface_point(hit.triangle, b1, b2);
-    let ng =
-        if at.geometric_normal.dot(from - at.position) >= 0.0 { at.geometric_normal } else { -at.geometric_normal };
+    let front = match chain {
+        Some(c) => c.front != 0,
+        None => at.geometric_normal.dot(from - at.position) >= 0.0,
+    };
+    let ng = if front { at.geometric_normal } else { -at.geometric_normal };
     scene.albedo(&at) * photons.irradiance(at.position, ng)
+}
+
+/// (1/N) Σ_i T_i · v_i over cache point `k`'s hit records, misses contributing nothing: v_i
+/// = `value(hit, its chain)`, T_i the chain's throughput (1 without one).
+fn chained_mean(cache: &Cache, k: u32, value: impl Fn(&HitRecord, Option<&ChainRecord>) -> Vec3) -> Vec3 {
+    let n = cache.gather_rays();
+    let mut chains = cache.chains_of(k).iter().peekable();
+    let mut sum = Vec3::ZERO;
+    for (i, h) in cache.hits_of(k).iter().enumerate() {
+        let chain = chains.next_if(|c| c.hit == k * n + i as u32);
+        if !h.is_miss() {
+            let v = value(h, chain);
+            sum += chain.map_or(v, |c| c.throughput() * v);
+        }
+    }
+    sum / n as f32
 }
 
 impl Lighting {
@@ -175,13 +201,7 @@ impl Lighting {
                 stale
                     .par_iter()
                     .map(|&k| {
-                        let sum: Vec3 = cache
-                            .hits_of(k)
-                            .iter()
-                            .filter(|h| !h.is_miss())
-                            .map(|h| hit_albedo(scene, h) * sample_irradiance[h.sample as usize])
-                            .sum();
-                        sum / n as f32
+                        chained_mean(cache, k, |h, _| hit_albedo(scene, h) * sample_irradiance[h.sample as usize])
                     })
                     .collect()
             }
@@ -189,13 +209,7 @@ impl Lighting {
                 .par_iter()
                 .map(|&k| {
                     let point = cache.points()[k as usize].position();
-                    let sum: Vec3 = cache
-                        .hits_of(k)
-                        .iter()
-                        .filter(|h| !h.is_miss())
-                        .map(|h| hit_albedo_irradiance(scene, photons, point, h))
-                        .sum();
-                    sum / n as f32
+                    chained_mean(cache, k, |h, chain| hit_albedo_irradiance(scene, photons, point, h, chain))
                 })
                 .collect(),
         };

@@ -8,7 +8,7 @@
 //! `spacing·√3` from its sample; with `spacing` below the photon estimate's radius this adds
 //! little blur to what the density estimate blurs anyway (measured in the cache bench).
 
-use crate::point::{CachePoint, HitRecord, SamplePoint};
+use crate::point::{CachePoint, ChainRecord, HitRecord, SamplePoint};
 use geometry::Scene;
 use glam::{IVec3, Vec3};
 use std::collections::HashMap;
@@ -43,36 +43,47 @@ pub fn assign_samples(
     scene: &Scene,
     points: &[CachePoint],
     hits: &mut [HitRecord],
+    chains: &[ChainRecord],
     gather_rays: usize,
     spacing: f32,
 ) -> Vec<SamplePoint> {
     let mut samples = Vec::new();
-    assign_samples_to(scene, points, hits, gather_rays, spacing, &mut SampleKeys::new(), &mut samples);
+    assign_samples_to(scene, points, hits, (0, chains), gather_rays, spacing, &mut SampleKeys::new(), &mut samples);
     samples
 }
 
 /// [`assign_samples`] continuing existing `samples` with their `keys`: new hits read
-/// existing samples where their key has one.
+/// existing samples where their key has one. `chains` = (flat index of `hits[0]`, the chains
+/// of these hits, sorted): a hit reached through mirrors or glass reads the side its chain
+/// arrived on, any other the side facing its cache point.
+#[allow(clippy::too_many_arguments)]
 pub fn assign_samples_to(
     scene: &Scene,
     points: &[CachePoint],
     hits: &mut [HitRecord],
+    chains: (u32, &[ChainRecord]),
     gather_rays: usize,
     spacing: f32,
     keys: &mut SampleKeys,
     samples: &mut Vec<SamplePoint>,
 ) {
-    for (point, point_hits) in points.iter().zip(hits.chunks_mut(gather_rays)) {
-        for hit in point_hits.iter_mut() {
+    let (first_hit, chains) = chains;
+    let mut chain = chains.iter().peekable();
+    for (j, (point, point_hits)) in points.iter().zip(hits.chunks_mut(gather_rays)).enumerate() {
+        for (i, hit) in point_hits.iter_mut().enumerate() {
+            let index = first_hit + (j * gather_rays + i) as u32;
+            let via = chain.next_if(|c| c.hit == index);
             if hit.is_miss() {
                 hit.sample = HitRecord::MISS;
                 continue;
             }
             let (b1, b2) = hit.barycentrics();
             let at = scene.surface_point(hit.triangle, b1, b2);
-            let towards = point.position() - at.position;
-            let normal =
-                if at.geometric_normal.dot(towards) >= 0.0 { at.geometric_normal } else { -at.geometric_normal };
+            let front = match via {
+                Some(c) => c.front != 0,
+                None => at.geometric_normal.dot(point.position() - at.position) >= 0.0,
+            };
+            let normal = if front { at.geometric_normal } else { -at.geometric_normal };
             hit.sample = *keys.entry(key(at.position, normal, spacing)).or_insert_with(|| {
                 samples.push(SamplePoint { position: at.position.to_array(), normal: normal.to_array() });
                 samples.len() as u32 - 1

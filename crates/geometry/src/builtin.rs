@@ -5,6 +5,8 @@
 //!   diffuse spheres, ≈ 18,000 triangles (the paper's count).
 //! - **scene b**, [`cornell_dragon`]: the same box with the Stanford dragon standing on the
 //!   floor, 47,794 + 12 triangles.
+//! - **scene c**, [`cornell_specular`] (not the paper's): scene a with the back sphere a
+//!   mirror and the front one glass — caustics, and gather rays through specular chains.
 //!
 //! Both use the published Cornell camera (39.3077° field of view) and the Cornell area
 //! light, lowered 0.5 mm below the ceiling so the two are not coplanar. Lengths are metres
@@ -18,13 +20,15 @@ const CORNELL_OBJ: &str = include_str!("../../../assets/source/cornell_box_offic
 const DRAGON_PLY: &str = include_str!("../../../assets/source/dragon_vrip_res3.ply");
 
 /// The names `builtin:NAME` accepts.
-pub const BUILTIN_SCENES: &[&str] = &["cornell-spheres", "cornell-dragon"];
+pub const BUILTIN_SCENES: &[&str] = &["cornell-spheres", "cornell-dragon", "cornell-specular"];
 
-/// `builtin:cornell-spheres` → scene a, `builtin:cornell-dragon` → scene b.
+/// `builtin:cornell-spheres` → scene a, `builtin:cornell-dragon` → scene b,
+/// `builtin:cornell-specular` → scene c.
 pub fn builtin_scene(name: &str) -> Option<Scene> {
     match name {
         "cornell-spheres" => Some(cornell_spheres()),
         "cornell-dragon" => Some(cornell_dragon()),
+        "cornell-specular" => Some(cornell_specular()),
         _ => None,
     }
 }
@@ -38,10 +42,30 @@ const SPHERE_STACKS: u32 = 68;
 pub fn cornell_spheres() -> Scene {
     let mut parts = cornell_box_parts("cornell-spheres");
     let white = material_index(&parts, "white");
-    // McGuire's box is 2 units wide: 0.278 m per unit, x and z mirrored into Cornell's frame.
-    let radius = 0.325 * 0.278;
-    for centre in [Vec3::new(0.3952, 0.0924, 0.3574), Vec3::new(0.1541, 0.0924, 0.1749)] {
-        add_uv_sphere(&mut parts, centre, radius, SPHERE_SLICES, SPHERE_STACKS, white);
+    for centre in SPHERE_CENTRES {
+        add_uv_sphere(&mut parts, centre, SPHERE_RADIUS, SPHERE_SLICES, SPHERE_STACKS, white);
+    }
+    build(parts)
+}
+
+/// Scene a's spheres: McGuire's box is 2 units wide, 0.278 m per unit, x and z mirrored into
+/// Cornell's frame. The first is at the back, the second in front.
+const SPHERE_CENTRES: [Vec3; 2] = [Vec3::new(0.3952, 0.0924, 0.3574), Vec3::new(0.1541, 0.0924, 0.1749)];
+const SPHERE_RADIUS: f32 = 0.325 * 0.278;
+
+/// Scene c: scene a's box and spheres, the back sphere an ideal mirror (reflectance 0.95) and
+/// the front one clear glass (index 1.5): caustics on the floor, and light that reaches the
+/// walls only through the spheres.
+pub fn cornell_specular() -> Scene {
+    let mut parts = cornell_box_parts("cornell-specular");
+    let mut mirror = Material::diffuse("mirror", Vec3::splat(0.95));
+    mirror.specular = crate::scene::Specular::Mirror;
+    let mut glass = Material::diffuse("glass", Vec3::ONE);
+    glass.specular = crate::scene::Specular::Dielectric { ior: 1.5 };
+    for (centre, material) in SPHERE_CENTRES.into_iter().zip([mirror, glass]) {
+        parts.materials.push(material);
+        let id = parts.materials.len() as u32 - 1;
+        add_uv_sphere(&mut parts, centre, SPHERE_RADIUS, SPHERE_SLICES, SPHERE_STACKS, id);
     }
     build(parts)
 }

@@ -18,7 +18,7 @@ fn temp_dir(name: &str) -> PathBuf {
 
 #[test]
 fn committed_scenes_match_the_builtin_ones() {
-    for name in ["cornell-spheres", "cornell-dragon"] {
+    for &name in geometry::BUILTIN_SCENES {
         let path = assets().join(format!("{name}.glb"));
         let (scene, report) = import_gltf(&path, ImportOptions::default()).unwrap();
         let builtin = builtin_scene(name).unwrap();

@@ -1,4 +1,4 @@
-//! The regression suite: fixed cameras and light moves on scenes a and b, compared with
+//! The regression suite: fixed cameras and light moves on scenes a, b and c, compared with
 //! committed path-traced references (`assets/refs/*.exr`, made by `cargo xtask refs`) by
 //! relMSE (ε = 1e-2) and mean FLIP, against the thresholds in `assets/refs/thresholds.json`.
 //! Run by `cargo xtask regress [--full]`; the scene-a cases at the CI size run in the tests.
@@ -34,6 +34,8 @@ pub fn cases() -> Vec<RegressCase> {
         RegressCase { name: "a-moved", scene: "cornell-spheres", bulb: MOVED, moved_from: Some(REST) },
         RegressCase { name: "b-rest", scene: "cornell-dragon", bulb: REST, moved_from: None },
         RegressCase { name: "b-moved", scene: "cornell-dragon", bulb: MOVED, moved_from: Some(REST) },
+        RegressCase { name: "c-rest", scene: "cornell-specular", bulb: REST, moved_from: None },
+        RegressCase { name: "c-moved", scene: "cornell-specular", bulb: MOVED, moved_from: Some(REST) },
     ]
 }
 

@@ -4,7 +4,7 @@
 //!   the source data in `assets/source/`;
 //! - `bench rays|photons|cache|frames|lookups|view [--json]` — measured figures on the paper's
 //!   scenes (see `bench.rs`; `view` in `viewer.rs`);
-//! - `refs [--full] [--spp N]`, `regress [--full] [--json]` — the regression suite (`tests/regress.rs`);
+//! - `refs [--full] [--spp N] [--case PREFIX]`, `regress [--full] [--json]` — the regression suite (`tests/regress.rs`);
 //! - `report [--size N] [--ref-spp N]` — error against run time (`report.rs`), docs/REPORT.md;
 //! - `screenshot` — runs `relume view` on a virtual display (Xvfb) and writes the
 //!   screenshots in docs/ (`viewer.rs`);
@@ -68,7 +68,8 @@ fn run() -> Result<()> {
                 .and_then(|i| rest.get(i + 1))
                 .map_or(Ok(1024), |s| s.parse())
                 .map_err(|_| anyhow::anyhow!("--spp needs a number"))?;
-            regress::refs(full, spp)
+            let only = rest.iter().position(|a| *a == "--case").and_then(|i| rest.get(i + 1)).copied();
+            regress::refs(full, spp, only)
         }
         ["regress", rest @ ..] => regress::regress(rest.contains(&"--full"), rest.contains(&"--json")),
         ["report", "--replot"] => report::replot(512),
@@ -92,10 +93,10 @@ fn run() -> Result<()> {
         _ => bail!(
             "usage: cargo xtask <command>\n\
              commands:\n  assets                 regenerate assets/*.glb from assets/source\n  \
-             bench rays|photons|cache|frames|lookups|area|view [--json]   measured figures on scenes a and b\n  \
+             bench rays|photons|cache|frames|lookups|area|view [--json]   measured figures on scenes a, b and c (view: a and b)\n  \
              fuzz [--cases N] [--seed S]   mutated cache and .glb files (default 20000 cases per reader)\n  \
              stiff                  the stiff and extreme cases, pass/fail with what was measured\n  \
-             refs [--full] [--spp N]   path-traced references for the regression suite (assets/refs)\n  \
+             refs [--full] [--spp N] [--case PREFIX]   path-traced references for the regression suite (assets/refs)\n  \
              regress [--full] [--json]  the regression suite against the references; report in target/regress\n  \
              report [--size N] [--ref-spp N]   error against run time, docs/REPORT.md\n  \
              screenshot             the viewer under Xvfb: docs/viewer*.png"

@@ -3,11 +3,15 @@
 use anyhow::{Result, bail};
 use std::time::Instant;
 
+/// The scenes the benches run on: the paper's two and scene c (mirror and glass: the caustic
+/// map and specular chains).
+pub const BENCH_SCENES: &[(&str, &str)] = &[crate::PAPER_SCENES[0], crate::PAPER_SCENES[1], ("c", "cornell-specular")];
+
 /// The options every `cargo xtask bench …` takes.
 pub struct Options {
     pub json: bool,
     pub threads: usize,
-    /// `--scene a|b`: only this one of the paper's scenes (all when `None`).
+    /// `--scene a|b|c`: only this one of [`BENCH_SCENES`] (all when `None`).
     pub scene: Option<String>,
 }
 
@@ -25,9 +29,9 @@ impl Options {
                         .ok_or_else(|| anyhow::anyhow!("--threads needs a number"))?
                 }
                 "--scene" => {
-                    let label = rest.next().ok_or_else(|| anyhow::anyhow!("--scene needs a or b"))?;
-                    if !crate::PAPER_SCENES.iter().any(|(l, _)| l == label) {
-                        bail!("--scene {label}: the benches run on scenes a and b");
+                    let label = rest.next().ok_or_else(|| anyhow::anyhow!("--scene needs a, b or c"))?;
+                    if !BENCH_SCENES.iter().any(|(l, _)| l == label) {
+                        bail!("--scene {label}: the benches run on scenes a, b and c");
                     }
                     options.scene = Some(label.to_string());
                 }
@@ -39,7 +43,7 @@ impl Options {
 
     /// The paper's scenes this run covers, as (label, built-in name).
     pub fn scenes(&self) -> impl Iterator<Item = (&'static str, &'static str)> + '_ {
-        crate::PAPER_SCENES.iter().copied().filter(|(label, _)| self.scene.as_deref().is_none_or(|s| s == *label))
+        BENCH_SCENES.iter().copied().filter(|(label, _)| self.scene.as_deref().is_none_or(|s| s == *label))
     }
 }
 

@@ -9,11 +9,12 @@ fn size(full: bool) -> u32 {
     if full { FULL_SIZE } else { CI_SIZE }
 }
 
-/// Renders the path-traced references (EXR) for every case.
-pub fn refs(full: bool, spp: u32) -> Result<()> {
+/// Renders the path-traced references (EXR) for every case, or the cases whose name starts
+/// with `only`.
+pub fn refs(full: bool, spp: u32, only: Option<&str>) -> Result<()> {
     let size = size(full);
     std::fs::create_dir_all(regress::refs_dir())?;
-    for case in regress::cases() {
+    for case in regress::cases().into_iter().filter(|c| only.is_none_or(|o| c.name.starts_with(o))) {
         let start = std::time::Instant::now();
         let image = regress::render_reference(&case, size, spp);
         if !image.is_finite() {

@@ -1,7 +1,7 @@
 //! Primary visibility: per pixel, the first diffuse surface seen (through up to
 //! `max_specular_depth` mirror/glass bounces), with what shading needs.
 
-use geometry::sampling::radical_inverse;
+use geometry::sampling::{Rng, radical_inverse};
 use geometry::{Bvh, Camera, Hit, Ray, Scene, Specular};
 use glam::{Vec2, Vec3};
 use photons::trace::{fresnel_dielectric, reflect, refract};
@@ -53,7 +53,19 @@ pub enum Jitter {
     Subframe(u32),
 }
 
+/// Stream of the glass choices of jittered sub-frames.
+const GLASS_STREAM: u64 = 0x0067_6c61_7373; // "glass"
+
 impl Jitter {
+    /// The numbers pixel `i` draws its glass choices from: none through pixel centres; per
+    /// sub-frame and pixel otherwise (deterministic).
+    fn glass_choices(self, i: usize) -> Option<Rng> {
+        match self {
+            Jitter::Centre => None,
+            Jitter::Subframe(j) => Some(Rng::for_index(GLASS_STREAM ^ ((j as u64) << 32), i as u64)),
+        }
+    }
+
     /// The ray's position in its pixel, in [0, 1)².
     pub fn offset(self) -> Vec2 {
         match self {
@@ -106,16 +118,25 @@ impl GBuffer {
             let ndc = Vec2::new((x as f32 + offset.x) / width as f32, (y as f32 + offset.y) / height as f32);
             let ray = Ray::new(camera.eye, plane.direction(ndc), f32::INFINITY);
             let (first, _) = geometry::raster::primary_hit(scene, bvh, &ray, candidates[i]);
-            trace_primary(scene, bvh, ray, first, max_specular_depth)
+            trace_primary(scene, bvh, ray, first, max_specular_depth, jitter.glass_choices(i))
         });
         done.then(|| GBuffer { camera: camera.clone(), width, height, pixels })
     }
 }
 
-/// Follows a camera ray to its first diffuse surface. Glass follows the refracted ray
-/// weighted by 1 − F (the reflected branch is dropped: one path per pixel, deterministic).
-/// `first` is the camera ray's closest hit, already found.
-fn trace_primary(scene: &Scene, bvh: &Bvh, mut ray: Ray, first: Option<Hit>, max_specular_depth: u32) -> GPixel {
+/// Follows a camera ray to its first diffuse surface. At glass, with `choices` (a sub-frame's
+/// numbers), the ray reflects with the Fresnel probability and refracts otherwise, weight 1
+/// either way, so the sub-frames average both branches; without (the frame right after a
+/// move: one path per pixel, deterministic) it refracts, weighted by 1 − F, and the reflected
+/// branch is left out. `first` is the camera ray's closest hit, already found.
+fn trace_primary(
+    scene: &Scene,
+    bvh: &Bvh,
+    mut ray: Ray,
+    first: Option<Hit>,
+    max_specular_depth: u32,
+    mut choices: Option<Rng>,
+) -> GPixel {
     let mut throughput = Vec3::ONE;
     let mut emitted = Vec3::ZERO;
     let mut next = first;
@@ -153,12 +174,22 @@ fn trace_primary(scene: &Scene, bvh: &Bvh, mut ray: Ray, first: Option<Hit>, max
             }
             Specular::Dielectric { ior } => {
                 let eta = if front { 1.0 / ior } else { ior };
-                match refract(ray.direction, ns, eta) {
-                    Some(t) => {
-                        throughput *= albedo * (1.0 - fresnel_dielectric(wo.dot(ns).clamp(0.0, 1.0), eta));
+                let fresnel = fresnel_dielectric(wo.dot(ns).clamp(0.0, 1.0), eta);
+                let u = choices.as_mut().map(Rng::next_f32);
+                match (refract(ray.direction, ns, eta), u) {
+                    (Some(t), Some(u)) if u >= fresnel => {
+                        throughput *= albedo;
                         t
                     }
-                    None => reflect(ray.direction, ns),
+                    (Some(t), None) => {
+                        throughput *= albedo * (1.0 - fresnel);
+                        t
+                    }
+                    _ => {
+                        // Reflected: chosen, or total internal reflection.
+                        throughput *= albedo;
+                        reflect(ray.direction, ns)
+                    }
                 }
             }
         };

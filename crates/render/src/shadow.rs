@@ -110,13 +110,13 @@ pub struct Guide {
     position: Vec3,
     normal: Vec3,
     material: u32,
-    /// Width of a pixel at the surface, m (the plane-distance tolerance scales with it);
-    /// negative for pixels without a surface.
-    footprint: f32,
+    /// 1 / the width of a pixel at the surface, 1/m (the plane-distance tolerance scales with
+    /// the width); negative for pixels without a surface.
+    inv_footprint: f32,
 }
 
 impl Guide {
-    const NONE: Guide = Guide { position: Vec3::ZERO, normal: Vec3::ZERO, material: u32::MAX, footprint: -1.0 };
+    const NONE: Guide = Guide { position: Vec3::ZERO, normal: Vec3::ZERO, material: u32::MAX, inv_footprint: -1.0 };
 }
 
 /// The filter guide of a G-buffer.
@@ -131,7 +131,7 @@ pub fn guides(scene: &Scene, gbuffer: &GBuffer) -> Vec<Guide> {
                 position: s.position,
                 normal: s.shading_normal,
                 material: scene.material_ids()[s.triangle as usize],
-                footprint: (s.position - camera.eye).length() * pixel_angle,
+                inv_footprint: 1.0 / ((s.position - camera.eye).length() * pixel_angle).max(f32::MIN_POSITIVE),
             },
             None => Guide::NONE,
         })
@@ -149,16 +149,18 @@ pub fn filter_radius(samples: f32) -> usize {
     if r < 0.5 { 0 } else { r.round() as usize }
 }
 
-/// The edge-stopping weight of tap `j` for pixel `i`, `offset` pixels apart: same material,
-/// normals within ~37° (loose enough that curved surfaces such as the dragon keep taps),
-/// and `j` on `i`'s tangent plane to within a pixel footprint per pixel of distance.
+/// The edge-stopping weight of tap `j` for pixel `i`, `offset` pixels apart (`inv_tolerance`
+/// = 1 / (½ + offset)): same material, normals within ~37° (loose enough that curved
+/// surfaces such as the dragon keep taps), and `j` on `i`'s tangent plane to within a pixel
+/// footprint per pixel of distance.
 #[inline(always)]
-fn edge_weight(i: &Guide, j: &Guide, offset: f32) -> f32 {
+fn edge_weight(i: &Guide, j: &Guide, inv_tolerance: f32) -> f32 {
     let cos = i.normal.dot(j.normal);
-    let plane = i.normal.dot(j.position - i.position) / (i.footprint * (0.5 + offset));
+    let plane = i.normal.dot(j.position - i.position) * (i.inv_footprint * inv_tolerance);
     let normal_weight = ((cos - 0.8) * 5.0).max(0.0);
     let plane_weight = (1.0 - plane * plane).max(0.0);
-    let same = (i.material == j.material && j.footprint >= 0.0) as u32 as f32;
+    // A pixel without a surface has material u32::MAX, which no surface's equals.
+    let same = (i.material == j.material) as u32 as f32;
     same * normal_weight * plane_weight
 }
 
@@ -183,12 +185,18 @@ pub fn visibility_ratio(
     out: &mut [Vec3],
     cancel: Option<&AtomicBool>,
 ) -> bool {
-    // Per radius, (offset in pixels, Gaussian weight with σ = radius / 2) for each pass.
-    let kernel = |radius: usize, step: usize| -> Vec<(usize, f32)> {
-        (1..=radius / step).map(|d| (d * step, (-2.0 * ((d * step) as f32 / radius as f32).powi(2)).exp())).collect()
+    // Per radius, (offset in pixels, Gaussian weight with σ = radius / 2, the plane test's
+    // 1 / (½ + offset)) for each pass.
+    let kernel = |radius: usize, step: usize| -> Vec<(usize, f32, f32)> {
+        (1..=radius / step)
+            .map(|d| {
+                let offset = (d * step) as f32;
+                (d * step, (-2.0 * (offset / radius as f32).powi(2)).exp(), 1.0 / (0.5 + offset))
+            })
+            .collect()
     };
-    let row_kernels: Vec<Vec<(usize, f32)>> = (0..=MAX_RADIUS).map(|r| kernel(r, 1)).collect();
-    let column_kernels: Vec<Vec<(usize, f32)>> =
+    let row_kernels: Vec<Vec<(usize, f32, f32)>> = (0..=MAX_RADIUS).map(|r| kernel(r, 1)).collect();
+    let column_kernels: Vec<Vec<(usize, f32, f32)>> =
         (0..=MAX_RADIUS).map(|r| kernel(r, r.div_ceil(COLUMN_TAPS).max(1))).collect();
     let radius: Vec<u8> = sums.par_iter().map(|s| filter_radius(s.count as f32) as u8).collect();
     if radius.iter().all(|&r| r == 0) {
@@ -200,22 +208,22 @@ pub fn visibility_ratio(
         let kernels = if horizontal { &row_kernels } else { &column_kernels };
         crate::fill_tiled(output, width, cancel, |i| {
             let g = &guides[i];
-            if g.footprint < 0.0 {
+            if g.inv_footprint < 0.0 {
                 return ShadowSums::default();
             }
             let (x, y) = (i % width, i / width);
             let (position, limit, stride) = if horizontal { (x, width, 1) } else { (y, height, width) };
             let mut sum = input[i];
-            for &(d, k) in &kernels[radius[i] as usize] {
+            for &(d, k, inv_tolerance) in &kernels[radius[i] as usize] {
                 if position >= d {
                     let j = i - d * stride;
-                    let w = k * edge_weight(g, &guides[j], d as f32);
+                    let w = k * edge_weight(g, &guides[j], inv_tolerance);
                     sum.shadowed += input[j].shadowed * w;
                     sum.unshadowed += input[j].unshadowed * w;
                 }
                 if position + d < limit {
                     let j = i + d * stride;
-                    let w = k * edge_weight(g, &guides[j], d as f32);
+                    let w = k * edge_weight(g, &guides[j], inv_tolerance);
                     sum.shadowed += input[j].shadowed * w;
                     sum.unshadowed += input[j].unshadowed * w;
                 }
@@ -280,10 +288,10 @@ pub fn reproject(
             }
             let j = y as usize * w + x as usize;
             let old = &previous_guides[j];
-            let same = old.footprint >= 0.0
+            let same = old.inv_footprint >= 0.0
                 && old.material == g.material
                 && old.normal.dot(g.normal) > 0.95
-                && (s.position - old.position).length() <= 2.0 * old.footprint;
+                && (s.position - old.position).length() * old.inv_footprint <= 2.0;
             let sums = previous_sums[j];
             if !same || sums.count == 0 {
                 return ShadowSums::default();

@@ -15,13 +15,19 @@ pub const CI_SIZE: u32 = 128;
 /// The paper's size (`--full`; references made on demand).
 pub const FULL_SIZE: u32 = 512;
 
-/// One regression case: a scene, the bulb where the frame is rendered, and whether the
-/// frame comes from a light move (relit from the bulb's rest position).
+/// One regression case: a scene, the bulb where the frame is rendered (if any), and whether
+/// the frame comes from a light move (relit from the bulb's rest position).
+///
+/// Scene c has no bulb: the reference path tracer cannot find paths that reach a point light
+/// through a mirror or glass (a delta light is never hit by a sampled direction), so its
+/// image of a bulb in scene c lacks the bulb's caustics and everything they light, which
+/// photon mapping has — ours came out 4.8 % brighter than it there, and within 0.2 % with the
+/// Cornell area light alone. A light move in c waits for moving area lights (issue 13).
 #[derive(Clone, Copy, Debug)]
 pub struct RegressCase {
     pub name: &'static str,
     pub scene: &'static str,
-    pub bulb: Vec3,
+    pub bulb: Option<Vec3>,
     pub moved_from: Option<Vec3>,
 }
 
@@ -30,19 +36,18 @@ const MOVED: Vec3 = Vec3::new(0.15, 0.35, 0.40);
 
 pub fn cases() -> Vec<RegressCase> {
     vec![
-        RegressCase { name: "a-rest", scene: "cornell-spheres", bulb: REST, moved_from: None },
-        RegressCase { name: "a-moved", scene: "cornell-spheres", bulb: MOVED, moved_from: Some(REST) },
-        RegressCase { name: "b-rest", scene: "cornell-dragon", bulb: REST, moved_from: None },
-        RegressCase { name: "b-moved", scene: "cornell-dragon", bulb: MOVED, moved_from: Some(REST) },
-        RegressCase { name: "c-rest", scene: "cornell-specular", bulb: REST, moved_from: None },
-        RegressCase { name: "c-moved", scene: "cornell-specular", bulb: MOVED, moved_from: Some(REST) },
+        RegressCase { name: "a-rest", scene: "cornell-spheres", bulb: Some(REST), moved_from: None },
+        RegressCase { name: "a-moved", scene: "cornell-spheres", bulb: Some(MOVED), moved_from: Some(REST) },
+        RegressCase { name: "b-rest", scene: "cornell-dragon", bulb: Some(REST), moved_from: None },
+        RegressCase { name: "b-moved", scene: "cornell-dragon", bulb: Some(MOVED), moved_from: Some(REST) },
+        RegressCase { name: "c-rest", scene: "cornell-specular", bulb: None, moved_from: None },
     ]
 }
 
-/// The scene of a case with its bulb at `position` (the Cornell area light stays on).
-pub fn case_scene(case: &RegressCase, position: Vec3) -> Scene {
+/// The scene of a case with its bulb at `position`, if any (the Cornell area light stays on).
+pub fn case_scene(case: &RegressCase, position: Option<Vec3>) -> Scene {
     let mut scene = geometry::builtin_scene(case.scene).expect("built-in scene");
-    scene.lights.push(render::shots::bulb(position));
+    scene.lights.extend(position.map(render::shots::bulb));
     scene
 }
 
@@ -109,7 +114,7 @@ pub const EMITTER_MARGIN: usize = 4;
 /// Our frame of a case: bake (the paper's parameters), render; a moved case renders at
 /// the rest position first, then relights; then refines as `rest` says.
 pub fn render_ours(case: &RegressCase, size: u32, rest: Rest) -> Frame {
-    let scene = case_scene(case, case.moved_from.unwrap_or(case.bulb));
+    let scene = case_scene(case, case.moved_from.or(case.bulb));
     let bvh = Bvh::build(&scene);
     let cache = Cache::bake(&scene, &bvh, &BakeParams::paper(), &|_, _, _| {}).expect("bake");
     let settings = RenderSettings { width: size, height: size, ..Default::default() };

@@ -62,6 +62,12 @@ pub struct PhotonParams {
     /// Seed of the photon sequences; photon i uses `Rng::for_index(seed, i)`.
     pub seed: u64,
     pub caustics: CausticMode,
+    /// Photons of the caustic pass (with a caustic map): emitted like the others, each traced
+    /// on only if its first hit is a mirror or glass, stored in the caustic map only. A
+    /// caustic is light from the few photons that meet a specular object first, so a pass of
+    /// cheap first rays resolves it many times better than the main photons would (those
+    /// then store no caustic photons). 0: caustic photons come from the main pass.
+    pub caustic_candidates: usize,
     /// Density-estimate parameters; `None` derives them from the scene's surface area and the
     /// number of photons stored ([`EstimateParams::for_scene`]).
     pub estimate: Option<EstimateParams>,
@@ -74,6 +80,7 @@ impl Default for PhotonParams {
             max_bounces: 1024,
             seed: 0x9e37_79b9,
             caustics: CausticMode::Auto,
+            caustic_candidates: 100_000,
             estimate: None,
         }
     }
@@ -158,6 +165,49 @@ pub struct PhotonMap {
 /// depend on the thread count.
 const BATCH: usize = 512;
 
+/// Seed stream of the caustic pass (xored into `PhotonParams::seed`).
+const CAUSTIC_STREAM: u64 = 0x6361_7573_7469_6373; // "caustics"
+
+/// The caustic pass: `params.caustic_candidates` photons from an emission plan of that many
+/// (so each carries its light's power over that count), of which those whose first hit is
+/// specular are traced on; their L S+ D hits are the caustic map. Unbiased: a photon whose
+/// first hit is diffuse can never be a caustic photon, so dropping it after one ray loses
+/// nothing.
+fn caustic_photons(scene: &Scene, bvh: &Bvh, params: &PhotonParams) -> Result<Vec<Photon>, EmitError> {
+    let emission = Emission::plan(scene, params.caustic_candidates)?;
+    let n = emission.n_photons();
+    let batches: Vec<Vec<Photon>> = (0..n.div_ceil(BATCH))
+        .into_par_iter()
+        .map(|b| {
+            let (mut caustic, mut scratch, mut stats) = (Vec::new(), Vec::new(), PathStats::default());
+            for i in b * BATCH..((b + 1) * BATCH).min(n) {
+                let mut rng = Rng::for_index(params.seed ^ CAUSTIC_STREAM, i as u64);
+                let photon = emission.emit(scene, bvh, i, &mut rng);
+                let first_specular = bvh
+                    .closest_hit(&photon.ray)
+                    .is_some_and(|hit| scene.material(hit.triangle).specular != geometry::Specular::None);
+                if first_specular {
+                    scratch.clear();
+                    let (ray, flux, bounces) = (photon.ray, photon.flux, params.max_bounces);
+                    trace::trace_photon(
+                        scene,
+                        bvh,
+                        ray,
+                        flux,
+                        &mut rng,
+                        bounces,
+                        &mut scratch,
+                        Some(&mut caustic),
+                        &mut stats,
+                    );
+                }
+            }
+            caustic
+        })
+        .collect();
+    Ok(batches.concat())
+}
+
 impl PhotonMap {
     /// Emits `params.emitted` photons from the scene's lights and traces them.
     pub fn build(scene: &Scene, bvh: &Bvh, params: &PhotonParams) -> Result<PhotonMap, EmitError> {
@@ -169,6 +219,7 @@ impl PhotonMap {
             CausticMode::Auto => CausticStatus::SkippedNoSpecular,
         };
         let with_caustics = caustic_status == CausticStatus::Built;
+        let caustic_pass = with_caustics && params.caustic_candidates > 0;
         let n = emission.n_photons();
         let batches: Vec<(Vec<Photon>, Vec<Photon>, PathStats)> = (0..n.div_ceil(BATCH))
             .into_par_iter()
@@ -179,7 +230,7 @@ impl PhotonMap {
                 for i in b * BATCH..((b + 1) * BATCH).min(n) {
                     let mut rng = Rng::for_index(params.seed, i as u64);
                     let photon = emission.emit(scene, bvh, i, &mut rng);
-                    let caustic_out = if with_caustics { Some(&mut caustic) } else { None };
+                    let caustic_out = if with_caustics && !caustic_pass { Some(&mut caustic) } else { None };
                     trace::trace_photon(
                         scene,
                         bvh,
@@ -202,6 +253,9 @@ impl PhotonMap {
             global.extend_from_slice(g);
             caustic.extend_from_slice(c);
             stats.add(s);
+        }
+        if caustic_pass {
+            caustic = caustic_photons(scene, bvh, params)?;
         }
         let trace_ms = start.elapsed().as_secs_f64() * 1e3;
 

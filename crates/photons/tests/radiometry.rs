@@ -290,6 +290,36 @@ fn caustic_map_only_for_specular_scenes() {
     assert_eq!(on_mirror, 0);
 }
 
+/// The caustic pass (photons traced on only when their first hit is specular) carries the
+/// caustic flux the main pass carries — the same light, by more photons — and is the same on
+/// one and two threads. Scene c: a mirror and a glass sphere under the Cornell area light.
+#[test]
+fn caustic_pass_carries_the_main_pass_caustic_flux() {
+    let scene = geometry::builtin_scene("cornell-specular").unwrap();
+    let bvh = Bvh::build(&scene);
+    let build = |candidates: usize, threads: usize| {
+        let params = PhotonParams { emitted: 200_000, caustic_candidates: candidates, ..Default::default() };
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+        pool.install(|| PhotonMap::build(&scene, &bvh, &params).unwrap())
+    };
+    let (main, pass) = (build(0, 2), build(200_000, 2));
+    let (main_flux, pass_flux) =
+        (main.caustic.as_ref().unwrap().total_flux(), pass.caustic.as_ref().unwrap().total_flux());
+    assert!(
+        pass.report.stored_caustic > 2 * main.report.stored_caustic / 3,
+        "{} vs {}",
+        pass.report.stored_caustic,
+        main.report.stored_caustic
+    );
+    let relative = (pass_flux - main_flux).abs() / main_flux;
+    assert!(relative.max_element() < 0.05, "caustic flux {pass_flux} (pass) vs {main_flux} (main)");
+    // The global map is the main pass's either way.
+    assert_eq!(main.global.total_flux(), pass.global.total_flux());
+    let one = build(200_000, 1);
+    assert_eq!(one.caustic.as_ref().unwrap().total_flux(), pass_flux);
+    assert_eq!(one.report.stored_caustic, pass.report.stored_caustic);
+}
+
 #[test]
 fn photon_map_is_identical_for_one_and_two_threads() {
     let scene = geometry::builtin_scene("cornell-spheres").unwrap();

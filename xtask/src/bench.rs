@@ -451,6 +451,8 @@ fn frames_bench(options: &Options) -> Result<()> {
             let stage = |frames: &[&render::FrameStats], f: fn(&render::FrameStats) -> f64| spread(frames, f).median;
             let lights = if point_only { "point" } else { "point+area" };
             let (p_cam, p_light) = render::paper::scene(label).map_or((0.0, 0.0), |p| (p.camera_gi_s, p.light_gi_s));
+            let paper = render::paper::scene(label)
+                .map_or(String::new(), |p| format!(" | paper {} s / {} s", p.camera_gi_s, p.light_gi_s));
             if options.json {
                 println!(
                     "{}",
@@ -470,7 +472,7 @@ fn frames_bench(options: &Options) -> Result<()> {
                 );
             } else {
                 println!(
-                    "scene {label} ({lights}): camera GI {:.1} [{:.1}–{:.1}] ms, total {:.1} [{:.1}–{:.1}] ms | light GI {:.1} [{:.1}–{:.1}] ms, total {:.1} [{:.1}–{:.1}] ms | paper {p_cam} s / {p_light} s",
+                    "scene {label} ({lights}): camera GI {:.1} [{:.1}–{:.1}] ms, total {:.1} [{:.1}–{:.1}] ms | light GI {:.1} [{:.1}–{:.1}] ms, total {:.1} [{:.1}–{:.1}] ms{paper}",
                     cg.median,
                     cg.p10,
                     cg.p90,

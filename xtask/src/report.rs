@@ -138,22 +138,10 @@ fn final_gather_image(scene: &Scene, bvh: &Bvh, map: &photons::PhotonMap, n: u32
             shading_normal: s.shading_normal,
             triangle: s.triangle,
         };
-        let gathered = cache::gather::gather(scene, bvh, &site, &pattern, i as u32);
-        let mut chains = gathered.chains.iter().peekable();
-        let sum: Vec3 = gathered
-            .hits
-            .iter()
-            .enumerate()
-            .map(|(k, h)| {
-                let chain = chains.next_if(|c| c.hit == k as u32);
-                if h.is_miss() {
-                    return Vec3::ZERO;
-                }
-                let v = cache::relight::hit_albedo_irradiance(scene, map, s.position, h, chain);
-                chain.map_or(v, |c| c.throughput() * v)
-            })
-            .sum();
-        sum / n as f32
+        let g = cache::gather::gather(scene, bvh, &site, &pattern, i as u32);
+        cache::relight::chained_mean(&g.hits, &g.chains, 0, |h, chain| {
+            cache::relight::hit_albedo_irradiance(scene, map, s.position, h, chain)
+        })
     })
 }
 

@@ -77,11 +77,10 @@ pub fn gather(scene: &Scene, bvh: &Bvh, site: &GatherSite, pattern: &GatherPatte
         let first = bvh.closest_hit(&ray);
         distances.push(first.map_or(f32::INFINITY, |h| h.t));
         match first.map(|hit| follow_chain(scene, bvh, ray, hit, seed, i)) {
-            Some(Chain::Diffuse { hit, throughput: None, .. }) => {
-                hits.push(HitRecord::new(hit.triangle, hit.b1, hit.b2))
-            }
-            Some(Chain::Diffuse { hit, throughput: Some(throughput), front }) => {
-                chains.push(ChainRecord { hit: i, throughput: throughput.to_array(), front: front as u32 });
+            Some(Chain::Diffuse { hit, via }) => {
+                if let Some((throughput, front)) = via {
+                    chains.push(ChainRecord { hit: i, throughput: throughput.to_array(), front: front as u32 });
+                }
                 hits.push(HitRecord::new(hit.triangle, hit.b1, hit.b2));
             }
             Some(Chain::Lost) | None => hits.push(HitRecord::miss()),
@@ -93,10 +92,10 @@ pub fn gather(scene: &Scene, bvh: &Bvh, site: &GatherSite, pattern: &GatherPatte
 /// Where a gather ray ends.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Chain {
-    /// At a diffuse surface; `throughput` is `None` when the ray hit it directly, else the
-    /// product of the specular reflectances on the way, and `front` whether the last segment
-    /// arrived on the side of the triangle's geometric normal.
-    Diffuse { hit: Hit, throughput: Option<Vec3>, front: bool },
+    /// At a diffuse surface; `via` is `None` when the ray hit it directly, else the product
+    /// of the specular reflectances on the way and whether the last segment arrived on the
+    /// side of the triangle's geometric normal.
+    Diffuse { hit: Hit, via: Option<(Vec3, bool)> },
     /// Left the scene after a specular bounce, or exceeded [`MAX_CHAIN`] bounces.
     Lost,
 }
@@ -114,8 +113,8 @@ pub fn follow_chain(scene: &Scene, bvh: &Bvh, mut ray: Ray, first: Hit, seed: u3
     for bounce in 0..=MAX_CHAIN {
         let material = scene.material(hit.triangle);
         if material.specular == Specular::None {
-            let front = scene.geometric_normal(hit.triangle).dot(ray.direction) < 0.0;
-            return Chain::Diffuse { hit, throughput: (bounce > 0).then_some(throughput), front };
+            let via = (bounce > 0).then(|| (throughput, scene.geometric_normal(hit.triangle).dot(ray.direction) < 0.0));
+            return Chain::Diffuse { hit, via };
         }
         if bounce == MAX_CHAIN {
             break;

@@ -361,6 +361,20 @@ impl Cache {
         }
         let holes_fraction = fraction(hole_ids.len());
 
+        let report = BakeReport { seed_points: seeds.len(), holes_before_fill, holes_fraction, ..Default::default() };
+        Ok(Cache::from_placement(scene, placement, params.clone(), extent, report, start))
+    }
+
+    /// The cache a finished placement makes: its hits assigned to irradiance samples, its
+    /// counts and the time since `start` in `report`.
+    fn from_placement(
+        scene: &Scene,
+        placement: Placement,
+        params: BakeParams,
+        extent: f32,
+        report: BakeReport,
+        start: Instant,
+    ) -> Cache {
         let Placement { points, mut hits, chains, index, counts, .. } = placement;
         let samples = samples::assign_samples(
             scene,
@@ -370,24 +384,9 @@ impl Cache {
             params.gather_rays as usize,
             params.sample_spacing_fraction * extent,
         );
-        let report = BakeReport {
-            placement: counts,
-            seed_points: seeds.len(),
-            holes_before_fill,
-            holes_fraction,
-            bake_seconds: start.elapsed().as_secs_f64(),
-        };
-        Ok(Cache::from_parts(
-            params.clone(),
-            scene.fingerprint(),
-            extent,
-            points,
-            hits,
-            chains,
-            samples,
-            index.freeze(),
-            report,
-        ))
+        let report = BakeReport { placement: counts, bake_seconds: start.elapsed().as_secs_f64(), ..report };
+        let fingerprint = scene.fingerprint();
+        Cache::from_parts(params, fingerprint, extent, points, hits, chains, samples, index.freeze(), report)
     }
 
     pub fn n_points(&self) -> usize {
@@ -450,6 +449,13 @@ impl Cache {
                 visit(c.id, w);
             }
         }
+    }
+
+    /// Whether some cache point is usable at `site` with threshold `a`.
+    pub fn covered(&self, site: &GatherSite, a: f32) -> bool {
+        let mut covered = false;
+        self.for_each_usable(site.position, site.shading_normal, a, |_, _| covered = true);
+        covered
     }
 
     /// Ward interpolation of the irradiance at (p, n) from the usable, fresh cache points;
@@ -602,14 +608,7 @@ impl Cache {
         let min_spacing = 0.5 * a * params.r_min;
         while self.points.len() - before < budget {
             let cache = &*self;
-            uncovered = uncovered
-                .into_par_iter()
-                .filter(|&i| {
-                    let mut covered = false;
-                    cache.for_each_usable(sites[i].position, sites[i].shading_normal, a, |_, _| covered = true);
-                    !covered
-                })
-                .collect();
+            uncovered = uncovered.into_par_iter().filter(|&i| !cache.covered(&sites[i], a)).collect();
             if uncovered.is_empty() {
                 break;
             }
@@ -621,9 +620,7 @@ impl Cache {
                 .collect();
             for (&i, g) in taken.iter().zip(gathered) {
                 let site = &sites[i];
-                let mut covered = false;
-                self.for_each_usable(site.position, site.shading_normal, a, |_, _| covered = true);
-                if covered {
+                if self.covered(site, a) {
                     continue;
                 }
                 let r0 = g.harmonic_mean_distance.clamp(params.r_min, params.r_max);
@@ -680,18 +677,7 @@ impl Cache {
         let candidates: Vec<Candidate> =
             sites.iter().enumerate().map(|(i, &site)| Candidate { site, seed: i as u32 }).collect();
         placement.run(&candidates, &|_, _| {});
-        let Placement { points, mut hits, chains, index, counts, .. } = placement;
-        let samples = samples::assign_samples(
-            scene,
-            &points,
-            &mut hits,
-            &chains,
-            params.gather_rays as usize,
-            params.sample_spacing_fraction * extent,
-        );
-        let report =
-            BakeReport { placement: counts, bake_seconds: start.elapsed().as_secs_f64(), ..Default::default() };
-        Cache::from_parts(single, scene.fingerprint(), extent, points, hits, chains, samples, index.freeze(), report)
+        Cache::from_placement(scene, placement, single, extent, BakeReport::default(), start)
     }
 
     /// Builds a cache from its parts (the bake, the file loader); the parts' invariants are

@@ -81,20 +81,26 @@ pub fn hit_albedo_irradiance(
     scene.albedo(&at) * photons.irradiance(at.position, ng)
 }
 
-/// (1/N) Σ_i T_i · v_i over cache point `k`'s hit records, misses contributing nothing: v_i
-/// = `value(hit, its chain)`, T_i the chain's throughput (1 without one).
-fn chained_mean(cache: &Cache, k: u32, value: impl Fn(&HitRecord, Option<&ChainRecord>) -> Vec3) -> Vec3 {
-    let n = cache.gather_rays();
-    let mut chains = cache.chains_of(k).iter().peekable();
+/// (1/N) Σ_i T_i · v_i over one point's N hit records, misses contributing nothing: v_i =
+/// `value(hit, its chain)`, T_i the chain's throughput (1 without one). `chains` are the
+/// point's, sorted, their `hit` counted from `first_hit` (k·N in a cache; 0 for a fresh
+/// [`crate::gather::Gathered`]).
+pub fn chained_mean(
+    hits: &[HitRecord],
+    chains: &[ChainRecord],
+    first_hit: u32,
+    value: impl Fn(&HitRecord, Option<&ChainRecord>) -> Vec3,
+) -> Vec3 {
+    let mut chains = chains.iter().peekable();
     let mut sum = Vec3::ZERO;
-    for (i, h) in cache.hits_of(k).iter().enumerate() {
-        let chain = chains.next_if(|c| c.hit == k * n + i as u32);
+    for (i, h) in hits.iter().enumerate() {
+        let chain = chains.next_if(|c| c.hit == first_hit + i as u32);
         if !h.is_miss() {
             let v = value(h, chain);
             sum += chain.map_or(v, |c| c.throughput() * v);
         }
     }
-    sum / n as f32
+    sum / hits.len().max(1) as f32
 }
 
 impl Lighting {
@@ -201,7 +207,9 @@ impl Lighting {
                 stale
                     .par_iter()
                     .map(|&k| {
-                        chained_mean(cache, k, |h, _| hit_albedo(scene, h) * sample_irradiance[h.sample as usize])
+                        chained_mean(cache.hits_of(k), cache.chains_of(k), k * n as u32, |h, _| {
+                            hit_albedo(scene, h) * sample_irradiance[h.sample as usize]
+                        })
                     })
                     .collect()
             }
@@ -209,7 +217,9 @@ impl Lighting {
                 .par_iter()
                 .map(|&k| {
                     let point = cache.points()[k as usize].position();
-                    chained_mean(cache, k, |h, chain| hit_albedo_irradiance(scene, photons, point, h, chain))
+                    chained_mean(cache.hits_of(k), cache.chains_of(k), k * n as u32, |h, chain| {
+                        hit_albedo_irradiance(scene, photons, point, h, chain)
+                    })
                 })
                 .collect(),
         };

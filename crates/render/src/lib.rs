@@ -137,6 +137,8 @@ pub struct FrameStats {
     pub samples_estimated: usize,
     /// Cache points gathered this frame where no cached point was usable.
     pub holes_filled: usize,
+    /// Of `relight_ms`: gathering the new points at holes and relighting them, ms.
+    pub hole_filling_ms: f64,
     /// Pixels whose holes wait for a later pass (`max_new_points_per_pass` reached), lit
     /// from points usable at a relaxed threshold meanwhile.
     pub deferred_pixels: usize,
@@ -806,6 +808,7 @@ impl Renderer {
             .collect();
         let mut budgeted = false;
         if !holes.is_empty() {
+            let filling = Instant::now();
             let before = self.cache.n_points();
             let budget = self.settings.max_new_points_per_pass.unwrap_or(usize::MAX);
             stats.holes_filled = self.cache.add_points(&self.scene, &self.bvh, &holes, budget).added;
@@ -817,6 +820,7 @@ impl Renderer {
             stats.cache_points_relit += relit.points_relit;
             stats.samples_estimated += relit.samples_estimated;
             stats.cache_points = self.cache.n_points();
+            stats.hole_filling_ms = filling.elapsed().as_secs_f64() * 1e3;
         }
         stats.relight_ms = early_relight_ms + t.elapsed().as_secs_f64() * 1e3;
 

@@ -288,3 +288,40 @@ fn jittered_edges_agree_with_the_reference_box_filter() {
     );
     assert!(filtered < 0.35 * aliased && filtered < 0.1, "centre {aliased}, jittered {filtered}");
 }
+
+/// Moving objects: the frame after the move equals the frame a renderer makes from scratch
+/// in the moved scene, from the same points with every gather ray traced anew — bit for bit,
+/// after each of several moves (back and forth, the area light's panel too).
+#[test]
+fn moved_frame_equals_a_frame_of_the_regathered_cache() {
+    use geometry::Pose;
+    let scene = scene_a_with_bulb(Vec3::new(0.3, 0.4, 0.3));
+    let (_, cache) = bake(&scene);
+    let camera = camera(&scene);
+    let mut r = renderer(&scene, cache);
+    r.render(&camera, &scene.lights).unwrap();
+    let front = scene.find_object("front sphere").unwrap();
+    let light = scene.find_object("light").unwrap();
+    let shifted = |o: usize, by: Vec3| {
+        let p = scene.objects()[o].pose;
+        Pose { translation: p.translation + by, ..p }
+    };
+    let moves = [
+        vec![(front, shifted(front, Vec3::new(0.1, 0.0, 0.0)))],
+        vec![(light, shifted(light, Vec3::new(-0.1, 0.0, 0.05)))],
+        vec![(front, scene.objects()[front].pose), (light, scene.objects()[light].pose)],
+    ];
+    for (m, poses) in moves.iter().enumerate() {
+        let report = r.move_objects(poses).unwrap();
+        assert!(report.rays_retraced > 0 && report.rays_retraced < report.rays_total, "{report:?}");
+        let stats = r.render(&camera, &scene.lights).unwrap();
+        assert_eq!(stats.change, Some(Change::Objects));
+        assert_eq!(stats.moved, Some(report));
+
+        let moved_scene = r.scene().clone();
+        let fresh_cache = r.cache().regathered(&moved_scene, r.bvh());
+        let mut fresh = renderer(&moved_scene, fresh_cache);
+        fresh.render(&camera, &scene.lights).unwrap();
+        assert!(r.image() == fresh.image(), "move {m}: the frames differ");
+    }
+}

@@ -54,39 +54,82 @@ pub struct Gathered {
 /// surface ([`follow_chain`]). `seed` (the placement candidate's index) picks the pattern
 /// rotation and the glass choices, so the same seed always traces the same rays.
 pub fn gather(scene: &Scene, bvh: &Bvh, site: &GatherSite, pattern: &GatherPattern, seed: u32) -> Gathered {
-    let rotation = if pattern.rotate { Rng::for_index(ROTATION_STREAM, seed as u64).next_f32() } else { 0.0 };
-    let frame = Frame::from_normal(site.shading_normal);
-    let ng = site.geometric_normal;
+    let rays = GatherRays::new(site, pattern, seed);
     let mut hits = Vec::with_capacity(pattern.n as usize);
     let mut chains = Vec::new();
     let mut distances = Vec::with_capacity(pattern.n as usize);
     for i in 0..pattern.n {
-        let mut direction = frame.to_world(gather_direction_local(i, pattern.n, pattern.offset, rotation));
+        let traced = rays.trace(scene, bvh, i);
+        distances.push(traced.first_distance);
+        hits.push(traced.hit);
+        chains.extend(traced.chain);
+    }
+    Gathered { hits, chains, harmonic_mean_distance: harmonic_mean_distance(distances) }
+}
+
+/// The gather rays of one site: ray `i` is the same ray whenever it is asked for, so a move
+/// can re-trace some of a point's rays and keep the others.
+pub struct GatherRays {
+    frame: Frame,
+    site: GatherSite,
+    pattern: GatherPattern,
+    rotation: f32,
+    seed: u32,
+}
+
+/// What one gather ray found.
+pub struct TracedRay {
+    /// Distance to the first surface met (specular or not), m; infinite for a miss.
+    pub first_distance: f32,
+    pub hit: HitRecord,
+    /// Its chain through mirrors and glass, if it had one (`hit` = the ray's index).
+    pub chain: Option<ChainRecord>,
+}
+
+impl GatherRays {
+    pub fn new(site: &GatherSite, pattern: &GatherPattern, seed: u32) -> GatherRays {
+        let rotation = if pattern.rotate { Rng::for_index(ROTATION_STREAM, seed as u64).next_f32() } else { 0.0 };
+        GatherRays { frame: Frame::from_normal(site.shading_normal), site: *site, pattern: *pattern, rotation, seed }
+    }
+
+    /// Gather ray `i`, leaving the surface.
+    #[inline]
+    pub fn ray(&self, bvh: &Bvh, i: u32) -> Ray {
+        let ng = self.site.geometric_normal;
+        let mut direction =
+            self.frame.to_world(gather_direction_local(i, self.pattern.n, self.pattern.offset, self.rotation));
         // A direction above the shading hemisphere but below the geometric tangent plane
         // (possible where shading and geometric normals differ) is mirrored back above it.
         let below = direction.dot(ng);
         if below < 0.0 {
             direction -= 2.0 * below * ng;
         }
-        let direction = direction.try_normalize().unwrap_or(site.shading_normal);
+        let direction = direction.try_normalize().unwrap_or(self.site.shading_normal);
         // The paper's ray i = 0 lies in the tangent plane: spawn_ray offsets it to the
         // gathered side, so it neither hits its own surface nor produces a NaN.
-        let ray = bvh.spawn_ray(site.position, ng, direction);
+        bvh.spawn_ray(self.site.position, ng, direction)
+    }
+
+    /// Traces ray `i` through mirrors and glass to its first diffuse surface.
+    pub fn trace(&self, scene: &Scene, bvh: &Bvh, i: u32) -> TracedRay {
+        let ray = self.ray(bvh, i);
         // R_k is the distance to the geometry around the point: the first surface met,
         // specular or not.
         let first = bvh.closest_hit(&ray);
-        distances.push(first.map_or(f32::INFINITY, |h| h.t));
-        match first.map(|hit| follow_chain(scene, bvh, ray, hit, seed, i)) {
-            Some(Chain::Diffuse { hit, via }) => {
-                if let Some((throughput, front)) = via {
-                    chains.push(ChainRecord { hit: i, throughput: throughput.to_array(), front: front as u32 });
-                }
-                hits.push(HitRecord::new(hit.triangle, hit.b1, hit.b2));
-            }
-            Some(Chain::Lost) | None => hits.push(HitRecord::miss()),
+        let first_distance = first.map_or(f32::INFINITY, |h| h.t);
+        match first.map(|hit| follow_chain(scene, bvh, ray, hit, self.seed, i)) {
+            Some(Chain::Diffuse { hit, via }) => TracedRay {
+                first_distance,
+                hit: HitRecord::new(hit.triangle, hit.b1, hit.b2),
+                chain: via.map(|(throughput, front)| ChainRecord {
+                    hit: i,
+                    throughput: throughput.to_array(),
+                    front: front as u32,
+                }),
+            },
+            Some(Chain::Lost) | None => TracedRay { first_distance, hit: HitRecord::miss(), chain: None },
         }
     }
-    Gathered { hits, chains, harmonic_mean_distance: harmonic_mean_distance(distances) }
 }
 
 /// Where a gather ray ends.

@@ -29,6 +29,7 @@
 pub mod file;
 pub mod gather;
 pub mod index;
+pub mod moves;
 pub mod placement;
 pub mod point;
 pub mod relight;
@@ -37,6 +38,7 @@ pub mod ward;
 
 pub use gather::{GatherPattern, GatherSite};
 pub use index::CandidateIndex;
+pub use moves::{MoveStats, ObjectMove};
 pub use point::{CachePoint, ChainRecord, HitRecord, SamplePoint};
 pub use relight::{HitLookup, Lighting, RelightStats};
 pub use ward::{harmonic_mean_distance, usable_weight, ward_weight};
@@ -772,12 +774,18 @@ const VOXEL_PER_MIN_INFLUENCE: f32 = 2.0;
 
 /// A placement with no points yet, over the scene's surface voxels.
 fn empty_placement<'a>(scene: &'a Scene, bvh: &'a Bvh, params: PlacementParams) -> Placement<'a> {
+    let index = empty_index(scene, &params);
+    Placement::new(scene, bvh, params, index)
+}
+
+/// An empty candidate index over the scene's surfaces.
+fn empty_index(scene: &Scene, params: &PlacementParams) -> index::GrowingIndex {
     let b = scene.bounds();
     // Voxels of twice the smallest sphere of influence (a_render · r_min), the fastest
     // lookups measured (docs/CHOICES.md).
     let grid = index::VoxelGrid::new(b.min, b.max, VOXEL_PER_MIN_INFLUENCE * params.a_render * params.r_min);
     let surface = index::surface_voxels(scene, &grid);
-    Placement::new(scene, bvh, params, index::GrowingIndex::new(grid, surface))
+    index::GrowingIndex::new(grid, surface)
 }
 
 /// The gather site of an existing cache point: its position and normal, with the geometric

@@ -8,10 +8,15 @@
 //! - **scene c**, [`cornell_specular`] (not the paper's): scene a with the back sphere a
 //!   mirror and the front one glass — caustics, and gather rays through specular chains.
 //!
+//! Each is made of objects that can move: "box", "light" (the panel), and "back sphere" and
+//! "front sphere" or "dragon", each centred at its origin (the dragon at the middle of its
+//! base).
+//!
 //! Both use the published Cornell camera (39.3077° field of view) and the Cornell area
 //! light, lowered 0.5 mm below the ceiling so the two are not coplanar. Lengths are metres
 //! (the published millimetres / 1000).
 
+use crate::object::{ObjectPart, Pose};
 use crate::scene::{Camera, Material, NonFinitePolicy, Scene, SceneParts};
 use glam::{Vec2, Vec3};
 use std::f32::consts::PI;
@@ -42,8 +47,8 @@ const SPHERE_STACKS: u32 = 68;
 pub fn cornell_spheres() -> Scene {
     let mut parts = cornell_box_parts("cornell-spheres");
     let white = material_index(&parts, "white");
-    for centre in SPHERE_CENTRES {
-        add_uv_sphere(&mut parts, centre, SPHERE_RADIUS, SPHERE_SLICES, SPHERE_STACKS, white);
+    for (centre, name) in SPHERE_CENTRES.into_iter().zip(SPHERE_NAMES) {
+        add_sphere_object(&mut parts, name, centre, white);
     }
     build(parts)
 }
@@ -52,6 +57,8 @@ pub fn cornell_spheres() -> Scene {
 /// Cornell's frame. The first is at the back, the second in front.
 const SPHERE_CENTRES: [Vec3; 2] = [Vec3::new(0.3952, 0.0924, 0.3574), Vec3::new(0.1541, 0.0924, 0.1749)];
 const SPHERE_RADIUS: f32 = 0.325 * 0.278;
+/// Their object names.
+const SPHERE_NAMES: [&str; 2] = ["back sphere", "front sphere"];
 
 /// Scene c: scene a's box and spheres, the back sphere an ideal mirror (reflectance 0.95) and
 /// the front one clear glass (index 1.5): caustics on the floor, and light that reaches the
@@ -62,10 +69,10 @@ pub fn cornell_specular() -> Scene {
     mirror.specular = crate::scene::Specular::Mirror;
     let mut glass = Material::diffuse("glass", Vec3::ONE);
     glass.specular = crate::scene::Specular::Dielectric { ior: 1.5 };
-    for (centre, material) in SPHERE_CENTRES.into_iter().zip([mirror, glass]) {
+    for ((centre, name), material) in SPHERE_CENTRES.into_iter().zip(SPHERE_NAMES).zip([mirror, glass]) {
         parts.materials.push(material);
         let id = parts.materials.len() as u32 - 1;
-        add_uv_sphere(&mut parts, centre, SPHERE_RADIUS, SPHERE_SLICES, SPHERE_STACKS, id);
+        add_sphere_object(&mut parts, name, centre, id);
     }
     build(parts)
 }
@@ -80,13 +87,17 @@ pub fn cornell_dragon() -> Scene {
     let bounds = crate::scene::Bounds::from_points(dragon.positions.iter().copied());
     let scale = 2.0;
     let floor_centre = Vec3::new(0.278, 0.0, 0.2796);
-    let offset = floor_centre - Vec3::new(bounds.center().x, bounds.min.y, bounds.center().z) * scale;
+    // Object space: metres, the origin at the middle of its base.
+    let base_centre = Vec3::new(bounds.center().x, bounds.min.y, bounds.center().z);
     let base = parts.positions.len() as u32;
-    parts.positions.extend(dragon.positions.iter().map(|&p| p * scale + offset));
+    let first_triangle = parts.triangles.len() as u32;
+    parts.positions.extend(dragon.positions.iter().map(|&p| (p - base_centre) * scale));
     parts.normals.resize(parts.positions.len(), Vec3::ZERO);
     parts.uvs.resize(parts.positions.len(), Vec2::ZERO);
     parts.triangles.extend(dragon.triangles.iter().map(|t| t.map(|i| i + base)));
     parts.material_ids.resize(parts.triangles.len(), white);
+    let triangles = first_triangle..parts.triangles.len() as u32;
+    parts.objects.push(ObjectPart { name: "dragon".into(), triangles, pose: Pose::from_translation(floor_centre) });
     build(parts)
 }
 
@@ -98,7 +109,17 @@ fn material_index(parts: &SceneParts, name: &str) -> u32 {
     parts.materials.iter().position(|m| m.name == name).expect("material exists") as u32
 }
 
-/// The empty measured Cornell box (floor, ceiling, three walls, light) with its camera.
+/// A sphere of [`SPHERE_RADIUS`] as an object of its own, centred at its origin, placed at
+/// `centre`.
+fn add_sphere_object(parts: &mut SceneParts, name: &str, centre: Vec3, material: u32) {
+    let first = parts.triangles.len() as u32;
+    add_uv_sphere(parts, Vec3::ZERO, SPHERE_RADIUS, SPHERE_SLICES, SPHERE_STACKS, material);
+    let triangles = first..parts.triangles.len() as u32;
+    parts.objects.push(ObjectPart { name: name.into(), triangles, pose: Pose::from_translation(centre) });
+}
+
+/// The empty measured Cornell box with its camera: two objects, "box" (floor, ceiling,
+/// three walls) and "light" (the panel, centred at its origin).
 fn cornell_box_parts(name: &str) -> SceneParts {
     let white = Vec3::new(0.725, 0.71, 0.68);
     let mut light = Material::diffuse("light", Vec3::splat(0.78));
@@ -144,6 +165,20 @@ fn cornell_box_parts(name: &str) -> SceneParts {
     }
     parts.normals = vec![Vec3::ZERO; parts.positions.len()];
     parts.uvs = vec![Vec2::ZERO; parts.positions.len()];
+    // The light's triangles come last in the OBJ.
+    let light = material_index(&parts, "light");
+    let first_light = parts.material_ids.iter().position(|&m| m == light).expect("the box has a light") as u32;
+    assert!(parts.material_ids[first_light as usize..].iter().all(|&m| m == light));
+    let light_vertices = parts.triangles[first_light as usize][0] as usize..parts.positions.len();
+    let centre = crate::scene::Bounds::from_points(parts.positions[light_vertices.clone()].iter().copied()).center();
+    for p in &mut parts.positions[light_vertices] {
+        *p -= centre;
+    }
+    let n = parts.triangles.len() as u32;
+    parts.objects = vec![
+        ObjectPart { name: "box".into(), triangles: 0..first_light, pose: Pose::IDENTITY },
+        ObjectPart { name: "light".into(), triangles: first_light..n, pose: Pose::from_translation(centre) },
+    ];
     let yfov = 2.0 * (0.0125f32 / 0.035).atan();
     parts.cameras.push(
         Camera::look_at("cornell", Vec3::new(0.278, 0.273, -0.8), Vec3::new(0.278, 0.273, 0.0), Vec3::Y, yfov).unwrap(),

@@ -1,5 +1,8 @@
 //! The BVH over a scene's triangles (obvhs' compressed wide BVH8) and the ray queries on it.
 //!
+//! Two levels once objects move: a BVH per moved object (built once) and one over those and
+//! the rest (rebuilt at every move); see [`Bvh`].
+//!
 //! Three obvhs pitfalls are handled here, each guarded by a test:
 //! 1. The stock build presets degenerate on finely tessellated axis-aligned walls (node
 //!    visits per ray grow with the tessellation) unless `search_depth_threshold = 0`:
@@ -25,7 +28,8 @@
 //!    hit goes on visiting every node the segment crosses. [`Bvh::occluded`] empties the
 //!    traversal stack before breaking; `occlusion_stops_at_the_first_hit` counts the visits.
 
-use crate::scene::{Scene, TriangleId};
+use crate::object::Pose;
+use crate::scene::{Bounds, Scene, TriangleId};
 use glam::{UVec2, Vec3, Vec3A, Vec3Swizzles};
 use obvhs::{Boundable, BvhBuildParams, aabb::Aabb, cwbvh::CwBvh, ploc::PlocSearchDistance};
 use std::time::Duration;
@@ -100,11 +104,31 @@ pub fn padded_aabb(vertices: &TriangleVertices, floor: f32) -> Aabb {
     Aabb::new(min - pad, max + pad)
 }
 
-/// The scene's BVH. Triangles are stored in BVH leaf order, so a leaf's triangles are
-/// adjacent in memory.
+/// The scene's BVH, in groups: at first one BVH over every triangle (a scene at rest pays
+/// nothing for being made of objects); an object that moves gets a BVH of its own, built once
+/// at the pose it moved to, and leaves the first group (its triangles there are skipped, not
+/// rebuilt). With more than one group, a top-level BVH over the groups' boxes is rebuilt at
+/// every move ([`Bvh::set_pose`]): a move costs the top level only, plus one build of the
+/// object's BVH the first time it moves.
+///
+/// After further moves a ray is carried into the space the object's BVH was built in for
+/// the node tests (the boxes are padded, so the transform's rounding cannot cull a hit) and
+/// the triangle test runs on the current world-space vertices, so every hit is the
+/// world-space watertight test's, bit for bit the one [`intersect_triangle`] and brute force
+/// find. Ties (two triangles at the same `t`) go to the lower triangle id, so a hit does not
+/// depend on the grouping or the order groups are visited in.
 pub struct Bvh {
-    cwbvh: CwBvh,
-    /// Vertices of each BVH primitive, in BVH order.
+    groups: Vec<Group>,
+    /// Each object's group (0: the first).
+    group_of: Vec<u32>,
+    /// The pose each object's group was built at.
+    built_at: Vec<Pose>,
+    /// Per primitive of group 0: whether its object has left the group (empty while none has).
+    left_first_group: Vec<bool>,
+    /// Over the groups' current world boxes; empty with one group.
+    top: CwBvh,
+    /// World-space vertices of each BVH primitive, group by group, each in BVH leaf order
+    /// (so a leaf's triangles are adjacent in memory).
     triangles: Vec<TriangleVertices>,
     /// BVH primitive → scene triangle id.
     ids: Vec<TriangleId>,
@@ -113,12 +137,26 @@ pub struct Bvh {
     build_time: Duration,
 }
 
+/// One group's BVH.
+struct Group {
+    cwbvh: CwBvh,
+    /// Its primitives' first index in [`Bvh::triangles`].
+    first: u32,
+    /// Current world → the world the group was built in, `None` while they are the same.
+    to_built: Option<Pose>,
+    /// World box of its triangles (those still in it).
+    bounds: Bounds,
+}
+
 /// How far behind its origin a ray's BVH traversal starts, m: twice obvhs' node-test cut-off
 /// of t = 1e-4 (pitfall 5 in the module doc).
 pub const TRAVERSAL_BACKOFF: f32 = 2e-4;
 
 /// Relative ray-origin offset: 2^-18, i.e. 32 ulps of the coordinate it is applied to.
 const OFFSET_RELATIVE: f32 = 1.0 / 262_144.0;
+
+/// The closest hit so far: (t, scene triangle, b1, b2); ties go to the lower triangle.
+type Best = Option<(f32, TriangleId, f32, f32)>;
 
 impl Bvh {
     pub fn build(scene: &Scene) -> Bvh {
@@ -135,39 +173,115 @@ impl Bvh {
         let start = std::time::Instant::now();
         let bounds = scene.bounds();
         let extent = if bounds.is_empty() { 1.0 } else { bounds.extent().max(f32::MIN_POSITIVE) };
-        let offset_floor = extent * OFFSET_RELATIVE;
-        let vertices: Vec<TriangleVertices> =
-            (0..scene.n_triangles() as u32).map(|t| scene.vertices(t).map(Vec3A::from)).collect();
+        let mut bvh = Bvh {
+            groups: Vec::new(),
+            group_of: vec![0; scene.objects().len()],
+            built_at: scene.poses(),
+            left_first_group: Vec::new(),
+            top: CwBvh::default(),
+            triangles: Vec::new(),
+            ids: Vec::new(),
+            offset_floor: extent * OFFSET_RELATIVE,
+            build_time: Duration::default(),
+        };
+        bvh.add_group(scene, 0..scene.n_triangles() as u32, params, pad);
+        bvh.build_time = start.elapsed();
+        bvh
+    }
+
+    /// A group over `triangles` at their current world positions.
+    fn add_group(&mut self, scene: &Scene, triangles: std::ops::Range<u32>, params: BvhBuildParams, pad: bool) {
+        let vertices: Vec<TriangleVertices> = triangles.clone().map(|t| scene.vertices(t).map(Vec3A::from)).collect();
         let boxes: Vec<PaddedBox> = vertices
             .iter()
-            .map(|v| PaddedBox(if pad { padded_aabb(v, offset_floor * 0.25) } else { Aabb::from_points(v) }))
+            .map(|v| PaddedBox(if pad { padded_aabb(v, self.offset_floor * 0.25) } else { Aabb::from_points(v) }))
             .collect();
         let cwbvh = if boxes.is_empty() {
             CwBvh::default()
         } else {
             obvhs::cwbvh::builder::build_cwbvh(&boxes, params, &mut Duration::default())
         };
-        let ids = cwbvh.primitive_indices.clone();
-        let triangles = ids.iter().map(|&id| vertices[id as usize]).collect();
-        Bvh { cwbvh, triangles, ids, offset_floor, build_time: start.elapsed() }
+        let first = self.triangles.len() as u32;
+        for &p in &cwbvh.primitive_indices {
+            self.ids.push(triangles.start + p);
+            self.triangles.push(vertices[p as usize]);
+        }
+        let bounds = Bounds::from_points(vertices.iter().flatten().map(|&v| Vec3::from(v)));
+        self.groups.push(Group { cwbvh, first, to_built: None, bounds });
+    }
+
+    fn build_top(&mut self) {
+        self.top = if self.groups.len() > 1 {
+            let boxes: Vec<PaddedBox> = self
+                .groups
+                .iter()
+                .map(|g| {
+                    let b = if g.bounds.is_empty() { Bounds { min: Vec3::ZERO, max: Vec3::ZERO } } else { g.bounds };
+                    let vertices = [Vec3A::from(b.min), Vec3A::from(b.max), Vec3A::from(b.max)];
+                    PaddedBox(padded_aabb(&vertices, self.offset_floor))
+                })
+                .collect();
+            obvhs::cwbvh::builder::build_cwbvh(&boxes, build_params(), &mut Duration::default())
+        } else {
+            CwBvh::default()
+        };
+    }
+
+    /// Follows a pose change of `object` in `scene` (already made there). The first time an
+    /// object moves it gets a group of its own (built at its new pose) and leaves the first
+    /// group; later, its group's world-space triangles are copied from the scene. The top
+    /// level is rebuilt either way.
+    pub fn set_pose(&mut self, scene: &Scene, object: usize) {
+        let start = std::time::Instant::now();
+        let o = &scene.objects()[object];
+        if self.group_of[object] == 0 {
+            let first = &self.groups[0];
+            let range = first.first as usize..first.first as usize + first.cwbvh.primitive_indices.len();
+            if self.left_first_group.is_empty() {
+                self.left_first_group = vec![false; range.len()];
+            }
+            for (left, id) in self.left_first_group.iter_mut().zip(&self.ids[range]) {
+                *left |= o.triangles.contains(id);
+            }
+            self.group_of[object] = self.groups.len() as u32;
+            self.built_at[object] = o.pose;
+            self.add_group(scene, o.triangles.clone(), build_params(), true);
+            let stayed = scene.objects().iter().enumerate().filter(|&(i, _)| self.group_of[i] == 0);
+            self.groups[0].bounds = stayed.fold(Bounds::EMPTY, |b, (_, o)| b.union(&o.bounds));
+        } else {
+            let group = &mut self.groups[self.group_of[object] as usize];
+            let range = group.first as usize..group.first as usize + group.cwbvh.primitive_indices.len();
+            for (vertices, &t) in self.triangles[range.clone()].iter_mut().zip(&self.ids[range]) {
+                *vertices = scene.vertices(t).map(Vec3A::from);
+            }
+            let built_at = self.built_at[object];
+            group.to_built = (o.pose != built_at).then(|| built_at.after(&o.pose.inverse()));
+            group.bounds = o.bounds;
+        }
+        self.build_top();
+        self.build_time = start.elapsed();
     }
 
     /// The ray as obvhs traverses it: started [`TRAVERSAL_BACKOFF`] behind the real origin
-    /// (pitfall 5 in the module doc).
+    /// (pitfall 5 in the module doc), in the space the group was built in.
     #[inline]
-    fn obvhs_ray(&self, ray: &Ray) -> obvhs::ray::Ray {
-        let direction = Vec3A::from(ray.direction);
-        let origin = Vec3A::from(ray.origin) - direction * TRAVERSAL_BACKOFF;
-        obvhs::ray::Ray::new(origin, direction, 0.0, ray.t_max + TRAVERSAL_BACKOFF)
+    fn obvhs_ray(ray: &Ray, to_built: Option<&Pose>, t_max: f32) -> obvhs::ray::Ray {
+        let origin = ray.origin - ray.direction * TRAVERSAL_BACKOFF;
+        let (origin, direction) = match to_built {
+            None => (origin, ray.direction),
+            // `+ 0.0` turns a −0 component into +0 (pitfall 2 in the module doc).
+            Some(p) => (p.transform_point(origin), p.rotation * ray.direction * p.scale + Vec3::ZERO),
+        };
+        obvhs::ray::Ray::new(origin.into(), direction.into(), 0.0, t_max + TRAVERSAL_BACKOFF)
     }
 
-    /// Wall-clock time the build took.
+    /// Wall-clock time the last build or [`Bvh::set_pose`] took.
     pub fn build_time(&self) -> Duration {
         self.build_time
     }
 
     pub fn n_nodes(&self) -> usize {
-        self.cwbvh.nodes.len()
+        self.top.nodes.len() + self.groups.iter().map(|g| g.cwbvh.nodes.len()).sum::<usize>()
     }
 
     /// The closest hit with `0 < t < ray.t_max`.
@@ -193,27 +307,74 @@ impl Bvh {
     }
 
     fn traverse_occluded<const COUNT: bool>(&self, ray: &Ray) -> (bool, u32) {
-        if self.cwbvh.nodes.is_empty() {
+        let test = WatertightRay::new(ray);
+        let mut visits = 0u32;
+        if self.groups.len() == 1 {
+            return (self.group_occluded::<COUNT>(0, ray, &test, &mut visits), visits);
+        }
+        if self.top.nodes.is_empty() {
             return (false, 0);
         }
-        let test = WatertightRay::new(ray);
-        let bvh_ray = self.obvhs_ray(ray);
-        let mut state = self.cwbvh.new_traversal(bvh_ray.direction);
+        let top_ray = Bvh::obvhs_ray(ray, None, ray.t_max);
+        let mut state = self.top.new_traversal(top_ray.direction);
         let mut node;
         let mut occluded = false;
-        let mut visits = 0u32;
         obvhs::traverse!(
-            self.cwbvh,
+            self.top,
             node,
             state,
             {
                 if COUNT {
                     visits += 1;
                 }
+                node.intersect_ray(&top_ray, state.oct_inv4)
+            },
+            {
+                let group = self.top.primitive_indices[state.primitive_id as usize] as usize;
+                if self.group_occluded::<COUNT>(group, ray, &test, &mut visits) {
+                    occluded = true;
+                    // Pitfall 6 in the module doc.
+                    state.stack.clear();
+                    state.current_group = UVec2::ZERO;
+                    break;
+                }
+            }
+        );
+        (occluded, visits)
+    }
+
+    /// The primitives of group `g` that have left it (empty: none).
+    fn left(&self, g: usize) -> &[bool] {
+        if g == 0 { &self.left_first_group } else { &[] }
+    }
+
+    fn group_occluded<const COUNT: bool>(&self, g: usize, ray: &Ray, test: &WatertightRay, visits: &mut u32) -> bool {
+        let group = &self.groups[g];
+        if group.cwbvh.nodes.is_empty() {
+            return false;
+        }
+        let bvh_ray = Bvh::obvhs_ray(ray, group.to_built.as_ref(), ray.t_max);
+        let triangles = &self.triangles[group.first as usize..];
+        let left = self.left(g);
+        let mut state = group.cwbvh.new_traversal(bvh_ray.direction);
+        let mut node;
+        let mut occluded = false;
+        obvhs::traverse!(
+            group.cwbvh,
+            node,
+            state,
+            {
+                if COUNT {
+                    *visits += 1;
+                }
                 node.intersect_ray(&bvh_ray, state.oct_inv4)
             },
             {
-                if test.intersect(&self.triangles[state.primitive_id as usize], ray.t_max).is_some() {
+                let primitive = state.primitive_id as usize;
+                if !left.is_empty() && left[primitive] {
+                    continue;
+                }
+                if test.intersect(&triangles[primitive], ray.t_max).is_some() {
                     occluded = true;
                     // `break` here leaves only the macro's loop over the leaf's primitives;
                     // with the stack and the current node group emptied, the traversal ends
@@ -224,42 +385,96 @@ impl Bvh {
                 }
             }
         );
-        (occluded, visits)
+        occluded
     }
 
     fn traverse_closest<const COUNT: bool>(&self, ray: &Ray) -> (Option<Hit>, u32) {
-        if self.cwbvh.nodes.is_empty() {
-            return (None, 0);
-        }
         let test = WatertightRay::new(ray);
-        let mut bvh_ray = self.obvhs_ray(ray);
-        let mut t_best = ray.t_max;
-        let mut state = self.cwbvh.new_traversal(bvh_ray.direction);
-        let mut node;
-        let mut best: Option<(u32, f32, f32, f32)> = None;
+        let mut best: Best = None;
         let mut visits = 0u32;
+        if self.groups.len() == 1 {
+            self.group_closest::<COUNT>(0, ray, &test, &mut best, &mut visits);
+        } else if !self.top.nodes.is_empty() {
+            let mut top_ray = Bvh::obvhs_ray(ray, None, ray.t_max);
+            let mut state = self.top.new_traversal(top_ray.direction);
+            let mut node;
+            obvhs::traverse!(
+                self.top,
+                node,
+                state,
+                {
+                    if COUNT {
+                        visits += 1;
+                    }
+                    node.intersect_ray(&top_ray, state.oct_inv4)
+                },
+                {
+                    let group = self.top.primitive_indices[state.primitive_id as usize] as usize;
+                    if self.group_closest::<COUNT>(group, ray, &test, &mut best, &mut visits)
+                        && let Some((t, ..)) = best
+                    {
+                        top_ray.tmax = t + TRAVERSAL_BACKOFF;
+                    }
+                }
+            );
+        }
+        let hit = best.map(|(t, triangle, b1, b2)| Hit { triangle, t, b1, b2 });
+        (hit, visits)
+    }
+
+    /// Updates `best` with group `g`'s hits; whether it found a closer one.
+    fn group_closest<const COUNT: bool>(
+        &self,
+        g: usize,
+        ray: &Ray,
+        test: &WatertightRay,
+        best: &mut Best,
+        visits: &mut u32,
+    ) -> bool {
+        let group = &self.groups[g];
+        if group.cwbvh.nodes.is_empty() {
+            return false;
+        }
+        let t_best = best.map_or(ray.t_max, |b| b.0);
+        let mut bvh_ray = Bvh::obvhs_ray(ray, group.to_built.as_ref(), t_best);
+        let triangles = &self.triangles[group.first as usize..];
+        let ids = &self.ids[group.first as usize..];
+        let left = self.left(g);
+        let mut state = group.cwbvh.new_traversal(bvh_ray.direction);
+        let mut node;
+        let mut found = false;
         obvhs::traverse!(
-            self.cwbvh,
+            group.cwbvh,
             node,
             state,
             {
                 if COUNT {
-                    visits += 1;
+                    *visits += 1;
                 }
                 node.intersect_ray(&bvh_ray, state.oct_inv4)
             },
             {
-                let primitive = state.primitive_id;
-                if let Some((t, b1, b2)) = test.intersect(&self.triangles[primitive as usize], t_best) {
-                    best = Some((primitive, t, b1, b2));
-                    t_best = t;
-                    // Nodes beyond the hit are culled (in the backed-off ray's t).
-                    bvh_ray.tmax = t + TRAVERSAL_BACKOFF;
+                let primitive = state.primitive_id as usize;
+                if !left.is_empty() && left[primitive] {
+                    continue;
+                }
+                // Accept t equal to the best so far, for the tie-break by triangle id.
+                let limit = match *best {
+                    Some((t, ..)) => t.next_up(),
+                    None => ray.t_max,
+                };
+                if let Some((t, b1, b2)) = test.intersect(&triangles[primitive], limit) {
+                    let id = ids[primitive];
+                    if best.is_none_or(|(t_best, id_best, ..)| t < t_best || id < id_best) {
+                        *best = Some((t, id, b1, b2));
+                        found = true;
+                        // Nodes beyond the hit are culled (in the backed-off ray's t).
+                        bvh_ray.tmax = t + TRAVERSAL_BACKOFF;
+                    }
                 }
             }
         );
-        let hit = best.map(|(primitive, t, b1, b2)| Hit { triangle: self.ids[primitive as usize], t, b1, b2 });
-        (hit, visits)
+        found
     }
 
     /// The distance a ray origin is pushed off a surface at `position`: 32 ulps of the
@@ -483,8 +698,80 @@ mod tests {
         }
     }
 
+    /// [`soup`] cut into `k` objects (each its own run of triangles and vertices), every
+    /// object but the first at a random pose.
+    fn posed_soup(seed: u64, n: usize, k: usize) -> Scene {
+        let flat = soup(seed, n, 1.0);
+        let mut parts = SceneParts {
+            materials: flat.materials().to_vec(),
+            positions: flat.positions().to_vec(),
+            triangles: flat.triangles().to_vec(),
+            material_ids: flat.material_ids().to_vec(),
+            ..Default::default()
+        };
+        // Soup triangles own three vertices each; the floor grid comes last, one object.
+        let per = n.div_ceil(k).max(1) as u32;
+        let mut start = 0u32;
+        while (start as usize) < n {
+            let end = (start + per).min(n as u32);
+            parts.objects.push(crate::ObjectPart {
+                name: format!("o{start}"),
+                triangles: start..end,
+                pose: Pose::IDENTITY,
+            });
+            start = end;
+        }
+        let n_all = parts.triangles.len() as u32;
+        parts.objects.push(crate::ObjectPart {
+            name: "floor".into(),
+            triangles: n as u32..n_all,
+            pose: Pose::IDENTITY,
+        });
+        let mut scene = Scene::from_parts(parts, NonFinitePolicy::Reject).unwrap().0;
+        let mut rng = Rng::for_index(seed, 7);
+        for o in 1..scene.objects().len() {
+            let t = (Vec3::new(rng.next_f32(), rng.next_f32(), rng.next_f32()) - 0.5) * 0.6;
+            let axis = uniform_sphere(rng.next_vec2());
+            let pose =
+                Pose::new(t, glam::Quat::from_axis_angle(axis, rng.next_f32() * 6.0), 0.7 + 0.6 * rng.next_f32());
+            scene.set_pose(o, pose.unwrap()).unwrap();
+        }
+        scene
+    }
+
     proptest! {
         #![proptest_config(ProptestConfig::with_cases(32))]
+
+        /// Two levels, objects moved after the build (their BVHs at the rest pose): the hits
+        /// are brute force's bit for bit, occlusion too.
+        #[test]
+        fn moved_objects_hit_as_brute_force(seed in any::<u64>(), n in 1usize..200, k in 1usize..6) {
+            let rest = posed_soup(seed, n, k);
+            let mut scene = rest.clone();
+            let mut bvh = Bvh::build(&scene);
+            let mut rng = Rng::for_index(seed, 9);
+            for round in 0..3 {
+                if round > 0 {
+                    let o = (rng.next_f32() * scene.objects().len() as f32) as usize % scene.objects().len();
+                    let pose = Pose::new(
+                        (Vec3::new(rng.next_f32(), rng.next_f32(), rng.next_f32()) - 0.5) * 0.8,
+                        glam::Quat::from_rotation_y(rng.next_f32() * 3.0),
+                        0.5 + rng.next_f32(),
+                    ).unwrap();
+                    scene.set_pose(o, pose).unwrap();
+                    bvh.set_pose(&scene, o);
+                }
+                for _ in 0..200 {
+                    let origin = Vec3::new(rng.next_f32(), rng.next_f32(), rng.next_f32()) * 3.0 - 1.5;
+                    let ray = Ray::new(origin, uniform_sphere(rng.next_vec2()), f32::INFINITY);
+                    let a = bvh.closest_hit(&ray);
+                    let b = brute_force_closest_hit(&scene, &ray);
+                    prop_assert_eq!(a, b);
+                    let short = Ray::new(origin, ray.direction, rng.next_f32() * 2.0);
+                    prop_assert_eq!(bvh.occluded(&short), brute_force_closest_hit(&scene, &short).is_some());
+                }
+            }
+        }
 
         #[test]
         fn closest_hit_equals_brute_force(seed in any::<u64>(), n in 1usize..300) {

@@ -1,5 +1,6 @@
 //! Writes a [`Scene`] as a binary glTF (`.glb`) that [`crate::import_gltf`] reads back to the
-//! same scene: one mesh (one primitive per material, sharing the vertex arrays), the
+//! same scene: one node per object carrying its pose, with one mesh in object space (one
+//! primitive per material, sharing the vertex arrays), the
 //! materials, the textures as PNG, `KHR_lights_punctual` lights and perspective cameras.
 //! `cargo xtask assets` uses it to write `assets/cornell-spheres.glb` and
 //! `assets/cornell-dragon.glb`.
@@ -30,32 +31,54 @@ pub fn export_glb(scene: &Scene) -> Vec<u8> {
     const FLOAT: u32 = 5126;
     const UNSIGNED_INT: u32 = 5125;
 
-    let n_vertices = scene.positions().len();
-    let bounds = crate::scene::Bounds::from_points(scene.positions().iter().copied());
-    let v = push_view(&mut bin, bytemuck::cast_slice(scene.positions()), Some(ARRAY_BUFFER));
-    accessors.push(json!({ "bufferView": v, "componentType": FLOAT, "count": n_vertices, "type": "VEC3",
-        "min": bounds.min.to_array(), "max": bounds.max.to_array() }));
-    let v = push_view(&mut bin, bytemuck::cast_slice(scene.normals()), Some(ARRAY_BUFFER));
-    accessors.push(json!({ "bufferView": v, "componentType": FLOAT, "count": n_vertices, "type": "VEC3" }));
-    let v = push_view(&mut bin, bytemuck::cast_slice(scene.uvs()), Some(ARRAY_BUFFER));
-    accessors.push(json!({ "bufferView": v, "componentType": FLOAT, "count": n_vertices, "type": "VEC2" }));
+    // One mesh per object, in its own space, on a node carrying its pose; one primitive per
+    // run of triangles with the same material, so that the import reads the triangles back
+    // in the same order.
+    let mut meshes = Vec::new();
+    let mut nodes = Vec::new();
+    for (o, object) in scene.objects().iter().enumerate() {
+        let vertices = object.vertices.start as usize..object.vertices.end as usize;
+        let n_vertices = vertices.len();
+        let positions = &scene.local_positions()[vertices.clone()];
+        let bounds = crate::scene::Bounds::from_points(positions.iter().copied());
+        let first = accessors.len();
+        let v = push_view(&mut bin, bytemuck::cast_slice(positions), Some(ARRAY_BUFFER));
+        accessors.push(json!({ "bufferView": v, "componentType": FLOAT, "count": n_vertices, "type": "VEC3",
+            "min": bounds.min.to_array(), "max": bounds.max.to_array() }));
+        let v = push_view(&mut bin, bytemuck::cast_slice(&scene.local_normals()[vertices.clone()]), Some(ARRAY_BUFFER));
+        accessors.push(json!({ "bufferView": v, "componentType": FLOAT, "count": n_vertices, "type": "VEC3" }));
+        let v = push_view(&mut bin, bytemuck::cast_slice(&scene.uvs()[vertices]), Some(ARRAY_BUFFER));
+        accessors.push(json!({ "bufferView": v, "componentType": FLOAT, "count": n_vertices, "type": "VEC2" }));
 
-    // One primitive per run of triangles with the same material, so that the import reads
-    // the triangles back in the same order.
-    let mut primitives = Vec::new();
-    let ids = scene.material_ids();
-    let mut start = 0;
-    while start < ids.len() {
-        let material = ids[start];
-        let end = start + ids[start..].iter().position(|&m| m != material).unwrap_or(ids.len() - start);
-        let indices = &scene.triangles()[start..end];
-        let v = push_view(&mut bin, bytemuck::cast_slice(indices), Some(ELEMENT_ARRAY_BUFFER));
-        accessors.push(
-            json!({ "bufferView": v, "componentType": UNSIGNED_INT, "count": indices.len() * 3, "type": "SCALAR" }),
-        );
-        primitives.push(json!({ "attributes": { "POSITION": 0, "NORMAL": 1, "TEXCOORD_0": 2 },
-            "indices": accessors.len() - 1, "material": material, "mode": 4 }));
-        start = end;
+        let mut primitives = Vec::new();
+        let (end, ids) = (object.triangles.end as usize, scene.material_ids());
+        let mut start = object.triangles.start as usize;
+        while start < end {
+            let material = ids[start];
+            let run = start + ids[start..end].iter().position(|&m| m != material).unwrap_or(end - start);
+            let indices: Vec<[u32; 3]> =
+                scene.triangles()[start..run].iter().map(|t| t.map(|i| i - object.vertices.start)).collect();
+            let v = push_view(&mut bin, bytemuck::cast_slice(&indices), Some(ELEMENT_ARRAY_BUFFER));
+            accessors.push(
+                json!({ "bufferView": v, "componentType": UNSIGNED_INT, "count": indices.len() * 3, "type": "SCALAR" }),
+            );
+            primitives.push(json!({ "attributes": { "POSITION": first, "NORMAL": first + 1, "TEXCOORD_0": first + 2 },
+                "indices": accessors.len() - 1, "material": material, "mode": 4 }));
+            start = run;
+        }
+        meshes.push(json!({ "name": object.name, "primitives": primitives }));
+        let mut node = json!({ "name": object.name, "mesh": o });
+        let pose = object.pose;
+        if pose.translation != Vec3::ZERO {
+            node["translation"] = json!(pose.translation.to_array());
+        }
+        if pose.rotation != Quat::IDENTITY {
+            node["rotation"] = json!(pose.rotation.to_array());
+        }
+        if pose.scale != 1.0 {
+            node["scale"] = json!([pose.scale, pose.scale, pose.scale]);
+        }
+        nodes.push(node);
     }
 
     let mut images = Vec::new();
@@ -107,7 +130,6 @@ pub fn export_glb(scene: &Scene) -> Vec<u8> {
         })
         .collect();
 
-    let mut nodes = vec![json!({ "name": scene.name(), "mesh": 0 })];
     let mut lights = Vec::new();
     for light in &scene.lights {
         // glTF lights shine along −Z and are white-coloured with a scalar intensity.
@@ -155,7 +177,7 @@ pub fn export_glb(scene: &Scene) -> Vec<u8> {
         "scene": 0,
         "scenes": [{ "name": scene.name(), "nodes": (0..nodes.len()).collect::<Vec<_>>() }],
         "nodes": nodes,
-        "meshes": [{ "name": scene.name(), "primitives": primitives }],
+        "meshes": meshes,
         "materials": materials,
         "accessors": accessors,
         "bufferViews": views,

@@ -1,7 +1,9 @@
 //! glTF 2.0 import (`.gltf` with external or embedded buffers, and `.glb`) into a [`Scene`].
 //!
 //! Mapping (see also `docs/SCENES.md` and `docs/CONVENTIONS.md`):
-//! - meshes of the default scene (or the first) are flattened with their node transforms;
+//! - each mesh node of the default scene (or the first) is an object: its mesh in object space
+//!   and the rigid part of its transform as its pose (the rest of the transform, if any, is
+//!   applied to the vertices);
 //!   a mirroring transform flips the winding so the front face stays the front face;
 //! - a primitive without `NORMAL` is shaded flat, as the glTF spec requires (each triangle
 //!   gets vertices of its own with its face normal);
@@ -15,11 +17,12 @@
 //!   (directional), with no photometric conversion; `range` is ignored;
 //! - perspective cameras keep their `yfov`; orthographic cameras are skipped with a warning.
 
+use crate::object::{ObjectPart, Pose};
 use crate::scene::{
     Camera, ImportReport, Light, LightKind, Material, NonFinitePolicy, Scene, SceneError, SceneParts, Specular,
     SpotCone, Texture,
 };
-use glam::{Affine3A, Mat3, Mat4, Vec2, Vec3};
+use glam::{Affine3A, Mat3, Mat4, Quat, Vec2, Vec3};
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
@@ -258,6 +261,10 @@ fn import_document(
         stack.extend(node.children().map(|child| (child, world)));
         stack[first_child..].reverse();
         if let Some(mesh) = node.mesh() {
+            // The node is an object: its pose is the rigid part of its transform, the rest
+            // (a non-uniform scale, a mirror, a shear) goes into its object-space vertices.
+            let (pose, residual) = object_pose(&node, parent, world);
+            let first_triangle = parts.triangles.len() as u32;
             let mesh_name = mesh.name().map_or_else(|| format!("#{}", mesh.index()), str::to_owned);
             for (p, primitive) in mesh.primitives().enumerate() {
                 let material = primitive.material().index().map_or_else(
@@ -273,7 +280,7 @@ fn import_document(
                     node.index(),
                     &primitive,
                     &buffers,
-                    world,
+                    residual,
                     material,
                     &mesh_name,
                     p,
@@ -281,6 +288,8 @@ fn import_document(
                     &mut report,
                 )?;
             }
+            let triangles = first_triangle..parts.triangles.len() as u32;
+            parts.objects.push(ObjectPart { name: node_name.clone(), triangles, pose });
         }
         let affine = Affine3A::from_mat4(world);
         if let Some(light) = node.light() {
@@ -401,6 +410,32 @@ fn convert_image(image: &gltf::image::Data) -> Texture {
 }
 
 /// The sRGB transfer function, inverted.
+/// The pose of a mesh node with world transform `world` (its parent's: `parent`), and the
+/// transform left for its object-space vertices: the node's own translation, rotation and
+/// uniform scale exactly as written when it has no parent transform (so a file relume wrote
+/// reads back bit for bit), else the rigid part of `world` with the rest left over.
+fn object_pose(node: &gltf::Node, parent: Mat4, world: Mat4) -> (Pose, Mat4) {
+    if parent == Mat4::IDENTITY
+        && let gltf::scene::Transform::Decomposed { translation, rotation, scale } = node.transform()
+        && scale[0] > 0.0
+        && scale[0] == scale[1]
+        && scale[1] == scale[2]
+        && let Ok(pose) = Pose::new(Vec3::from(translation), Quat::from_array(rotation), scale[0])
+        && pose.rotation == Quat::from_array(rotation)
+    {
+        return (pose, Mat4::IDENTITY);
+    }
+    let (scale, rotation, translation) = world.to_scale_rotation_translation();
+    let uniform = scale.min_element() > 0.0 && scale.max_element() - scale.min_element() <= 1e-6 * scale.max_element();
+    let pose = Pose::new(translation, rotation, if uniform { scale.x } else { 1.0 })
+        .or_else(|_| Pose::new(translation, Quat::IDENTITY, 1.0))
+        .unwrap_or(Pose::IDENTITY);
+    let pose_matrix = Mat4::from_scale_rotation_translation(Vec3::splat(pose.scale), pose.rotation, pose.translation);
+    let residual = pose_matrix.inverse() * world;
+    let near_identity = (residual - Mat4::IDENTITY).to_cols_array().iter().all(|x| x.abs() <= 1e-6);
+    (pose, if near_identity { Mat4::IDENTITY } else { residual })
+}
+
 pub fn srgb_to_linear(v: f32) -> f32 {
     if v <= 0.04045 { v / 12.92 } else { ((v + 0.055) / 1.055).powf(2.4) }
 }

@@ -28,6 +28,7 @@ pub mod fs;
 pub mod gltf_export;
 pub mod gltf_import;
 pub mod light_grid;
+pub mod object;
 pub mod raster;
 pub mod sampling;
 pub mod scene;
@@ -36,6 +37,7 @@ pub use builtin::{BUILTIN_SCENES, builtin_scene};
 pub use bvh::{Bvh, Hit, Ray};
 pub use gltf_export::export_glb;
 pub use gltf_import::{ImportError, ImportErrorKind, ImportOptions, import_gltf, import_gltf_slice};
+pub use object::{BadPose, Object, ObjectPart, Pose};
 pub use scene::{
     Bounds, Camera, Emitter, ImagePlane, ImportReport, Light, LightKind, Material, NonFinitePolicy, Scene, SceneError,
     SceneParts, Specular, SpotCone, SurfacePoint, Texture, TriangleId,

@@ -1,4 +1,5 @@
-//! The scene model: triangles flattened to world space, materials, lights, cameras.
+//! The scene model: objects (triangles in their own space, and a pose), flattened to world
+//! space for the current poses; materials, lights, cameras.
 //!
 //! Units (see `docs/CONVENTIONS.md`, which relume follows):
 //! - lengths in metres, as written in the file;
@@ -8,6 +9,7 @@
 //! - material `emission` = emitted radiance in W/(m²·sr);
 //! - material `albedo` = diffuse reflectance ρ (BRDF ρ/π), linear RGB.
 
+use crate::object::{Object, ObjectPart, Pose};
 use glam::{Affine3A, Vec2, Vec3};
 use std::f32::consts::PI;
 
@@ -305,8 +307,10 @@ pub struct ImportReport {
 #[derive(Clone, Debug, Default)]
 pub struct SceneParts {
     pub name: String,
+    /// Vertex positions in the space of their object (the world when `objects` is empty).
     pub positions: Vec<Vec3>,
-    /// Per-vertex shading normals; empty means "use face normals".
+    /// Per-vertex shading normals, in object space like the positions; empty means "use face
+    /// normals".
     pub normals: Vec<Vec3>,
     /// Per-vertex texture coordinates; empty means all zero.
     pub uvs: Vec<Vec2>,
@@ -316,6 +320,9 @@ pub struct SceneParts {
     pub textures: Vec<Texture>,
     pub lights: Vec<Light>,
     pub cameras: Vec<Camera>,
+    /// The objects, in triangle order, covering all triangles; empty means one object, named
+    /// after the scene, at the identity pose.
+    pub objects: Vec<ObjectPart>,
 }
 
 /// Why [`Scene::from_parts`] refused its input.
@@ -335,6 +342,10 @@ pub enum SceneError {
     BadLight { light: usize, name: String },
     #[error("texture {texture} has {texels} texels, expected {width}×{height}")]
     BadTexture { texture: usize, texels: usize, width: u32, height: u32 },
+    #[error("objects: {0}")]
+    BadObjects(String),
+    #[error("object {object} (\"{name}\"): {reason}")]
+    BadPose { object: usize, name: String, reason: String },
 }
 
 /// How [`Scene::from_parts`] treats a triangle with a non-finite vertex.
@@ -356,8 +367,13 @@ pub enum NonFinitePolicy {
 #[derive(Clone, Debug)]
 pub struct Scene {
     name: String,
+    /// World space at the current poses (derived from the object-space arrays).
     positions: Vec<Vec3>,
     normals: Vec<Vec3>,
+    /// Object space, as given.
+    local_positions: Vec<Vec3>,
+    local_normals: Vec<Vec3>,
+    objects: Vec<Object>,
     uvs: Vec<Vec2>,
     triangles: Vec<[u32; 3]>,
     material_ids: Vec<u32>,
@@ -407,6 +423,20 @@ impl Bounds {
     pub fn contains(&self, p: Vec3) -> bool {
         p.cmpge(self.min).all() && p.cmple(self.max).all()
     }
+
+    pub fn union(&self, other: &Bounds) -> Bounds {
+        Bounds { min: self.min.min(other.min), max: self.max.max(other.max) }
+    }
+
+    /// Whether the two boxes share a point (closed boxes).
+    pub fn overlaps(&self, other: &Bounds) -> bool {
+        self.min.cmple(other.max).all() && other.min.cmple(self.max).all()
+    }
+
+    /// The box grown by `margin` on every side.
+    pub fn grown(&self, margin: f32) -> Bounds {
+        if self.is_empty() { *self } else { Bounds { min: self.min - margin, max: self.max + margin } }
+    }
 }
 
 impl Scene {
@@ -424,6 +454,7 @@ impl Scene {
             textures,
             lights,
             cameras,
+            objects,
         } = parts;
         let mut report = ImportReport::default();
         if triangles.len() != material_ids.len() {
@@ -483,42 +514,121 @@ impl Scene {
             }
         }
 
-        let mut kept_triangles = Vec::with_capacity(triangles.len());
-        let mut kept_materials = Vec::with_capacity(triangles.len());
-        for (t, (&tri, &material)) in triangles.iter().zip(&material_ids).enumerate() {
-            for &index in &tri {
-                if index as usize >= positions.len() {
-                    return Err(SceneError::IndexOutOfRange { triangle: t, index, n_vertices: positions.len() });
-                }
+        // Objects: given ones must tile the triangles in order; none means one for all.
+        let objects = if objects.is_empty() {
+            vec![ObjectPart { name: name.clone(), triangles: 0..triangles.len() as u32, pose: Pose::IDENTITY }]
+        } else {
+            objects
+        };
+        let mut next = 0u32;
+        for (i, o) in objects.iter().enumerate() {
+            if o.triangles.start != next || o.triangles.end < o.triangles.start {
+                return Err(SceneError::BadObjects(format!(
+                    "object {i} (\"{}\") has triangles {:?}; objects must cover the triangles in order from {next}",
+                    o.name, o.triangles
+                )));
             }
-            if material as usize >= materials.len() {
-                return Err(SceneError::MaterialOutOfRange { triangle: t, material, n_materials: materials.len() });
+            if !o.pose.is_valid() {
+                return Err(SceneError::BadPose { object: i, name: o.name.clone(), reason: format!("{:?}", o.pose) });
             }
-            let [a, b, c] = tri.map(|i| positions[i as usize]);
-            if let Some(bad) = tri.iter().find(|&&i| !positions[i as usize].is_finite()) {
-                match policy {
-                    NonFinitePolicy::Reject => {
-                        return Err(SceneError::NonFiniteVertex {
-                            vertex: *bad as usize,
-                            position: positions[*bad as usize],
-                        });
-                    }
-                    NonFinitePolicy::Drop => {
-                        report.non_finite_triangles += 1;
-                        continue;
-                    }
-                }
-            }
-            if is_degenerate(a, b, c) {
-                report.degenerate_triangles += 1;
-                continue;
-            }
-            kept_triangles.push(tri);
-            kept_materials.push(material);
+            next = o.triangles.end;
+        }
+        if next as usize != triangles.len() {
+            return Err(SceneError::BadObjects(format!("the objects cover {next} triangles of {}", triangles.len())));
         }
 
-        // Shading normals: keep given ones that are usable (normalised), else the area-weighted
-        // average of the faces around the vertex.
+        // Each object owns the run of vertices from the first to the last its triangles use;
+        // runs must not overlap, so that a pose moves its own vertices only.
+        let mut vertex_ranges = Vec::with_capacity(objects.len());
+        for part in &objects {
+            let (mut lo, mut hi) = (u32::MAX, 0u32);
+            for t in part.triangles.clone() {
+                for &index in &triangles[t as usize] {
+                    if index as usize >= positions.len() {
+                        return Err(SceneError::IndexOutOfRange {
+                            triangle: t as usize,
+                            index,
+                            n_vertices: positions.len(),
+                        });
+                    }
+                    (lo, hi) = (lo.min(index), hi.max(index));
+                }
+            }
+            vertex_ranges.push(if lo == u32::MAX { 0..0 } else { lo..hi + 1 });
+        }
+        let mut by_start: Vec<usize> = (0..objects.len()).filter(|&o| !vertex_ranges[o].is_empty()).collect();
+        by_start.sort_by_key(|&o| vertex_ranges[o].start);
+        for pair in by_start.windows(2) {
+            let (a, b) = (pair[0], pair[1]);
+            if vertex_ranges[a].end > vertex_ranges[b].start {
+                return Err(SceneError::BadObjects(format!(
+                    "objects {a} (\"{}\") and {b} (\"{}\") share vertices ({:?} and {:?}); each object's vertices must be a run of its own",
+                    objects[a].name, objects[b].name, vertex_ranges[a], vertex_ranges[b]
+                )));
+            }
+        }
+        let mut vertex_pose = vec![Pose::IDENTITY; positions.len()];
+        for (part, range) in objects.iter().zip(&vertex_ranges) {
+            vertex_pose[range.start as usize..range.end as usize].fill(part.pose);
+        }
+        let pose_of = |v: usize| vertex_pose[v];
+        let world: Vec<Vec3> = positions.iter().enumerate().map(|(v, &p)| pose_of(v).transform_point(p)).collect();
+
+        let mut kept_triangles = Vec::with_capacity(triangles.len());
+        let mut kept_materials = Vec::with_capacity(triangles.len());
+        let mut kept_objects = Vec::with_capacity(objects.len());
+        for (o, part) in objects.iter().enumerate() {
+            let first = kept_triangles.len() as u32;
+            for t in part.triangles.clone() {
+                let (tri, material) = (triangles[t as usize], material_ids[t as usize]);
+                if material as usize >= materials.len() {
+                    return Err(SceneError::MaterialOutOfRange {
+                        triangle: t as usize,
+                        material,
+                        n_materials: materials.len(),
+                    });
+                }
+                if let Some(bad) =
+                    tri.iter().find(|&&i| !positions[i as usize].is_finite() || !world[i as usize].is_finite())
+                {
+                    match policy {
+                        NonFinitePolicy::Reject => {
+                            return Err(SceneError::NonFiniteVertex {
+                                vertex: *bad as usize,
+                                position: world[*bad as usize],
+                            });
+                        }
+                        NonFinitePolicy::Drop => {
+                            report.non_finite_triangles += 1;
+                            continue;
+                        }
+                    }
+                }
+                let [a, b, c] = tri.map(|i| world[i as usize]);
+                if is_degenerate(a, b, c) {
+                    report.degenerate_triangles += 1;
+                    continue;
+                }
+                kept_triangles.push(tri);
+                kept_materials.push(material);
+            }
+            let kept = first..kept_triangles.len() as u32;
+            if kept.is_empty() {
+                continue;
+            }
+            kept_objects.push(Object {
+                name: part.name.clone(),
+                triangles: kept,
+                vertices: vertex_ranges[o].clone(),
+                rest: part.pose,
+                pose: part.pose,
+                bounds: Bounds::EMPTY,
+                local_bounds: Bounds::EMPTY,
+                emissive: false,
+            });
+        }
+        // Shading normals, in object space: keep given ones that are usable (normalised),
+        // else the area-weighted average of the faces around the vertex.
         let face_normals = vertex_normals_from_faces(&positions, &kept_triangles);
         if normals.is_empty() {
             normals = face_normals;
@@ -553,11 +663,14 @@ impl Scene {
             }
         }
 
-        let bounds = Bounds::from_points(kept_triangles.iter().flatten().map(|&i| positions[i as usize]));
+        let world_normals = normals.iter().enumerate().map(|(v, &n)| pose_of(v).transform_normal(n)).collect();
         let mut scene = Scene {
             name,
-            positions,
-            normals,
+            positions: world,
+            normals: world_normals,
+            local_positions: positions,
+            local_normals: normals,
+            objects: kept_objects,
             uvs,
             triangles: kept_triangles,
             material_ids: kept_materials,
@@ -566,11 +679,15 @@ impl Scene {
             emitters: Vec::new(),
             lights,
             cameras,
-            bounds,
+            bounds: Bounds::EMPTY,
             face_normals: Vec::new(),
         };
         scene.face_normals = scene.compute_face_normals();
         scene.emitters = scene.find_emitters();
+        for o in 0..scene.objects.len() {
+            scene.update_object_bounds(o);
+        }
+        scene.bounds = scene.objects.iter().fold(Bounds::EMPTY, |b, o| b.union(&o.bounds));
         Ok((scene, report))
     }
 
@@ -585,6 +702,14 @@ impl Scene {
     }
     pub fn normals(&self) -> &[Vec3] {
         &self.normals
+    }
+    /// Vertex positions in the space of their object.
+    pub fn local_positions(&self) -> &[Vec3] {
+        &self.local_positions
+    }
+    /// Shading normals in the space of their object.
+    pub fn local_normals(&self) -> &[Vec3] {
+        &self.local_normals
     }
     pub fn uvs(&self) -> &[Vec2] {
         &self.uvs
@@ -609,6 +734,97 @@ impl Scene {
         self.bounds
     }
 
+    /// The objects, in triangle order.
+    pub fn objects(&self) -> &[Object] {
+        &self.objects
+    }
+
+    /// The object a triangle belongs to.
+    pub fn object_of(&self, t: TriangleId) -> usize {
+        self.objects.partition_point(|o| o.triangles.end <= t)
+    }
+
+    /// The object named `name`, or numbered `name` (its index, as `#3` or `3`).
+    pub fn find_object(&self, name: &str) -> Option<usize> {
+        if let Some(i) = self.objects.iter().position(|o| o.name == name) {
+            return Some(i);
+        }
+        let index: usize = name.strip_prefix('#').unwrap_or(name).parse().ok()?;
+        (index < self.objects.len()).then_some(index)
+    }
+
+    /// Places object `object` at `pose`: its world-space vertices, normals and bounds follow
+    /// (computed from object space, so the same pose always gives the same bits), and so do
+    /// the emitters it carries. The cache, BVH and photon map built on the scene do not:
+    /// `Bvh::set_pose` and the cache's move update follow a move.
+    pub fn set_pose(&mut self, object: usize, pose: Pose) -> Result<(), SceneError> {
+        let Some(o) = self.objects.get(object) else {
+            return Err(SceneError::BadObjects(format!("no object {object} (the scene has {})", self.objects.len())));
+        };
+        let bad = |reason: String| SceneError::BadPose { object, name: o.name.clone(), reason };
+        if !pose.is_valid() {
+            return Err(bad(format!("{pose:?} is not a valid pose")));
+        }
+        let range = o.vertices.start as usize..o.vertices.end as usize;
+        let moved: Vec<Vec3> = self.local_positions[range.clone()].iter().map(|&p| pose.transform_point(p)).collect();
+        if moved.iter().any(|p| !p.is_finite()) {
+            return Err(bad(format!("{pose:?} takes vertices to non-finite positions")));
+        }
+        self.positions[range.clone()].copy_from_slice(&moved);
+        for (w, &n) in self.normals[range.clone()].iter_mut().zip(&self.local_normals[range]) {
+            *w = pose.transform_normal(n);
+        }
+        let triangles = self.objects[object].triangles.clone();
+        for t in triangles {
+            let [a, b, c] = self.vertices(t);
+            self.face_normals[t as usize] = (b - a).cross(c - a).normalize_or_zero();
+        }
+        self.objects[object].pose = pose;
+        self.update_object_bounds(object);
+        self.bounds = self.objects.iter().fold(Bounds::EMPTY, |b, o| b.union(&o.bounds));
+        if self.objects[object].emissive {
+            self.emitters = self.find_emitters();
+        }
+        Ok(())
+    }
+
+    /// The scene as parts again (object space, objects at their current poses), to build a
+    /// changed scene from.
+    pub fn to_parts(&self) -> SceneParts {
+        SceneParts {
+            name: self.name.clone(),
+            positions: self.local_positions.clone(),
+            normals: self.local_normals.clone(),
+            uvs: self.uvs.clone(),
+            triangles: self.triangles.clone(),
+            material_ids: self.material_ids.clone(),
+            materials: self.materials.clone(),
+            textures: self.textures.clone(),
+            lights: self.lights.clone(),
+            cameras: self.cameras.clone(),
+            objects: self
+                .objects
+                .iter()
+                .map(|o| ObjectPart { name: o.name.clone(), triangles: o.triangles.clone(), pose: o.pose })
+                .collect(),
+        }
+    }
+
+    /// The current poses, one per object.
+    pub fn poses(&self) -> Vec<Pose> {
+        self.objects.iter().map(|o| o.pose).collect()
+    }
+
+    fn update_object_bounds(&mut self, object: usize) {
+        let o = &self.objects[object];
+        let corners = self.triangles[o.triangles.start as usize..o.triangles.end as usize].iter().flatten();
+        let world = Bounds::from_points(corners.clone().map(|&i| self.positions[i as usize]));
+        let local = Bounds::from_points(corners.map(|&i| self.local_positions[i as usize]));
+        let emissive = o.triangles.clone().any(|t| self.material(t).is_emissive());
+        let o = &mut self.objects[object];
+        (o.bounds, o.local_bounds, o.emissive) = (world, local, emissive);
+    }
+
     /// Changes the emitted radiance of material `material` (W/(m²·sr)): area lights are
     /// lights, free to change like punctual ones. Negative or non-finite values are refused.
     pub fn set_emission(&mut self, material: usize, emission: Vec3) -> Result<(), SceneError> {
@@ -618,6 +834,9 @@ impl Scene {
         }
         self.materials[material].emission = emission;
         self.emitters = self.find_emitters();
+        for o in 0..self.objects.len() {
+            self.update_object_bounds(o);
+        }
         Ok(())
     }
 
@@ -709,15 +928,24 @@ impl Scene {
         (0..self.triangles.len() as u32).map(|t| self.triangle_area(t) as f64).sum::<f64>() as f32
     }
 
-    /// A hash of geometry and reflective materials — not lights, not cameras, not emission —
-    /// so that a baked cache can be checked against the scene it was made for while the
-    /// lights (punctual ones and the emission of area lights) stay free to change.
+    /// A hash of geometry (object space and the objects' rest poses, not their current
+    /// poses) and reflective materials — not lights, not cameras, not emission — so that a
+    /// baked cache can be checked against the scene it was made for while the lights
+    /// (punctual ones and the emission of area lights) and the objects' poses stay free to
+    /// change.
     pub fn fingerprint(&self) -> u64 {
         use xxhash_rust::xxh3::Xxh3;
         let mut h = Xxh3::new();
-        h.update(b"relume-scene-fingerprint-v1");
-        h.update(bytemuck::cast_slice(&self.positions));
-        h.update(bytemuck::cast_slice(&self.normals));
+        h.update(b"relume-scene-fingerprint-v2");
+        h.update(bytemuck::cast_slice(&self.local_positions));
+        h.update(bytemuck::cast_slice(&self.local_normals));
+        for o in &self.objects {
+            h.update(&o.triangles.start.to_le_bytes());
+            h.update(&o.triangles.end.to_le_bytes());
+            h.update(bytemuck::bytes_of(&o.rest.translation));
+            h.update(bytemuck::bytes_of(&o.rest.rotation));
+            h.update(&o.rest.scale.to_le_bytes());
+        }
         h.update(bytemuck::cast_slice(&self.uvs));
         h.update(bytemuck::cast_slice(&self.triangles));
         h.update(bytemuck::cast_slice(&self.material_ids));
@@ -748,8 +976,20 @@ impl Scene {
     /// point/spot intensity × factor² keeps the irradiance I/d² unchanged.
     pub fn scaled(&self, factor: f32) -> Scene {
         let mut s = self.clone();
-        for p in &mut s.positions {
+        for p in &mut s.local_positions {
             *p *= factor;
+        }
+        for o in &mut s.objects {
+            o.rest.translation *= factor;
+            o.pose.translation *= factor;
+        }
+        for o in 0..s.objects.len() {
+            let range = s.objects[o].vertices.start as usize..s.objects[o].vertices.end as usize;
+            let pose = s.objects[o].pose;
+            for v in range {
+                s.positions[v] = pose.transform_point(s.local_positions[v]);
+            }
+            s.update_object_bounds(o);
         }
         for e in &mut s.emitters {
             e.area *= factor * factor;
@@ -766,7 +1006,7 @@ impl Scene {
                 LightKind::Directional { .. } => {}
             }
         }
-        s.bounds = Bounds { min: self.bounds.min * factor, max: self.bounds.max * factor };
+        s.bounds = s.objects.iter().fold(Bounds::EMPTY, |b, o| b.union(&o.bounds));
         s
     }
 }
@@ -878,6 +1118,67 @@ mod tests {
         parts.materials[0].albedo.x = 0.6;
         let (d, _) = Scene::from_parts(parts, NonFinitePolicy::Reject).unwrap();
         assert_ne!(a.fingerprint(), d.fingerprint());
+    }
+
+    fn two_object_parts() -> SceneParts {
+        let mut parts = quad_parts();
+        parts.triangles = vec![[0, 1, 2], [0, 2, 3], [5, 6, 7]];
+        parts.positions.extend([Vec3::new(0.0, 0.0, 1.0), Vec3::new(1.0, 0.0, 1.0), Vec3::new(0.0, 1.0, 1.0)]);
+        parts.material_ids = vec![0; 3];
+        let pose = Pose::from_translation(Vec3::new(0.0, 0.0, 0.5));
+        parts.objects = vec![
+            ObjectPart { name: "quad".into(), triangles: 0..2, pose: Pose::IDENTITY },
+            ObjectPart { name: "tri".into(), triangles: 2..3, pose },
+        ];
+        parts
+    }
+
+    #[test]
+    fn a_pose_moves_its_object_and_back_to_the_same_bits() {
+        let (mut scene, _) = Scene::from_parts(two_object_parts(), NonFinitePolicy::Reject).unwrap();
+        assert_eq!(scene.objects().len(), 2);
+        assert_eq!(scene.positions()[5], Vec3::new(0.0, 0.0, 1.5));
+        assert_eq!((scene.object_of(0), scene.object_of(1), scene.object_of(2)), (0, 0, 1));
+        assert_eq!(scene.find_object("tri"), Some(1));
+        assert_eq!(scene.find_object("#0"), Some(0));
+        assert_eq!(scene.find_object("nothing"), None);
+        let (before, fingerprint) = (scene.clone(), scene.fingerprint());
+        let turned =
+            Pose::new(Vec3::new(1.0, 0.0, 0.0), glam::Quat::from_rotation_x(std::f32::consts::FRAC_PI_2), 2.0).unwrap();
+        scene.set_pose(1, turned).unwrap();
+        // Object space z = 1 turned about x by 90° and doubled: y = −2, at x + 1.
+        assert!((scene.positions()[5] - Vec3::new(1.0, -2.0, 0.0)).length() < 1e-6);
+        assert!((scene.geometric_normal(2) - -Vec3::Y).length() < 1e-6);
+        assert!(scene.bounds().min.y < -1.9 && scene.objects()[1].bounds.max.x > 1.9);
+        assert_eq!(&scene.positions()[..5], &before.positions()[..5]);
+        assert_eq!(scene.fingerprint(), fingerprint, "a pose is not part of the fingerprint");
+        scene.set_pose(1, before.objects()[1].pose).unwrap();
+        assert_eq!(scene.positions(), before.positions());
+        assert_eq!(scene.normals(), before.normals());
+        assert_eq!(scene.bounds(), before.bounds());
+        let bad = Pose { scale: -1.0, ..Pose::IDENTITY };
+        assert!(matches!(scene.set_pose(1, bad), Err(SceneError::BadPose { object: 1, .. })));
+        assert!(matches!(scene.set_pose(7, Pose::IDENTITY), Err(SceneError::BadObjects(_))));
+    }
+
+    #[test]
+    fn objects_must_tile_the_triangles_and_own_their_vertices() {
+        let mut parts = two_object_parts();
+        parts.objects[1].triangles = 2..2;
+        assert!(matches!(Scene::from_parts(parts, NonFinitePolicy::Reject), Err(SceneError::BadObjects(_))));
+        let mut parts = two_object_parts();
+        parts.triangles[2] = [0, 6, 7];
+        let err = Scene::from_parts(parts, NonFinitePolicy::Reject).unwrap_err();
+        assert!(err.to_string().contains("share vertices"), "{err}");
+        let mut parts = two_object_parts();
+        parts.objects[1].pose.scale = 0.0;
+        assert!(matches!(Scene::from_parts(parts, NonFinitePolicy::Reject), Err(SceneError::BadPose { .. })));
+        // The rest pose is part of the fingerprint.
+        let (a, _) = Scene::from_parts(two_object_parts(), NonFinitePolicy::Reject).unwrap();
+        let mut parts = two_object_parts();
+        parts.objects[1].pose.translation.z = 0.6;
+        let (b, _) = Scene::from_parts(parts, NonFinitePolicy::Reject).unwrap();
+        assert_ne!(a.fingerprint(), b.fingerprint());
     }
 
     /// The closed-form solid angle of glTF's spot falloff against a midpoint-rule integral.

@@ -282,3 +282,67 @@ fn lights_and_cameras_follow_node_transforms() {
     assert_eq!(camera.yfov, 0.8);
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// Every built-in object is a node of its own: the file reads back with the same objects at
+/// the same poses, and a pose set before export is the node's transform after import.
+#[test]
+fn objects_and_poses_round_trip_through_glb() {
+    use geometry::Pose;
+    use glam::{Quat, Vec3};
+    let mut scene = builtin_scene("cornell-dragon").unwrap();
+    let names: Vec<&str> = scene.objects().iter().map(|o| o.name.as_str()).collect();
+    assert_eq!(names, ["box", "light", "dragon"]);
+    let dragon = scene.find_object("dragon").unwrap();
+    let pose = Pose::new(Vec3::new(0.3, 0.01, 0.25), Quat::from_rotation_y(0.5), 0.9).unwrap();
+    scene.set_pose(dragon, pose).unwrap();
+    let dir = temp_dir("objects");
+    let path = dir.join("posed.glb");
+    std::fs::write(&path, geometry::export_glb(&scene)).unwrap();
+    let (back, _) = import_gltf(&path, ImportOptions::default()).unwrap();
+    assert_eq!(back.objects().len(), 3);
+    for (a, b) in scene.objects().iter().zip(back.objects()) {
+        assert_eq!((&a.name, &a.triangles, a.pose), (&b.name, &b.triangles, b.pose));
+    }
+    // World space at the pose is a function of object space and pose only: bit for bit.
+    let first_difference = |a: &[glam::Vec3], b: &[glam::Vec3]| a.iter().zip(b).position(|(p, q)| p != q);
+    assert_eq!(back.positions().len(), scene.positions().len());
+    let (world, local) = (back.positions(), back.local_positions());
+    assert_eq!(first_difference(local, scene.local_positions()), None);
+    assert_eq!(
+        first_difference(world, scene.positions()),
+        None,
+        "{:?}",
+        first_difference(world, scene.positions()).map(|i| (world[i], scene.positions()[i]))
+    );
+}
+
+/// A node whose transform is not a similarity (non-uniform scale, under a rotated parent)
+/// keeps the rigid part as its pose and its vertices get the rest: the world positions are
+/// the node transform's.
+#[test]
+fn non_uniform_node_transforms_are_split_into_pose_and_vertices() {
+    let positions = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]];
+    let extra = serde_json::json!({
+        "scenes": [{ "nodes": [1] }],
+        "nodes": [
+            { "mesh": 0, "scale": [2.0, 1.0, 0.5] },
+            { "children": [0], "translation": [1.0, 2.0, 3.0], "rotation": [0.0, 0.38268343, 0.0, 0.9238795] }
+        ]
+    });
+    let dir = temp_dir("nonuniform");
+    let path = dir.join("n.gltf");
+    std::fs::write(&path, gltf_json(&positions, &[0, 1, 2], extra)).unwrap();
+    let (scene, _) = import_gltf(&path, ImportOptions::default()).unwrap();
+    assert_eq!(scene.objects().len(), 1);
+    let m = glam::Mat4::from_rotation_translation(
+        glam::Quat::from_xyzw(0.0, 0.38268343, 0.0, 0.9238795),
+        glam::Vec3::new(1.0, 2.0, 3.0),
+    ) * glam::Mat4::from_scale(glam::Vec3::new(2.0, 1.0, 0.5));
+    for (p, q) in positions.iter().zip(scene.positions()) {
+        let expected = m.transform_point3(glam::Vec3::from(*p));
+        assert!((expected - *q).length() < 1e-5, "{expected} vs {q}");
+    }
+    let pose = scene.objects()[0].pose;
+    assert!((pose.translation - glam::Vec3::new(1.0, 2.0, 3.0)).length() < 1e-5);
+    assert_eq!(pose.scale, 1.0);
+}

@@ -102,6 +102,9 @@ pub enum Change {
     Camera,
     Lights,
     CameraAndLights,
+    /// Objects moved ([`Renderer::move_objects`]): everything is made anew, from the cache
+    /// updated by the move.
+    Objects,
     Nothing,
 }
 
@@ -144,6 +147,23 @@ pub struct FrameStats {
     pub deferred_pixels: usize,
     /// Pixels left without indirect light (only if hole filling failed; normally 0).
     pub unfilled_pixels: usize,
+    /// After objects moved: what the move did to the cache (in the frame after the move).
+    pub moved: Option<MoveReport>,
+}
+
+/// What [`Renderer::move_objects`] did.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct MoveReport {
+    /// Gather rays traced again, of all the cache's.
+    pub rays_retraced: usize,
+    pub rays_total: usize,
+    /// Cache points on moved objects, carried and gathered again.
+    pub points_moved: usize,
+    /// Other cache points with a ray traced again.
+    pub points_touched: usize,
+    /// The scene's, BVH's and cache's update, ms (the photon map is rebuilt in the frame).
+    pub update_ms: f64,
+    pub bvh_ms: f64,
 }
 
 /// Why a renderer cannot be made or a frame not rendered.
@@ -155,6 +175,8 @@ pub enum RenderError {
     BadSize(u32, u32),
     #[error("photon map: {0}")]
     Photons(#[from] photons::EmitError),
+    #[error("{0}")]
+    Scene(#[from] geometry::SceneError),
 }
 
 /// What one [`Renderer::refine`] pass did.
@@ -216,6 +238,8 @@ pub struct Renderer {
     /// The cache points the last frame's pixels used: when only the lights change, the same
     /// pixels use the same points, so they are relit up front and one pass interpolates.
     last_used: Option<Vec<u32>>,
+    /// The last move, until the frame after it reports it.
+    moved: Option<MoveReport>,
     image: Image,
     frame: usize,
 }
@@ -343,6 +367,7 @@ impl Renderer {
             ratio: Vec::new(),
             refinements: 0,
             last_used: None,
+            moved: None,
             image,
             frame: 0,
         })
@@ -373,6 +398,67 @@ impl Renderer {
         &self.settings
     }
 
+    /// Moves objects (`(object, pose)`, validated first: on an error nothing moved): the
+    /// scene, the BVH (top level) and the cache follow ([`cache::Cache::follow_move`]: the
+    /// points on moved objects gather again, the other points re-trace only the gather rays
+    /// the move can have changed). The next frame rebuilds the photon map, the G-buffer and
+    /// the direct light, and relights the cache as after a light move.
+    pub fn move_objects(&mut self, poses: &[(usize, geometry::Pose)]) -> Result<MoveReport, RenderError> {
+        let start = Instant::now();
+        let mut trial = self.scene.objects().to_vec();
+        for &(object, pose) in poses {
+            let Some(o) = trial.get_mut(object) else {
+                return Err(geometry::SceneError::BadObjects(format!("no object {object}")).into());
+            };
+            let world = pose.transform_bounds(&o.local_bounds);
+            if !(pose.is_valid() && world.min.is_finite() && world.max.is_finite()) {
+                return Err(geometry::SceneError::BadPose {
+                    object,
+                    name: o.name.clone(),
+                    reason: format!("{pose:?}"),
+                }
+                .into());
+            }
+            o.pose = pose;
+        }
+        let mut moves = Vec::new();
+        let mut bvh_ms = 0.0;
+        let emissive_moved = poses.iter().any(|&(o, _)| self.scene.objects()[o].emissive);
+        for &(object, pose) in poses {
+            let (from, old_bounds) = (self.scene.objects()[object].pose, self.scene.objects()[object].bounds);
+            if from == pose {
+                continue;
+            }
+            self.scene.set_pose(object, pose)?;
+            let t = Instant::now();
+            self.bvh.set_pose(&self.scene, object);
+            bvh_ms += t.elapsed().as_secs_f64() * 1e3;
+            let new_bounds = self.scene.objects()[object].bounds;
+            moves.push(cache::ObjectMove { object, from, to: pose, old_bounds, new_bounds });
+        }
+        let mut report = MoveReport { bvh_ms, ..Default::default() };
+        if !moves.is_empty() {
+            let stats = self.cache.follow_move(&self.scene, &self.bvh, &moves);
+            report.rays_retraced = stats.rays_retraced;
+            report.rays_total = stats.rays_total;
+            report.points_moved = stats.points_moved;
+            report.points_touched = stats.points_touched;
+            self.lighting = Lighting::new(&self.cache);
+            if emissive_moved {
+                self.area_lights = AreaLights::new(&self.scene);
+            }
+            // Everything seen, lit and carried over is of the old scene: the next frame is made
+            // as a first one.
+            (self.gbuffer, self.previous_gbuffer, self.lights, self.last_used) = (None, None, None, None);
+            self.shadow_sums = Vec::new();
+            self.shadows = direct::Shadows::bvh_only();
+            self.shadows_ready = false;
+            report.update_ms = start.elapsed().as_secs_f64() * 1e3;
+            self.moved = Some(report);
+        }
+        Ok(report)
+    }
+
     /// Renders a frame with `camera` and `lights`, doing only what the change needs.
     pub fn render(&mut self, camera: &Camera, lights: &[Light]) -> Result<FrameStats, RenderError> {
         let start = Instant::now();
@@ -380,7 +466,9 @@ impl Renderer {
         self.frame += 1;
         let camera_changed = self.gbuffer.as_ref().is_none_or(|g| g.camera != *camera);
         let lights_changed = self.lights.as_deref() != Some(lights);
+        stats.moved = self.moved.take();
         stats.change = Some(match (self.gbuffer.is_none(), camera_changed, lights_changed) {
+            _ if stats.moved.is_some() => Change::Objects,
             (true, _, _) => Change::First,
             (false, true, true) => Change::CameraAndLights,
             (false, true, false) => Change::Camera,

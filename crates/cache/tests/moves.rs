@@ -1,0 +1,129 @@
+//! The cache under moving objects: after any sequence of moves the updated cache equals the
+//! same points gathered again in the moved scene, bit for bit; a move no gather ray can see
+//! re-traces nothing.
+
+use cache::{BakeParams, Cache, ObjectMove};
+use geometry::{Bvh, ObjectPart, Pose, Scene};
+use glam::{Quat, Vec3};
+use proptest::prelude::{ProptestConfig, prop_assert, proptest};
+
+fn params() -> BakeParams {
+    BakeParams { gather_rays: 32, seed_rays: 512, coverage_samples: 2000, ..BakeParams::preview() }
+}
+
+/// Moves `object` of `scene` to `pose` in the scene, the BVH and the cache.
+fn move_object(scene: &mut Scene, bvh: &mut Bvh, cache: &mut Cache, object: usize, pose: Pose) -> cache::MoveStats {
+    let (from, old_bounds) = (scene.objects()[object].pose, scene.objects()[object].bounds);
+    scene.set_pose(object, pose).unwrap();
+    bvh.set_pose(scene, object);
+    let m = ObjectMove { object, from, to: pose, old_bounds, new_bounds: scene.objects()[object].bounds };
+    cache.follow_move(scene, bvh, &[m])
+}
+
+fn assert_same(a: &Cache, b: &Cache, what: &str) {
+    assert_eq!(a.points(), b.points(), "{what}: points");
+    assert!(a.hits() == b.hits(), "{what}: hit records differ");
+    assert!(a.chains() == b.chains(), "{what}: chains differ");
+    assert!(a.samples() == b.samples(), "{what}: samples differ");
+    assert!(a.index() == b.index(), "{what}: candidate index differs");
+}
+
+fn translated(scene: &Scene, object: usize, by: Vec3) -> Pose {
+    let p = scene.objects()[object].pose;
+    Pose { translation: p.translation + by, ..p }
+}
+
+/// Scene a: the front sphere moved 10 cm, the back one turned, the front one back to rest.
+#[test]
+fn moves_equal_a_fresh_gather_bit_for_bit() {
+    let mut scene = geometry::builtin_scene("cornell-spheres").unwrap();
+    let mut bvh = Bvh::build(&scene);
+    let mut cache = Cache::bake(&scene, &bvh, &params(), &|_, _, _| {}).unwrap();
+    let original = cache.clone();
+    let front = scene.find_object("front sphere").unwrap();
+    let back = scene.find_object("back sphere").unwrap();
+    let rest = scene.objects()[front].pose;
+    let total = cache.hits().len();
+
+    let pose = translated(&scene, front, Vec3::new(0.1, 0.0, 0.0));
+    let stats = move_object(&mut scene, &mut bvh, &mut cache, front, pose);
+    assert_same(&cache, &cache.regathered(&scene, &bvh), "front sphere moved");
+    assert!(stats.points_moved > 0 && stats.points_touched > 0, "{stats:?}");
+    assert!(stats.rays_retraced > 0 && stats.rays_retraced < total / 2, "{stats:?} of {total}");
+
+    let turned = Pose { rotation: Quat::from_rotation_y(0.5), ..scene.objects()[back].pose };
+    move_object(&mut scene, &mut bvh, &mut cache, back, turned);
+    assert_same(&cache, &cache.regathered(&scene, &bvh), "back sphere turned");
+
+    move_object(&mut scene, &mut bvh, &mut cache, front, rest);
+    assert_same(&cache, &cache.regathered(&scene, &bvh), "front sphere back");
+    // The scene is at rest again except for the turn of a sphere (its hits moved with it).
+    assert_eq!(cache.n_points(), original.n_points());
+}
+
+/// An object behind the back wall, out of every other point's gather rays' reach: moving it
+/// re-traces only the rays of the points on it (placement puts some there: its rays pass
+/// through every surface), and the other points keep their records.
+#[test]
+fn a_move_no_ray_can_see_retraces_nothing() {
+    let room = geometry::builtin_scene("cornell-spheres").unwrap();
+    let mut parts = room.to_parts();
+    // A 10 cm square behind the back wall (z = 0.5592), facing it.
+    let base = parts.positions.len() as u32;
+    let first = parts.triangles.len() as u32;
+    parts.positions.extend([
+        Vec3::new(-0.05, -0.05, 0.0),
+        Vec3::new(0.05, -0.05, 0.0),
+        Vec3::new(0.05, 0.05, 0.0),
+        Vec3::new(-0.05, 0.05, 0.0),
+    ]);
+    parts.normals.extend([Vec3::NEG_Z; 4]);
+    parts.uvs.extend([glam::Vec2::ZERO; 4]);
+    parts.triangles.extend([[base, base + 2, base + 1], [base, base + 3, base + 2]]);
+    parts.material_ids.extend([0, 0]);
+    let pose = Pose::from_translation(Vec3::new(0.3, 0.3, 0.7));
+    parts.objects.push(ObjectPart { name: "hidden".into(), triangles: first..first + 2, pose });
+    let (mut scene, _) = Scene::from_parts(parts, geometry::NonFinitePolicy::Reject).unwrap();
+    let mut bvh = Bvh::build(&scene);
+    let mut cache = Cache::bake(&scene, &bvh, &params(), &|_, _, _| {}).unwrap();
+    let before = cache.clone();
+    let hidden = scene.find_object("hidden").unwrap();
+    let pose = translated(&scene, hidden, Vec3::new(0.05, 0.0, 0.1));
+    let stats = move_object(&mut scene, &mut bvh, &mut cache, hidden, pose);
+    assert_eq!(stats.points_touched, 0, "{stats:?}");
+    assert_eq!(stats.rays_retraced, stats.points_moved * params().gather_rays as usize, "{stats:?}");
+    let n = params().gather_rays as usize;
+    // (Sample ids may be numbered anew: the points on the square come first in places.)
+    let records = |c: &Cache, k: usize| -> Vec<(u32, u16, u16)> {
+        c.hits()[k * n..(k + 1) * n].iter().map(|h| (h.triangle, h.b1, h.b2)).collect()
+    };
+    for (k, (a, b)) in cache.points().iter().zip(before.points()).enumerate() {
+        if scene.object_of(a.triangle) != hidden {
+            assert!(a == b && records(&cache, k) == records(&before, k), "point {k} changed");
+        }
+    }
+    assert_same(&cache, &cache.regathered(&scene, &bvh), "after a hidden move");
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(6))]
+
+    /// Random moves of random objects (the panel light too): the candidate search misses no
+    /// ray that changed — the update equals re-tracing every ray.
+    #[test]
+    fn random_moves_equal_a_fresh_gather(seed in 0u64..1_000_000) {
+        let mut scene = geometry::builtin_scene("cornell-spheres").unwrap();
+        let mut bvh = Bvh::build(&scene);
+        let mut cache = Cache::bake(&scene, &bvh, &BakeParams { gather_rays: 16, ..params() }, &|_, _, _| {}).unwrap();
+        let mut rng = geometry::sampling::Rng::for_index(seed, 0);
+        for _ in 0..2 {
+            let object = 1 + (rng.next_f32() * 3.0) as usize % 3;
+            let by = (Vec3::new(rng.next_f32(), rng.next_f32() * 0.3, rng.next_f32()) - 0.5) * 0.2;
+            let pose = Pose { rotation: Quat::from_rotation_y(rng.next_f32()), ..translated(&scene, object, by) };
+            move_object(&mut scene, &mut bvh, &mut cache, object, pose);
+            let fresh = cache.regathered(&scene, &bvh);
+            prop_assert!(cache.points() == fresh.points() && cache.hits() == fresh.hits());
+            prop_assert!(cache.samples() == fresh.samples() && cache.index() == fresh.index());
+        }
+    }
+}

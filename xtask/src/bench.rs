@@ -1,7 +1,7 @@
 //! `cargo xtask bench …`: measured figures, medians of several runs, on a pool of exactly
 //! the thread count the targets are stated for (2).
 
-use crate::measure::{Options, median, median_seconds};
+use crate::measure::{BENCH_SCENES, Options, median, median_seconds};
 use anyhow::{Result, bail};
 use geometry::sampling::{Rng, uniform_sphere};
 use geometry::{Bvh, Ray, Scene};
@@ -18,7 +18,8 @@ pub fn run(what: &str, options: &Options) -> Result<()> {
         "frames" => frames_bench(options),
         "lookups" => lookups_bench(options),
         "area" => area_bench(options),
-        other => bail!("unknown benchmark {other} (known: rays, photons, cache, frames, lookups, area, view)"),
+        "move" => move_bench(options),
+        other => bail!("unknown benchmark {other} (known: rays, photons, cache, frames, lookups, area, move, view)"),
     })
 }
 
@@ -679,6 +680,122 @@ fn area_bench(options: &Options) -> Result<()> {
                 lights.n_boundary_edges(),
                 ms,
                 ns
+            );
+        }
+    }
+    Ok(())
+}
+
+/// The cases of `bench move`: (scene label, object, case name, translation m, turn about +y °).
+const MOVE_CASES: &[(&str, &str, &str, [f32; 3], f32)] = &[
+    ("b", "dragon", "dragon moved 1 cm", [0.01, 0.0, 0.0], 0.0),
+    ("b", "dragon", "dragon moved 10 cm", [0.1, 0.0, 0.0], 0.0),
+    // Half out of the box, towards the camera: the scene's bounds grow.
+    ("b", "dragon", "dragon moved 50 cm", [0.0, 0.0, -0.5], 0.0),
+    ("b", "dragon", "dragon turned 30°", [0.0, 0.0, 0.0], 30.0),
+    ("b", "light", "light panel moved 10 cm", [0.1, 0.0, 0.0], 0.0),
+    ("a", "front sphere", "sphere moved 10 cm", [0.1, 0.0, 0.0], 0.0),
+];
+
+/// Moving objects at 512², the scene's area light and the bulb: an object moved away from
+/// its rest pose and back, five moves, each followed by its frame; against a full re-bake of
+/// the moved scene and its first frame, in the same run.
+fn move_bench(options: &Options) -> Result<()> {
+    let size = 512;
+    let moves = 5;
+    if !options.json {
+        println!(
+            "bench move — {size}×{size}, {} threads, area light + bulb, medians of {moves} moves (away and back); \
+             update = BVH + cache + photon map, frame = the rest of the frame after it. Targets: dragon 10 cm ≤ 300 ms, light panel ≤ 150 ms",
+            options.threads
+        );
+    }
+    let mut baked: Vec<(&str, Scene, cache::Cache)> = Vec::new();
+    for &(label, object, case, by, turn_deg) in MOVE_CASES {
+        if options.scene.as_deref().is_some_and(|s| s != label) {
+            continue;
+        }
+        let name = BENCH_SCENES.iter().find(|(l, _)| *l == label).expect("a bench scene").1;
+        if !baked.iter().any(|(l, ..)| *l == label) {
+            let mut scene = load(name);
+            scene.lights.push(render::shots::bulb(Vec3::new(0.3, 0.4, 0.3)));
+            let bvh = Bvh::build(&scene);
+            let cache = cache::Cache::bake(&scene, &bvh, &cache::BakeParams::paper(), &|_, _, _| {})?;
+            baked.push((label, scene, cache));
+        }
+        let (_, scene, cache) = baked.iter().find(|(l, ..)| *l == label).expect("baked above");
+        let o = scene.find_object(object).ok_or_else(|| anyhow::anyhow!("scene {label} has no object {object}"))?;
+        let rest = scene.objects()[o].pose;
+        let away = geometry::Pose {
+            translation: rest.translation + Vec3::from(by),
+            rotation: glam::Quat::from_rotation_y(turn_deg.to_radians()) * rest.rotation,
+            ..rest
+        };
+        let settings = render::RenderSettings { width: size, height: size, ..Default::default() };
+        let mut renderer = render::Renderer::new(scene.clone(), Bvh::build(scene), cache.clone(), settings.clone())?;
+        let camera = scene.cameras[0].clone();
+        renderer.render(&camera, &scene.lights)?;
+        let (mut updates, mut frames, mut retraced) = (Vec::new(), Vec::new(), Vec::new());
+        let mut stages: [Vec<f64>; 5] = Default::default();
+        let mut first_update = 0.0;
+        let mut rays_total = 0;
+        for m in 0..moves {
+            let pose = if m % 2 == 0 { away } else { rest };
+            let report = renderer.move_objects(&[(o, pose)])?;
+            let frame = renderer.render(&camera, &scene.lights)?;
+            let update = report.update_ms + frame.photons_ms;
+            if m == 0 {
+                first_update = update;
+            }
+            updates.push(update);
+            frames.push(frame.total_ms - frame.photons_ms);
+            retraced.push(report.rays_retraced as f64);
+            for (v, x) in stages.iter_mut().zip([
+                report.bvh_ms,
+                report.retrace_ms,
+                report.samples_ms,
+                report.index_ms,
+                frame.photons_ms,
+            ]) {
+                v.push(x);
+            }
+            rays_total = report.rays_total;
+        }
+        let (update_ms, frame_ms) = (median(updates), median(frames));
+        let [bvh_ms, retrace_ms, samples_ms, index_ms, photons_ms] = stages.map(median);
+        let rays_retraced = median(retraced) as usize;
+
+        // A full re-bake of the moved scene and its first frame.
+        let mut moved = scene.clone();
+        moved.set_pose(o, away)?;
+        let start = std::time::Instant::now();
+        let bvh = Bvh::build(&moved);
+        let rebaked = cache::Cache::bake(&moved, &bvh, &cache::BakeParams::paper(), &|_, _, _| {})?;
+        let rebake_ms = start.elapsed().as_secs_f64() * 1e3;
+        let mut fresh = render::Renderer::new(moved.clone(), bvh, rebaked, settings)?;
+        let rebake_frame_ms = fresh.render(&camera, &moved.lights)?.total_ms;
+        let total = update_ms + frame_ms;
+        let rebake_total = rebake_ms + rebake_frame_ms;
+        if options.json {
+            println!(
+                "{}",
+                serde_json::json!({
+                    "scene": label, "case": case, "object": object, "size": size, "threads": options.threads,
+                    "update_ms": update_ms, "first_update_ms": first_update, "frame_ms": frame_ms, "total_ms": total,
+                    "rays_retraced": rays_retraced, "rays_total": rays_total,
+                    "rebake_ms": rebake_ms, "rebake_frame_ms": rebake_frame_ms, "speedup": rebake_total / total,
+                    "bvh_ms": bvh_ms, "retrace_ms": retrace_ms, "samples_ms": samples_ms, "index_ms": index_ms, "photons_ms": photons_ms,
+                })
+            );
+        } else {
+            println!(
+                "scene {label}, {case}: update {update_ms:.1} ms (first {first_update:.1}) + frame {frame_ms:.1} ms = {total:.1} ms; \
+                 {rays_retraced} of {rays_total} gather rays re-traced ({:.1}%) | re-bake {rebake_ms:.0} ms + frame {rebake_frame_ms:.0} ms: {:.1}× slower",
+                100.0 * rays_retraced as f64 / rays_total.max(1) as f64,
+                rebake_total / total
+            );
+            println!(
+                "    update: BVH {bvh_ms:.1}, find + re-trace rays {retrace_ms:.1}, samples {samples_ms:.1}, index {index_ms:.1}, photons {photons_ms:.1} ms"
             );
         }
     }

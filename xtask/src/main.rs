@@ -2,7 +2,7 @@
 //!
 //! - `assets` — regenerates `assets/cornell-spheres.glb` and `assets/cornell-dragon.glb` from
 //!   the source data in `assets/source/`;
-//! - `bench rays|photons|cache|frames|lookups|view [--json]` — measured figures on the paper's
+//! - `bench rays|photons|cache|frames|lookups|area|move|view [--json]` — measured figures on the paper's
 //!   scenes (see `bench.rs`; `view` in `viewer.rs`);
 //! - `refs [--full] [--spp N] [--case PREFIX]`, `regress [--full] [--json]` — the regression suite (`tests/regress.rs`);
 //! - `report [--size N] [--ref-spp N]` — error against run time (`report.rs`), docs/REPORT.md;
@@ -93,7 +93,7 @@ fn run() -> Result<()> {
         _ => bail!(
             "usage: cargo xtask <command>\n\
              commands:\n  assets                 regenerate assets/*.glb from assets/source\n  \
-             bench rays|photons|cache|frames|lookups|area|view [--json]   measured figures on scenes a, b and c (view: a and b)\n  \
+             bench rays|photons|cache|frames|lookups|area|move|view [--json]   measured figures on scenes a, b and c (view: a and b)\n  \
              fuzz [--cases N] [--seed S]   mutated cache and .glb files (default 20000 cases per reader)\n  \
              stiff                  the stiff and extreme cases, pass/fail with what was measured\n  \
              refs [--full] [--spp N] [--case PREFIX]   path-traced references for the regression suite (assets/refs)\n  \

@@ -69,12 +69,23 @@ pub fn gather(scene: &Scene, bvh: &Bvh, site: &GatherSite, pattern: &GatherPatte
 
 /// The gather rays of one site: ray `i` is the same ray whenever it is asked for, so a move
 /// can re-trace some of a point's rays and keep the others.
-pub struct GatherRays {
+pub struct GatherRays<'a> {
     frame: Frame,
     site: GatherSite,
     pattern: GatherPattern,
     rotation: f32,
     seed: u32,
+    /// The pattern's local directions, when it is not rotated per point
+    /// ([`GatherPattern::local_directions`]): the same numbers, computed once.
+    local: Option<&'a [Vec3]>,
+}
+
+impl GatherPattern {
+    /// The local (z = normal) directions of an unrotated pattern, for [`GatherRays::with_table`]:
+    /// `None` for a rotated one (each point's differ).
+    pub fn local_directions(&self) -> Option<Vec<Vec3>> {
+        (!self.rotate).then(|| (0..self.n).map(|i| gather_direction_local(i, self.n, self.offset, 0.0)).collect())
+    }
 }
 
 /// What one gather ray found.
@@ -86,18 +97,42 @@ pub struct TracedRay {
     pub chain: Option<ChainRecord>,
 }
 
-impl GatherRays {
-    pub fn new(site: &GatherSite, pattern: &GatherPattern, seed: u32) -> GatherRays {
+impl<'a> GatherRays<'a> {
+    pub fn new(site: &GatherSite, pattern: &GatherPattern, seed: u32) -> GatherRays<'a> {
         let rotation = if pattern.rotate { Rng::for_index(ROTATION_STREAM, seed as u64).next_f32() } else { 0.0 };
-        GatherRays { frame: Frame::from_normal(site.shading_normal), site: *site, pattern: *pattern, rotation, seed }
+        GatherRays {
+            frame: Frame::from_normal(site.shading_normal),
+            site: *site,
+            pattern: *pattern,
+            rotation,
+            seed,
+            local: None,
+        }
+    }
+
+    /// [`GatherRays::new`] reading the pattern's directions from `table`
+    /// ([`GatherPattern::local_directions`] of the same pattern), if there is one.
+    pub fn with_table(
+        site: &GatherSite,
+        pattern: &GatherPattern,
+        seed: u32,
+        table: Option<&'a [Vec3]>,
+    ) -> GatherRays<'a> {
+        GatherRays {
+            local: table.filter(|t| t.len() == pattern.n as usize && !pattern.rotate),
+            ..GatherRays::new(site, pattern, seed)
+        }
     }
 
     /// Gather ray `i`, leaving the surface.
     #[inline]
     pub fn ray(&self, bvh: &Bvh, i: u32) -> Ray {
         let ng = self.site.geometric_normal;
-        let mut direction =
-            self.frame.to_world(gather_direction_local(i, self.pattern.n, self.pattern.offset, self.rotation));
+        let local = match self.local {
+            Some(table) => table[i as usize],
+            None => gather_direction_local(i, self.pattern.n, self.pattern.offset, self.rotation),
+        };
+        let mut direction = self.frame.to_world(local);
         // A direction above the shading hemisphere but below the geometric tangent plane
         // (possible where shading and geometric normals differ) is mirrored back above it.
         let below = direction.dot(ng);

@@ -2,9 +2,11 @@
 //! they ended, so after a move only the rays the move can have changed are traced again.
 //!
 //! A gather ray of a point that did not move is re-traced when
-//! - its stored segment (origin to its first surface, or to infinity for a miss) meets a
-//!   moved object's old box (its hit may be gone) or new box (it may be blocked now) —
-//!   for a ray whose hit is on a moved object the segment ends in its old box by definition;
+//! - its record's hit is on a moved object (the hit is gone or elsewhere; a ray whose
+//!   segment crossed the object without hitting it never met it);
+//! - or its stored segment (origin to its first surface, or to infinity for a miss) meets a
+//!   moved object's triangles at their new pose (it may be blocked now): the segment is
+//!   tested against the moved object's own BVH, for the rays whose line enters its new box;
 //! - or its record does not tell its segment: it went through mirrors or glass (the record
 //!   holds the chain's last surface, not its first), or, in a scene with specular surfaces,
 //!   it is a miss (which may be a chain that left the scene).
@@ -17,9 +19,9 @@
 //! [`Cache::regathered`] (all rays of all points traced again in the moved scene), bit for
 //! bit, which the tests check after sequences of moves.
 //!
-//! Candidates are found by testing every stored segment against the moved boxes, in
-//! parallel over points, with a whole point skipped when the boxes lie below its tangent
-//! plane: a linear pass that measured a few milliseconds on scene b (docs/CHOICES.md).
+//! Candidates are found by testing every stored segment, in parallel over points, a whole
+//! point skipped when the moved boxes lie below its tangent plane (docs/CHOICES.md has the
+//! measurements).
 
 use crate::gather::GatherRays;
 use crate::{Cache, CachePoint, ChainRecord, HitRecord, harmonic_mean_distance, point_site, samples};
@@ -41,8 +43,14 @@ pub struct ObjectMove {
 }
 
 /// What following a move did.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct MoveStats {
+    /// Finding the rays to trace again and tracing them, ms.
+    pub retrace_ms: f64,
+    /// Irradiance samples assigned anew, ms.
+    pub samples_ms: f64,
+    /// Candidate index and its packed blocks rebuilt, ms.
+    pub index_ms: f64,
     /// Gather rays traced again (all rays of moved points, the candidates of the others).
     pub rays_retraced: usize,
     pub rays_total: usize,
@@ -67,6 +75,7 @@ impl Cache {
     /// [`crate::Lighting`] of this cache must then be invalidated (the photon map changed
     /// too).
     pub fn follow_move(&mut self, scene: &Scene, bvh: &Bvh, moves: &[ObjectMove]) -> MoveStats {
+        let start = std::time::Instant::now();
         let n = self.params.gather_rays as usize;
         let mut moved_object = vec![false; scene.objects().len()];
         for m in moves {
@@ -76,6 +85,7 @@ impl Cache {
         let margin = 1e-5 * self.extent.max(scene.bounds().extent());
         let boxes: Vec<Bounds> =
             moves.iter().flat_map(|m| [m.old_bounds.grown(margin), m.new_bounds.grown(margin)]).collect();
+        let new_boxes: Vec<(usize, Bounds)> = moves.iter().map(|m| (m.object, m.new_bounds.grown(margin))).collect();
         let mut stats = MoveStats { rays_total: self.hits.len(), ..Default::default() };
 
         // Points on moved objects go with them.
@@ -89,13 +99,14 @@ impl Cache {
 
         let specular_misses = scene.has_specular();
         let params = self.placement_params();
+        let table = params.pattern.local_directions();
         let cache = &*self;
         let regathered: Vec<Option<Regathered>> = (0..cache.points.len())
             .into_par_iter()
             .map(|k| {
                 let point = &cache.points[k];
                 let site = point_site(scene, point);
-                let rays = GatherRays::new(&site, &params.pattern, point.gather_seed);
+                let rays = GatherRays::with_table(&site, &params.pattern, point.gather_seed, table.as_deref());
                 let hits = &cache.hits[k * n..(k + 1) * n];
                 let chains = cache.chains_of(k as u32);
                 let on_moved = moved_object[scene.object_of(point.triangle)];
@@ -110,12 +121,20 @@ impl Cache {
                     if !hit.is_miss() && moved_object[scene.object_of(hit.triangle)] {
                         return true;
                     }
-                    let entries: Vec<f32> = boxes.iter().filter_map(|b| slab_entry(b, ray)).collect();
-                    if entries.is_empty() {
-                        return false;
-                    }
-                    let end = if hit.is_miss() { f32::INFINITY } else { first_distance(scene, ray, hit) };
-                    entries.iter().any(|&t| t <= end)
+                    // Blocked now? Only rays whose line enters a moved object's new box can be.
+                    let mut end = None;
+                    new_boxes.iter().any(|&(object, ref b)| {
+                        if slab_entry(b, ray).is_none() {
+                            return false;
+                        }
+                        let end = *end.get_or_insert_with(|| {
+                            if hit.is_miss() { f32::INFINITY } else { first_distance(scene, ray, hit) }
+                        });
+                        // The closed segment: a new triangle exactly at the old hit's t may win
+                        // the tie.
+                        let segment = Ray { t_max: end.next_up(), ..*ray };
+                        bvh.occluded_by_object(object, &segment).unwrap_or(true)
+                    })
                 };
                 let retrace: Vec<bool> = if on_moved {
                     vec![true; n]
@@ -167,7 +186,8 @@ impl Cache {
             }
         }
         self.chains = chains;
-        self.rebuild_derived(scene);
+        stats.retrace_ms = start.elapsed().as_secs_f64() * 1e3;
+        (stats.samples_ms, stats.index_ms) = self.rebuild_derived(scene);
         stats
     }
 
@@ -196,11 +216,15 @@ impl Cache {
     }
 
     /// Samples, candidate index and packed blocks from the points and hits, as a bake makes
-    /// them (points added at render time are indexed like the others from now on).
-    fn rebuild_derived(&mut self, scene: &Scene) {
+    /// them (points added at render time are indexed like the others from now on). Returns
+    /// the ms the samples and the index took.
+    fn rebuild_derived(&mut self, scene: &Scene) -> (f64, f64) {
+        let start = std::time::Instant::now();
         let n = self.params.gather_rays as usize;
         let spacing = self.params.sample_spacing_fraction * self.extent;
         self.samples = samples::assign_samples(scene, &self.points, &mut self.hits, &self.chains, n, spacing);
+        let samples_ms = start.elapsed().as_secs_f64() * 1e3;
+        let start = std::time::Instant::now();
         let params = self.placement_params();
         let mut index = crate::empty_index(scene, &params);
         for (id, p) in self.points.iter().enumerate() {
@@ -211,6 +235,7 @@ impl Cache {
         (self.index, self.blocks, self.block_offsets) = (index, blocks, block_offsets);
         self.extra = Vec::new();
         self.sample_keys = None;
+        (samples_ms, start.elapsed().as_secs_f64() * 1e3)
     }
 }
 

@@ -11,7 +11,7 @@
 use crate::point::{CachePoint, ChainRecord, HitRecord, SamplePoint};
 use geometry::Scene;
 use glam::{IVec3, Vec3};
-use std::collections::HashMap;
+use rayon::prelude::*;
 
 fn normal_bucket(n: Vec3) -> u8 {
     let a = n.abs();
@@ -25,10 +25,13 @@ fn normal_bucket(n: Vec3) -> u8 {
     axis * 2 + (n[axis as usize] < 0.0) as u8
 }
 
-/// Which sample serves each (cube, normal direction) key.
-pub type SampleKeys = HashMap<(IVec3, u8), u32>;
+/// A sample's key: the cube of side `spacing` a hit lies in, and its normal's direction.
+pub type SampleKey = (IVec3, u8);
 
-fn key(position: Vec3, normal: Vec3, spacing: f32) -> (IVec3, u8) {
+/// Which sample serves each key.
+pub type SampleKeys = ahash::AHashMap<SampleKey, u32>;
+
+fn key(position: Vec3, normal: Vec3, spacing: f32) -> SampleKey {
     ((position / spacing).floor().as_ivec3(), normal_bucket(normal))
 }
 
@@ -68,26 +71,39 @@ pub fn assign_samples_to(
     samples: &mut Vec<SamplePoint>,
 ) {
     let (first_hit, chains) = chains;
-    let mut chain = chains.iter().peekable();
-    for (j, (point, point_hits)) in points.iter().zip(hits.chunks_mut(gather_rays)).enumerate() {
-        for (i, hit) in point_hits.iter_mut().enumerate() {
-            let index = first_hit + (j * gather_rays + i) as u32;
-            let via = chain.next_if(|c| c.hit == index);
-            if hit.is_miss() {
-                hit.sample = HitRecord::MISS;
-                continue;
-            }
-            let (b1, b2) = hit.barycentrics();
-            let at = scene.surface_point(hit.triangle, b1, b2);
-            let front = match via {
-                Some(c) => c.front != 0,
-                None => at.geometric_normal.dot(point.position() - at.position) >= 0.0,
+    // Each hit's key and the surface it reads (the bulk of the work) in parallel, a chunk at
+    // a time (bounded memory); then the first hit of each key, in (point, ray) order, becomes
+    // its sample.
+    const CHUNK: usize = 1 << 16;
+    for (c, chunk) in hits.chunks_mut(CHUNK).enumerate() {
+        let keyed: Vec<Option<(SampleKey, Vec3, Vec3)>> = chunk
+            .par_iter()
+            .enumerate()
+            .map(|(j, hit)| {
+                if hit.is_miss() {
+                    return None;
+                }
+                let j = c * CHUNK + j;
+                let index = first_hit + j as u32;
+                let point = &points[j / gather_rays];
+                let (b1, b2) = hit.barycentrics();
+                let at = scene.surface_point(hit.triangle, b1, b2);
+                let front = match chains.binary_search_by_key(&index, |c| c.hit) {
+                    Ok(c) => chains[c].front != 0,
+                    Err(_) => at.geometric_normal.dot(point.position() - at.position) >= 0.0,
+                };
+                let normal = if front { at.geometric_normal } else { -at.geometric_normal };
+                Some((key(at.position, normal, spacing), at.position, normal))
+            })
+            .collect();
+        for (hit, keyed) in chunk.iter_mut().zip(keyed) {
+            hit.sample = match keyed {
+                None => HitRecord::MISS,
+                Some((k, position, normal)) => *keys.entry(k).or_insert_with(|| {
+                    samples.push(SamplePoint { position: position.to_array(), normal: normal.to_array() });
+                    samples.len() as u32 - 1
+                }),
             };
-            let normal = if front { at.geometric_normal } else { -at.geometric_normal };
-            hit.sample = *keys.entry(key(at.position, normal, spacing)).or_insert_with(|| {
-                samples.push(SamplePoint { position: at.position.to_array(), normal: normal.to_array() });
-                samples.len() as u32 - 1
-            });
         }
     }
 }

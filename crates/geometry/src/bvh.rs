@@ -107,7 +107,8 @@ pub fn padded_aabb(vertices: &TriangleVertices, floor: f32) -> Aabb {
 /// The scene's BVH, in groups: at first one BVH over every triangle (a scene at rest pays
 /// nothing for being made of objects); an object that moves gets a BVH of its own, built once
 /// at the pose it moved to, and leaves the first group (its triangles there are skipped, not
-/// rebuilt). With more than one group, a top-level BVH over the groups' boxes is rebuilt at
+/// rebuilt, in a large scene; in a small one the first group is built again without it).
+/// With more than one group, a top-level BVH over the groups' boxes is rebuilt at
 /// every move ([`Bvh::set_pose`]): a move costs the top level only, plus one build of the
 /// object's BVH the first time it moves.
 ///
@@ -134,6 +135,8 @@ pub struct Bvh {
     ids: Vec<TriangleId>,
     /// Absolute part of the ray-origin offset, m: 2^-18 × the scene extent.
     offset_floor: f32,
+    /// [`REBUILD_FIRST_GROUP_UP_TO`] (tests lower it to exercise the flags).
+    rebuild_up_to: usize,
     build_time: Duration,
 }
 
@@ -147,6 +150,11 @@ struct Group {
     /// World box of its triangles (those still in it).
     bounds: Bounds,
 }
+
+/// The first group is built again without an object that leaves it when at most this many
+/// triangles stay (a build of ~0.6 µs per triangle here); above, the object's triangles are
+/// skipped in it instead.
+pub const REBUILD_FIRST_GROUP_UP_TO: usize = 250_000;
 
 /// How far behind its origin a ray's BVH traversal starts, m: twice obvhs' node-test cut-off
 /// of t = 1e-4 (pitfall 5 in the module doc).
@@ -182,6 +190,7 @@ impl Bvh {
             triangles: Vec::new(),
             ids: Vec::new(),
             offset_floor: extent * OFFSET_RELATIVE,
+            rebuild_up_to: REBUILD_FIRST_GROUP_UP_TO,
             build_time: Duration::default(),
         };
         bvh.add_group(scene, 0..scene.n_triangles() as u32, params, pad);
@@ -235,19 +244,10 @@ impl Bvh {
         let start = std::time::Instant::now();
         let o = &scene.objects()[object];
         if self.group_of[object] == 0 {
-            let first = &self.groups[0];
-            let range = first.first as usize..first.first as usize + first.cwbvh.primitive_indices.len();
-            if self.left_first_group.is_empty() {
-                self.left_first_group = vec![false; range.len()];
-            }
-            for (left, id) in self.left_first_group.iter_mut().zip(&self.ids[range]) {
-                *left |= o.triangles.contains(id);
-            }
             self.group_of[object] = self.groups.len() as u32;
             self.built_at[object] = o.pose;
             self.add_group(scene, o.triangles.clone(), build_params(), true);
-            let stayed = scene.objects().iter().enumerate().filter(|&(i, _)| self.group_of[i] == 0);
-            self.groups[0].bounds = stayed.fold(Bounds::EMPTY, |b, (_, o)| b.union(&o.bounds));
+            self.leave_first_group(scene, object);
         } else {
             let group = &mut self.groups[self.group_of[object] as usize];
             let range = group.first as usize..group.first as usize + group.cwbvh.primitive_indices.len();
@@ -260,6 +260,57 @@ impl Bvh {
         }
         self.build_top();
         self.build_time = start.elapsed();
+    }
+
+    /// Takes `object` (just given a group of its own) out of the first group: the first
+    /// group is built again without it when that is cheap (at most
+    /// [`REBUILD_FIRST_GROUP_UP_TO`] triangles stay in it), else its triangles there are
+    /// flagged and skipped (rays crossing where it was then visit its old nodes for
+    /// nothing).
+    fn leave_first_group(&mut self, scene: &Scene, object: usize) {
+        let first = &self.groups[0];
+        let range = first.first as usize..first.first as usize + first.cwbvh.primitive_indices.len();
+        let staying: Vec<u32> = self.ids[range.clone()]
+            .iter()
+            .enumerate()
+            .filter(|&(p, &id)| {
+                !scene.objects()[object].triangles.contains(&id) && self.left_first_group.get(p).is_none_or(|l| !l)
+            })
+            .map(|(_, &id)| id)
+            .collect();
+        if staying.len() <= self.rebuild_up_to {
+            // Rebuilt over the triangles that stay, at the current world positions.
+            let vertices: Vec<TriangleVertices> = staying.iter().map(|&t| scene.vertices(t).map(Vec3A::from)).collect();
+            let boxes: Vec<PaddedBox> =
+                vertices.iter().map(|v| PaddedBox(padded_aabb(v, self.offset_floor * 0.25))).collect();
+            let cwbvh = if boxes.is_empty() {
+                CwBvh::default()
+            } else {
+                obvhs::cwbvh::builder::build_cwbvh(&boxes, build_params(), &mut Duration::default())
+            };
+            let n_old = range.len();
+            let ids: Vec<TriangleId> = cwbvh.primitive_indices.iter().map(|&p| staying[p as usize]).collect();
+            let triangles: Vec<TriangleVertices> =
+                cwbvh.primitive_indices.iter().map(|&p| vertices[p as usize]).collect();
+            // The first group's primitives are at the front: replace them, shift the others.
+            let shift = n_old as i64 - ids.len() as i64;
+            self.ids.splice(range.clone(), ids);
+            self.triangles.splice(range, triangles);
+            for g in &mut self.groups[1..] {
+                g.first = (g.first as i64 - shift) as u32;
+            }
+            self.groups[0].cwbvh = cwbvh;
+            self.left_first_group = Vec::new();
+        } else {
+            if self.left_first_group.is_empty() {
+                self.left_first_group = vec![false; range.len()];
+            }
+            for (left, id) in self.left_first_group.iter_mut().zip(&self.ids[range]) {
+                *left |= scene.objects()[object].triangles.contains(id);
+            }
+        }
+        let stayed = scene.objects().iter().enumerate().filter(|&(i, _)| self.group_of[i] == 0);
+        self.groups[0].bounds = stayed.fold(Bounds::EMPTY, |b, (_, o)| b.union(&o.bounds));
     }
 
     /// The ray as obvhs traverses it: started [`TRAVERSAL_BACKOFF`] behind the real origin
@@ -341,6 +392,14 @@ impl Bvh {
             }
         );
         (occluded, visits)
+    }
+
+    /// Whether the ray meets a triangle of object `object` with `0 < t < ray.t_max` — the
+    /// same test as [`Bvh::occluded`] on that object's triangles alone. `None` while the
+    /// object has no BVH of its own (it has not moved since the build).
+    pub fn occluded_by_object(&self, object: usize, ray: &Ray) -> Option<bool> {
+        let g = *self.group_of.get(object)? as usize;
+        (g != 0).then(|| self.group_occluded::<false>(g, ray, &WatertightRay::new(ray), &mut 0))
     }
 
     /// The primitives of group `g` that have left it (empty: none).
@@ -745,10 +804,12 @@ mod tests {
         /// Two levels, objects moved after the build (their BVHs at the rest pose): the hits
         /// are brute force's bit for bit, occlusion too.
         #[test]
-        fn moved_objects_hit_as_brute_force(seed in any::<u64>(), n in 1usize..200, k in 1usize..6) {
+        fn moved_objects_hit_as_brute_force(seed in any::<u64>(), n in 1usize..200, k in 1usize..6, rebuild in any::<bool>()) {
             let rest = posed_soup(seed, n, k);
             let mut scene = rest.clone();
             let mut bvh = Bvh::build(&scene);
+            // Both ways of leaving the first group: rebuilt, or flagged.
+            bvh.rebuild_up_to = if rebuild { usize::MAX } else { 0 };
             let mut rng = Rng::for_index(seed, 9);
             for round in 0..3 {
                 if round > 0 {

@@ -163,7 +163,12 @@ pub struct MoveReport {
     pub points_touched: usize,
     /// The scene's, BVH's and cache's update, ms (the photon map is rebuilt in the frame).
     pub update_ms: f64,
+    /// Of which: the BVH; finding and re-tracing gather rays; the irradiance samples; the
+    /// candidate index.
     pub bvh_ms: f64,
+    pub retrace_ms: f64,
+    pub samples_ms: f64,
+    pub index_ms: f64,
 }
 
 /// Why a renderer cannot be made or a frame not rendered.
@@ -443,6 +448,8 @@ impl Renderer {
             report.rays_total = stats.rays_total;
             report.points_moved = stats.points_moved;
             report.points_touched = stats.points_touched;
+            (report.retrace_ms, report.samples_ms, report.index_ms) =
+                (stats.retrace_ms, stats.samples_ms, stats.index_ms);
             self.lighting = Lighting::new(&self.cache);
             if emissive_moved {
                 self.area_lights = AreaLights::new(&self.scene);

@@ -37,14 +37,18 @@ enum Command {
         #[command(flatten)]
         render: RenderArgs,
         /// A JSON shots file (see docs/SHOTS.md).
-        #[arg(long, conflicts_with_all = ["orbit_camera", "orbit_light"])]
+        #[arg(long, conflicts_with_all = ["orbit_camera", "orbit_light", "orbit_object"])]
         shots: Option<PathBuf>,
         /// N frames of the camera swinging around the scene.
-        #[arg(long, conflicts_with = "orbit_light")]
+        #[arg(long, conflicts_with_all = ["orbit_light", "orbit_object"])]
         orbit_camera: Option<usize>,
         /// N frames of a point light circling in the scene.
-        #[arg(long)]
+        #[arg(long, conflicts_with = "orbit_object")]
         orbit_light: Option<usize>,
+        /// N frames of object NAME (its glTF node's name, or its index) turning once about its
+        /// vertical axis, as on a turntable.
+        #[arg(long, num_args = 2, value_names = ["NAME", "N"])]
+        orbit_object: Option<Vec<String>>,
         /// Write per-frame statistics as JSON here.
         #[arg(long)]
         stats: Option<PathBuf>,
@@ -185,8 +189,9 @@ fn main() {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Bake { scene, out, bake } => bake_command(&scene, &out, &bake),
-        Command::Render { scene, cache, render, shots, orbit_camera, orbit_light, stats } => {
-            render_command(&scene, &cache, &render, shots.as_deref(), orbit_camera, orbit_light, stats.as_deref())
+        Command::Render { scene, cache, render, shots, orbit_camera, orbit_light, orbit_object, stats } => {
+            let orbits = Orbits { camera: orbit_camera, light: orbit_light, object: orbit_object };
+            render_command(&scene, &cache, &render, shots.as_deref(), &orbits, stats.as_deref())
         }
         Command::View { scene, cache, view } => view_command(&scene, &cache, &view),
         Command::Info { file } => info_command(&file),
@@ -387,6 +392,16 @@ fn render_shots(
     let mut fixed = None;
     for (i, shot) in shots.frames.iter().enumerate() {
         shot.apply(i, &mut camera, &mut lights)?;
+        if !shot.objects.is_empty() {
+            let mut poses = renderer.scene().poses();
+            shot.apply_objects(i, renderer.scene(), &mut poses)?;
+            let moved: Vec<(usize, geometry::Pose)> = poses
+                .into_iter()
+                .enumerate()
+                .filter(|(o, pose)| renderer.scene().objects()[*o].pose != *pose)
+                .collect();
+            renderer.move_objects(&moved)?;
+        }
         let mut stats = renderer.render(&camera, &lights)?;
         if let Some(spp) = spp {
             stats.refine_ms = renderer.refine_to(spp);
@@ -449,23 +464,44 @@ fn print_frame(s: &FrameStats) {
     );
 }
 
+/// `relume render`'s generated shots.
+struct Orbits {
+    camera: Option<usize>,
+    light: Option<usize>,
+    /// NAME and N.
+    object: Option<Vec<String>>,
+}
+
 fn render_command(
     spec: &str,
     cache_path: &Path,
     args: &RenderArgs,
     shots_path: Option<&Path>,
-    orbit_camera: Option<usize>,
-    orbit_light: Option<usize>,
+    orbits: &Orbits,
     stats_path: Option<&Path>,
 ) -> Result<()> {
     let settings = settings(args)?;
     let exposure = exposure(args)?;
     let scene = load_scene(spec)?;
+    let (orbit_camera, orbit_light) = (orbits.camera, orbits.light);
     let shots = match (shots_path, orbit_camera, orbit_light) {
         (Some(path), _, _) => {
             let text =
                 std::fs::read_to_string(path).with_context(|| format!("cannot read shots file {}", path.display()))?;
             Shots::parse(&text).with_context(|| format!("shots file {}", path.display()))?
+        }
+        (None, None, None) if orbits.object.is_some() => {
+            let [name, n] = orbits.object.as_deref().unwrap_or_default() else {
+                bail!("--orbit-object needs NAME and N");
+            };
+            let n: usize = n.parse().map_err(|_| anyhow::anyhow!("--orbit-object {name} {n}: N must be a number"))?;
+            Shots::orbit_object(&scene, name, n).ok_or_else(|| {
+                let names: Vec<&str> = scene.objects().iter().map(|o| o.name.as_str()).collect();
+                anyhow::anyhow!(
+                    "--orbit-object: the scene has no object \"{name}\" (its objects: {})",
+                    names.join(", ")
+                )
+            })?
         }
         (None, Some(n), _) => Shots::orbit_camera(&scene, &initial_camera(&scene), n),
         (None, None, Some(n)) => Shots::orbit_light(&scene, n),
@@ -589,9 +625,20 @@ fn demo_command(spec: &str, out: &Path, frames: usize, size: &str) -> Result<()>
             c.target = (camera.eye + camera.forward).to_array();
             c
         }),
-        lights: Vec::new(),
+        ..Default::default()
     });
     shots.frames.extend(light_moves.frames[1..].iter().cloned());
+    // Then the scene's last object (scene a's front sphere) slides aside and back.
+    let objects = renderer.scene().objects();
+    if objects.len() > 1 {
+        let (o, pose) = (objects.len() - 1, objects[objects.len() - 1].pose);
+        let step = 0.1 * renderer.scene().bounds().extent();
+        for x in [0.5 * step, step, 0.0] {
+            let translation = (pose.translation + glam::Vec3::new(x, 0.0, 0.0)).to_array();
+            let spec = render::ObjectSpec { index: Some(o), translation: Some(translation), ..Default::default() };
+            shots.frames.push(render::Shot { objects: vec![spec], ..Default::default() });
+        }
+    }
     print_frame_header();
     let stats = render_shots(&mut renderer, &shots, out, "demo", false, Exposure::Auto, None)?;
 
@@ -624,6 +671,18 @@ fn demo_command(spec: &str, out: &Path, frames: usize, size: &str) -> Result<()>
         renderer.cache().gather_rays(),
         stats.last().map_or(0, |s| s.photons_stored)
     );
+    let moves: Vec<&FrameStats> = stats.iter().filter(|s| s.moved.is_some()).collect();
+    if !moves.is_empty() {
+        let moved: Vec<render::MoveReport> = moves.iter().filter_map(|s| s.moved).collect();
+        println!(
+            "object moves ({}: \"{}\"): update {:.1} ms + frame {:.1} ms, {:.1}% of the gather rays traced again",
+            moves.len(),
+            renderer.scene().objects().last().map_or("", |o| o.name.as_str()),
+            mean(moved.iter().map(|m| m.update_ms)),
+            mean(moves.iter().map(|s| s.total_ms)),
+            100.0 * mean(moved.iter().map(|m| m.rays_retraced as f64 / m.rays_total.max(1) as f64)),
+        );
+    }
     println!("wrote {} frames to {}", stats.len(), out.display());
     Ok(())
 }

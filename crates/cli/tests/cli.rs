@@ -66,6 +66,29 @@ fn bake_info_render_round_trip() {
     }
     let json = std::fs::read_to_string(&stats).unwrap();
     assert!(json.contains("\"change\": \"lights\""), "{json}");
+    // The front sphere on a turntable: object moves, reported.
+    let out = relume(&[
+        "render",
+        "builtin:cornell-spheres",
+        "--cache",
+        path(&cache),
+        "--size",
+        "48x32",
+        "--orbit-object",
+        "front sphere",
+        "2",
+        "--out",
+        path(&frames),
+        "--stats",
+        path(&stats),
+        "--photons",
+        "5000",
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let json = std::fs::read_to_string(&stats).unwrap();
+    assert!(json.contains("\"change\": \"objects\"") && json.contains("\"rays_retraced\""), "{json}");
+    let out = relume(&["render", "builtin:cornell-spheres", "--cache", path(&cache), "--orbit-object", "chair", "2"]);
+    fails_with(&out, &["no object \"chair\"", "front sphere"]);
     std::fs::remove_dir_all(&dir).unwrap();
 }
 

@@ -26,7 +26,7 @@ pub mod shots;
 
 pub use gbuffer::{GBuffer, GPixel, Surface};
 pub use image_out::{Exposure, Image};
-pub use shots::{Shot, Shots, ShotsError};
+pub use shots::{ObjectSpec, Shot, Shots, ShotsError};
 
 use area::AreaLights;
 use cache::{Cache, GatherSite, Lighting};

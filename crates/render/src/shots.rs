@@ -19,6 +19,32 @@ pub struct Shot {
     pub camera: Option<CameraSpec>,
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub lights: Vec<LightSpec>,
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub objects: Vec<ObjectSpec>,
+}
+
+/// An object to place (by `name` — its glTF node's — or `index`): its pose in the world, as
+/// glTF's node transform; what is omitted stays as it was.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ObjectSpec {
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub name: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub index: Option<usize>,
+    /// m.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub translation: Option<[f32; 3]>,
+    /// Unit quaternion (x, y, z, w), as glTF writes it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rotation: Option<[f32; 4]>,
+    /// The rotation as yaw (about +Y), pitch (about +X) and roll (about +Z), degrees, applied
+    /// roll first: R = R_y(yaw) · R_x(pitch) · R_z(roll). Not with `rotation`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub yaw_pitch_roll_deg: Option<[f32; 3]>,
+    /// Uniform scale.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub scale: Option<f32>,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -155,7 +181,7 @@ impl Shots {
                         up: start.up.to_array(),
                         fov_deg: Some(start.yfov.to_degrees()),
                     }),
-                    lights: Vec::new(),
+                    ..Default::default()
                 }
             })
             .collect();
@@ -188,10 +214,26 @@ impl Shots {
                         ..Default::default()
                     },
                 };
-                Shot { camera: None, lights: vec![spec] }
+                Shot { lights: vec![spec], ..Default::default() }
             })
             .collect();
         Shots { frames }
+    }
+
+    /// `n` frames of an object turning once about its vertical axis (a turntable), from its
+    /// current pose; `None` when the scene has no object `object` (a name or an index).
+    pub fn orbit_object(scene: &geometry::Scene, object: &str, n: usize) -> Option<Shots> {
+        let o = scene.find_object(object)?;
+        let pose = scene.objects()[o].pose;
+        let frames = (0..n)
+            .map(|i| {
+                let turn = glam::Quat::from_rotation_y(2.0 * std::f32::consts::PI * i as f32 / n.max(1) as f32);
+                let rotation = (turn * pose.rotation).normalize();
+                let spec = ObjectSpec { index: Some(o), rotation: Some(rotation.to_array()), ..Default::default() };
+                Shot { objects: vec![spec], ..Default::default() }
+            })
+            .collect();
+        Some(Shots { frames })
     }
 
     pub fn to_json(&self) -> String {
@@ -241,7 +283,70 @@ impl Shot {
             .enumerate()
             .map(|(i, light)| LightSpec { index: (i < n_scene_lights).then_some(i), ..LightSpec::describe(light) })
             .collect();
-        Shot { camera: Some(camera), lights }
+        Shot { camera: Some(camera), lights, objects: Vec::new() }
+    }
+
+    /// Applies this frame's object placements to `poses` (one per object of `scene`, the
+    /// current ones): the objects it names get their new poses, validated.
+    pub fn apply_objects(
+        &self,
+        frame: usize,
+        scene: &geometry::Scene,
+        poses: &mut [geometry::Pose],
+    ) -> Result<(), ShotsError> {
+        let error = |message: String| ShotsError::Frame { frame, message };
+        for spec in &self.objects {
+            let o = match (&spec.name, spec.index) {
+                (_, Some(i)) if i < scene.objects().len() => i,
+                (_, Some(i)) => {
+                    return Err(error(format!(
+                        "object index {i} does not exist (the scene has {} objects)",
+                        scene.objects().len()
+                    )));
+                }
+                (Some(name), None) => scene.find_object(name).ok_or_else(|| {
+                    let names: Vec<&str> = scene.objects().iter().map(|o| o.name.as_str()).collect();
+                    error(format!("no object \"{name}\" (the scene's objects: {})", names.join(", ")))
+                })?,
+                (None, None) => return Err(error("an object needs a name or an index".into())),
+            };
+            let name = &scene.objects()[o].name;
+            let mut pose = poses[o];
+            if let Some(t) = spec.translation {
+                pose.translation =
+                    finite(t).ok_or_else(|| error(format!("object \"{name}\": translation is not finite")))?;
+            }
+            match (spec.rotation, spec.yaw_pitch_roll_deg) {
+                (Some(_), Some(_)) => {
+                    return Err(error(format!("object \"{name}\": give rotation or yaw_pitch_roll_deg, not both")));
+                }
+                (Some(q), None) => {
+                    let q = glam::Quat::from_array(q);
+                    if !q.is_finite() || q.length() < 1e-6 {
+                        return Err(error(format!("object \"{name}\": rotation must be a finite non-zero quaternion")));
+                    }
+                    pose.rotation = q.normalize();
+                }
+                (None, Some([yaw, pitch, roll])) => {
+                    if !(yaw.is_finite() && pitch.is_finite() && roll.is_finite()) {
+                        return Err(error(format!("object \"{name}\": yaw_pitch_roll_deg is not finite")));
+                    }
+                    pose.rotation = glam::Quat::from_euler(
+                        glam::EulerRot::YXZ,
+                        yaw.to_radians(),
+                        pitch.to_radians(),
+                        roll.to_radians(),
+                    );
+                }
+                (None, None) => {}
+            }
+            if let Some(scale) = spec.scale {
+                pose.scale = scale;
+            }
+            poses[o] = geometry::Pose::new(pose.translation, pose.rotation, pose.scale)
+                .map_err(|e| error(format!("object \"{name}\": {e}")))?;
+        }
+        Ok(())
     }
 
     /// Applies this frame's changes to the current camera and lights.
@@ -401,6 +506,48 @@ mod tests {
         assert_eq!(lights[0].position(), Some(Vec3::new(0.5, 0.2, 0.3)));
         // Round trip through JSON.
         assert_eq!(Shots::parse(&shots.to_json()).unwrap(), shots);
+    }
+
+    #[test]
+    fn objects_are_placed_by_name_or_index_and_checked() {
+        let scene = geometry::builtin_scene("cornell-spheres").unwrap();
+        let shots = Shots::parse(
+            r#"{ "frames": [
+                { "objects": [ { "name": "front sphere", "translation": [0.2, 0.1, 0.2], "yaw_pitch_roll_deg": [90, 0, 0] } ] },
+                { "objects": [ { "index": 1, "rotation": [0, 0, 0, 2], "scale": 0.5 } ] }
+            ] }"#,
+        )
+        .unwrap();
+        let mut poses = scene.poses();
+        shots.frames[0].apply_objects(0, &scene, &mut poses).unwrap();
+        let front = scene.find_object("front sphere").unwrap();
+        assert_eq!(poses[front].translation, Vec3::new(0.2, 0.1, 0.2));
+        // Yaw 90° about +Y takes +Z to +X.
+        assert!((poses[front].rotation * Vec3::Z - Vec3::X).length() < 1e-6);
+        shots.frames[1].apply_objects(1, &scene, &mut poses).unwrap();
+        assert_eq!((poses[1].rotation, poses[1].scale), (glam::Quat::IDENTITY, 0.5));
+        assert_eq!(Shots::parse(&shots.to_json()).unwrap(), shots);
+
+        let bad = |json: &str| {
+            let shot: Shot = serde_json::from_str(json).unwrap();
+            shot.apply_objects(3, &scene, &mut scene.poses()).unwrap_err().to_string()
+        };
+        assert!(
+            bad(r#"{ "objects": [ { "name": "chair" } ] }"#)
+                .contains("no object \"chair\" (the scene's objects: box, light")
+        );
+        assert!(bad(r#"{ "objects": [ { "index": 9 } ] }"#).contains("object index 9 does not exist"));
+        assert!(bad(r#"{ "objects": [ { "index": 0, "scale": 0 } ] }"#).starts_with("frame 3: object \"box\""));
+        assert!(
+            bad(r#"{ "objects": [ { "index": 0, "rotation": [0, 0, 0, 1], "yaw_pitch_roll_deg": [1, 2, 3] } ] }"#)
+                .contains("not both")
+        );
+        // A turntable: whole turns about +Y, the first frame at the current pose.
+        let turntable = Shots::orbit_object(&scene, "front sphere", 4).unwrap();
+        let mut poses = scene.poses();
+        turntable.frames[1].apply_objects(1, &scene, &mut poses).unwrap();
+        assert!((poses[front].rotation * Vec3::X - -Vec3::Z).length() < 1e-6);
+        assert!(Shots::orbit_object(&scene, "chair", 4).is_none());
     }
 
     #[test]

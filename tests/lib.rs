@@ -9,7 +9,7 @@ use render::{RenderSettings, Renderer};
 /// Scene a with a point light "bulb" added.
 pub fn scene_a_with_bulb(position: Vec3) -> Scene {
     let mut scene = geometry::builtin_scene("cornell-spheres").unwrap();
-    scene.lights.push(render::shots::bulb(position));
+    scene.add_light(render::shots::bulb(position)).expect("a valid light");
     scene
 }
 

@@ -23,48 +23,89 @@ pub const FULL_SIZE: u32 = 512;
 /// image of a bulb in scene c lacks the bulb's caustics and everything they light, which
 /// photon mapping has — ours came out 4.8 % brighter than it there, and within 0.2 % with the
 /// Cornell area light alone. A light move in c waits for moving area lights (issue 13).
+///
+/// A case with `object` moves that object after the first frame (the cache follows the move);
+/// its `fresh` twin bakes the moved scene instead, for the comparison: the same reference.
 #[derive(Clone, Copy, Debug)]
 pub struct RegressCase {
     pub name: &'static str,
     pub scene: &'static str,
     pub bulb: Option<Vec3>,
     pub moved_from: Option<Vec3>,
+    pub object: Option<ObjectMove>,
+    /// Baked in the moved scene (not moved after the bake).
+    pub fresh: bool,
+}
+
+/// An object of a case's scene moved by `by`, m.
+#[derive(Clone, Copy, Debug)]
+pub struct ObjectMove {
+    pub object: &'static str,
+    pub by: Vec3,
 }
 
 const REST: Vec3 = Vec3::new(0.278, 0.40, 0.28);
 const MOVED: Vec3 = Vec3::new(0.15, 0.35, 0.40);
 
 pub fn cases() -> Vec<RegressCase> {
+    let case =
+        |name, scene, bulb, moved_from| RegressCase { name, scene, bulb, moved_from, object: None, fresh: false };
+    let object_move = |name, scene, object, by: [f32; 3], fresh| RegressCase {
+        object: Some(ObjectMove { object, by: Vec3::from(by) }),
+        fresh,
+        ..case(name, scene, Some(REST), None)
+    };
     vec![
-        RegressCase { name: "a-rest", scene: "cornell-spheres", bulb: Some(REST), moved_from: None },
-        RegressCase { name: "a-moved", scene: "cornell-spheres", bulb: Some(MOVED), moved_from: Some(REST) },
-        RegressCase { name: "b-rest", scene: "cornell-dragon", bulb: Some(REST), moved_from: None },
-        RegressCase { name: "b-moved", scene: "cornell-dragon", bulb: Some(MOVED), moved_from: Some(REST) },
-        RegressCase { name: "c-rest", scene: "cornell-specular", bulb: None, moved_from: None },
+        case("a-rest", "cornell-spheres", Some(REST), None),
+        case("a-moved", "cornell-spheres", Some(MOVED), Some(REST)),
+        object_move("a-sphere", "cornell-spheres", "front sphere", [0.1, 0.0, 0.0], false),
+        object_move("a-sphere-fresh", "cornell-spheres", "front sphere", [0.1, 0.0, 0.0], true),
+        case("b-rest", "cornell-dragon", Some(REST), None),
+        case("b-moved", "cornell-dragon", Some(MOVED), Some(REST)),
+        object_move("b-dragon", "cornell-dragon", "dragon", [0.1, 0.0, 0.0], false),
+        object_move("b-dragon-fresh", "cornell-dragon", "dragon", [0.1, 0.0, 0.0], true),
+        object_move("b-panel", "cornell-dragon", "light", [0.1, 0.0, 0.0], false),
+        object_move("b-panel-fresh", "cornell-dragon", "light", [0.1, 0.0, 0.0], true),
+        case("c-rest", "cornell-specular", None, None),
     ]
 }
 
-/// The scene of a case with its bulb at `position`, if any (the Cornell area light stays on).
+/// The scene of a case with its bulb at `position`, if any (the Cornell area light stays on),
+/// its objects at rest.
 pub fn case_scene(case: &RegressCase, position: Option<Vec3>) -> Scene {
     let mut scene = geometry::builtin_scene(case.scene).expect("built-in scene");
-    scene.lights.extend(position.map(render::shots::bulb));
+    if let Some(position) = position {
+        scene.add_light(render::shots::bulb(position)).expect("a valid bulb");
+    }
     scene
+}
+
+/// The object a case moves and its pose after the move, in `scene`.
+pub fn moved_pose(case: &RegressCase, scene: &Scene) -> Option<(usize, geometry::Pose)> {
+    let m = case.object?;
+    let o = scene.find_object(m.object).expect("the case's object exists");
+    let pose = scene.objects()[o].pose;
+    Some((o, geometry::Pose { translation: pose.translation + m.by, ..pose }))
 }
 
 pub fn refs_dir() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets/refs")
 }
 
+/// A fresh twin shares its case's reference.
 pub fn reference_path(case: &RegressCase, size: u32) -> PathBuf {
-    refs_dir().join(format!("{}-{size}.exr", case.name))
+    refs_dir().join(format!("{}-{size}.exr", case.name.trim_end_matches("-fresh")))
 }
 
-/// The path-traced reference of a case.
+/// The path-traced reference of a case (of the scene after its moves).
 pub fn render_reference(case: &RegressCase, size: u32, spp: u32) -> Image {
-    let scene = case_scene(case, case.bulb);
+    let mut scene = case_scene(case, case.bulb);
+    if let Some((o, pose)) = moved_pose(case, &scene) {
+        scene.set_pose(o, pose).expect("a valid pose");
+    }
     let bvh = Bvh::build(&scene);
     let mut estimate = Progressive::new(size, size);
-    estimate.refine(&scene, &bvh, &scene.cameras[0], &PathSettings::default(), spp);
+    estimate.refine(&scene, scene.lights(), &bvh, &scene.cameras[0], &PathSettings::default(), spp);
     estimate.image()
 }
 
@@ -114,20 +155,36 @@ pub const EMITTER_MARGIN: usize = 4;
 /// Our frame of a case: bake (the paper's parameters), render; a moved case renders at
 /// the rest position first, then relights; then refines as `rest` says.
 pub fn render_ours(case: &RegressCase, size: u32, rest: Rest) -> Frame {
-    let scene = case_scene(case, case.moved_from.or(case.bulb));
+    let mut scene = case_scene(case, case.moved_from.or(case.bulb));
+    let moved = moved_pose(case, &scene);
+    if case.fresh
+        && let Some((o, pose)) = moved
+    {
+        scene.set_pose(o, pose).expect("a valid pose");
+    }
     let bvh = Bvh::build(&scene);
     let cache = Cache::bake(&scene, &bvh, &BakeParams::paper(), &|_, _, _| {}).expect("bake");
     let settings = RenderSettings { width: size, height: size, ..Default::default() };
     let camera = scene.cameras[0].clone();
     let mut renderer = Renderer::new(scene.clone(), bvh, cache, settings).expect("renderer");
-    let mut stats = renderer.render(&camera, &scene.lights).expect("frame");
+    let mut stats = renderer.render(&camera, scene.lights()).expect("frame");
     if case.moved_from.is_some() {
         // At rest before the light moves (the area light's sub-frames are kept).
         if let Rest::Samples(n) = rest {
             renderer.refine_to(n);
         }
         let moved = case_scene(case, case.bulb);
-        stats = renderer.render(&camera, &moved.lights).expect("frame");
+        stats = renderer.render(&camera, moved.lights()).expect("frame");
+    }
+    if !case.fresh
+        && let Some(m) = moved
+    {
+        // At rest before the object moves, as before a light move.
+        if let Rest::Samples(n) = rest {
+            renderer.refine_to(n);
+        }
+        renderer.move_objects(&[m]).expect("a valid move");
+        stats = renderer.render(&camera, scene.lights()).expect("frame");
     }
     let mut ms = stats.total_ms;
     match rest {

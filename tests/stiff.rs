@@ -140,7 +140,7 @@ fn frame(scene: &Scene, cache: Cache, camera: &Camera, photons: usize) -> (Image
     let mut settings = RenderSettings { width: 48, height: 48, area_light_samples: 4, ..Default::default() };
     settings.photons.emitted = photons;
     let mut r = Renderer::new(scene.clone(), Bvh::build(scene), cache, settings).expect("renderer");
-    let stats = r.render(camera, &scene.lights).expect("frame");
+    let stats = r.render(camera, scene.lights()).expect("frame");
     (r.image().clone(), stats)
 }
 
@@ -154,7 +154,14 @@ fn furnace(albedo: f32) -> Outcome {
     let bvh = Bvh::build(&scene);
     let camera = Camera::look_at("in", Vec3::splat(0.5), Vec3::new(0.6, 0.45, 1.0), Vec3::Y, 1.2).unwrap();
     let mut estimate = Progressive::new(12, 12);
-    estimate.refine(&scene, &bvh, &camera, &PathSettings::default(), if albedo > 0.95 { 128 } else { 512 });
+    estimate.refine(
+        &scene,
+        scene.lights(),
+        &bvh,
+        &camera,
+        &PathSettings::default(),
+        if albedo > 0.95 { 128 } else { 512 },
+    );
     let image = estimate.image();
     let mean = image.pixels.iter().map(|p| p.x as f64).sum::<f64>() / image.pixels.len() as f64;
     let expected = 1.0 / (1.0 - albedo as f64);
@@ -167,7 +174,8 @@ fn furnace(albedo: f32) -> Outcome {
     parts.lights.push(point("p", Vec3::new(0.31, 0.52, 0.47), 1.0));
     let scene = Scene::from_parts(parts, NonFinitePolicy::Reject).unwrap().0;
     let bvh = Bvh::build(&scene);
-    let map = PhotonMap::build(&scene, &bvh, &PhotonParams { emitted: 50_000, ..Default::default() }).unwrap();
+    let map = PhotonMap::build(&scene, scene.lights(), &bvh, &PhotonParams { emitted: 50_000, ..Default::default() })
+        .unwrap();
     let expected_density = 4.0 * std::f64::consts::PI / (scene.surface_area() as f64 * (1.0 - albedo as f64));
     let density = map.global.total_flux().x as f64 / scene.surface_area() as f64;
     let pm_error = (density - expected_density) / expected_density;
@@ -191,7 +199,8 @@ fn light_touching_wall() -> Outcome {
     parts.lights.push(point("p", Vec3::new(0.5, 1e-3 * 3f32.sqrt(), 0.5), 1.0));
     let scene = Scene::from_parts(parts, NonFinitePolicy::Reject).unwrap().0;
     let bvh = Bvh::build(&scene);
-    let map = PhotonMap::build(&scene, &bvh, &PhotonParams { emitted: 20_000, ..Default::default() }).unwrap();
+    let map = PhotonMap::build(&scene, scene.lights(), &bvh, &PhotonParams { emitted: 20_000, ..Default::default() })
+        .unwrap();
     let lost = (map.global.total_flux().x - 4.0 * std::f32::consts::PI).abs();
     let camera = Camera::look_at("c", Vec3::new(0.5, 0.6, 0.05), Vec3::new(0.5, 0.0, 0.5), Vec3::Y, 1.0).unwrap();
     let (image, _) = frame(&scene, quick_bake(&scene, &bvh, small_params()), &camera, 20_000);
@@ -216,8 +225,9 @@ fn spot_grazing_wall() -> Outcome {
     });
     let scene = Scene::from_parts(parts, NonFinitePolicy::Reject).unwrap().0;
     let bvh = Bvh::build(&scene);
-    let map = PhotonMap::build(&scene, &bvh, &PhotonParams { emitted: 20_000, ..Default::default() }).unwrap();
-    let power = scene.lights[0].power().unwrap().x;
+    let map = PhotonMap::build(&scene, scene.lights(), &bvh, &PhotonParams { emitted: 20_000, ..Default::default() })
+        .unwrap();
+    let power = scene.lights()[0].power().unwrap().x;
     let error = (map.global.total_flux().x - power).abs() / power;
     let camera = Camera::look_at("c", Vec3::new(0.5, 0.6, 0.02), Vec3::new(0.6, 0.0, 0.5), Vec3::Y, 1.0).unwrap();
     let (image, _) = frame(&scene, quick_bake(&scene, &bvh, small_params()), &camera, 20_000);
@@ -258,7 +268,8 @@ fn grazing_gather_ray() -> Outcome {
     let self_hits = (0..paper.n_points() as u32)
         .filter(|&k| paper.hits_of(k)[0].triangle == paper.points()[k as usize].triangle)
         .count();
-    let map = PhotonMap::build(&scene, &bvh, &PhotonParams { emitted: 20_000, ..Default::default() }).unwrap();
+    let map = PhotonMap::build(&scene, scene.lights(), &bvh, &PhotonParams { emitted: 20_000, ..Default::default() })
+        .unwrap();
     let (mut a, mut b) = (Lighting::new(&midpoint), Lighting::new(&paper));
     a.relight_all(&midpoint, &scene, &map);
     b.relight_all(&paper, &scene, &map);
@@ -412,7 +423,9 @@ fn buried_light() -> Outcome {
 
 fn zero_photons() -> Outcome {
     let mut scene = crate::scene_a_with_bulb(Vec3::new(0.3, 0.4, 0.3));
-    scene.lights[0].intensity = Vec3::ZERO;
+    let mut dark = scene.lights()[0].clone();
+    dark.intensity = Vec3::ZERO;
+    scene = scene.with_lights(geometry::Lights::new(vec![dark]).unwrap());
     let light = scene.materials().iter().position(|m| m.is_emissive()).unwrap();
     scene.set_emission(light, Vec3::ZERO).unwrap();
     let bvh = Bvh::build(&scene);

@@ -17,8 +17,8 @@ fn rendering_from_the_file_equals_rendering_from_memory() {
     let mut from_memory = renderer(&scene, cache);
     let mut from_file = renderer(&scene, loaded);
     let camera = camera(&scene);
-    from_memory.render(&camera, &scene.lights).unwrap();
-    from_file.render(&camera, &scene.lights).unwrap();
+    from_memory.render(&camera, scene.lights()).unwrap();
+    from_file.render(&camera, scene.lights()).unwrap();
     assert!(from_memory.image().is_finite());
     assert_eq!(from_memory.image(), from_file.image());
     std::fs::remove_dir_all(&dir).unwrap();
@@ -32,11 +32,13 @@ fn relit_frame_equals_freshly_gathered_frame() {
     let (bvh, cache) = bake(&scene);
     let fresh_cache = cache.regather(&scene, &bvh);
     let camera = camera(&scene);
-    let mut moved = scene.lights.clone();
-    moved[0].kind = geometry::LightKind::Point { position: Vec3::new(0.1, 0.3, 0.45) };
+    let moved = scene
+        .lights()
+        .with_changed(0, |l| l.kind = geometry::LightKind::Point { position: Vec3::new(0.1, 0.3, 0.45) })
+        .unwrap();
 
     let mut relit = renderer(&scene, cache);
-    relit.render(&camera, &scene.lights).unwrap();
+    relit.render(&camera, scene.lights()).unwrap();
     let before = relit.image().clone();
     let stats = relit.render(&camera, &moved).unwrap();
     assert_eq!(stats.change, Some(Change::Lights));
@@ -57,24 +59,26 @@ fn each_kind_of_frame_does_only_its_work() {
     let mut b = a.clone();
     b.eye += Vec3::new(0.05, 0.02, 0.0);
 
-    let first = r.render(&a, &scene.lights).unwrap();
+    let first = r.render(&a, scene.lights()).unwrap();
     assert_eq!(first.change, Some(Change::First));
     assert!(first.photon_map_rebuilt && !first.gbuffer_reused);
 
-    let camera_only = r.render(&b, &scene.lights).unwrap();
+    let camera_only = r.render(&b, scene.lights()).unwrap();
     assert_eq!(camera_only.change, Some(Change::Camera));
     assert!(!camera_only.photon_map_rebuilt, "a camera move does no photon work");
     assert_eq!(camera_only.photons_ms, 0.0);
 
     // Back to a view whose cache points are all lit: nothing to relight.
-    let back = r.render(&a, &scene.lights).unwrap();
+    let back = r.render(&a, scene.lights()).unwrap();
     assert_eq!(back.change, Some(Change::Camera));
     assert!(!back.photon_map_rebuilt);
     assert_eq!(back.cache_points_relit, 0);
     assert_eq!(back.holes_filled, 0);
 
-    let mut moved = scene.lights.clone();
-    moved[0].kind = geometry::LightKind::Point { position: Vec3::new(0.2, 0.35, 0.2) };
+    let moved = scene
+        .lights()
+        .with_changed(0, |l| l.kind = geometry::LightKind::Point { position: Vec3::new(0.2, 0.35, 0.2) })
+        .unwrap();
     let light_only = r.render(&a, &moved).unwrap();
     assert_eq!(light_only.change, Some(Change::Lights));
     assert!(light_only.photon_map_rebuilt && light_only.gbuffer_reused);
@@ -94,7 +98,7 @@ fn no_pixel_is_left_without_indirect_light() {
     let scene = scene_a_with_bulb(Vec3::new(0.3, 0.4, 0.3));
     let (_, cache) = bake(&scene);
     let mut r = renderer(&scene, cache);
-    let stats = r.render(&camera(&scene), &scene.lights).unwrap();
+    let stats = r.render(&camera(&scene), scene.lights()).unwrap();
     assert_eq!(stats.unfilled_pixels, 0);
     assert!(r.image().is_finite());
     // Every pixel that sees a surface is lit; the only black pixels are those that see past
@@ -127,7 +131,7 @@ fn shadow_refinement_converges_and_is_cancellable() {
         render::Renderer::new(scene.clone(), geometry::Bvh::build(&scene), cache.clone(), s).unwrap()
     };
     let mut renderer = with(settings.clone());
-    renderer.render(&camera, &scene.lights).unwrap();
+    renderer.render(&camera, scene.lights()).unwrap();
     let samples = settings.area_light_samples;
     let first = samples as f32 / (settings.moving_shadow_block * settings.moving_shadow_block) as f32;
     assert_eq!(renderer.area_samples_per_pixel(), first);
@@ -141,7 +145,7 @@ fn shadow_refinement_converges_and_is_cancellable() {
     let exact = {
         let mut r =
             with(render::RenderSettings { area_light_samples: 4096, moving_shadow_block: 1, ..settings.clone() });
-        r.render(&camera, &scene.lights).unwrap();
+        r.render(&camera, scene.lights()).unwrap();
         assert_eq!(r.shadow_filter_radius(), 0);
         r.direct_image()
     };
@@ -169,9 +173,9 @@ fn shadow_refinement_converges_and_is_cancellable() {
     // pixel is the same point whichever pass draws it), summed in another order.
     let mut one_go =
         with(render::RenderSettings { area_light_samples: 256, moving_shadow_block: 1, ..settings.clone() });
-    one_go.render(&camera, &scene.lights).unwrap();
+    one_go.render(&camera, scene.lights()).unwrap();
     let mut in_passes = with(render::RenderSettings { moving_shadow_block: 1, ..settings.clone() });
-    in_passes.render(&camera, &scene.lights).unwrap();
+    in_passes.render(&camera, scene.lights()).unwrap();
     in_passes.refine_to(256 / samples);
     assert_eq!(in_passes.area_samples_per_pixel(), 256.0);
     let largest = one_go
@@ -187,7 +191,7 @@ fn shadow_refinement_converges_and_is_cancellable() {
     // shadows than a frame without them.
     let mut moved = camera.clone();
     moved.eye += Vec3::new(0.05, 0.0, 0.0);
-    renderer.render(&moved, &scene.lights).unwrap();
+    renderer.render(&moved, scene.lights()).unwrap();
     assert_eq!(renderer.subframes(), 1);
     let carried = renderer.area_samples_per_pixel();
     assert!(
@@ -195,14 +199,14 @@ fn shadow_refinement_converges_and_is_cancellable() {
         "{carried} samples per pixel after the move"
     );
     let mut forgetful = with(render::RenderSettings { shadow_history: 0, ..settings.clone() });
-    forgetful.render(&camera, &scene.lights).unwrap();
+    forgetful.render(&camera, scene.lights()).unwrap();
     forgetful.refine_to(1 + passes);
-    forgetful.render(&moved, &scene.lights).unwrap();
+    forgetful.render(&moved, scene.lights()).unwrap();
     assert_eq!(forgetful.area_samples_per_pixel(), first);
     let exact_moved = {
         let mut r =
             with(render::RenderSettings { area_light_samples: 4096, moving_shadow_block: 1, ..settings.clone() });
-        r.render(&moved, &scene.lights).unwrap();
+        r.render(&moved, scene.lights()).unwrap();
         r.direct_image()
     };
     let error = |d: &[Vec3]| d.iter().zip(&exact_moved).map(|(a, b)| (*a - *b).length_squared() as f64).sum::<f64>();
@@ -222,7 +226,7 @@ fn jittered_refinement_accumulates_subframes() {
     let (_, cache) = bake(&scene);
     let camera = camera(&scene);
     let mut renderer = renderer(&scene, cache);
-    renderer.render(&camera, &scene.lights).unwrap();
+    renderer.render(&camera, scene.lights()).unwrap();
     let centre = renderer.image().clone();
     let cancel = std::sync::atomic::AtomicBool::new(true);
     assert!(renderer.refine(&cancel).is_none());
@@ -235,8 +239,10 @@ fn jittered_refinement_accumulates_subframes() {
     assert!(renderer.image().is_finite());
     assert_ne!(*renderer.image(), centre);
     let samples = renderer.area_samples_per_pixel();
-    let mut lights = scene.lights.clone();
-    lights[0].kind = geometry::LightKind::Point { position: Vec3::new(0.1, 1.4, 0.0) };
+    let lights = scene
+        .lights()
+        .with_changed(0, |l| l.kind = geometry::LightKind::Point { position: Vec3::new(0.1, 1.4, 0.0) })
+        .unwrap();
     let stats = renderer.render(&camera, &lights).unwrap();
     assert_eq!(stats.area_direct_ms, 0.0, "a light-only move keeps the area light");
     assert_eq!(renderer.area_samples_per_pixel(), samples);
@@ -258,13 +264,14 @@ fn jittered_edges_agree_with_the_reference_box_filter() {
     let size = 128;
     let settings = render::RenderSettings { width: size, height: size, ..quick_settings() };
     let mut renderer = render::Renderer::new(scene.clone(), geometry::Bvh::build(&scene), cache, settings).unwrap();
-    renderer.render(&camera, &scene.lights).unwrap();
+    renderer.render(&camera, scene.lights()).unwrap();
     let centre = renderer.image().clone();
     renderer.refine_to(64);
     let mut reference = render::pathtracer::Progressive::new(size, size);
     // Depth 1: emission seen only, so the reference converges at the edge in few samples.
     reference.refine(
         &scene,
+        scene.lights(),
         &bvh,
         &camera,
         &render::pathtracer::PathSettings { max_depth: 1, ..Default::default() },
@@ -299,7 +306,7 @@ fn moved_frame_equals_a_frame_of_the_regathered_cache() {
     let (_, cache) = bake(&scene);
     let camera = camera(&scene);
     let mut r = renderer(&scene, cache);
-    r.render(&camera, &scene.lights).unwrap();
+    r.render(&camera, scene.lights()).unwrap();
     let front = scene.find_object("front sphere").unwrap();
     let light = scene.find_object("light").unwrap();
     let shifted = |o: usize, by: Vec3| {
@@ -314,14 +321,14 @@ fn moved_frame_equals_a_frame_of_the_regathered_cache() {
     for (m, poses) in moves.iter().enumerate() {
         let report = r.move_objects(poses).unwrap();
         assert!(report.rays_retraced > 0 && report.rays_retraced < report.rays_total, "{report:?}");
-        let stats = r.render(&camera, &scene.lights).unwrap();
+        let stats = r.render(&camera, scene.lights()).unwrap();
         assert_eq!(stats.change, Some(Change::Objects));
         assert_eq!(stats.moved, Some(report));
 
         let moved_scene = r.scene().clone();
         let fresh_cache = r.cache().regathered(&moved_scene, r.bvh());
         let mut fresh = renderer(&moved_scene, fresh_cache);
-        fresh.render(&camera, &scene.lights).unwrap();
+        fresh.render(&camera, scene.lights()).unwrap();
         assert!(r.image() == fresh.image(), "move {m}: the frames differ");
     }
 }

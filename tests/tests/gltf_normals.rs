@@ -67,11 +67,13 @@ fn cube_glb(explicit_normals: bool) -> Vec<u8> {
 fn import(explicit_normals: bool) -> Scene {
     let (mut scene, _) =
         geometry::import_gltf_slice(&cube_glb(explicit_normals), "cube.glb", ImportOptions::default()).unwrap();
-    scene.lights.push(Light {
-        name: "key".into(),
-        intensity: Vec3::splat(2.0),
-        kind: LightKind::Point { position: Vec3::new(2.0, 3.0, 2.5) },
-    });
+    scene
+        .add_light(Light {
+            name: "key".into(),
+            intensity: Vec3::splat(2.0),
+            kind: LightKind::Point { position: Vec3::new(2.0, 3.0, 2.5) },
+        })
+        .expect("a valid light");
     scene
 }
 
@@ -92,7 +94,7 @@ fn a_cube_without_normals_is_shaded_flat() {
     let camera = geometry::Camera::look_at("view", Vec3::new(2.2, 1.8, 2.6), Vec3::splat(0.5), Vec3::Y, 0.8).unwrap();
     let render = |scene: &Scene| {
         let mut progressive = Progressive::new(24, 24);
-        progressive.refine(scene, &Bvh::build(scene), &camera, &PathSettings::default(), 4);
+        progressive.refine(scene, scene.lights(), &Bvh::build(scene), &camera, &PathSettings::default(), 4);
         progressive.image()
     };
     let (a, b) = (render(&flat), render(&explicit));

@@ -143,8 +143,13 @@ fn rays(options: &Options) -> Result<()> {
 /// Photons emitted so that about `target` are stored, from a calibration build.
 fn emitted_for_stored(scene: &Scene, bvh: &Bvh, target: usize) -> usize {
     let probe = 20_000;
-    let map = photons::PhotonMap::build(scene, bvh, &photons::PhotonParams { emitted: probe, ..Default::default() })
-        .expect("scene has lights");
+    let map = photons::PhotonMap::build(
+        scene,
+        scene.lights(),
+        bvh,
+        &photons::PhotonParams { emitted: probe, ..Default::default() },
+    )
+    .expect("scene has lights");
     let per_photon = map.report.stored_global as f64 / probe as f64;
     (target as f64 / per_photon).round() as usize
 }
@@ -174,11 +179,12 @@ fn photons(options: &Options) -> Result<()> {
         let emitted = emitted_for_stored(&scene, &bvh, 100_000);
         let params = photons::PhotonParams { emitted, ..Default::default() };
         let mut reports = Vec::new();
-        let rebuild_ms =
-            median_seconds(9, || reports.push(photons::PhotonMap::build(&scene, &bvh, &params).unwrap().report)) * 1e3;
+        let rebuild_ms = median_seconds(9, || {
+            reports.push(photons::PhotonMap::build(&scene, scene.lights(), &bvh, &params).unwrap().report)
+        }) * 1e3;
         let trace_ms = median(reports.iter().map(|r| r.trace_ms).collect());
         let build_ms = median(reports.iter().map(|r| r.build_ms).collect());
-        let map = photons::PhotonMap::build(&scene, &bvh, &params).unwrap();
+        let map = photons::PhotonMap::build(&scene, scene.lights(), &bvh, &params).unwrap();
         // Queries where gather rays land: at stored photons' positions, facing their normals.
         let queries: Vec<(Vec3, Vec3)> = (0..200_000u32)
             .map(|i| {
@@ -283,8 +289,13 @@ fn cache_bench(options: &Options) -> Result<()> {
         std::fs::remove_dir_all(&dir)?;
 
         let emitted = emitted_for_stored(&scene, &bvh, 100_000);
-        let map =
-            photons::PhotonMap::build(&scene, &bvh, &photons::PhotonParams { emitted, ..Default::default() }).unwrap();
+        let map = photons::PhotonMap::build(
+            &scene,
+            scene.lights(),
+            &bvh,
+            &photons::PhotonParams { emitted, ..Default::default() },
+        )
+        .unwrap();
         let mut lighting = cache::Lighting::new(&baked);
         let relight_all_ms = median_seconds(5, || {
             lighting.invalidate();
@@ -413,7 +424,7 @@ fn frame_run(
     shots.frames[0].lights = lights.frames[0].lights.clone();
     shots.frames.extend(lights.frames[1..].iter().cloned());
     let mut cam = camera;
-    let mut scene_lights = scene.lights.clone();
+    let mut scene_lights = scene.lights().clone();
     let mut all = Vec::new();
     for (i, shot) in shots.frames.iter().enumerate() {
         shot.apply(i, &mut cam, &mut scene_lights)?;
@@ -548,7 +559,7 @@ fn lookups_bench(options: &Options) -> Result<()> {
     let scene = load("cornell-dragon");
     let bvh = Bvh::build(&scene);
     let baked = cache::Cache::bake(&scene, &bvh, &cache::BakeParams::paper(), &|_, _, _| {})?;
-    let map = photons::PhotonMap::build(&scene, &bvh, &photons::PhotonParams::default()).unwrap();
+    let map = photons::PhotonMap::build(&scene, scene.lights(), &bvh, &photons::PhotonParams::default()).unwrap();
     let mut lighting = cache::Lighting::new(&baked);
     lighting.relight_all(&baked, &scene, &map);
     let all = visible_sites(&scene, &bvh, 512);
@@ -718,7 +729,7 @@ fn move_bench(options: &Options) -> Result<()> {
         let name = BENCH_SCENES.iter().find(|(l, _)| *l == label).expect("a bench scene").1;
         if !baked.iter().any(|(l, ..)| *l == label) {
             let mut scene = load(name);
-            scene.lights.push(render::shots::bulb(Vec3::new(0.3, 0.4, 0.3)));
+            scene.add_light(render::shots::bulb(Vec3::new(0.3, 0.4, 0.3))).expect("a valid light");
             let bvh = Bvh::build(&scene);
             let cache = cache::Cache::bake(&scene, &bvh, &cache::BakeParams::paper(), &|_, _, _| {})?;
             baked.push((label, scene, cache));
@@ -734,7 +745,7 @@ fn move_bench(options: &Options) -> Result<()> {
         let settings = render::RenderSettings { width: size, height: size, ..Default::default() };
         let mut renderer = render::Renderer::new(scene.clone(), Bvh::build(scene), cache.clone(), settings.clone())?;
         let camera = scene.cameras[0].clone();
-        renderer.render(&camera, &scene.lights)?;
+        renderer.render(&camera, scene.lights())?;
         let (mut updates, mut frames, mut retraced) = (Vec::new(), Vec::new(), Vec::new());
         let mut stages: [Vec<f64>; 5] = Default::default();
         let mut first_update = 0.0;
@@ -742,7 +753,7 @@ fn move_bench(options: &Options) -> Result<()> {
         for m in 0..moves {
             let pose = if m % 2 == 0 { away } else { rest };
             let report = renderer.move_objects(&[(o, pose)])?;
-            let frame = renderer.render(&camera, &scene.lights)?;
+            let frame = renderer.render(&camera, scene.lights())?;
             let update = report.update_ms + frame.photons_ms;
             if m == 0 {
                 first_update = update;
@@ -773,7 +784,7 @@ fn move_bench(options: &Options) -> Result<()> {
         let rebaked = cache::Cache::bake(&moved, &bvh, &cache::BakeParams::paper(), &|_, _, _| {})?;
         let rebake_ms = start.elapsed().as_secs_f64() * 1e3;
         let mut fresh = render::Renderer::new(moved.clone(), bvh, rebaked, settings)?;
-        let rebake_frame_ms = fresh.render(&camera, &moved.lights)?.total_ms;
+        let rebake_frame_ms = fresh.render(&camera, moved.lights())?.total_ms;
         let total = update_ms + frame_ms;
         let rebake_total = rebake_ms + rebake_frame_ms;
         if options.json {

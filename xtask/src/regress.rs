@@ -14,7 +14,8 @@ fn size(full: bool) -> u32 {
 pub fn refs(full: bool, spp: u32, only: Option<&str>) -> Result<()> {
     let size = size(full);
     std::fs::create_dir_all(regress::refs_dir())?;
-    for case in regress::cases().into_iter().filter(|c| only.is_none_or(|o| c.name.starts_with(o))) {
+    // A fresh twin shares its case's reference.
+    for case in regress::cases().into_iter().filter(|c| !c.fresh && only.is_none_or(|o| c.name.starts_with(o))) {
         let start = std::time::Instant::now();
         let image = regress::render_reference(&case, size, spp);
         if !image.is_finite() {
@@ -169,20 +170,22 @@ fn identities() -> Vec<(&'static str, bool)> {
     let scene = tests::scene_a_with_bulb(glam::Vec3::new(0.3, 0.4, 0.3));
     let (bvh, cache) = tests::bake(&scene);
     let camera = tests::camera(&scene);
-    let frame = |cache: cache::Cache, lights: &[geometry::Light]| {
+    let frame = |cache: cache::Cache, lights: &geometry::Lights| {
         let mut r = tests::renderer(&scene, cache);
         r.render(&camera, lights).unwrap();
         r.image().clone()
     };
-    let in_memory = frame(cache.clone(), &scene.lights);
+    let in_memory = frame(cache.clone(), scene.lights());
     let bytes = cache::file::to_bytes(&cache, scene.n_triangles());
     let loaded = cache::file::load_bytes(&bytes, "memory", &scene).unwrap();
-    let file_ok = frame(loaded, &scene.lights) == in_memory;
+    let file_ok = frame(loaded, scene.lights()) == in_memory;
 
-    let mut moved = scene.lights.clone();
-    moved[0].kind = geometry::LightKind::Point { position: glam::Vec3::new(0.1, 0.3, 0.45) };
+    let moved = scene
+        .lights()
+        .with_changed(0, |l| l.kind = geometry::LightKind::Point { position: glam::Vec3::new(0.1, 0.3, 0.45) })
+        .unwrap();
     let mut relit = tests::renderer(&scene, cache.clone());
-    relit.render(&camera, &scene.lights).unwrap();
+    relit.render(&camera, scene.lights()).unwrap();
     relit.render(&camera, &moved).unwrap();
     let relight_ok = *relit.image() == frame(cache.regather(&scene, &bvh), &moved);
 
@@ -190,7 +193,7 @@ fn identities() -> Vec<(&'static str, bool)> {
         let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
         pool.install(|| {
             let c = cache::Cache::bake(&scene, &Bvh::build(&scene), &tests::quick_params(), &|_, _, _| {}).unwrap();
-            frame(c, &scene.lights)
+            frame(c, scene.lights())
         })
     };
     let threads_ok = in_pool(1) == in_pool(2);

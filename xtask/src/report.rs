@@ -29,7 +29,7 @@ struct Point {
 
 fn with_bulb(name: &str, position: Vec3) -> Scene {
     let mut scene = geometry::builtin_scene(name).expect("built-in scene");
-    scene.lights.push(render::shots::bulb(position));
+    scene.add_light(render::shots::bulb(position)).expect("a valid light");
     scene
 }
 
@@ -58,15 +58,14 @@ fn ours(
     other.eye += Vec3::new(0.04, 0.0, 0.0);
     // The renderer owns its BVH.
     let mut renderer = Renderer::new(scene.clone(), Bvh::build(scene), cache.clone(), settings).expect("renderer");
-    let lights = scene.lights.clone();
+    let lights = scene.lights().clone();
     renderer.render(&camera, &lights).unwrap();
     let camera_s = median3(|| {
         renderer.render(&other, &lights).unwrap();
         renderer.render(&camera, &lights).unwrap().total_ms / 1e3
     });
     let camera_error = renderer.image().rel_mse(reference);
-    let mut away = lights.clone();
-    away.last_mut().unwrap().kind = LightKind::Point { position: AWAY };
+    let away = lights.with_changed(lights.len() - 1, |l| l.kind = LightKind::Point { position: AWAY }).unwrap();
     let light_s = median3(|| {
         renderer.render(&camera, &away).unwrap();
         renderer.render(&camera, &lights).unwrap().total_ms / 1e3
@@ -102,15 +101,24 @@ fn shade_view(
     use rayon::prelude::*;
     let g = render::GBuffer::build(scene, bvh, &scene.cameras[0], size, size, 8);
     let emitters = render::direct::EmitterSampler::new(scene);
-    let shadows = render::direct::Shadows::build(scene);
+    let shadows = render::direct::Shadows::build(scene, scene.lights());
     let pixels = g
         .pixels
         .par_iter()
         .enumerate()
         .map(|(i, px)| {
             let reflected = px.surface.map_or(Vec3::ZERO, |s| {
-                let direct =
-                    render::direct::direct_radiance(scene, bvh, &shadows, &emitters, &s, 16, 0x00d1_2ec7, i as u64);
+                let direct = render::direct::direct_radiance(
+                    scene,
+                    scene.lights(),
+                    bvh,
+                    &shadows,
+                    &emitters,
+                    &s,
+                    16,
+                    0x00d1_2ec7,
+                    i as u64,
+                );
                 direct + s.albedo / std::f32::consts::PI * irradiance(i, &s)
             });
             px.emitted + px.throughput * reflected
@@ -318,7 +326,7 @@ pub fn report(size: u32, ref_spp: u32) -> Result<()> {
         let start = Instant::now();
         let reference = {
             let mut p = Progressive::new(size, size);
-            p.refine(&scene, &bvh, &scene.cameras[0], &PathSettings::default(), ref_spp);
+            p.refine(&scene, scene.lights(), &bvh, &scene.cameras[0], &PathSettings::default(), ref_spp);
             p.image()
         };
         println!("scene {label}: reference {ref_spp} spp in {:.1} s", start.elapsed().as_secs_f64());
@@ -372,9 +380,9 @@ pub fn report(size: u32, ref_spp: u32) -> Result<()> {
             let camera = scene.cameras[0].clone();
             let mut other = camera.clone();
             other.eye += Vec3::new(0.04, 0.0, 0.0);
-            renderer.render(&other, &scene.lights).unwrap();
+            renderer.render(&other, scene.lights()).unwrap();
             let start = Instant::now();
-            renderer.render(&camera, &scene.lights).unwrap();
+            renderer.render(&camera, scene.lights()).unwrap();
             let sees_emitter: Vec<bool> =
                 renderer.gbuffer().expect("rendered").pixels.iter().map(|p| p.emitted != Vec3::ZERO).collect();
             let mask = tests::regress::grow(&sees_emitter, size as usize, tests::regress::EMITTER_MARGIN);
@@ -435,9 +443,13 @@ pub fn report(size: u32, ref_spp: u32) -> Result<()> {
 
         // Ward's screen-space cache; after a light move every gather ray is traced again.
         let sites: Vec<GatherSite> = view_sites(&scene, &bvh, size).into_iter().flatten().collect();
-        let map =
-            photons::PhotonMap::build(&scene, &bvh, &photons::PhotonParams { emitted: 50_000, ..Default::default() })
-                .unwrap();
+        let map = photons::PhotonMap::build(
+            &scene,
+            scene.lights(),
+            &bvh,
+            &photons::PhotonParams { emitted: 50_000, ..Default::default() },
+        )
+        .unwrap();
         let mut ward_cache = None;
         for n in [50u32, 100, 200] {
             let params = BakeParams { gather_rays: n, ..BakeParams::paper() };
@@ -496,6 +508,7 @@ pub fn report(size: u32, ref_spp: u32) -> Result<()> {
             let start = Instant::now();
             progressive.refine(
                 &scene,
+                scene.lights(),
                 &bvh,
                 &scene.cameras[0],
                 &PathSettings { seed: 0x0005_eed0_fa11, ..Default::default() },
@@ -521,7 +534,7 @@ pub fn report(size: u32, ref_spp: u32) -> Result<()> {
             let mut settings = RenderSettings { width: size, height: size, ..Default::default() };
             settings.photons.emitted = 50_000;
             let mut r = Renderer::new(scene.clone(), Bvh::build(&scene), cache.clone(), settings).unwrap();
-            r.render(&scene.cameras[0], &scene.lights).unwrap();
+            r.render(&scene.cameras[0], scene.lights()).unwrap();
             r.image().clone()
         };
         crate::save_png(&dir.join(format!("{label}-reference.png")), size, size, &reference.to_srgb8(exposure))?;

@@ -18,7 +18,7 @@
 //! let scene = geometry::builtin_scene("cornell-spheres").unwrap();
 //! let bvh = geometry::Bvh::build(&scene);
 //! let cache = Cache::bake(&scene, &bvh, &BakeParams::preview(), &|_, _, _| {}).unwrap();
-//! let map = photons::PhotonMap::build(&scene, &bvh, &photons::PhotonParams::default()).unwrap();
+//! let map = photons::PhotonMap::build(&scene, scene.lights(), &bvh, &photons::PhotonParams::default()).unwrap();
 //! let mut lighting = Lighting::new(&cache);
 //! lighting.relight_all(&cache, &scene, &map);
 //! // Indirect irradiance on the floor, interpolated from usable cache points.

@@ -10,7 +10,9 @@ use std::sync::OnceLock;
 
 fn scene_with_point_light(position: Vec3) -> Scene {
     let mut scene = geometry::builtin_scene("cornell-spheres").unwrap();
-    scene.lights.push(Light { name: "key".into(), intensity: Vec3::splat(0.3), kind: LightKind::Point { position } });
+    scene
+        .add_light(Light { name: "key".into(), intensity: Vec3::splat(0.3), kind: LightKind::Point { position } })
+        .expect("a valid light");
     scene
 }
 
@@ -32,7 +34,7 @@ fn fixture() -> &'static Fixture {
 }
 
 fn photon_map(scene: &Scene, bvh: &Bvh) -> PhotonMap {
-    PhotonMap::build(scene, bvh, &PhotonParams { emitted: 20_000, ..Default::default() }).unwrap()
+    PhotonMap::build(scene, scene.lights(), bvh, &PhotonParams { emitted: 20_000, ..Default::default() }).unwrap()
 }
 
 #[test]
@@ -66,8 +68,12 @@ fn relit_cache_equals_freshly_gathered_cache() {
     let before = lighting.clone();
 
     // Move the light, rebuild the photon map, relight lazily.
-    let mut moved = f.scene.clone();
-    moved.lights[0].kind = LightKind::Point { position: Vec3::new(0.15, 0.3, 0.4) };
+    let moved = f.scene.clone().with_lights(
+        f.scene
+            .lights()
+            .with_changed(0, |l| l.kind = LightKind::Point { position: Vec3::new(0.15, 0.3, 0.4) })
+            .unwrap(),
+    );
     let map_after = photon_map(&moved, &f.bvh);
     lighting.invalidate();
     assert_eq!(lighting.n_fresh(), 0);
@@ -195,8 +201,7 @@ fn file_round_trip() {
     assert_eq!(info.n_points, f.cache.n_points() as u64);
     assert_eq!(info.fingerprint, f.scene.fingerprint());
     // Lights are not part of the bake: the same file loads for moved lights.
-    let mut moved = f.scene.clone();
-    moved.lights.clear();
+    let moved = f.scene.clone().with_lights(geometry::Lights::none());
     assert!(file::load(&path, &moved).is_ok());
     std::fs::remove_dir_all(&dir).unwrap();
 }

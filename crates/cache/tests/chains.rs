@@ -20,11 +20,13 @@ fn fixture() -> &'static Fixture {
     static FIXTURE: OnceLock<Fixture> = OnceLock::new();
     FIXTURE.get_or_init(|| {
         let mut scene = geometry::builtin_scene("cornell-specular").unwrap();
-        scene.lights.push(Light {
-            name: "key".into(),
-            intensity: Vec3::splat(0.3),
-            kind: LightKind::Point { position: Vec3::new(0.4, 0.45, 0.2) },
-        });
+        scene
+            .add_light(Light {
+                name: "key".into(),
+                intensity: Vec3::splat(0.3),
+                kind: LightKind::Point { position: Vec3::new(0.4, 0.45, 0.2) },
+            })
+            .expect("a valid light");
         let bvh = Bvh::build(&scene);
         let cache = Cache::bake(&scene, &bvh, &BakeParams::preview(), &|_, _, _| {}).unwrap();
         Fixture { scene, bvh, cache }
@@ -92,12 +94,17 @@ fn relit_cache_equals_freshly_gathered_cache_through_chains() {
     let f = fixture();
     assert!(f.cache.chains().len() > 100, "{} chains", f.cache.chains().len());
     let map = |scene: &Scene| {
-        PhotonMap::build(scene, &f.bvh, &PhotonParams { emitted: 20_000, ..Default::default() }).unwrap()
+        PhotonMap::build(scene, scene.lights(), &f.bvh, &PhotonParams { emitted: 20_000, ..Default::default() })
+            .unwrap()
     };
     let mut lighting = Lighting::new(&f.cache);
     lighting.relight_all(&f.cache, &f.scene, &map(&f.scene));
-    let mut moved = f.scene.clone();
-    moved.lights[0].kind = LightKind::Point { position: Vec3::new(0.15, 0.3, 0.4) };
+    let moved = f.scene.clone().with_lights(
+        f.scene
+            .lights()
+            .with_changed(0, |l| l.kind = LightKind::Point { position: Vec3::new(0.15, 0.3, 0.4) })
+            .unwrap(),
+    );
     let after = map(&moved);
     lighting.invalidate();
     lighting.relight_all(&f.cache, &moved, &after);

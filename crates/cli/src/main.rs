@@ -387,7 +387,7 @@ fn render_shots(
     spp: Option<u32>,
 ) -> Result<Vec<FrameStats>> {
     let mut camera = initial_camera(renderer.scene());
-    let mut lights = renderer.scene().lights.clone();
+    let mut lights = renderer.scene().lights().clone();
     let mut all = Vec::new();
     let mut fixed = None;
     for (i, shot) in shots.frames.iter().enumerate() {
@@ -523,7 +523,7 @@ fn render_command(
     }
     let bvh = Bvh::build(&scene);
     let mut renderer = Renderer::new(scene, bvh, cache, settings)?;
-    if renderer.scene().lights.is_empty()
+    if renderer.scene().lights().is_empty()
         && renderer.scene().emitters().is_empty()
         && orbit_light.is_none()
         && shots.frames.iter().all(|s| s.lights.is_empty())
@@ -564,7 +564,7 @@ fn view_command(spec: &str, cache_path: &Path, args: &ViewArgs) -> Result<()> {
     };
     settings.photons.emitted = args.photons;
     let camera = initial_camera(&scene);
-    let n_scene_lights = scene.lights.len();
+    let n_scene_lights = scene.lights().len();
     let bvh = Bvh::build(&scene);
     let renderer = Renderer::new(scene, bvh, cache, settings)?;
     let options = view::ViewOptions {

@@ -131,7 +131,7 @@ pub fn export_glb(scene: &Scene) -> Vec<u8> {
         .collect();
 
     let mut lights = Vec::new();
-    for light in &scene.lights {
+    for light in scene.lights().iter() {
         // glTF lights shine along −Z and are white-coloured with a scalar intensity.
         let strength = light.intensity.max_element();
         let color = if strength > 0.0 { light.intensity / strength } else { Vec3::ONE };
@@ -233,21 +233,24 @@ mod tests {
 
     #[test]
     fn export_then_import_is_the_same_scene() {
-        let mut scene = crate::builtin::cornell_spheres();
-        scene.lights.push(Light {
-            name: "key".into(),
-            intensity: Vec3::new(2.0, 1.0, 0.5),
-            kind: LightKind::Point { position: Vec3::new(0.2, 0.4, 0.3) },
-        });
-        scene.lights.push(Light {
-            name: "spot".into(),
-            intensity: Vec3::splat(3.0),
-            kind: LightKind::Spot {
-                position: Vec3::new(0.1, 0.5, 0.1),
-                direction: Vec3::new(0.3, -1.0, 0.2).normalize(),
-                cone: SpotCone { inner_cone: 0.2, outer_cone: 0.6 },
+        let lights = crate::Lights::new(vec![
+            Light {
+                name: "key".into(),
+                intensity: Vec3::new(2.0, 1.0, 0.5),
+                kind: LightKind::Point { position: Vec3::new(0.2, 0.4, 0.3) },
             },
-        });
+            Light {
+                name: "spot".into(),
+                intensity: Vec3::splat(3.0),
+                kind: LightKind::Spot {
+                    position: Vec3::new(0.1, 0.5, 0.1),
+                    direction: Vec3::new(0.3, -1.0, 0.2).normalize(),
+                    cone: SpotCone { inner_cone: 0.2, outer_cone: 0.6 },
+                },
+            },
+        ])
+        .unwrap();
+        let scene = crate::builtin::cornell_spheres().with_lights(lights);
         let bytes = export_glb(&scene);
         let (back, report) = import_gltf_slice(&bytes, "memory.glb", ImportOptions::default()).unwrap();
         assert_eq!(report.degenerate_triangles, 0);
@@ -269,8 +272,8 @@ mod tests {
             assert_eq!(a.albedo, b.albedo);
             assert!((a.emission - b.emission).length() < 1e-5);
         }
-        assert_eq!(back.lights.len(), 2);
-        for (a, b) in back.lights.iter().zip(&scene.lights) {
+        assert_eq!(back.lights().len(), 2);
+        for (a, b) in back.lights().iter().zip(scene.lights().iter()) {
             assert!((a.intensity - b.intensity).length() < 1e-5);
             match (a.kind, b.kind) {
                 (LightKind::Point { position: p }, LightKind::Point { position: q }) => {

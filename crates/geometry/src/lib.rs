@@ -39,8 +39,8 @@ pub use gltf_export::export_glb;
 pub use gltf_import::{ImportError, ImportErrorKind, ImportOptions, import_gltf, import_gltf_slice};
 pub use object::{BadPose, Object, ObjectPart, Pose};
 pub use scene::{
-    Bounds, Camera, Emitter, ImagePlane, ImportReport, Light, LightKind, Material, NonFinitePolicy, Scene, SceneError,
-    SceneParts, Specular, SpotCone, SurfacePoint, Texture, TriangleId,
+    Bounds, Camera, Emitter, ImagePlane, ImportReport, Light, LightKind, Lights, Material, NonFinitePolicy, Scene,
+    SceneError, SceneParts, Specular, SpotCone, SurfacePoint, Texture, TriangleId,
 };
 
 /// Loads a scene named as the CLI accepts it: `builtin:NAME` or a `.gltf`/`.glb` path.

@@ -191,6 +191,108 @@ impl Light {
     }
 }
 
+/// The punctual and directional lights of a frame, validated once, here: finite, non-negative
+/// intensities, finite positions, unit directions, spot cones with 0 ≤ inner ≤ outer ≤ π.
+/// Passed explicitly to everything that lights (photon emission, direct light, the
+/// renderer); a [`Scene`] keeps the ones its file brought ([`Scene::lights`]).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Lights(Vec<Light>);
+
+impl Lights {
+    /// No light.
+    pub fn none() -> Lights {
+        Lights(Vec::new())
+    }
+
+    /// Checks every light; the error names the first bad one.
+    pub fn new(lights: Vec<Light>) -> Result<Lights, SceneError> {
+        for (i, l) in lights.iter().enumerate() {
+            if let Err(reason) = check_light(l) {
+                return Err(SceneError::BadLight { light: i, name: l.name.clone(), reason });
+            }
+        }
+        Ok(Lights(lights))
+    }
+
+    /// These lights and `light` (checked).
+    pub fn with(&self, light: Light) -> Result<Lights, SceneError> {
+        let mut all = self.0.clone();
+        all.push(light);
+        Lights::new(all)
+    }
+
+    /// These lights with light `index` changed by `change` (checked; an index out of range
+    /// changes nothing).
+    pub fn with_changed(&self, index: usize, change: impl FnOnce(&mut Light)) -> Result<Lights, SceneError> {
+        let mut all = self.0.clone();
+        if let Some(light) = all.get_mut(index) {
+            change(light);
+        }
+        Lights::new(all)
+    }
+
+    pub fn to_vec(&self) -> Vec<Light> {
+        self.0.clone()
+    }
+
+    /// Every length × `factor` and point/spot intensities × factor², so that the irradiance
+    /// they cause at scaled distances stays the same.
+    pub fn scaled(&self, factor: f32) -> Lights {
+        let mut lights = self.0.clone();
+        for l in &mut lights {
+            match &mut l.kind {
+                LightKind::Point { position } | LightKind::Spot { position, .. } => {
+                    *position *= factor;
+                    l.intensity *= factor * factor;
+                }
+                LightKind::Directional { .. } => {}
+            }
+        }
+        Lights(lights)
+    }
+}
+
+impl<'a> IntoIterator for &'a Lights {
+    type Item = &'a Light;
+    type IntoIter = std::slice::Iter<'a, Light>;
+    fn into_iter(self) -> Self::IntoIter {
+        self.0.iter()
+    }
+}
+
+impl std::ops::Deref for Lights {
+    type Target = [Light];
+    fn deref(&self) -> &[Light] {
+        &self.0
+    }
+}
+
+/// Why a light cannot be used, if it cannot.
+fn check_light(l: &Light) -> Result<(), String> {
+    if !l.intensity.is_finite() || l.intensity.min_element() < 0.0 {
+        return Err(format!("intensity {} must be finite and non-negative", l.intensity));
+    }
+    match l.kind {
+        LightKind::Point { position } | LightKind::Spot { position, .. } if !position.is_finite() => {
+            return Err(format!("position {position} is not finite"));
+        }
+        LightKind::Spot { direction, .. } | LightKind::Directional { direction } if !direction.is_normalized() => {
+            return Err(format!("direction {direction} is not a unit vector"));
+        }
+        LightKind::Spot { cone, .. }
+            if !(cone.inner_cone >= 0.0 && cone.inner_cone <= cone.outer_cone && cone.outer_cone <= PI) =>
+        {
+            return Err(format!(
+                "spot cone angles must satisfy 0 ≤ inner ≤ outer ≤ 180° (got {}° and {}°)",
+                cone.inner_cone.to_degrees(),
+                cone.outer_cone.to_degrees()
+            ));
+        }
+        _ => {}
+    }
+    Ok(())
+}
+
 /// A perspective pinhole camera.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Camera {
@@ -338,8 +440,8 @@ pub enum SceneError {
     LengthMismatch { what: &'static str, a: usize, b: usize },
     #[error("material {material} (\"{name}\") has a non-finite or negative value")]
     BadMaterial { material: usize, name: String },
-    #[error("light {light} (\"{name}\") has a non-finite or negative value")]
-    BadLight { light: usize, name: String },
+    #[error("light {light} (\"{name}\"): {reason}")]
+    BadLight { light: usize, name: String, reason: String },
     #[error("texture {texture} has {texels} texels, expected {width}×{height}")]
     BadTexture { texture: usize, texels: usize, width: u32, height: u32 },
     #[error("objects: {0}")]
@@ -380,8 +482,9 @@ pub struct Scene {
     materials: Vec<Material>,
     textures: Vec<Texture>,
     emitters: Vec<Emitter>,
-    /// Punctual and directional lights: free to change between frames.
-    pub lights: Vec<Light>,
+    /// The punctual and directional lights the file brought (a frame's lights are passed
+    /// to the renderer on their own: [`Lights`]).
+    lights: Lights,
     pub cameras: Vec<Camera>,
     bounds: Bounds,
     /// Unit geometric normal per triangle (derived from the vertices; cached because every
@@ -498,21 +601,7 @@ impl Scene {
                 });
             }
         }
-        for (i, l) in lights.iter().enumerate() {
-            let finite = match l.kind {
-                LightKind::Point { position } => position.is_finite(),
-                LightKind::Spot { position, direction, cone } => {
-                    position.is_finite()
-                        && direction.is_normalized()
-                        && cone.inner_cone.is_finite()
-                        && cone.outer_cone.is_finite()
-                }
-                LightKind::Directional { direction } => direction.is_normalized(),
-            };
-            if !finite || !l.intensity.is_finite() || l.intensity.min_element() < 0.0 {
-                return Err(SceneError::BadLight { light: i, name: l.name.clone() });
-            }
-        }
+        let lights = Lights::new(lights)?;
 
         // Objects: given ones must tile the triangles in order; none means one for all.
         let objects = if objects.is_empty() {
@@ -734,6 +823,24 @@ impl Scene {
         self.bounds
     }
 
+    /// The punctual and directional lights the scene's file brought.
+    pub fn lights(&self) -> &Lights {
+        &self.lights
+    }
+
+    /// The scene as a file bringing `lights` would load (for export, and for tests and tools
+    /// that add a light to a built-in scene).
+    pub fn with_lights(mut self, lights: Lights) -> Scene {
+        self.lights = lights;
+        self
+    }
+
+    /// Adds `light` (checked) to the lights the scene brings, as a file with it would.
+    pub fn add_light(&mut self, light: Light) -> Result<(), SceneError> {
+        self.lights = self.lights.with(light)?;
+        Ok(())
+    }
+
     /// The objects, in triangle order.
     pub fn objects(&self) -> &[Object] {
         &self.objects
@@ -800,7 +907,7 @@ impl Scene {
             material_ids: self.material_ids.clone(),
             materials: self.materials.clone(),
             textures: self.textures.clone(),
-            lights: self.lights.clone(),
+            lights: self.lights.to_vec(),
             cameras: self.cameras.clone(),
             objects: self
                 .objects
@@ -997,15 +1104,7 @@ impl Scene {
         for c in &mut s.cameras {
             c.eye *= factor;
         }
-        for l in &mut s.lights {
-            match &mut l.kind {
-                LightKind::Point { position } | LightKind::Spot { position, .. } => {
-                    *position *= factor;
-                    l.intensity *= factor * factor;
-                }
-                LightKind::Directional { .. } => {}
-            }
-        }
+        s.lights = self.lights.scaled(factor);
         s.bounds = s.objects.iter().fold(Bounds::EMPTY, |b, o| b.union(&o.bounds));
         s
     }

@@ -263,8 +263,8 @@ fn lights_and_cameras_follow_node_transforms() {
     std::fs::write(&path, gltf_json(&TRIANGLE, &[0, 1, 2], extra)).unwrap();
     let (scene, _) = import_gltf(&path, ImportOptions::default()).unwrap();
     use geometry::LightKind;
-    assert_eq!(scene.lights.len(), 2);
-    match scene.lights[0].kind {
+    assert_eq!(scene.lights().len(), 2);
+    match scene.lights()[0].kind {
         LightKind::Spot { position, direction, cone } => {
             assert!((position - glam::Vec3::new(1.0, 2.0, 3.0)).length() < 1e-6);
             assert!((direction - glam::Vec3::Y).length() < 1e-5, "{direction}");
@@ -272,9 +272,9 @@ fn lights_and_cameras_follow_node_transforms() {
         }
         other => panic!("{other:?}"),
     }
-    assert!((scene.lights[0].intensity - glam::Vec3::new(8.0, 4.0, 2.0)).length() < 1e-6);
+    assert!((scene.lights()[0].intensity - glam::Vec3::new(8.0, 4.0, 2.0)).length() < 1e-6);
     assert!(
-        matches!(scene.lights[1].kind, LightKind::Directional { direction } if (direction - glam::Vec3::Y).length() < 1e-5)
+        matches!(scene.lights()[1].kind, LightKind::Directional { direction } if (direction - glam::Vec3::Y).length() < 1e-5)
     );
     let camera = &scene.cameras[0];
     assert!((camera.eye - glam::Vec3::new(1.0, 2.0, 8.0)).length() < 1e-6);

@@ -12,7 +12,7 @@
 //!   triangle, direction cosine-weighted; emitter k's photons carry Φ_k / n_k.
 
 use geometry::sampling::{Frame, Rng, concentric_disk, cosine_hemisphere, uniform_sphere, uniform_triangle};
-use geometry::{Bvh, LightKind, Ray, Scene};
+use geometry::{Bvh, LightKind, Lights, Ray, Scene};
 use glam::Vec3;
 use std::f32::consts::PI;
 
@@ -21,8 +21,6 @@ use std::f32::consts::PI;
 pub enum EmitError {
     #[error("the scene has no light: no punctual or directional light and no emissive surface")]
     NoLights,
-    #[error("light {index} (\"{name}\") has a non-finite or negative intensity, position or direction")]
-    BadLight { index: usize, name: String },
 }
 
 /// A photon leaving a light: its ray and its flux Φ in W (RGB).
@@ -64,6 +62,8 @@ pub struct Emission {
     pub total_power: Vec3,
     /// Power of emitters that received no photon (too small for the photon count), W.
     pub unrepresented_power: Vec3,
+    /// The punctual and directional lights planned for.
+    lights: Lights,
 }
 
 /// Scalar "size" of an RGB power used for allocation: the channel mean.
@@ -72,30 +72,16 @@ fn scalar(power: Vec3) -> f64 {
 }
 
 impl Emission {
-    pub fn plan(scene: &Scene, n_photons: usize) -> Result<Emission, EmitError> {
-        if scene.lights.is_empty() && scene.emitters().is_empty() {
+    /// The plan for `lights` and the scene's emitters (area lights).
+    pub fn plan(scene: &Scene, lights: &Lights, n_photons: usize) -> Result<Emission, EmitError> {
+        if lights.is_empty() && scene.emitters().is_empty() {
             return Err(EmitError::NoLights);
         }
         let bounds = scene.bounds();
         let scene_centre = bounds.center();
         let scene_radius = (0.5 * bounds.extent()).max(f32::MIN_POSITIVE);
         let mut powers: Vec<(SourceKind, Vec3)> = Vec::new();
-        for (index, light) in scene.lights.iter().enumerate() {
-            let ok = light.intensity.is_finite()
-                && light.intensity.min_element() >= 0.0
-                && match light.kind {
-                    LightKind::Point { position } => position.is_finite(),
-                    LightKind::Spot { position, direction, cone } => {
-                        position.is_finite()
-                            && direction.is_normalized()
-                            && cone.outer_cone.is_finite()
-                            && cone.inner_cone.is_finite()
-                    }
-                    LightKind::Directional { direction } => direction.is_normalized(),
-                };
-            if !ok {
-                return Err(EmitError::BadLight { index, name: light.name.clone() });
-            }
+        for (index, light) in lights.iter().enumerate() {
             let power = light.power().unwrap_or(light.intensity * PI * scene_radius * scene_radius);
             powers.push((SourceKind::Light(index), power));
         }
@@ -147,7 +133,15 @@ impl Emission {
             sources.push(Source { kind, first, n_photons: n });
             first += n;
         }
-        Ok(Emission { sources, n_photons: first, scene_centre, scene_radius, total_power, unrepresented_power })
+        Ok(Emission {
+            sources,
+            n_photons: first,
+            scene_centre,
+            scene_radius,
+            total_power,
+            unrepresented_power,
+            lights: lights.clone(),
+        })
     }
 
     /// Photons actually planned (the request, less nothing unless every light is dark).
@@ -163,7 +157,7 @@ impl Emission {
         let local = index - source.first;
         match &source.kind {
             SourceKind::Light(l) => {
-                let light = &scene.lights[*l];
+                let light = &self.lights[*l];
                 match light.kind {
                     LightKind::Point { position } => {
                         let flux = light.intensity * (4.0 * PI) / n;

@@ -20,7 +20,7 @@
 //! use photons::{PhotonMap, PhotonParams};
 //! let scene = geometry::builtin_scene("cornell-spheres").unwrap();
 //! let bvh = geometry::Bvh::build(&scene);
-//! let map = PhotonMap::build(&scene, &bvh, &PhotonParams { emitted: 20_000, ..Default::default() }).unwrap();
+//! let map = PhotonMap::build(&scene, scene.lights(), &bvh, &PhotonParams { emitted: 20_000, ..Default::default() }).unwrap();
 //! assert!(map.report.stored_global > 20_000);
 //! // The floor under the light is lit: E > 0 W/m².
 //! let e = map.irradiance(glam::Vec3::new(0.28, 0.0, 0.28), glam::Vec3::Y);
@@ -36,7 +36,7 @@ pub use grid::{Neighbours, Photon, PhotonGrid};
 pub use trace::PathStats;
 
 use geometry::sampling::Rng;
-use geometry::{Bvh, Scene};
+use geometry::{Bvh, Lights, Scene};
 use glam::Vec3;
 use rayon::prelude::*;
 use std::f32::consts::PI;
@@ -173,8 +173,8 @@ const CAUSTIC_STREAM: u64 = 0x6361_7573_7469_6373; // "caustics"
 /// specular are traced on; their L S+ D hits are the caustic map. Unbiased: a photon whose
 /// first hit is diffuse can never be a caustic photon, so dropping it after one ray loses
 /// nothing.
-fn caustic_photons(scene: &Scene, bvh: &Bvh, params: &PhotonParams) -> Result<Vec<Photon>, EmitError> {
-    let emission = Emission::plan(scene, params.caustic_candidates)?;
+fn caustic_photons(scene: &Scene, lights: &Lights, bvh: &Bvh, params: &PhotonParams) -> Result<Vec<Photon>, EmitError> {
+    let emission = Emission::plan(scene, lights, params.caustic_candidates)?;
     let n = emission.n_photons();
     let batches: Vec<Vec<Photon>> = (0..n.div_ceil(BATCH))
         .into_par_iter()
@@ -209,10 +209,11 @@ fn caustic_photons(scene: &Scene, bvh: &Bvh, params: &PhotonParams) -> Result<Ve
 }
 
 impl PhotonMap {
-    /// Emits `params.emitted` photons from the scene's lights and traces them.
-    pub fn build(scene: &Scene, bvh: &Bvh, params: &PhotonParams) -> Result<PhotonMap, EmitError> {
+    /// Emits `params.emitted` photons from `lights` and the scene's emissive surfaces and
+    /// traces them.
+    pub fn build(scene: &Scene, lights: &Lights, bvh: &Bvh, params: &PhotonParams) -> Result<PhotonMap, EmitError> {
         let start = Instant::now();
-        let emission = Emission::plan(scene, params.emitted)?;
+        let emission = Emission::plan(scene, lights, params.emitted)?;
         let caustic_status = match params.caustics {
             CausticMode::Off => CausticStatus::Off,
             CausticMode::Auto if scene.has_specular() => CausticStatus::Built,
@@ -255,7 +256,7 @@ impl PhotonMap {
             stats.add(s);
         }
         if caustic_pass {
-            caustic = caustic_photons(scene, bvh, params)?;
+            caustic = caustic_photons(scene, lights, bvh, params)?;
         }
         let trace_ms = start.elapsed().as_secs_f64() * 1e3;
 

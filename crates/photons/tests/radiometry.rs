@@ -2,7 +2,7 @@
 //! white furnace; and the stiff cases (albedo 0.99, a light touching a wall, an enclosed
 //! light, no lights, NaN lights), determinism across thread counts.
 
-use geometry::{Bvh, Light, LightKind, Material, NonFinitePolicy, Scene, SceneParts, Specular, SpotCone};
+use geometry::{Bvh, Light, LightKind, Lights, Material, NonFinitePolicy, Scene, SceneParts, Specular, SpotCone};
 use glam::Vec3;
 use photons::{CausticStatus, Emission, EmitError, PhotonMap, PhotonParams};
 use std::f32::consts::PI;
@@ -52,25 +52,28 @@ fn box_normals_point_inwards() {
 /// Every light kind at once: the flux of all emitted photons adds up to the lights' power.
 #[test]
 fn emitted_flux_equals_light_power() {
-    let mut scene = geometry::builtin_scene("cornell-spheres").unwrap();
-    scene.lights.push(point_light(Vec3::new(0.2, 0.3, 0.2), 0.7));
-    scene.lights.push(Light {
-        name: "spot".into(),
-        intensity: Vec3::new(1.0, 2.0, 3.0),
-        kind: LightKind::Spot {
-            position: Vec3::new(0.3, 0.5, 0.3),
-            direction: -Vec3::Y,
-            cone: SpotCone { inner_cone: 0.2, outer_cone: 0.6 },
+    let scene = geometry::builtin_scene("cornell-spheres").unwrap();
+    let lights = Lights::new(vec![
+        point_light(Vec3::new(0.2, 0.3, 0.2), 0.7),
+        Light {
+            name: "spot".into(),
+            intensity: Vec3::new(1.0, 2.0, 3.0),
+            kind: LightKind::Spot {
+                position: Vec3::new(0.3, 0.5, 0.3),
+                direction: -Vec3::Y,
+                cone: SpotCone { inner_cone: 0.2, outer_cone: 0.6 },
+            },
         },
-    });
-    scene.lights.push(Light {
-        name: "sun".into(),
-        intensity: Vec3::splat(2.0),
-        kind: LightKind::Directional { direction: Vec3::new(0.1, -1.0, 0.2).normalize() },
-    });
+        Light {
+            name: "sun".into(),
+            intensity: Vec3::splat(2.0),
+            kind: LightKind::Directional { direction: Vec3::new(0.1, -1.0, 0.2).normalize() },
+        },
+    ])
+    .unwrap();
     let bvh = Bvh::build(&scene);
     for n in [1_000usize, 33_333] {
-        let emission = Emission::plan(&scene, n).unwrap();
+        let emission = Emission::plan(&scene, &lights, n).unwrap();
         assert_eq!(emission.n_photons(), n);
         let mut total = glam::DVec3::ZERO;
         for i in 0..n {
@@ -91,7 +94,7 @@ fn emitted_flux_equals_light_power() {
         + Vec3::new(1.0, 2.0, 3.0) * cone.solid_angle()
         + Vec3::splat(2.0 * PI * radius * radius)
         + area;
-    let planned = Emission::plan(&scene, 10).unwrap().total_power;
+    let planned = Emission::plan(&scene, &lights, 10).unwrap().total_power;
     assert!(((planned - expected) / expected).abs().max_element() < 1e-5);
 }
 
@@ -111,7 +114,7 @@ fn plane_errors(emitted: usize) -> Vec<f32> {
     parts.lights.push(point_light(Vec3::new(0.0, h, 0.0), 1.0));
     let scene = Scene::from_parts(parts, NonFinitePolicy::Reject).unwrap().0;
     let bvh = Bvh::build(&scene);
-    let map = PhotonMap::build(&scene, &bvh, &PhotonParams { emitted, ..Default::default() }).unwrap();
+    let map = PhotonMap::build(&scene, scene.lights(), &bvh, &PhotonParams { emitted, ..Default::default() }).unwrap();
     // Half the photons go down and land once; the others escape.
     let stored = map.report.stored_global as f32 / emitted as f32;
     assert!((stored - 0.5).abs() < 0.01, "{stored}");
@@ -151,7 +154,7 @@ fn point_light_over_a_plane_matches_the_closed_form_and_converges() {
 fn furnace_error(albedo: f32, emitted: usize) -> (f32, photons::PhotonReport) {
     let scene = furnace(albedo);
     let bvh = Bvh::build(&scene);
-    let map = PhotonMap::build(&scene, &bvh, &PhotonParams { emitted, ..Default::default() }).unwrap();
+    let map = PhotonMap::build(&scene, scene.lights(), &bvh, &PhotonParams { emitted, ..Default::default() }).unwrap();
     let area = scene.surface_area();
     let phi = 4.0 * PI;
     let expected = phi / (area * (1.0 - albedo));
@@ -187,8 +190,13 @@ fn white_furnace() {
 fn bounce_cap_is_reported() {
     let scene = furnace(0.9);
     let bvh = Bvh::build(&scene);
-    let map = PhotonMap::build(&scene, &bvh, &PhotonParams { emitted: 20_000, max_bounces: 3, ..Default::default() })
-        .unwrap();
+    let map = PhotonMap::build(
+        &scene,
+        scene.lights(),
+        &bvh,
+        &PhotonParams { emitted: 20_000, max_bounces: 3, ..Default::default() },
+    )
+    .unwrap();
     let p = &map.report.paths;
     // P(path survives 3 bounces) = 0.9³ ≈ 0.73.
     let fraction = p.truncated_paths as f32 / 20_000.0;
@@ -204,7 +212,8 @@ fn light_touching_a_wall() {
     parts.lights.push(point_light(Vec3::new(0.5, 1e-3, 0.5), 1.0));
     let scene = Scene::from_parts(parts, NonFinitePolicy::Reject).unwrap().0;
     let bvh = Bvh::build(&scene);
-    let map = PhotonMap::build(&scene, &bvh, &PhotonParams { emitted: 50_000, ..Default::default() }).unwrap();
+    let map = PhotonMap::build(&scene, scene.lights(), &bvh, &PhotonParams { emitted: 50_000, ..Default::default() })
+        .unwrap();
     assert_eq!(map.report.stored_global, 50_000);
     assert!((map.global.total_flux().x - 4.0 * PI).abs() < 1e-3);
     // Half the power lands right under the light.
@@ -225,7 +234,8 @@ fn enclosed_light_stays_inside() {
     parts.lights.push(point_light(Vec3::splat(0.5), 1.0));
     let scene = Scene::from_parts(parts, NonFinitePolicy::Reject).unwrap().0;
     let bvh = Bvh::build(&scene);
-    let map = PhotonMap::build(&scene, &bvh, &PhotonParams { emitted: 20_000, ..Default::default() }).unwrap();
+    let map = PhotonMap::build(&scene, scene.lights(), &bvh, &PhotonParams { emitted: 20_000, ..Default::default() })
+        .unwrap();
     assert!(map.report.stored_global >= 20_000);
     for i in 0..map.global.len() as u32 {
         let p = map.global.photon(i).position;
@@ -241,20 +251,17 @@ fn enclosed_light_stays_inside() {
 fn no_lights_is_a_clear_error_and_bad_lights_are_refused() {
     let mut parts = SceneParts { materials: vec![Material::diffuse("white", Vec3::ONE)], ..Default::default() };
     add_box(&mut parts, Vec3::ZERO, Vec3::ONE, 0, true);
-    let mut scene = Scene::from_parts(parts, NonFinitePolicy::Reject).unwrap().0;
+    let scene = Scene::from_parts(parts, NonFinitePolicy::Reject).unwrap().0;
     let bvh = Bvh::build(&scene);
-    let err = PhotonMap::build(&scene, &bvh, &PhotonParams::default()).unwrap_err();
+    let err = PhotonMap::build(&scene, scene.lights(), &bvh, &PhotonParams::default()).unwrap_err();
     assert_eq!(err, EmitError::NoLights);
     assert!(err.to_string().contains("no light"));
-    // A light moved to NaN after loading is refused, not traced.
-    scene.lights.push(point_light(Vec3::new(f32::NAN, 0.5, 0.5), 1.0));
-    assert!(matches!(
-        PhotonMap::build(&scene, &bvh, &PhotonParams::default()),
-        Err(EmitError::BadLight { index: 0, .. })
-    ));
+    // A light moved to NaN after loading cannot even be handed over.
+    let err = Lights::new(vec![point_light(Vec3::new(f32::NAN, 0.5, 0.5), 1.0)]).unwrap_err();
+    assert!(err.to_string().contains("position NaN") || err.to_string().contains("not finite"), "{err}");
     // A dark light gives an empty, finite map.
-    scene.lights[0] = point_light(Vec3::splat(0.5), 0.0);
-    let map = PhotonMap::build(&scene, &bvh, &PhotonParams::default()).unwrap();
+    let dark = Lights::new(vec![point_light(Vec3::splat(0.5), 0.0)]).unwrap();
+    let map = PhotonMap::build(&scene, &dark, &bvh, &PhotonParams::default()).unwrap();
     assert_eq!(map.report.stored_global, 0);
     assert_eq!(map.irradiance(Vec3::new(0.5, 0.0, 0.5), Vec3::Y), Vec3::ZERO);
 }
@@ -263,7 +270,8 @@ fn no_lights_is_a_clear_error_and_bad_lights_are_refused() {
 fn caustic_map_only_for_specular_scenes() {
     let scene = geometry::builtin_scene("cornell-spheres").unwrap();
     let bvh = Bvh::build(&scene);
-    let map = PhotonMap::build(&scene, &bvh, &PhotonParams { emitted: 5_000, ..Default::default() }).unwrap();
+    let map =
+        PhotonMap::build(&scene, scene.lights(), &bvh, &PhotonParams { emitted: 5_000, ..Default::default() }).unwrap();
     assert_eq!(map.report.caustic, CausticStatus::SkippedNoSpecular);
     assert!(map.caustic.is_none());
 
@@ -282,7 +290,8 @@ fn caustic_map_only_for_specular_scenes() {
     let scene = Scene::from_parts(parts, NonFinitePolicy::Reject).unwrap().0;
     assert!(scene.has_specular());
     let bvh = Bvh::build(&scene);
-    let map = PhotonMap::build(&scene, &bvh, &PhotonParams { emitted: 20_000, ..Default::default() }).unwrap();
+    let map = PhotonMap::build(&scene, scene.lights(), &bvh, &PhotonParams { emitted: 20_000, ..Default::default() })
+        .unwrap();
     assert_eq!(map.report.caustic, CausticStatus::Built);
     assert!(map.report.stored_caustic > 1_000);
     // No photon is stored on the mirror itself.
@@ -300,7 +309,7 @@ fn caustic_pass_carries_the_main_pass_caustic_flux() {
     let build = |candidates: usize, threads: usize| {
         let params = PhotonParams { emitted: 200_000, caustic_candidates: candidates, ..Default::default() };
         let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
-        pool.install(|| PhotonMap::build(&scene, &bvh, &params).unwrap())
+        pool.install(|| PhotonMap::build(&scene, scene.lights(), &bvh, &params).unwrap())
     };
     let (main, pass) = (build(0, 2), build(200_000, 2));
     let (main_flux, pass_flux) =
@@ -327,7 +336,7 @@ fn photon_map_is_identical_for_one_and_two_threads() {
     let params = PhotonParams { emitted: 30_000, ..Default::default() };
     let build = |threads: usize| {
         let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
-        pool.install(|| PhotonMap::build(&scene, &bvh, &params).unwrap())
+        pool.install(|| PhotonMap::build(&scene, scene.lights(), &bvh, &params).unwrap())
     };
     let (one, two) = (build(1), build(2));
     assert_eq!(one.global.len(), two.global.len());

@@ -4,7 +4,7 @@
 use crate::gbuffer::Surface;
 use geometry::light_grid::LightGrid;
 use geometry::sampling::{Rng, uniform_triangle};
-use geometry::{Bvh, LightKind, Ray, Scene};
+use geometry::{Bvh, LightKind, Lights, Ray, Scene};
 use glam::Vec3;
 use std::f32::consts::PI;
 
@@ -72,10 +72,9 @@ impl Shadows {
         Shadows { grids: Vec::new() }
     }
 
-    /// Grids for the scene's point and spot lights (directional lights use the BVH).
-    pub fn build(scene: &Scene) -> Shadows {
-        let grids = scene
-            .lights
+    /// Grids for the point and spot lights of `lights` (directional lights use the BVH).
+    pub fn build(scene: &Scene, lights: &Lights) -> Shadows {
+        let grids = lights
             .iter()
             .map(|l| match l.kind {
                 LightKind::Point { position } | LightKind::Spot { position, .. } => {
@@ -97,11 +96,11 @@ impl Shadows {
 }
 
 /// Irradiance at a diffuse point (position `p`, geometric and shading normals on the lit
-/// side) from the punctual and directional lights, W/m², with one shadow ray each:
+/// side) from the punctual and directional `lights`, W/m², with one shadow ray each:
 /// E = I·cos θ/d² (× the spot falloff) or E_⊥·cos θ.
-pub fn punctual_irradiance(scene: &Scene, bvh: &Bvh, shadows: &Shadows, p: Vec3, ng: Vec3, ns: Vec3) -> Vec3 {
+pub fn punctual_irradiance(lights: &Lights, bvh: &Bvh, shadows: &Shadows, p: Vec3, ng: Vec3, ns: Vec3) -> Vec3 {
     let mut irradiance = Vec3::ZERO;
-    for (index, light) in scene.lights.iter().enumerate() {
+    for (index, light) in lights.iter().enumerate() {
         let (towards, distance2, intensity) = match light.kind {
             LightKind::Point { position } => (position - p, (position - p).length_squared(), light.intensity),
             LightKind::Spot { position, direction, cone } => {
@@ -167,6 +166,7 @@ pub fn area_irradiance_sample(
 #[allow(clippy::too_many_arguments)]
 pub fn direct_radiance(
     scene: &Scene,
+    lights: &Lights,
     bvh: &Bvh,
     shadows: &Shadows,
     emitters: &EmitterSampler,
@@ -176,7 +176,7 @@ pub fn direct_radiance(
     pixel: u64,
 ) -> Vec3 {
     let (p, ng, ns) = (surface.position, surface.geometric_normal, surface.shading_normal);
-    let irradiance = punctual_irradiance(scene, bvh, shadows, p, ng, ns)
+    let irradiance = punctual_irradiance(lights, bvh, shadows, p, ng, ns)
         + area_irradiance(scene, bvh, emitters, surface, area_samples, seed, pixel);
     surface.albedo / PI * irradiance
 }

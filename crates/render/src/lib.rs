@@ -30,7 +30,7 @@ pub use shots::{ObjectSpec, Shot, Shots, ShotsError};
 
 use area::AreaLights;
 use cache::{Cache, GatherSite, Lighting};
-use geometry::{Bvh, Camera, Light, Scene};
+use geometry::{Bvh, Camera, Lights, Scene};
 use glam::Vec3;
 use photons::{PhotonMap, PhotonParams};
 use rayon::prelude::*;
@@ -202,12 +202,8 @@ pub struct Renderer {
     lighting: Lighting,
     settings: RenderSettings,
     area_lights: AreaLights,
-    /// Shadow grids: built for the current lights on the first frame after the frame that
-    /// changed them (a light being dragged changes every frame, and a grid would not pay
-    /// for itself; a camera moving under resting lights reuses it frame after frame).
-    shadows: direct::Shadows,
-    shadows_ready: bool,
-    photon_map: Option<PhotonMap>,
+    /// What the current lights made (from the first frame on).
+    lit: Option<Lit>,
     /// The G-buffer of the current camera through pixel centres: the frame right after a
     /// move is made from it, refinement passes add jittered sub-frames.
     gbuffer: Option<GBuffer>,
@@ -216,8 +212,6 @@ pub struct Renderer {
     previous_gbuffer: Option<GBuffer>,
     /// The filter guide of the G-buffer's pixels.
     guides: Vec<Guide>,
-    /// The lights the photon map, direct and indirect light are for.
-    lights: Option<Vec<Light>>,
     /// The picture is an average over sub-frames (pixel centre, then jittered), of three
     /// parts, each W/(m²·sr) as seen by the camera (specular throughput applied):
     /// Σ emitted + punctual and directional lights' reflected radiance, over `lit_frames`
@@ -247,6 +241,19 @@ pub struct Renderer {
     moved: Option<MoveReport>,
     image: Image,
     frame: usize,
+}
+
+/// The lights of the frames since they last changed, and what was made for them: they are
+/// replaced together, so the photon map is always the lights'.
+struct Lit {
+    lights: Lights,
+    photon_map: PhotonMap,
+    /// Shadow grids: built for these lights on the first frame after the frame that made
+    /// them (a light being dragged changes every frame, and a grid would not pay for
+    /// itself; a camera moving under resting lights reuses it frame after frame); until
+    /// then every shadow ray goes through the BVH.
+    shadows: direct::Shadows,
+    shadows_ready: bool,
 }
 
 /// Per pixel, what the camera sees of the reflected radiance `reflected` at the first
@@ -354,13 +361,10 @@ impl Renderer {
             lighting,
             settings,
             area_lights,
-            shadows: direct::Shadows::bvh_only(),
-            shadows_ready: false,
-            photon_map: None,
+            lit: None,
             gbuffer: None,
             previous_gbuffer: None,
             guides: Vec::new(),
-            lights: None,
             punctual_sum: Vec::new(),
             indirect_sum: Vec::new(),
             lit_frames: 0,
@@ -391,7 +395,7 @@ impl Renderer {
         &self.lighting
     }
     pub fn photon_map(&self) -> Option<&PhotonMap> {
-        self.photon_map.as_ref()
+        self.lit.as_ref().map(|l| &l.photon_map)
     }
     pub fn gbuffer(&self) -> Option<&GBuffer> {
         self.gbuffer.as_ref()
@@ -456,23 +460,22 @@ impl Renderer {
             }
             // Everything seen, lit and carried over is of the old scene: the next frame is made
             // as a first one.
-            (self.gbuffer, self.previous_gbuffer, self.lights, self.last_used) = (None, None, None, None);
+            (self.gbuffer, self.previous_gbuffer, self.lit, self.last_used) = (None, None, None, None);
             self.shadow_sums = Vec::new();
-            self.shadows = direct::Shadows::bvh_only();
-            self.shadows_ready = false;
             report.update_ms = start.elapsed().as_secs_f64() * 1e3;
             self.moved = Some(report);
         }
         Ok(report)
     }
 
-    /// Renders a frame with `camera` and `lights`, doing only what the change needs.
-    pub fn render(&mut self, camera: &Camera, lights: &[Light]) -> Result<FrameStats, RenderError> {
+    /// Renders a frame with `camera` and `lights` (and the scene's emissive surfaces), doing
+    /// only what the change needs.
+    pub fn render(&mut self, camera: &Camera, lights: &Lights) -> Result<FrameStats, RenderError> {
         let start = Instant::now();
         let mut stats = FrameStats { frame: self.frame, ..Default::default() };
         self.frame += 1;
         let camera_changed = self.gbuffer.as_ref().is_none_or(|g| g.camera != *camera);
-        let lights_changed = self.lights.as_deref() != Some(lights);
+        let lights_changed = self.lit.as_ref().is_none_or(|l| l.lights != *lights);
         stats.moved = self.moved.take();
         stats.change = Some(match (self.gbuffer.is_none(), camera_changed, lights_changed) {
             _ if stats.moved.is_some() => Change::Objects,
@@ -491,15 +494,15 @@ impl Renderer {
 
         if lights_changed {
             let t = Instant::now();
-            self.scene.lights = lights.to_vec();
-            let map = PhotonMap::build(&self.scene, &self.bvh, &self.settings.photons)?;
+            let photon_map = PhotonMap::build(&self.scene, lights, &self.bvh, &self.settings.photons)?;
             self.lighting.invalidate();
-            self.photon_map = Some(map);
-            self.lights = Some(lights.to_vec());
+            let shadows = direct::Shadows::bvh_only();
+            self.lit = Some(Lit { lights: lights.clone(), photon_map, shadows, shadows_ready: false });
             stats.photons_ms = t.elapsed().as_secs_f64() * 1e3;
             stats.photon_map_rebuilt = true;
         }
-        let map = self.photon_map.as_ref().expect("built above or by an earlier frame");
+        let Some(lit) = &self.lit else { unreachable!("made above, if not by an earlier frame") };
+        let map = &lit.photon_map;
         stats.photons_stored = map.report.stored_global;
         stats.caustic_photons_stored = map.report.stored_caustic;
 
@@ -521,10 +524,7 @@ impl Renderer {
         // Direct light: the punctual lights' after either change; the area lights' (which
         // depend on the visible surfaces only) after a camera change.
         let t = Instant::now();
-        if lights_changed {
-            self.shadows = direct::Shadows::bvh_only();
-            self.shadows_ready = false;
-        } else {
+        if !lights_changed {
             self.prepare_shadows();
         }
         let gbuffer = self.gbuffer.take().expect("built above or by an earlier frame");
@@ -575,24 +575,24 @@ impl Renderer {
 
     /// Builds the shadow grids of the current lights if they are not built yet.
     fn prepare_shadows(&mut self) {
-        if !self.shadows_ready {
-            self.shadows = direct::Shadows::build(&self.scene);
-            self.shadows_ready = true;
+        if let Some(lit) = self.lit.as_mut().filter(|l| !l.shadows_ready) {
+            lit.shadows = direct::Shadows::build(&self.scene, &lit.lights);
+            lit.shadows_ready = true;
         }
     }
 
     /// Reflected radiance of the punctual and directional lights per pixel of `gbuffer`,
     /// W/(m²·sr); `None` when cancelled.
     fn punctual_pass(&self, gbuffer: &GBuffer, cancel: Option<&AtomicBool>) -> Option<Vec<Vec3>> {
-        let (scene, bvh, shadows) = (&self.scene, &self.bvh, &self.shadows);
         let mut punctual = par_vec(gbuffer.pixels.len(), Vec3::ZERO);
-        if scene.lights.is_empty() {
+        let Some(Lit { lights, shadows, .. }) = self.lit.as_ref().filter(|l| !l.lights.is_empty()) else {
             return Some(punctual);
-        }
+        };
+        let bvh = &self.bvh;
         fill_tiled(&mut punctual, gbuffer.width as usize, cancel, |i| {
             let Some(s) = gbuffer.pixels[i].surface.as_ref() else { return Vec3::ZERO };
             s.albedo / PI
-                * direct::punctual_irradiance(scene, bvh, shadows, s.position, s.geometric_normal, s.shading_normal)
+                * direct::punctual_irradiance(lights, bvh, shadows, s.position, s.geometric_normal, s.shading_normal)
         })
         .then_some(punctual)
     }
@@ -834,7 +834,7 @@ impl Renderer {
         // Same view as the last frame: relight the points it used before the pass, so the
         // pass finds them fresh and no pixel waits for a second pass.
         let mut early_relight_ms = 0.0;
-        if let (Some(ids), Some(map)) = (&self.last_used, &self.photon_map) {
+        if let (Some(ids), Some(Lit { photon_map: map, .. })) = (&self.last_used, &self.lit) {
             let t = Instant::now();
             let relit = self.lighting.relight(&self.cache, &self.scene, map, ids);
             stats.cache_points_relit += relit.points_relit;
@@ -882,7 +882,7 @@ impl Renderer {
         let mut used_ids: Vec<u32> =
             (0..self.cache.n_points() as u32).filter(|&k| used[(k >> 6) as usize] >> (k & 63) & 1 == 1).collect();
         stats.cache_points_used = used_ids.len();
-        let map = self.photon_map.as_ref().expect("built");
+        let Some(Lit { photon_map: map, .. }) = &self.lit else { unreachable!("a frame's lights are made first") };
         let relit = self.lighting.relight(&self.cache, &self.scene, map, &used_ids);
         stats.cache_points_relit += relit.points_relit;
         stats.samples_estimated += relit.samples_estimated;
@@ -954,7 +954,7 @@ impl Renderer {
         stats.deferred_pixels = late.iter().filter(|l| l.is_some_and(|(_, deferred)| deferred)).count();
         stats.unfilled_pixels = late.iter().filter(|l| l.is_none()).count();
         self.last_used = Some(used_ids);
-        if let Some(caustic) = self.photon_map.as_ref().filter(|m| m.caustic.is_some()) {
+        if let Some(caustic) = self.photon_map().filter(|m| m.caustic.is_some()) {
             indirect.par_iter_mut().zip(&gbuffer.pixels).for_each(|(l, px)| {
                 if let Some(s) = px.surface.as_ref() {
                     *l += s.albedo / PI * caustic.caustic_irradiance(s.position, s.geometric_normal);

@@ -10,7 +10,7 @@
 use crate::direct::{self, EmitterSampler};
 use crate::image_out::Image;
 use geometry::sampling::{Frame, Rng, cosine_hemisphere};
-use geometry::{Bvh, Camera, Ray, Scene, Specular};
+use geometry::{Bvh, Camera, Lights, Ray, Scene, Specular};
 use glam::{Vec2, Vec3};
 use photons::trace::{fresnel_dielectric, reflect, refract};
 use rayon::prelude::*;
@@ -55,7 +55,15 @@ impl Progressive {
 
     /// Adds `spp` samples per pixel (sample indices continue from the previous call, so the
     /// result does not depend on how the samples were split into calls).
-    pub fn refine(&mut self, scene: &Scene, bvh: &Bvh, camera: &Camera, settings: &PathSettings, spp: u32) {
+    pub fn refine(
+        &mut self,
+        scene: &Scene,
+        lights: &Lights,
+        bvh: &Bvh,
+        camera: &Camera,
+        settings: &PathSettings,
+        spp: u32,
+    ) {
         let emitters = EmitterSampler::new(scene);
         let (width, height, first) = (self.width, self.height, self.spp);
         let aspect = width as f32 / height as f32;
@@ -66,7 +74,7 @@ impl Progressive {
                 let jitter = rng.next_vec2();
                 let ndc = Vec2::new((x as f32 + jitter.x) / width as f32, (y as f32 + jitter.y) / height as f32);
                 let ray = Ray::new(camera.eye, camera.direction(ndc, aspect), f32::INFINITY);
-                let l = radiance(scene, bvh, &emitters, ray, settings, &mut rng);
+                let l = radiance(scene, lights, bvh, &emitters, ray, settings, &mut rng);
                 if l.is_finite() {
                     *sum += l.as_dvec3();
                 }
@@ -76,9 +84,11 @@ impl Progressive {
     }
 }
 
-/// One path's estimate of the radiance arriving along `ray`.
+/// One path's estimate of the radiance arriving along `ray`, lit by `lights` and the scene's
+/// emissive surfaces.
 pub fn radiance(
     scene: &Scene,
+    lights: &Lights,
     bvh: &Bvh,
     emitters: &EmitterSampler,
     mut ray: Ray,
@@ -109,7 +119,8 @@ pub fn radiance(
         let direction = match material.specular {
             Specular::None => {
                 // Next-event estimation: every punctual light, one area-light sample.
-                l += throughput * albedo / PI * direct_irradiance(scene, bvh, emitters, point.position, ng, ns, rng);
+                l += throughput * albedo / PI
+                    * direct_irradiance(scene, lights, bvh, emitters, point.position, ng, ns, rng);
                 count_emission = false;
                 throughput *= albedo;
                 Frame::from_normal(ns).to_world(cosine_hemisphere(rng.next_vec2()))
@@ -150,8 +161,10 @@ pub fn radiance(
 
 /// Irradiance at a diffuse point from all lights, W/m²: punctual lights exactly (one shadow
 /// ray each), area lights by one power-proportional sample.
+#[allow(clippy::too_many_arguments)]
 fn direct_irradiance(
     scene: &Scene,
+    lights: &Lights,
     bvh: &Bvh,
     emitters: &EmitterSampler,
     p: Vec3,
@@ -160,6 +173,6 @@ fn direct_irradiance(
     rng: &mut Rng,
 ) -> Vec3 {
     let (u_pick, u_point) = (rng.next_f32(), rng.next_vec2());
-    direct::punctual_irradiance(scene, bvh, &direct::Shadows::bvh_only(), p, ng, ns)
+    direct::punctual_irradiance(lights, bvh, &direct::Shadows::bvh_only(), p, ng, ns)
         + direct::area_irradiance_sample(scene, bvh, emitters, p, ng, ns, u_pick, u_point)
 }

@@ -2,7 +2,7 @@
 //! an example in `docs/SHOTS.md`). Frames are cumulative: what a frame does not mention stays
 //! as the previous frame left it.
 
-use geometry::{Camera, Light, LightKind, SpotCone};
+use geometry::{Camera, Light, LightKind, Lights, SpotCone};
 use glam::Vec3;
 use serde::{Deserialize, Serialize};
 
@@ -197,7 +197,7 @@ impl Shots {
         let size = b.diagonal();
         let radius = 0.27 * size.x.min(size.z);
         let height = b.min.y + 0.73 * size.y;
-        let existing = scene.lights.iter().position(|l| l.position().is_some());
+        let existing = scene.lights().iter().position(|l| l.position().is_some());
         let frames = (0..n)
             .map(|i| {
                 let angle = 2.0 * std::f32::consts::PI * i as f32 / n.max(1) as f32;
@@ -349,8 +349,19 @@ impl Shot {
         Ok(())
     }
 
-    /// Applies this frame's changes to the current camera and lights.
-    pub fn apply(&self, frame: usize, camera: &mut Camera, lights: &mut Vec<Light>) -> Result<(), ShotsError> {
+    /// Applies this frame's changes to the current camera and lights (checked as [`Lights`]
+    /// check every light: an error names the frame, and nothing changes).
+    pub fn apply(&self, frame: usize, camera: &mut Camera, current: &mut Lights) -> Result<(), ShotsError> {
+        let error = |message: String| ShotsError::Frame { frame, message };
+        let mut lights = current.to_vec();
+        let mut new_camera = camera.clone();
+        self.apply_to(frame, &mut new_camera, &mut lights)?;
+        *current = Lights::new(lights).map_err(|e| error(e.to_string()))?;
+        *camera = new_camera;
+        Ok(())
+    }
+
+    fn apply_to(&self, frame: usize, camera: &mut Camera, lights: &mut Vec<Light>) -> Result<(), ShotsError> {
         let error = |message: String| ShotsError::Frame { frame, message };
         if let Some(spec) = &self.camera {
             let (Some(eye), Some(target), Some(up)) = (finite(spec.eye), finite(spec.target), finite(spec.up)) else {
@@ -496,7 +507,7 @@ mod tests {
             ] }"#,
         )
         .unwrap();
-        let (mut cam, mut lights) = (camera(), Vec::new());
+        let (mut cam, mut lights) = (camera(), Lights::none());
         shots.frames[0].apply(0, &mut cam, &mut lights).unwrap();
         assert_eq!(cam.eye, Vec3::new(1.0, 2.0, 3.0));
         assert_eq!(cam.yfov, 0.7);
@@ -569,9 +580,10 @@ mod tests {
             kind: LightKind::Directional { direction: Vec3::new(0.6, -0.8, 0.0) },
         });
         let view = Camera::look_at("c", Vec3::new(0.2, 0.5, -2.0), Vec3::new(0.1, 0.4, 0.0), Vec3::Y, 0.9).unwrap();
+        let lights = Lights::new(lights).unwrap();
         let shot = Shot::from_view(&view, &lights, scene_lights.len());
         let json = Shots { frames: vec![shot] }.to_json();
-        let (mut cam, mut got) = (camera(), scene_lights);
+        let (mut cam, mut got) = (camera(), Lights::new(scene_lights).unwrap());
         Shots::parse(&json).unwrap().frames[0].apply(0, &mut cam, &mut got).unwrap();
         assert!(
             (cam.eye - view.eye).length() < 1e-6
@@ -605,7 +617,7 @@ mod tests {
         assert!(Shots::parse(r#"{ "frames": [ { "camra": {} } ] }"#).unwrap_err().to_string().contains("camra"));
         let bad = |json: &str| {
             let shots = Shots::parse(json).unwrap();
-            shots.frames[0].apply(0, &mut camera(), &mut Vec::new()).unwrap_err().to_string()
+            shots.frames[0].apply(0, &mut camera(), &mut Lights::none()).unwrap_err().to_string()
         };
         assert!(bad(r#"{ "frames": [ { "camera": { "eye": [0,0,0], "target": [0,0,0] } } ] }"#).contains("frame 0"));
         assert!(bad(r#"{ "frames": [ { "lights": [ { "name": "x" } ] } ] }"#).contains("give a type"));

@@ -36,7 +36,7 @@ fn white_furnace() {
         let bvh = Bvh::build(&scene);
         let camera = Camera::look_at("in", Vec3::splat(0.5), Vec3::new(0.6, 0.45, 1.0), Vec3::Y, 1.2).unwrap();
         let mut estimate = Progressive::new(16, 16);
-        estimate.refine(&scene, &bvh, &camera, &PathSettings::default(), 64);
+        estimate.refine(&scene, scene.lights(), &bvh, &camera, &PathSettings::default(), 64);
         let image = estimate.image();
         let mean = image.pixels.iter().map(|p| p.x as f64).sum::<f64>() / image.pixels.len() as f64;
         let expected = 1.0 / (1.0 - albedo as f64);
@@ -70,8 +70,8 @@ fn point_light_over_a_plane() {
     let size = 32u32;
     let mut estimate = Progressive::new(size, size);
     // Progressive: two calls add up to one of 256.
-    estimate.refine(&scene, &bvh, &camera, &PathSettings::default(), 64);
-    estimate.refine(&scene, &bvh, &camera, &PathSettings::default(), 192);
+    estimate.refine(&scene, scene.lights(), &bvh, &camera, &PathSettings::default(), 64);
+    estimate.refine(&scene, scene.lights(), &bvh, &camera, &PathSettings::default(), 192);
     let image = estimate.image();
     let (mut worst, mut sum, mut signed) = (0.0f32, 0.0f32, 0.0f32);
     for y in 0..size {
@@ -112,18 +112,18 @@ fn point_light_over_a_plane() {
 #[test]
 fn renderer_agrees_with_the_path_tracer_on_scene_a() {
     let mut scene = geometry::builtin_scene("cornell-spheres").unwrap();
-    scene.lights.push(render::shots::bulb(Vec3::new(0.278, 0.4, 0.28)));
+    scene.add_light(render::shots::bulb(Vec3::new(0.278, 0.4, 0.28))).expect("a valid light");
     let bvh = Bvh::build(&scene);
     let size = 48;
     let camera = scene.cameras[0].clone();
     let mut reference = Progressive::new(size, size);
-    reference.refine(&scene, &bvh, &camera, &PathSettings::default(), 256);
+    reference.refine(&scene, scene.lights(), &bvh, &camera, &PathSettings::default(), 256);
     let reference = reference.image();
 
     let cache = cache::Cache::bake(&scene, &bvh, &cache::BakeParams::paper(), &|_, _, _| {}).unwrap();
     let settings = render::RenderSettings { width: size, height: size, area_light_samples: 4, ..Default::default() };
     let mut renderer = render::Renderer::new(scene.clone(), Bvh::build(&scene), cache, settings).unwrap();
-    renderer.render(&camera, &scene.lights).unwrap();
+    renderer.render(&camera, scene.lights()).unwrap();
     renderer.refine_to(16);
     let ours = renderer.image();
 

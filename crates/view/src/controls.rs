@@ -8,10 +8,13 @@
 //! one; the arrow keys move it over the floor plan as seen from the camera (left/right,
 //! away/towards), PageUp/PageDown move it up/down, a middle-button (or Ctrl + left) drag
 //! moves it in the image plane, and I/K/J/L tilt and turn spot and directional lights.
+//! Objects: a left click selects the object under the cursor (a click on nothing, Tab or a
+//! number key goes back to the lights); the same keys and drag then move it over the floor
+//! plan and up/down, and J/L turn it about its vertical axis.
 //! Held keys move at a speed (scene extents per second), so motion does not depend on the
 //! keyboard's repeat rate.
 
-use geometry::{Camera, Light, LightKind};
+use geometry::{Camera, Light, LightKind, Pose};
 use glam::{Quat, Vec3};
 use std::collections::BTreeSet;
 
@@ -131,6 +134,11 @@ pub struct Controls {
     pub lights: Vec<Light>,
     /// Index into `lights` of the light the keys and the middle button move.
     pub selected: Option<usize>,
+    /// The scene's objects' poses.
+    pub poses: Vec<Pose>,
+    /// The object the keys and the middle button move instead of the light, if one is
+    /// selected.
+    pub object: Option<usize>,
     /// The scene's extent (diagonal of its bounds), m: the unit of all speeds.
     pub extent: f32,
     held: BTreeSet<Key>,
@@ -140,12 +148,31 @@ pub struct Controls {
 impl Controls {
     /// Controls starting at `camera`, orbiting about the point in front of it nearest to
     /// `centre` (the scene's centre).
-    pub fn new(camera: &Camera, lights: Vec<Light>, centre: Vec3, extent: f32) -> Controls {
+    pub fn new(camera: &Camera, lights: Vec<Light>, poses: Vec<Pose>, centre: Vec3, extent: f32) -> Controls {
         let extent = if extent.is_finite() && extent > 0.0 { extent } else { 1.0 };
         let distance = (centre - camera.eye).dot(camera.forward).max(0.05 * extent);
         let orbit = Orbit::from_camera(camera, distance);
         let selected = (!lights.is_empty()).then_some(0);
-        Controls { home: orbit.clone(), orbit, lights, selected, extent, held: BTreeSet::new() }
+        Controls { home: orbit.clone(), orbit, lights, selected, poses, object: None, extent, held: BTreeSet::new() }
+    }
+
+    /// Selects object `object` (a click on it), or goes back to the lights (`None`).
+    pub fn select_object(&mut self, object: Option<usize>) {
+        self.object = object.filter(|&o| o < self.poses.len());
+    }
+
+    /// Moves the selected object by `delta` m.
+    fn translate_object(&mut self, delta: Vec3) {
+        if let Some(pose) = self.object.and_then(|o| self.poses.get_mut(o)) {
+            pose.translation += delta;
+        }
+    }
+
+    /// Turns the selected object about the world's +Y through its origin, radians.
+    fn turn_object(&mut self, turn: f32) {
+        if let Some(pose) = self.object.and_then(|o| self.poses.get_mut(o)) {
+            pose.rotation = (Quat::from_rotation_y(turn) * pose.rotation).normalize();
+        }
     }
 
     pub fn camera(&self) -> Camera {
@@ -182,6 +209,7 @@ impl Controls {
 
     /// Selects the next light (Tab), wrapping around.
     pub fn select_next_light(&mut self) {
+        self.object = None;
         if !self.lights.is_empty() {
             self.selected = Some(self.selected.map_or(0, |i| (i + 1) % self.lights.len()));
         }
@@ -192,6 +220,7 @@ impl Controls {
         let exists = index < self.lights.len();
         if exists {
             self.selected = Some(index);
+            self.object = None;
         }
         exists
     }
@@ -244,6 +273,15 @@ impl Controls {
         let (horizontal_right, horizontal_forward) = floor_axes(&camera);
         let step = (horizontal_right * across + horizontal_forward * away + Vec3::Y * up)
             * (LIGHT_SPEED * boost * self.extent * dt);
+        if self.object.is_some() {
+            if step != Vec3::ZERO {
+                self.translate_object(step);
+            }
+            if turn != 0.0 {
+                self.turn_object(turn * TURN_SPEED * dt);
+            }
+            return true;
+        }
         if step != Vec3::ZERO {
             self.translate_light(step);
         }
@@ -256,8 +294,17 @@ impl Controls {
     /// Middle-button (or Ctrl + left) drag by (dx, dy) pixels in a window `height` pixels
     /// high: a point or spot light moves in the image plane at its depth, following the
     /// mouse; a directional light turns (as [`Controls::rotate_light`], 1 rad per 170 px).
+    /// With an object selected, it moves over the floor plan instead: right/left across the
+    /// view, up/down away from and towards the camera, at its depth.
     pub fn drag_light(&mut self, dx: f32, dy: f32, height: f32) {
         let camera = self.camera();
+        if let Some(pose) = self.object.and_then(|o| self.poses.get(o)) {
+            let depth = (pose.translation - camera.eye).dot(camera.forward).max(1e-3 * self.extent);
+            let metres_per_pixel = 2.0 * (0.5 * camera.yfov).tan() * depth / height.max(1.0);
+            let (right, forward) = floor_axes(&camera);
+            self.translate_object((right * dx - forward * dy) * metres_per_pixel);
+            return;
+        }
         let Some(light) = self.selected_light() else { return };
         match light.position() {
             Some(p) => {
@@ -296,6 +343,60 @@ impl Controls {
     }
 }
 
+/// What a click picks: the scene as the viewer's objects place it, with its own BVH (the
+/// render thread owns the renderer's), kept at the controls' poses.
+pub struct Picker {
+    scene: geometry::Scene,
+    bvh: geometry::Bvh,
+}
+
+impl Picker {
+    pub fn new(scene: geometry::Scene) -> Picker {
+        let bvh = geometry::Bvh::build(&scene);
+        Picker { scene, bvh }
+    }
+
+    /// Follows `poses` (one per object).
+    pub fn follow(&mut self, poses: &[Pose]) {
+        for (o, &pose) in poses.iter().enumerate() {
+            if self.scene.objects().get(o).is_some_and(|ob| ob.pose != pose) && self.scene.set_pose(o, pose).is_ok() {
+                self.bvh.set_pose(&self.scene, o);
+            }
+        }
+    }
+
+    /// The object seen through `ndc` ((0, 0) top left, (1, 1) bottom right of the picture)
+    /// of `camera` with the picture's `aspect`, if any.
+    pub fn pick(&self, camera: &Camera, ndc: glam::Vec2, aspect: f32) -> Option<usize> {
+        let ray = geometry::Ray::new(camera.eye, camera.direction(ndc, aspect), f32::INFINITY);
+        self.bvh.closest_hit(&ray).map(|hit| self.scene.object_of(hit.triangle))
+    }
+
+    /// The objects of `poses` away from the scene's rest poses, with their poses.
+    pub fn moved(&self, poses: &[Pose]) -> Vec<(usize, Pose)> {
+        let rest = self.scene.objects().iter().map(|o| o.rest);
+        poses.iter().zip(rest).enumerate().filter(|(_, (p, r))| *p != r).map(|(o, (p, _))| (o, *p)).collect()
+    }
+
+    pub fn object_name(&self, object: usize) -> &str {
+        self.scene.objects().get(object).map_or("", |o| o.name.as_str())
+    }
+}
+
+/// Where window pixel (x, y) falls in a `sw`×`sh` picture shown by [`crate::window::blit`]
+/// in a `dw`×`dh` window: its picture coordinates in [0, 1]², or `None` in the margins.
+pub fn window_to_picture(x: f64, y: f64, sw: usize, sh: usize, dw: usize, dh: usize) -> Option<glam::Vec2> {
+    if sw == 0 || sh == 0 || dw == 0 || dh == 0 {
+        return None;
+    }
+    let scale = (dw as f64 / sw as f64).min(dh as f64 / sh as f64);
+    let (w, h) =
+        (((sw as f64 * scale).round()).clamp(1.0, dw as f64), ((sh as f64 * scale).round()).clamp(1.0, dh as f64));
+    let (x0, y0) = (((dw as f64 - w) / 2.0).floor(), ((dh as f64 - h) / 2.0).floor());
+    let (u, v) = ((x - x0) / w, (y - y0) / h);
+    ((0.0..1.0).contains(&u) && (0.0..1.0).contains(&v)).then(|| glam::Vec2::new(u as f32, v as f32))
+}
+
 /// The camera's right and forward directions projected onto the floor (y = const), unit.
 fn floor_axes(camera: &Camera) -> (Vec3, Vec3) {
     let right = Vec3::new(camera.right().x, 0.0, camera.right().z).try_normalize().unwrap_or(Vec3::X);
@@ -330,7 +431,7 @@ mod tests {
                 kind: LightKind::Directional { direction: Vec3::new(0.0, -0.8, 0.6) },
             },
         ];
-        Controls::new(&camera, lights, Vec3::new(0.0, 0.5, 0.0), 2.0)
+        Controls::new(&camera, lights, vec![Pose::IDENTITY; 2], Vec3::new(0.0, 0.5, 0.0), 2.0)
     }
 
     fn close(a: Vec3, b: Vec3) -> bool {
@@ -412,6 +513,58 @@ mod tests {
     }
 
     #[test]
+    fn a_selected_object_moves_instead_of_the_light() {
+        let mut c = controls();
+        let light_before = c.lights.clone();
+        c.select_object(Some(1));
+        assert_eq!(c.object, Some(1));
+        c.key_down(Key::Right);
+        c.update(0.1);
+        c.key_up(Key::Right);
+        let moved = c.poses[1].translation;
+        assert!(moved.length() > 0.0 && moved.y == 0.0, "{moved}");
+        assert_eq!(c.lights, light_before, "the light stays");
+        assert_eq!(c.poses[0], Pose::IDENTITY);
+        // J turns it about +Y; a drag moves it over the floor.
+        c.key_down(Key::J);
+        c.update(0.1);
+        c.key_up(Key::J);
+        assert!((c.poses[1].rotation * Vec3::Y - Vec3::Y).length() < 1e-6);
+        assert!(c.poses[1].rotation != glam::Quat::IDENTITY);
+        let before = c.poses[1].translation;
+        c.drag_light(0.0, -20.0, 400.0);
+        let step = c.poses[1].translation - before;
+        assert!(step.y == 0.0 && step.dot(floor_axes(&c.camera()).1) > 0.0, "{step}");
+        // Tab goes back to the lights; an object that does not exist is not selected.
+        c.select_next_light();
+        assert_eq!(c.object, None);
+        c.select_object(Some(9));
+        assert_eq!(c.object, None);
+    }
+
+    #[test]
+    fn a_click_picks_the_object_under_it() {
+        let scene = geometry::builtin_scene("cornell-spheres").unwrap();
+        let camera = scene.cameras[0].clone();
+        let mut picker = Picker::new(scene.clone());
+        let front = scene.find_object("front sphere").unwrap();
+        // The front sphere's centre, projected.
+        let centre = scene.objects()[front].pose.translation;
+        let ndc = camera.project(centre, 1.0).unwrap();
+        assert_eq!(picker.pick(&camera, ndc, 1.0), Some(front));
+        assert_eq!(picker.object_name(front), "front sphere");
+        // Moved away, the box's floor or wall is there instead; it follows the poses.
+        let mut poses = scene.poses();
+        poses[front].translation += Vec3::new(0.0, 0.3, 0.0);
+        picker.follow(&poses);
+        assert_ne!(picker.pick(&camera, ndc, 1.0), Some(front));
+        // Window to picture: a 512² picture in an 800×600 window sits 600 px wide, centred.
+        let uv = window_to_picture(400.0, 300.0, 512, 512, 800, 600).unwrap();
+        assert!((uv - glam::Vec2::splat(0.5)).length() < 1e-3, "{uv}");
+        assert_eq!(window_to_picture(50.0, 300.0, 512, 512, 800, 600), None);
+    }
+
+    #[test]
     fn lights_are_selected_by_tab_and_number_keys() {
         let mut c = controls();
         assert_eq!(c.selected, Some(0));
@@ -423,7 +576,7 @@ mod tests {
         assert!(c.select_light(1));
         assert!(!c.select_light(7));
         assert_eq!(c.selected, Some(1));
-        let mut none = Controls::new(&c.camera(), Vec::new(), Vec3::ZERO, 1.0);
+        let mut none = Controls::new(&c.camera(), Vec::new(), Vec::new(), Vec3::ZERO, 1.0);
         none.select_next_light();
         none.key_down(Key::Left);
         none.update(0.1);

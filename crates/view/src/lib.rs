@@ -83,23 +83,24 @@ pub fn run(display: Display, renderer: Renderer, camera: &Camera, options: ViewO
     let proxy = event_loop.create_proxy();
     let scene = renderer.scene();
     let bounds = scene.bounds();
-    let controls = Controls::new(camera, initial_lights(scene), bounds.center(), bounds.extent());
+    let controls = Controls::new(camera, initial_lights(scene), scene.poses(), bounds.center(), bounds.extent());
+    let picker = controls::Picker::new(scene.clone());
     let settings = worker::WorkerSettings { exposure: options.exposure, max_spp: options.max_spp, log: true };
     let worker = worker::Worker::spawn(renderer, settings, move || {
         let _ = proxy.send_event(window::PictureReady);
     });
-    window::run(event_loop, window::App::new(worker, controls, options))
+    window::run(event_loop, window::App::new(worker, controls, picker, options))
 }
 
 /// The lights the viewer starts with: the scene's, plus a point light to move (the orbit
 /// shots' bulb) when the scene has none with a position.
 pub fn initial_lights(scene: &geometry::Scene) -> Vec<Light> {
-    let mut lights = scene.lights.clone();
+    let mut lights = scene.lights().clone();
     if !lights.iter().any(|l| l.position().is_some()) {
         let mut camera = Camera::look_at("unused", glam::Vec3::ZERO, glam::Vec3::Z, glam::Vec3::Y, 1.0).expect("valid");
         Shots::orbit_light(scene, 1).frames[0].apply(0, &mut camera, &mut lights).expect("the orbit's bulb is valid");
     }
-    lights
+    lights.to_vec()
 }
 
 /// Writes `picture` as `out/view-NNN.png` (what is on screen, without the overlay) and
@@ -129,6 +130,7 @@ pub fn append_shot(
     camera: &Camera,
     lights: &[Light],
     n_scene_lights: usize,
+    objects: &[(usize, geometry::Pose)],
 ) -> Result<(PathBuf, usize), String> {
     std::fs::create_dir_all(out).map_err(|e| format!("{}: {e}", out.display()))?;
     let path = out.join(SHOTS_FILE);
@@ -137,7 +139,18 @@ pub fn append_shot(
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => Shots::default(),
         Err(e) => return Err(format!("{}: {e}", path.display())),
     };
-    shots.frames.push(Shot::from_view(camera, lights, n_scene_lights));
+    let mut shot = Shot::from_view(camera, lights, n_scene_lights);
+    shot.objects = objects
+        .iter()
+        .map(|&(o, pose)| render::ObjectSpec {
+            index: Some(o),
+            translation: Some(pose.translation.to_array()),
+            rotation: Some(pose.rotation.to_array()),
+            scale: Some(pose.scale),
+            ..Default::default()
+        })
+        .collect();
+    shots.frames.push(shot);
     geometry::fs::write_atomic(&path, shots.to_json().as_bytes()).map_err(|e| format!("{}: {e}", path.display()))?;
     Ok((path, shots.frames.len() - 1))
 }
@@ -158,14 +171,17 @@ mod tests {
             intensity: glam::Vec3::ONE,
             kind: geometry::LightKind::Point { position: glam::Vec3::Y },
         }];
-        assert_eq!(append_shot(&dir, &camera, &lights, 0).unwrap().1, 0);
-        let (path, frame) = append_shot(&dir, &camera, &lights, 0).unwrap();
+        assert_eq!(append_shot(&dir, &camera, &lights, 0, &[]).unwrap().1, 0);
+        let moved = geometry::Pose::from_translation(glam::Vec3::new(0.1, 0.0, 0.2));
+        let (path, frame) = append_shot(&dir, &camera, &lights, 0, &[(3, moved)]).unwrap();
         assert_eq!(frame, 1);
         let shots = Shots::parse(&std::fs::read_to_string(&path).unwrap()).unwrap();
         assert_eq!(shots.frames.len(), 2);
         assert_eq!(shots.frames[1].lights[0].kind.as_deref(), Some("point"));
+        assert_eq!(shots.frames[1].objects[0].index, Some(3));
+        assert_eq!(shots.frames[1].objects[0].translation, Some([0.1, 0.0, 0.2]));
         std::fs::write(&path, "not json").unwrap();
-        assert!(append_shot(&dir, &camera, &lights, 0).unwrap_err().contains("not overwritten"));
+        assert!(append_shot(&dir, &camera, &lights, 0, &[]).unwrap_err().contains("not overwritten"));
         assert_eq!(std::fs::read_to_string(&path).unwrap(), "not json");
         let _ = std::fs::remove_dir_all(&dir);
     }
@@ -173,7 +189,7 @@ mod tests {
     #[test]
     fn a_scene_without_a_movable_light_gets_the_bulb() {
         let scene = geometry::builtin_scene("cornell-spheres").unwrap();
-        assert!(scene.lights.is_empty());
+        assert!(scene.lights().is_empty());
         let lights = initial_lights(&scene);
         assert_eq!(lights.len(), 1);
         assert_eq!(lights[0].name, render::shots::BULB);

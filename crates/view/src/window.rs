@@ -1,7 +1,7 @@
 //! The window: winit events → [`Controls`] → requests to the render thread; pictures from it
 //! → softbuffer, with the overlay drawn on top.
 
-use crate::controls::{Controls, Key, ViewMode};
+use crate::controls::{Controls, Key, Picker, ViewMode, window_to_picture};
 use crate::overlay;
 use crate::worker::{Origin, Request, Shown, Worker};
 use crate::{ViewError, ViewOptions};
@@ -26,6 +26,9 @@ const TICK: Duration = Duration::from_millis(10);
 pub(crate) struct App {
     worker: Worker,
     controls: Controls,
+    picker: Picker,
+    /// Where the left button went down (a release nearby is a click).
+    pressed_at: Option<PhysicalPosition<f64>>,
     options: ViewOptions,
     mode: ViewMode,
     ev: f32,
@@ -45,11 +48,13 @@ pub(crate) struct App {
 }
 
 impl App {
-    pub(crate) fn new(worker: Worker, controls: Controls, options: ViewOptions) -> App {
+    pub(crate) fn new(worker: Worker, controls: Controls, picker: Picker, options: ViewOptions) -> App {
         let overlay = options.overlay;
         let app = App {
             worker,
             controls,
+            picker,
+            pressed_at: None,
             options,
             mode: ViewMode::Full,
             ev: 0.0,
@@ -72,7 +77,13 @@ impl App {
     }
 
     fn request(&self) -> Request {
-        Request { camera: self.controls.camera(), lights: self.controls.lights.clone(), mode: self.mode, ev: self.ev }
+        Request {
+            camera: self.controls.camera(),
+            lights: self.controls.lights.clone(),
+            poses: self.controls.poses.clone(),
+            mode: self.mode,
+            ev: self.ev,
+        }
     }
 
     /// Sends the current camera, lights and view if they changed.
@@ -165,6 +176,25 @@ impl App {
         self.redraw();
     }
 
+    /// A left click: selects the object under the cursor, or (on nothing) the lights again.
+    fn click(&mut self, at: PhysicalPosition<f64>) {
+        let size = self.window.as_ref().map(|w| w.inner_size());
+        let (w, h) = (self.options.width as usize, self.options.height as usize);
+        let Some(size) = size else { return };
+        let Some(ndc) = window_to_picture(at.x, at.y, w, h, size.width as usize, size.height as usize) else { return };
+        self.picker.follow(&self.controls.poses);
+        let picked = self.picker.pick(&self.controls.camera(), ndc, w as f32 / h.max(1) as f32);
+        self.controls.select_object(picked);
+        self.message = Some(match picked {
+            Some(o) => format!(
+                "object \"{}\" selected: arrows, PgUp/PgDn, middle drag move it, J/L turn it; Tab: back to the lights",
+                self.picker.object_name(o)
+            ),
+            None => "no object there: the keys move the light".into(),
+        });
+        self.redraw();
+    }
+
     fn save_picture(&self) -> String {
         let Some(shown) = &self.shown else { return "nothing to save yet".into() };
         match crate::save_picture(&self.options.out, &shown.picture) {
@@ -183,6 +213,7 @@ impl App {
             &self.controls.camera(),
             &self.controls.lights,
             self.options.n_scene_lights,
+            &self.picker.moved(&self.controls.poses),
         ) {
             Ok((path, frame)) => {
                 let message = format!("wrote frame {frame} of {}", path.display());
@@ -224,10 +255,23 @@ impl App {
                 "{} spp - area shadows {:.1} spp, filter {} px - {state}",
                 shown.subframes, shown.area_samples_per_pixel, shown.shadow_filter_radius
             ));
+            if let Some(m) = &s.moved {
+                lines.push(format!(
+                    "object move: {} of {} gather rays re-traced ({:.1}%), update {:.1} ms",
+                    m.rays_retraced,
+                    m.rays_total,
+                    100.0 * m.rays_retraced as f64 / m.rays_total.max(1) as f64,
+                    m.update_ms
+                ));
+            }
         } else {
             lines.push("rendering the first frame...".into());
         }
         let light = match self.controls.selected_light() {
+            _ if self.controls.object.is_some() => {
+                let o = self.controls.object.unwrap_or(0);
+                format!("object \"{}\" (click another, Tab: lights)", self.picker.object_name(o))
+            }
             Some(l) => {
                 let kind = match l.kind {
                     geometry::LightKind::Point { .. } => "point",
@@ -249,8 +293,9 @@ impl App {
                 [
                     "left drag: orbit - right drag: pan - wheel: zoom - Home: reset",
                     "W A S D: fly - Q E: down, up - Shift: faster",
-                    "arrows, PgUp PgDn: move the light",
-                    "middle or Ctrl+left drag: drag the light",
+                    "arrows, PgUp PgDn: move the light (or the object clicked)",
+                    "middle or Ctrl+left drag: drag the light (the object over the floor)",
+                    "click: select an object - J L: turn it - Tab: back to the lights",
                     "I K J L: tilt, turn a spot or directional light",
                     "P: save PNG + EXR - C: append a shots entry",
                     "H: overlay on/off - Esc: quit",
@@ -380,6 +425,21 @@ impl ApplicationHandler<PictureReady> for App {
                     _ => return,
                 };
                 self.buttons[i] = state == ElementState::Pressed;
+                if button == MouseButton::Left {
+                    match state {
+                        ElementState::Pressed => self.pressed_at = self.cursor,
+                        ElementState::Released => {
+                            let click = self.pressed_at.take().zip(self.cursor).filter(|(a, b)| {
+                                (a.x - b.x).abs() + (a.y - b.y).abs() < 4.0
+                                    && !self.modifiers.control_key()
+                                    && !self.modifiers.shift_key()
+                            });
+                            if let Some((_, at)) = click {
+                                self.click(at);
+                            }
+                        }
+                    }
+                }
             }
             WindowEvent::CursorMoved { position, .. } => {
                 if let Some(last) = self.cursor.replace(position) {

@@ -17,6 +17,8 @@ use std::time::Instant;
 pub struct Request {
     pub camera: Camera,
     pub lights: Vec<Light>,
+    /// Every object's pose.
+    pub poses: Vec<geometry::Pose>,
     pub mode: ViewMode,
     /// Exposure relative to the base exposure, in stops.
     pub ev: f32,
@@ -181,9 +183,21 @@ fn render_loop(mut renderer: Renderer, settings: WorkerSettings, shared: &Shared
         let t = Instant::now();
         let (origin, request) = match next {
             Some(request) => {
-                let moved = current.as_ref().is_none_or(|c| c.camera != request.camera || c.lights != request.lights);
+                let moved = current.as_ref().is_none_or(|c| {
+                    c.camera != request.camera || c.lights != request.lights || c.poses != request.poses
+                });
                 if moved {
-                    match renderer.render(&request.camera, &request.lights) {
+                    let changed: Vec<(usize, geometry::Pose)> = request
+                        .poses
+                        .iter()
+                        .enumerate()
+                        .filter(|&(o, pose)| renderer.scene().objects().get(o).is_some_and(|ob| ob.pose != *pose))
+                        .map(|(o, pose)| (o, *pose))
+                        .collect();
+                    let frame = (if changed.is_empty() { Ok(()) } else { renderer.move_objects(&changed).map(|_| ()) })
+                        .and_then(|()| geometry::Lights::new(request.lights.clone()).map_err(render::RenderError::from))
+                        .and_then(|lights| renderer.render(&request.camera, &lights));
+                    match frame {
                         Ok(s) => stats = s,
                         Err(e) => {
                             shared.lock().error = Some(format!("cannot render: {e}"));

@@ -747,7 +747,7 @@ fn move_bench(options: &Options) -> Result<()> {
         let camera = scene.cameras[0].clone();
         renderer.render(&camera, scene.lights())?;
         let (mut updates, mut frames, mut retraced) = (Vec::new(), Vec::new(), Vec::new());
-        let mut stages: [Vec<f64>; 5] = Default::default();
+        let mut stages: [Vec<f64>; 7] = Default::default();
         let mut first_update = 0.0;
         let mut rays_total = 0;
         for m in 0..moves {
@@ -773,7 +773,7 @@ fn move_bench(options: &Options) -> Result<()> {
             rays_total = report.rays_total;
         }
         let (update_ms, frame_ms) = (median(updates), median(frames));
-        let [bvh_ms, retrace_ms, samples_ms, index_ms, photons_ms] = stages.map(median);
+        let [bvh_ms, retrace_ms, densify_ms, samples_ms, index_ms, photons_ms, points_added] = stages.map(median);
         let rays_retraced = median(retraced) as usize;
 
         // A full re-bake of the moved scene and its first frame.
@@ -795,7 +795,8 @@ fn move_bench(options: &Options) -> Result<()> {
                     "update_ms": update_ms, "first_update_ms": first_update, "frame_ms": frame_ms, "total_ms": total,
                     "rays_retraced": rays_retraced, "rays_total": rays_total,
                     "rebake_ms": rebake_ms, "rebake_frame_ms": rebake_frame_ms, "speedup": rebake_total / total,
-                    "bvh_ms": bvh_ms, "retrace_ms": retrace_ms, "samples_ms": samples_ms, "index_ms": index_ms, "photons_ms": photons_ms,
+                    "bvh_ms": bvh_ms, "retrace_ms": retrace_ms, "densify_ms": densify_ms, "samples_ms": samples_ms,
+                    "index_ms": index_ms, "photons_ms": photons_ms, "points_added": points_added,
                 })
             );
         } else {
@@ -806,7 +807,7 @@ fn move_bench(options: &Options) -> Result<()> {
                 rebake_total / total
             );
             println!(
-                "    update: BVH {bvh_ms:.1}, find + re-trace rays {retrace_ms:.1}, samples {samples_ms:.1}, index {index_ms:.1}, photons {photons_ms:.1} ms"
+                "    update: BVH {bvh_ms:.1}, find + re-trace rays {retrace_ms:.1}, place {points_added:.0} points {densify_ms:.1}, samples {samples_ms:.1}, index {index_ms:.1}, photons {photons_ms:.1} ms"
             );
         }
     }

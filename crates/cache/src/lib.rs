@@ -594,10 +594,16 @@ impl Cache {
     /// not on the thread count. The frozen candidate lists are not rebuilt: new points go to
     /// per-slot extra lists. A [`Lighting`] must then [`Lighting::grow`].
     pub fn add_points(&mut self, scene: &Scene, bvh: &Bvh, sites: &[GatherSite], budget: usize) -> HoleFill {
+        let a = self.params.a_render;
+        self.add_points_at(scene, bvh, sites, budget, a)
+    }
+
+    /// [`Cache::add_points`] with Ward's threshold `a` (the bake's `a_pre` places points as
+    /// densely as the bake did).
+    pub fn add_points_at(&mut self, scene: &Scene, bvh: &Bvh, sites: &[GatherSite], budget: usize, a: f32) -> HoleFill {
         let before = self.points.len();
         let n = self.params.gather_rays as usize;
         let params = self.placement_params();
-        let a = params.a_render;
         // Seeds past every bake candidate, one per site.
         let first_seed = (u32::MAX / 2).wrapping_add(before as u32);
         if self.extra.is_empty() {
@@ -640,7 +646,7 @@ impl Cache {
                 let packed =
                     PackedCandidate { position: site.position, inv_r0: 1.0 / r0, normal: site.shading_normal, id };
                 let extra = &mut self.extra;
-                self.index.for_each_slot_within(site.position, a * r0, |slot| extra[slot].push(packed));
+                self.index.for_each_slot_within(site.position, params.a_render * r0, |slot| extra[slot].push(packed));
             }
             spacing = (0.5 * spacing).max(min_spacing);
         }

@@ -14,8 +14,11 @@
 //! Every other ray meets exactly the surfaces it met before: nothing on its segment moved.
 //! Its first surface's distance — needed for R_k — is recomputed bit for bit by the
 //! watertight test on the recorded triangle, which the BVH ran to find it. Points on a moved
-//! object move with it and gather again. Then R_k of every point that re-traced a ray, the
-//! irradiance samples and the candidate index follow. **Identity:** the result equals
+//! object move with it and gather again. Then R_k of every point that re-traced a ray, and
+//! the candidate index follow; where the object came near, points around it now cover less
+//! (smaller R_k), so where a surface near its old or new place was covered at the bake's
+//! `a_pre` and is not any more, points are placed as the bake places them; then the
+//! irradiance samples follow. **Identity:** the result equals
 //! [`Cache::regathered`] (all rays of all points traced again in the moved scene), bit for
 //! bit, which the tests check after sequences of moves.
 //!
@@ -58,6 +61,11 @@ pub struct MoveStats {
     pub points_moved: usize,
     /// Other cache points with at least one ray traced again.
     pub points_touched: usize,
+    /// Cache points placed where the move left the surfaces around the object sparser than
+    /// the bake's threshold allows.
+    pub points_added: usize,
+    /// Placing them, ms.
+    pub densify_ms: f64,
 }
 
 /// A point's new rays: hit records (all N), chains (hit = flat index), R_k.
@@ -187,7 +195,45 @@ impl Cache {
         }
         self.chains = chains;
         stats.retrace_ms = start.elapsed().as_secs_f64() * 1e3;
-        (stats.samples_ms, stats.index_ms) = self.rebuild_derived(scene);
+
+        // Where the object came near, the points around it now have smaller R_k and cover
+        // less: where a surface near its old or new place was covered at the bake's a_pre
+        // before the move and is not now, points are placed as the bake places them (Ward's
+        // criterion at a_pre), so the cache keeps the bake's density.
+        let t = std::time::Instant::now();
+        let reach = params.r_max;
+        let regions: Vec<Bounds> =
+            moves.iter().flat_map(|m| [m.old_bounds.grown(reach), m.new_bounds.grown(reach)]).collect();
+        let near = |t: u32| regions.iter().any(|r| r.overlaps(&Bounds::from_points(scene.vertices(t))));
+        let (mut near_area, mut total_area) = (0.0f64, 0.0f64);
+        for t in 0..scene.n_triangles() as u32 {
+            let area = scene.triangle_area(t) as f64;
+            total_area += area;
+            if near(t) {
+                near_area += area;
+            }
+        }
+        // The bake's density of coverage samples.
+        let n_sites = (self.params.coverage_samples as f64 * near_area / total_area.max(f64::MIN_POSITIVE)).ceil();
+        let sites = crate::placement::area_samples_where(scene, n_sites as usize, DENSIFY_STREAM, near);
+        let a_pre = self.params.a_pre;
+        // The index and its packed blocks are still the ones from before the move.
+        let covered_before: Vec<bool> = sites.par_iter().map(|site| self.covered(site, a_pre)).collect();
+        let densify_ms = t.elapsed().as_secs_f64() * 1e3;
+        stats.index_ms = self.rebuild_index(scene);
+        let t = std::time::Instant::now();
+        let lost: Vec<_> = sites
+            .iter()
+            .zip(&covered_before)
+            .filter(|&(site, &before)| before && !self.covered(site, a_pre))
+            .map(|(site, _)| *site)
+            .collect();
+        stats.points_added = self.add_points_at(scene, bvh, &lost, usize::MAX, a_pre).added;
+        stats.densify_ms = densify_ms + t.elapsed().as_secs_f64() * 1e3;
+        if stats.points_added > 0 {
+            stats.index_ms += self.rebuild_index(scene);
+        }
+        stats.samples_ms = self.rebuild_samples(scene);
         stats
     }
 
@@ -211,19 +257,26 @@ impl Cache {
             crate::placement::push_chains(&mut cache.chains, cache.hits.len() as u32, &g.chains);
             cache.hits.extend(g.hits);
         }
-        cache.rebuild_derived(scene);
+        cache.rebuild_samples(scene);
+        cache.rebuild_index(scene);
         cache
     }
 
-    /// Samples, candidate index and packed blocks from the points and hits, as a bake makes
-    /// them (points added at render time are indexed like the others from now on). Returns
-    /// the ms the samples and the index took.
-    fn rebuild_derived(&mut self, scene: &Scene) -> (f64, f64) {
+    /// The irradiance samples of all hits, assigned as a bake assigns them. Returns the ms
+    /// it took.
+    fn rebuild_samples(&mut self, scene: &Scene) -> f64 {
         let start = std::time::Instant::now();
         let n = self.params.gather_rays as usize;
         let spacing = self.params.sample_spacing_fraction * self.extent;
         self.samples = samples::assign_samples(scene, &self.points, &mut self.hits, &self.chains, n, spacing);
-        let samples_ms = start.elapsed().as_secs_f64() * 1e3;
+        self.sample_keys = None;
+        start.elapsed().as_secs_f64() * 1e3
+    }
+
+    /// The candidate index and its packed blocks over every point, as a bake makes them
+    /// (points added at render time are indexed like the others from now on). Returns the ms
+    /// it took.
+    fn rebuild_index(&mut self, scene: &Scene) -> f64 {
         let start = std::time::Instant::now();
         let params = self.placement_params();
         let mut index = crate::empty_index(scene, &params);
@@ -234,10 +287,12 @@ impl Cache {
         let (blocks, block_offsets) = crate::pack(&self.points, &index);
         (self.index, self.blocks, self.block_offsets) = (index, blocks, block_offsets);
         self.extra = Vec::new();
-        self.sample_keys = None;
-        (samples_ms, start.elapsed().as_secs_f64() * 1e3)
+        start.elapsed().as_secs_f64() * 1e3
     }
 }
+
+/// Stream of the surface samples where a move places new points.
+const DENSIFY_STREAM: u64 = 0x0064_656e_7369_6679; // "densify"
 
 /// Carries a cache point with its object from pose `from` to pose `to`.
 fn move_point(point: &mut CachePoint, from: &Pose, to: &Pose) {

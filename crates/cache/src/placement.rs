@@ -255,8 +255,13 @@ impl<'a> Placement<'a> {
 /// faces of non-specular triangles, both faces of double-sided ones), for the coverage
 /// measure. Deterministic in `stream`.
 pub fn area_samples(scene: &Scene, n: usize, stream: u64) -> Vec<GatherSite> {
+    area_samples_where(scene, n, stream, |_| true)
+}
+
+/// [`area_samples`] on the triangles `keep` keeps.
+pub fn area_samples_where(scene: &Scene, n: usize, stream: u64, keep: impl Fn(u32) -> bool) -> Vec<GatherSite> {
     let eligible: Vec<u32> =
-        (0..scene.n_triangles() as u32).filter(|&t| scene.material(t).specular == Specular::None).collect();
+        (0..scene.n_triangles() as u32).filter(|&t| scene.material(t).specular == Specular::None && keep(t)).collect();
     let mut cdf = Vec::with_capacity(eligible.len());
     let mut total = 0.0f64;
     for &t in &eligible {

@@ -48,6 +48,9 @@ fn moves_equal_a_fresh_gather_bit_for_bit() {
     let pose = translated(&scene, front, Vec3::new(0.1, 0.0, 0.0));
     let stats = move_object(&mut scene, &mut bvh, &mut cache, front, pose);
     assert_same(&cache, &cache.regathered(&scene, &bvh), "front sphere moved");
+    // Points are placed only where the move took the bake's density away.
+    assert_eq!(cache.n_points(), original.n_points() + stats.points_added);
+    assert!(stats.points_added < original.n_points() / 10, "{stats:?}");
     assert!(stats.points_moved > 0 && stats.points_touched > 0, "{stats:?}");
     assert!(stats.rays_retraced > 0 && stats.rays_retraced < total / 2, "{stats:?} of {total}");
 
@@ -57,8 +60,7 @@ fn moves_equal_a_fresh_gather_bit_for_bit() {
 
     move_object(&mut scene, &mut bvh, &mut cache, front, rest);
     assert_same(&cache, &cache.regathered(&scene, &bvh), "front sphere back");
-    // The scene is at rest again except for the turn of a sphere (its hits moved with it).
-    assert_eq!(cache.n_points(), original.n_points());
+    assert!(cache.n_points() >= original.n_points());
 }
 
 /// An object behind the back wall, out of every other point's gather rays' reach: moving it

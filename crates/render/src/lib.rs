@@ -161,12 +161,15 @@ pub struct MoveReport {
     pub points_moved: usize,
     /// Other cache points with a ray traced again.
     pub points_touched: usize,
+    /// Cache points placed near the moved objects (where the bake's density was lost).
+    pub points_added: usize,
     /// The scene's, BVH's and cache's update, ms (the photon map is rebuilt in the frame).
     pub update_ms: f64,
-    /// Of which: the BVH; finding and re-tracing gather rays; the irradiance samples; the
-    /// candidate index.
+    /// Of which: the BVH; finding and re-tracing gather rays; placing points near the
+    /// moved objects; the irradiance samples; the candidate index.
     pub bvh_ms: f64,
     pub retrace_ms: f64,
+    pub densify_ms: f64,
     pub samples_ms: f64,
     pub index_ms: f64,
 }

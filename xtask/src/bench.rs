@@ -764,9 +764,11 @@ fn move_bench(options: &Options) -> Result<()> {
             for (v, x) in stages.iter_mut().zip([
                 report.bvh_ms,
                 report.retrace_ms,
+                report.densify_ms,
                 report.samples_ms,
                 report.index_ms,
                 frame.photons_ms,
+                report.points_added as f64,
             ]) {
                 v.push(x);
             }

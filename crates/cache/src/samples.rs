@@ -28,6 +28,9 @@ fn normal_bucket(n: Vec3) -> u8 {
 /// A sample's key: the cube of side `spacing` a hit lies in, and its normal's direction.
 pub type SampleKey = (IVec3, u8);
 
+/// A chunk's hits' keys, and its first hit of each key (key, position, normal) in order.
+type ChunkKeys = (Vec<Option<SampleKey>>, Vec<(SampleKey, Vec3, Vec3)>);
+
 /// Which sample serves each key.
 pub type SampleKeys = ahash::AHashMap<SampleKey, u32>;
 
@@ -71,39 +74,104 @@ pub fn assign_samples_to(
     samples: &mut Vec<SamplePoint>,
 ) {
     let (first_hit, chains) = chains;
-    // Each hit's key and the surface it reads (the bulk of the work) in parallel, a chunk at
-    // a time (bounded memory); then the first hit of each key, in (point, ray) order, becomes
-    // its sample.
-    const CHUNK: usize = 1 << 16;
-    for (c, chunk) in hits.chunks_mut(CHUNK).enumerate() {
-        let keyed: Vec<Option<(SampleKey, Vec3, Vec3)>> = chunk
-            .par_iter()
+    // The sample of a key is its first hit in (point, ray) order. In waves of chunks: each
+    // chunk, in parallel, finds its hits' keys and surfaces (the bulk of the work) and its own
+    // first hit of each key; the chunks' firsts are merged in chunk order (the only
+    // sequential part: one entry per key and chunk, not per hit), which is the global first
+    // occurrence order; then each hit looks its sample up, in parallel.
+    const CHUNK: usize = 1 << 15;
+    const WAVE: usize = 16;
+    let key_of = |j: usize, hit: &HitRecord| -> Option<(SampleKey, Vec3, Vec3)> {
+        if hit.is_miss() {
+            return None;
+        }
+        let index = first_hit + j as u32;
+        let point = &points[j / gather_rays];
+        let (b1, b2) = hit.barycentrics();
+        let at = scene.surface_point(hit.triangle, b1, b2);
+        let front = match chains.binary_search_by_key(&index, |c| c.hit) {
+            Ok(c) => chains[c].front != 0,
+            Err(_) => at.geometric_normal.dot(point.position() - at.position) >= 0.0,
+        };
+        let normal = if front { at.geometric_normal } else { -at.geometric_normal };
+        Some((key(at.position, normal, spacing), at.position, normal))
+    };
+    for (w, wave) in hits.chunks_mut(CHUNK * WAVE).enumerate() {
+        let chunks: Vec<ChunkKeys> = wave
+            .par_chunks(CHUNK)
             .enumerate()
-            .map(|(j, hit)| {
-                if hit.is_miss() {
-                    return None;
-                }
-                let j = c * CHUNK + j;
-                let index = first_hit + j as u32;
-                let point = &points[j / gather_rays];
-                let (b1, b2) = hit.barycentrics();
-                let at = scene.surface_point(hit.triangle, b1, b2);
-                let front = match chains.binary_search_by_key(&index, |c| c.hit) {
-                    Ok(c) => chains[c].front != 0,
-                    Err(_) => at.geometric_normal.dot(point.position() - at.position) >= 0.0,
-                };
-                let normal = if front { at.geometric_normal } else { -at.geometric_normal };
-                Some((key(at.position, normal, spacing), at.position, normal))
+            .map(|(c, chunk)| {
+                let base = (w * WAVE + c) * CHUNK;
+                let mut firsts = Vec::new();
+                let mut seen = ahash::AHashSet::new();
+                let keys: Vec<Option<SampleKey>> = chunk
+                    .iter()
+                    .enumerate()
+                    .map(|(j, hit)| {
+                        let (k, position, normal) = key_of(base + j, hit)?;
+                        if seen.insert(k) {
+                            firsts.push((k, position, normal));
+                        }
+                        Some(k)
+                    })
+                    .collect();
+                (keys, firsts)
             })
             .collect();
-        for (hit, keyed) in chunk.iter_mut().zip(keyed) {
-            hit.sample = match keyed {
-                None => HitRecord::MISS,
-                Some((k, position, normal)) => *keys.entry(k).or_insert_with(|| {
+        for (_, firsts) in &chunks {
+            for &(k, position, normal) in firsts {
+                keys.entry(k).or_insert_with(|| {
                     samples.push(SamplePoint { position: position.to_array(), normal: normal.to_array() });
                     samples.len() as u32 - 1
-                }),
-            };
+                });
+            }
         }
+        let keys = &*keys;
+        wave.par_chunks_mut(CHUNK).zip(&chunks).for_each(|(chunk, (chunk_keys, _))| {
+            for (hit, k) in chunk.iter_mut().zip(chunk_keys) {
+                hit.sample = k.map_or(HitRecord::MISS, |k| keys[&k]);
+            }
+        });
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The waves of parallel chunks give what one pass in (point, ray) order gives: each
+    /// key's sample is its first hit, samples numbered in that order.
+    #[test]
+    fn samples_are_each_keys_first_hit_in_order() {
+        let scene = geometry::builtin_scene("cornell-specular").unwrap();
+        let bvh = geometry::Bvh::build(&scene);
+        let params = crate::BakeParams::paper();
+        let cache = crate::Cache::bake(&scene, &bvh, &params, &|_, _, _| {}).unwrap();
+        let spacing = params.sample_spacing_fraction * cache.extent;
+        let (n, chains) = (params.gather_rays as usize, cache.chains());
+        assert!(cache.hits().len() > (1 << 15) * 16, "more than one wave: {}", cache.hits().len());
+        let mut keys = SampleKeys::new();
+        let mut samples = Vec::new();
+        let mut expected = Vec::new();
+        for (j, hit) in cache.hits().iter().enumerate() {
+            if hit.is_miss() {
+                expected.push(HitRecord::MISS);
+                continue;
+            }
+            let point = &cache.points()[j / n];
+            let (b1, b2) = hit.barycentrics();
+            let at = scene.surface_point(hit.triangle, b1, b2);
+            let front = match chains.binary_search_by_key(&(j as u32), |c| c.hit) {
+                Ok(c) => chains[c].front != 0,
+                Err(_) => at.geometric_normal.dot(point.position() - at.position) >= 0.0,
+            };
+            let normal = if front { at.geometric_normal } else { -at.geometric_normal };
+            expected.push(*keys.entry(key(at.position, normal, spacing)).or_insert_with(|| {
+                samples.push(SamplePoint { position: at.position.to_array(), normal: normal.to_array() });
+                samples.len() as u32 - 1
+            }));
+        }
+        assert!(cache.samples() == samples.as_slice());
+        assert!(cache.hits().iter().map(|h| h.sample).eq(expected));
     }
 }

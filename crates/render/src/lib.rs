@@ -457,6 +457,7 @@ impl Renderer {
             report.points_touched = stats.points_touched;
             (report.retrace_ms, report.samples_ms, report.index_ms) =
                 (stats.retrace_ms, stats.samples_ms, stats.index_ms);
+            (report.points_added, report.densify_ms) = (stats.points_added, stats.densify_ms);
             self.lighting = Lighting::new(&self.cache);
             if emissive_moved {
                 self.area_lights = AreaLights::new(&self.scene);

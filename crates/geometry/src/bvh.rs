@@ -200,7 +200,25 @@ impl Bvh {
 
     /// A group over `triangles` at their current world positions.
     fn add_group(&mut self, scene: &Scene, triangles: std::ops::Range<u32>, params: BvhBuildParams, pad: bool) {
-        let vertices: Vec<TriangleVertices> = triangles.clone().map(|t| scene.vertices(t).map(Vec3A::from)).collect();
+        let triangles: Vec<TriangleId> = triangles.collect();
+        let (cwbvh, ids, vertices) = self.group_bvh(scene, &triangles, params, pad);
+        let first = self.triangles.len() as u32;
+        let bounds = Bounds::from_points(vertices.iter().flatten().map(|&v| Vec3::from(v)));
+        self.ids.extend(ids);
+        self.triangles.extend(vertices);
+        self.groups.push(Group { cwbvh, first, to_built: None, bounds });
+    }
+
+    /// A BVH over scene triangles `triangles` at their current world positions, with their
+    /// ids and vertices in its leaf order.
+    fn group_bvh(
+        &self,
+        scene: &Scene,
+        triangles: &[TriangleId],
+        params: BvhBuildParams,
+        pad: bool,
+    ) -> (CwBvh, Vec<TriangleId>, Vec<TriangleVertices>) {
+        let vertices: Vec<TriangleVertices> = triangles.iter().map(|&t| scene.vertices(t).map(Vec3A::from)).collect();
         let boxes: Vec<PaddedBox> = vertices
             .iter()
             .map(|v| PaddedBox(if pad { padded_aabb(v, self.offset_floor * 0.25) } else { Aabb::from_points(v) }))
@@ -210,13 +228,9 @@ impl Bvh {
         } else {
             obvhs::cwbvh::builder::build_cwbvh(&boxes, params, &mut Duration::default())
         };
-        let first = self.triangles.len() as u32;
-        for &p in &cwbvh.primitive_indices {
-            self.ids.push(triangles.start + p);
-            self.triangles.push(vertices[p as usize]);
-        }
-        let bounds = Bounds::from_points(vertices.iter().flatten().map(|&v| Vec3::from(v)));
-        self.groups.push(Group { cwbvh, first, to_built: None, bounds });
+        let ids = cwbvh.primitive_indices.iter().map(|&p| triangles[p as usize]).collect();
+        let ordered = cwbvh.primitive_indices.iter().map(|&p| vertices[p as usize]).collect();
+        (cwbvh, ids, ordered)
     }
 
     fn build_top(&mut self) {
@@ -280,18 +294,8 @@ impl Bvh {
             .collect();
         if staying.len() <= self.rebuild_up_to {
             // Rebuilt over the triangles that stay, at the current world positions.
-            let vertices: Vec<TriangleVertices> = staying.iter().map(|&t| scene.vertices(t).map(Vec3A::from)).collect();
-            let boxes: Vec<PaddedBox> =
-                vertices.iter().map(|v| PaddedBox(padded_aabb(v, self.offset_floor * 0.25))).collect();
-            let cwbvh = if boxes.is_empty() {
-                CwBvh::default()
-            } else {
-                obvhs::cwbvh::builder::build_cwbvh(&boxes, build_params(), &mut Duration::default())
-            };
+            let (cwbvh, ids, triangles) = self.group_bvh(scene, &staying, build_params(), true);
             let n_old = range.len();
-            let ids: Vec<TriangleId> = cwbvh.primitive_indices.iter().map(|&p| staying[p as usize]).collect();
-            let triangles: Vec<TriangleVertices> =
-                cwbvh.primitive_indices.iter().map(|&p| vertices[p as usize]).collect();
             // The first group's primitives are at the front: replace them, shift the others.
             let shift = n_old as i64 - ids.len() as i64;
             self.ids.splice(range.clone(), ids);

@@ -20,6 +20,7 @@ mod bench;
 mod measure;
 mod regress;
 mod report;
+mod scale;
 mod viewer;
 
 use anyhow::{Context, Result, bail};
@@ -89,11 +90,33 @@ fn run() -> Result<()> {
         ["screenshot"] => viewer::screenshots(),
         ["fuzz", rest @ ..] => fuzz(rest),
         ["bench", "view", rest @ ..] => viewer::bench(&measure::Options::parse(rest)?),
+        ["bench", "scale", "--replot"] => scale::replot(),
+        ["bench", "scale", rest @ ..] => {
+            let mut rest = rest.to_vec();
+            let max_k = match rest.iter().position(|a| *a == "--max-k") {
+                Some(i) => {
+                    let k = rest
+                        .get(i + 1)
+                        .and_then(|k| k.parse().ok())
+                        .ok_or_else(|| anyhow::anyhow!("--max-k needs a number"))?;
+                    rest.drain(i..i + 2);
+                    k
+                }
+                None => usize::MAX,
+            };
+            scale::bench(&measure::Options::parse(&rest)?, max_k)
+        }
+        ["scale-one", k, phase, dir] => scale::one(
+            k.parse().map_err(|_| anyhow::anyhow!("scale-one: K must be a number"))?,
+            phase,
+            std::path::Path::new(dir),
+        ),
         ["bench", what, rest @ ..] => bench::run(what, &measure::Options::parse(rest)?),
         _ => bail!(
             "usage: cargo xtask <command>\n\
              commands:\n  assets                 regenerate assets/*.glb from assets/source\n  \
              bench rays|photons|cache|frames|lookups|area|move|view [--json]   measured figures on scenes a, b and c (view: a and b)\n  \
+             bench scale [--json] [--max-k K] | --replot   halls of K = 1, 4, 16, 64 dragons (48k to 3M triangles): every cost against size\n  \
              fuzz [--cases N] [--seed S]   mutated cache and .glb files (default 20000 cases per reader)\n  \
              stiff                  the stiff and extreme cases, pass/fail with what was measured\n  \
              refs [--full] [--spp N] [--case PREFIX]   path-traced references for the regression suite (assets/refs)\n  \

@@ -165,12 +165,41 @@ fn overlay_points(scene: &Scene, bvh: &Bvh, cache: &Cache, image: &Image, exposu
 
 /// A log–log plot of error against time, one polyline per method, as SVG.
 fn svg_plot(title: &str, points: &[&Point]) -> String {
+    let mut methods: Vec<&str> = points.iter().map(|p| p.method).collect();
+    methods.sort();
+    methods.dedup();
+    let series: Vec<Series> = methods
+        .iter()
+        .map(|method| {
+            let mut s: Vec<(f64, f64, String)> = points
+                .iter()
+                .filter(|p| p.method == *method)
+                .map(|p| {
+                    (p.seconds, p.rel_mse, format!("{} {}: {:.3} s, {:.2e}", p.method, p.setting, p.seconds, p.rel_mse))
+                })
+                .collect();
+            s.sort_by(|a, b| a.0.total_cmp(&b.0));
+            (method.to_string(), s)
+        })
+        .collect();
+    svg_loglog(title, ("time per frame (s)", " s"), "relMSE", &series, false)
+}
+
+/// One polyline of a plot: its name and its points (x, y, tooltip), in x order.
+pub type Series = (String, Vec<(f64, f64, String)>);
+
+/// A log–log plot of `series` as SVG: `x` is (axis label, unit after each decade's label);
+/// the legend in the top right corner, or the top left with `legend_left`.
+pub fn svg_loglog(title: &str, x: (&str, &str), y_label: &str, series: &[Series], legend_left: bool) -> String {
     let (w, h, margin) = (720.0, 480.0, 70.0);
-    let lx = |s: f64| s.max(1e-4).log10();
-    let ly = |e: f64| e.max(1e-6).log10();
-    let (x0, x1) = points.iter().fold((f64::MAX, f64::MIN), |(a, b), p| (a.min(lx(p.seconds)), b.max(lx(p.seconds))));
-    let (y0, y1) = points.iter().fold((f64::MAX, f64::MIN), |(a, b), p| (a.min(ly(p.rel_mse)), b.max(ly(p.rel_mse))));
+    let lx = |s: f64| s.max(1e-9).log10();
+    let ly = |e: f64| e.max(1e-9).log10();
+    let all = series.iter().flat_map(|(_, points)| points);
+    let (x0, x1) = all.clone().fold((f64::MAX, f64::MIN), |(a, b), p| (a.min(lx(p.0)), b.max(lx(p.0))));
+    let (y0, y1) = all.fold((f64::MAX, f64::MIN), |(a, b), p| (a.min(ly(p.1)), b.max(ly(p.1))));
     let (x0, x1, y0, y1) = (x0.floor(), x1.ceil().max(x0.floor() + 1.0), y0.floor(), y1.ceil().max(y0.floor() + 1.0));
+    // A legend on the left gets a decade of its own above the data.
+    let y1 = if legend_left { y1 + 1.0 } else { y1 };
     let px = |s: f64| margin + (lx(s) - x0) / (x1 - x0) * (w - 2.0 * margin);
     let py = |e: f64| h - margin - (ly(e) - y0) / (y1 - y0) * (h - 2.0 * margin);
     let mut svg = format!(
@@ -178,62 +207,56 @@ fn svg_plot(title: &str, points: &[&Point]) -> String {
     );
     let _ = writeln!(svg, "<text x='{}' y='24' text-anchor='middle' font-size='16'>{title}</text>", w / 2.0);
     for k in x0 as i32..=x1 as i32 {
-        let x = margin + (k as f64 - x0) / (x1 - x0) * (w - 2.0 * margin);
+        let xk = margin + (k as f64 - x0) / (x1 - x0) * (w - 2.0 * margin);
         let _ = writeln!(
             svg,
-            "<line x1='{x}' y1='{}' x2='{x}' y2='{}' stroke='#ddd'/><text x='{x}' y='{}' text-anchor='middle'>1e{k} s</text>",
+            "<line x1='{xk}' y1='{}' x2='{xk}' y2='{}' stroke='#ddd'/><text x='{xk}' y='{}' text-anchor='middle'>1e{k}{}</text>",
             margin,
             h - margin,
-            h - margin + 18.0
+            h - margin + 18.0,
+            x.1
         );
     }
     for k in y0 as i32..=y1 as i32 {
-        let y = h - margin - (k as f64 - y0) / (y1 - y0) * (h - 2.0 * margin);
+        let yk = h - margin - (k as f64 - y0) / (y1 - y0) * (h - 2.0 * margin);
         let _ = writeln!(
             svg,
-            "<line x1='{margin}' y1='{y}' x2='{}' y2='{y}' stroke='#ddd'/><text x='{}' y='{}' text-anchor='end'>1e{k}</text>",
+            "<line x1='{margin}' y1='{yk}' x2='{}' y2='{yk}' stroke='#ddd'/><text x='{}' y='{}' text-anchor='end'>1e{k}</text>",
             w - margin,
             margin - 6.0,
-            y + 4.0
+            yk + 4.0
         );
     }
     let _ = writeln!(
         svg,
-        "<text x='{}' y='{}' text-anchor='middle'>time per frame (s)</text><text x='16' y='{}' transform='rotate(-90 16 {})' text-anchor='middle'>relMSE</text>",
+        "<text x='{}' y='{}' text-anchor='middle'>{}</text><text x='16' y='{}' transform='rotate(-90 16 {})' text-anchor='middle'>{y_label}</text>",
         w / 2.0,
         h - 20.0,
+        x.0,
         h / 2.0,
         h / 2.0
     );
-    let colours = ["#d62728", "#1f77b4", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b", "#e377c2"];
-    let mut methods: Vec<&str> = points.iter().map(|p| p.method).collect();
-    methods.dedup();
-    methods.sort();
-    methods.dedup();
-    for (m, method) in methods.iter().enumerate() {
+    let colours = ["#d62728", "#1f77b4", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b", "#e377c2", "#17becf", "#7f7f7f"];
+    let legend_x = if legend_left { margin + 10.0 } else { w - margin - 230.0 };
+    for (m, (name, points)) in series.iter().enumerate() {
         let c = colours[m % colours.len()];
-        let mut series: Vec<&&Point> = points.iter().filter(|p| p.method == *method).collect();
-        series.sort_by(|a, b| a.seconds.total_cmp(&b.seconds));
-        let path: Vec<String> = series.iter().map(|p| format!("{:.1},{:.1}", px(p.seconds), py(p.rel_mse))).collect();
+        let path: Vec<String> = points.iter().map(|p| format!("{:.1},{:.1}", px(p.0), py(p.1))).collect();
         let _ = writeln!(svg, "<polyline fill='none' stroke='{c}' stroke-width='2' points='{}'/>", path.join(" "));
-        for p in &series {
+        for p in points {
             let _ = writeln!(
                 svg,
-                "<circle cx='{:.1}' cy='{:.1}' r='4' fill='{c}'><title>{} {}: {:.3} s, {:.2e}</title></circle>",
-                px(p.seconds),
-                py(p.rel_mse),
-                p.method,
-                p.setting,
-                p.seconds,
-                p.rel_mse
+                "<circle cx='{:.1}' cy='{:.1}' r='4' fill='{c}'><title>{}</title></circle>",
+                px(p.0),
+                py(p.1),
+                p.2
             );
         }
         let _ = writeln!(
             svg,
-            "<rect x='{}' y='{}' width='12' height='12' fill='{c}'/><text x='{}' y='{}'>{method}</text>",
-            w - margin - 230.0,
+            "<rect x='{}' y='{}' width='12' height='12' fill='{c}'/><text x='{}' y='{}'>{name}</text>",
+            legend_x,
             margin + 18.0 * m as f64,
-            w - margin - 212.0,
+            legend_x + 18.0,
             margin + 18.0 * m as f64 + 11.0
         );
     }
@@ -243,7 +266,7 @@ fn svg_plot(title: &str, points: &[&Point]) -> String {
 
 /// The SVG rasterised to PNG (resvg), with the system's fonts for the labels (without any,
 /// the plot is drawn without text).
-fn svg_to_png(svg: &str) -> Result<Vec<u8>> {
+pub fn svg_to_png(svg: &str) -> Result<Vec<u8>> {
     let mut options = resvg::usvg::Options::default();
     let fonts = options.fontdb_mut();
     fonts.load_system_fonts();
@@ -614,6 +637,10 @@ pub fn report(size: u32, ref_spp: u32) -> Result<()> {
         "## Figs. 5 and 6: cache points on the image\n\n| scene | this method | Ward's (screen space) | reference |\n| --- | --- | --- | --- |\n| a | ![](report/a-ours-points.png) | ![](report/a-ward-points.png) | ![](report/a-reference.png) |\n| b | ![](report/b-ours-points.png) | ![](report/b-ward-points.png) | ![](report/b-reference.png) |\n\nBlue dots: cache points visible from the camera. Coverage (holes: surface points with no usable cache point at a_render, after filling) is in table 2.\n"
     );
     let _ = writeln!(md, "## What each scene left out\n\n{left_out}");
+    let _ = writeln!(
+        md,
+        "## Scale\n\n![cost against scene size](report/scale.png)\n\nHalls of 1 to 64 dragons (48k to 3M triangles), each baked and rendered in a process of its own: `cargo xtask bench scale` (figures in `report/scale.csv`; what they mean for one machine and past it: `docs/SCALING.md`).\n"
+    );
     geometry::fs::write_atomic(&root.join("docs/REPORT.md"), md.as_bytes())?;
     println!("wrote docs/REPORT.md and docs/report/");
     Ok(())

@@ -116,6 +116,15 @@ pub enum FileErrorKind {
         "this cache was baked for another scene (cache fingerprint {cache:016x}, scene fingerprint {scene:016x}); bake it again for this scene"
     )]
     SceneMismatch { cache: u64, scene: u64 },
+    #[error(
+        "object \"{object}\" is not at the pose the scene's file gives it: a cache file is for the scene at rest (its fingerprint does not hold poses), so a moved scene's cache is neither saved nor loaded"
+    )]
+    MovedScene { object: String },
+}
+
+/// A cache file is for the scene at its file's poses: the first object moved away from them.
+fn moved_object(scene: &Scene) -> Option<String> {
+    scene.objects().iter().find(|o| o.pose != o.rest).map(|o| o.name.clone())
 }
 
 /// What `relume info` shows: the header of a cache file, read without a scene.
@@ -263,6 +272,9 @@ pub fn save(cache: &Cache, scene: &Scene, path: &Path) -> Result<u64, FileError>
             kind: FileErrorKind::Corrupt("big-endian machines cannot write this format".into()),
         });
     }
+    if let Some(object) = moved_object(scene) {
+        return Err(FileError { path: path.to_owned(), kind: FileErrorKind::MovedScene { object } });
+    }
     let bytes = to_bytes(cache, scene.n_triangles());
     geometry::fs::write_atomic(path, &bytes).map_err(|e| FileError { path: path.to_owned(), kind: e.into() })?;
     Ok(bytes.len() as u64)
@@ -304,6 +316,9 @@ fn records<T: bytemuck::Pod>(blob: &[u8], count: u64, what: &str) -> Result<Vec<
 }
 
 fn cache_from_bytes(bytes: &[u8], scene: &Scene) -> Result<Cache, FileErrorKind> {
+    if let Some(object) = moved_object(scene) {
+        return Err(FileErrorKind::MovedScene { object });
+    }
     let body = decode_body(bytes)?;
     let fingerprint = scene.fingerprint();
     if body.fingerprint != fingerprint || body.n_triangles != scene.n_triangles() as u64 {

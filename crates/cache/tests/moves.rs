@@ -129,3 +129,24 @@ proptest! {
         }
     }
 }
+
+/// A cache file is for the scene at rest: a moved scene's cache is neither saved nor loaded
+/// (the fingerprint does not hold poses, so it could not tell).
+#[test]
+fn a_moved_scene_cache_is_not_saved_or_loaded() {
+    let mut scene = geometry::builtin_scene("cornell-spheres").unwrap();
+    let mut bvh = Bvh::build(&scene);
+    let mut cache = Cache::bake(&scene, &bvh, &params(), &|_, _, _| {}).unwrap();
+    let dir = std::env::temp_dir().join(format!("relume-moved-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("a.relume");
+    cache::file::save(&cache, &scene, &path).unwrap();
+    let front = scene.find_object("front sphere").unwrap();
+    let pose = translated(&scene, front, Vec3::new(0.05, 0.0, 0.0));
+    move_object(&mut scene, &mut bvh, &mut cache, front, pose);
+    let err = cache::file::save(&cache, &scene, &dir.join("b.relume")).unwrap_err().to_string();
+    assert!(err.contains("front sphere") && err.contains("at rest"), "{err}");
+    let err = cache::file::load(&path, &scene).unwrap_err().to_string();
+    assert!(err.contains("front sphere"), "{err}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}

@@ -210,9 +210,6 @@ pub struct Renderer {
     /// The G-buffer of the current camera through pixel centres: the frame right after a
     /// move is made from it, refinement passes add jittered sub-frames.
     gbuffer: Option<GBuffer>,
-    /// The previous camera's G-buffer, from a camera change until the area lights have
-    /// taken what they carry over from it.
-    previous_gbuffer: Option<GBuffer>,
     /// The filter guide of the G-buffer's pixels.
     guides: Vec<Guide>,
     /// The picture is an average over sub-frames (pixel centre, then jittered), of three
@@ -366,7 +363,6 @@ impl Renderer {
             area_lights,
             lit: None,
             gbuffer: None,
-            previous_gbuffer: None,
             guides: Vec::new(),
             punctual_sum: Vec::new(),
             indirect_sum: Vec::new(),
@@ -464,7 +460,7 @@ impl Renderer {
             }
             // Everything seen, lit and carried over is of the old scene: the next frame is made
             // as a first one.
-            (self.gbuffer, self.previous_gbuffer, self.lit, self.last_used) = (None, None, None, None);
+            (self.gbuffer, self.lit, self.last_used) = (None, None, None);
             self.shadow_sums = Vec::new();
             report.update_ms = start.elapsed().as_secs_f64() * 1e3;
             self.moved = Some(report);
@@ -510,10 +506,13 @@ impl Renderer {
         stats.photons_stored = map.report.stored_global;
         stats.caustic_photons_stored = map.report.stored_caustic;
 
+        // The previous camera's G-buffer, until the area lights have taken what they carry
+        // over from it.
+        let mut previous_gbuffer = None;
         if camera_changed {
             let t = Instant::now();
             let s = &self.settings;
-            self.previous_gbuffer = self.gbuffer.replace(GBuffer::build(
+            previous_gbuffer = self.gbuffer.replace(GBuffer::build(
                 &self.scene,
                 &self.bvh,
                 camera,
@@ -537,8 +536,7 @@ impl Renderer {
         if camera_changed {
             let t = Instant::now();
             let n = gbuffer.pixels.len();
-            let previous =
-                (self.previous_gbuffer.take(), std::mem::take(&mut self.guides), std::mem::take(&mut self.shadow_sums));
+            let previous = (previous_gbuffer, std::mem::take(&mut self.guides), std::mem::take(&mut self.shadow_sums));
             (self.area_frames, self.shadow_samples) = (0, 0.0);
             if !self.area_lights.is_empty() {
                 self.area_sum = par_vec(n, Vec3::ZERO);

@@ -121,44 +121,48 @@ impl Cache {
                 let reachable = on_moved || boxes.iter().any(|b| above_plane(b, site.position, site.geometric_normal));
                 let first_hit = (k * n) as u32;
                 let chained = |i: usize| chains.binary_search_by_key(&(first_hit + i as u32), |c| c.hit).is_ok();
-                let stale = |i: usize, ray: &Ray| -> bool {
+                let distance = |ray: &Ray, hit: &HitRecord| {
+                    if hit.is_miss() { f32::INFINITY } else { first_distance(scene, ray, hit) }
+                };
+                // Whether ray i must be traced again, and its first surface's distance if the
+                // test needed it (kept for R_k).
+                let stale = |i: usize, ray: &Ray| -> (bool, Option<f32>) {
                     let hit = &hits[i];
                     if chained(i) || (hit.is_miss() && specular_misses) {
-                        return true;
+                        return (true, None);
                     }
                     if !hit.is_miss() && moved_object[scene.object_of(hit.triangle)] {
-                        return true;
+                        return (true, None);
                     }
                     // Blocked now? Only rays whose line enters a moved object's new box can be.
                     let mut end = None;
-                    new_boxes.iter().any(|&(object, ref b)| {
+                    let blocked = new_boxes.iter().any(|&(object, ref b)| {
                         if slab_entry(b, ray).is_none() {
                             return false;
                         }
-                        let end = *end.get_or_insert_with(|| {
-                            if hit.is_miss() { f32::INFINITY } else { first_distance(scene, ray, hit) }
-                        });
+                        let end = *end.get_or_insert_with(|| distance(ray, hit));
                         // The closed segment: a new triangle exactly at the old hit's t may win
                         // the tie.
                         let segment = Ray { t_max: end.next_up(), ..*ray };
                         bvh.occluded_by_object(object, &segment).unwrap_or(true)
-                    })
+                    });
+                    (blocked, end)
                 };
-                let retrace: Vec<bool> = if on_moved {
-                    vec![true; n]
+                let fates: Vec<(bool, Option<f32>)> = if on_moved {
+                    vec![(true, None); n]
                 } else if !reachable && chains.is_empty() && !(specular_misses && hits.iter().any(HitRecord::is_miss)) {
                     return None;
                 } else {
                     (0..n).map(|i| stale(i, &rays.ray(bvh, i as u32))).collect()
                 };
-                if !retrace.iter().any(|&r| r) {
+                if !fates.iter().any(|&(again, _)| again) {
                     return None;
                 }
                 let mut new_hits = Vec::with_capacity(n);
                 let mut new_chains = Vec::new();
                 let mut distances = Vec::with_capacity(n);
                 let mut retraced = 0;
-                for (i, &again) in retrace.iter().enumerate() {
+                for (i, &(again, end)) in fates.iter().enumerate() {
                     if again {
                         let traced = rays.trace(scene, bvh, i as u32);
                         distances.push(traced.first_distance);
@@ -168,8 +172,7 @@ impl Cache {
                     } else {
                         // Not a chain (those are re-traced): the record is its first surface.
                         let hit = hits[i];
-                        let ray = rays.ray(bvh, i as u32);
-                        distances.push(if hit.is_miss() { f32::INFINITY } else { first_distance(scene, &ray, &hit) });
+                        distances.push(end.unwrap_or_else(|| distance(&rays.ray(bvh, i as u32), &hit)));
                         new_hits.push(HitRecord { sample: HitRecord::MISS, ..hit });
                     }
                 }

@@ -41,25 +41,14 @@ fn bake_info_render_round_trip() {
     assert!(String::from_utf8_lossy(&info.stdout).contains("N = 32"));
     let frames = dir.join("frames");
     let stats = dir.join("stats.json");
-    let out = relume(&[
-        "render",
-        "builtin:cornell-spheres",
-        "--cache",
-        path(&cache),
-        "--size",
-        "48x32",
-        "--orbit-light",
-        "2",
-        "--out",
-        path(&frames),
-        "--stats",
-        path(&stats),
-        "--exr",
-        "--photons",
-        "5000",
-        "--spp",
-        "2",
-    ]);
+    // `relume render` of the baked cache at 48×32 with 5,000 photons, statistics to `stats`.
+    let render = |shots: &[&str]| {
+        let common = ["render", "builtin:cornell-spheres", "--cache", path(&cache), "--size", "48x32"];
+        let output = ["--out", path(&frames), "--stats", path(&stats), "--photons", "5000"];
+        let args: Vec<&str> = common.iter().chain(shots).chain(&output).copied().collect();
+        relume(&args)
+    };
+    let out = render(&["--orbit-light", "2", "--exr", "--spp", "2"]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     for f in ["frame-000.png", "frame-001.png", "frame-000.exr"] {
         assert!(frames.join(f).is_file(), "{f} missing");
@@ -67,23 +56,7 @@ fn bake_info_render_round_trip() {
     let json = std::fs::read_to_string(&stats).unwrap();
     assert!(json.contains("\"change\": \"lights\""), "{json}");
     // The front sphere on a turntable: object moves, reported.
-    let out = relume(&[
-        "render",
-        "builtin:cornell-spheres",
-        "--cache",
-        path(&cache),
-        "--size",
-        "48x32",
-        "--orbit-object",
-        "front sphere",
-        "2",
-        "--out",
-        path(&frames),
-        "--stats",
-        path(&stats),
-        "--photons",
-        "5000",
-    ]);
+    let out = render(&["--orbit-object", "front sphere", "2"]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let json = std::fs::read_to_string(&stats).unwrap();
     assert!(json.contains("\"change\": \"objects\"") && json.contains("\"rays_retraced\""), "{json}");

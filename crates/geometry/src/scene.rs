@@ -865,18 +865,10 @@ impl Scene {
     /// the emitters it carries. The cache, BVH and photon map built on the scene do not:
     /// `Bvh::set_pose` and the cache's move update follow a move.
     pub fn set_pose(&mut self, object: usize, pose: Pose) -> Result<(), SceneError> {
-        let Some(o) = self.objects.get(object) else {
-            return Err(SceneError::BadObjects(format!("no object {object} (the scene has {})", self.objects.len())));
-        };
-        let bad = |reason: String| SceneError::BadPose { object, name: o.name.clone(), reason };
-        if !pose.is_valid() {
-            return Err(bad(format!("{pose:?} is not a valid pose")));
-        }
+        self.check_pose(object, &pose)?;
+        let o = &self.objects[object];
         let range = o.vertices.start as usize..o.vertices.end as usize;
         let moved: Vec<Vec3> = self.local_positions[range.clone()].iter().map(|&p| pose.transform_point(p)).collect();
-        if moved.iter().any(|p| !p.is_finite()) {
-            return Err(bad(format!("{pose:?} takes vertices to non-finite positions")));
-        }
         self.positions[range.clone()].copy_from_slice(&moved);
         for (w, &n) in self.normals[range.clone()].iter_mut().zip(&self.local_normals[range]) {
             *w = pose.transform_normal(n);
@@ -915,6 +907,34 @@ impl Scene {
                 .map(|o| ObjectPart { name: o.name.clone(), triangles: o.triangles.clone(), pose: o.pose })
                 .collect(),
         }
+    }
+
+    /// Places several objects, all or none: every pose is checked before any is set.
+    pub fn set_poses(&mut self, poses: &[(usize, Pose)]) -> Result<(), SceneError> {
+        for (object, pose) in poses {
+            self.check_pose(*object, pose)?;
+        }
+        for &(object, pose) in poses {
+            self.set_pose(object, pose)?;
+        }
+        Ok(())
+    }
+
+    /// Whether `object` exists and `pose` is a valid pose that keeps its vertices finite
+    /// (its object-space box's corners, and so every vertex inside it).
+    fn check_pose(&self, object: usize, pose: &Pose) -> Result<(), SceneError> {
+        let Some(o) = self.objects.get(object) else {
+            return Err(SceneError::BadObjects(format!("no object {object} (the scene has {})", self.objects.len())));
+        };
+        let bad = |reason: String| SceneError::BadPose { object, name: o.name.clone(), reason };
+        if !pose.is_valid() {
+            return Err(bad(format!("{pose:?} is not a valid pose")));
+        }
+        let world = pose.transform_bounds(&o.local_bounds);
+        if !(world.min.is_finite() && world.max.is_finite()) {
+            return Err(bad(format!("{pose:?} takes vertices to non-finite positions")));
+        }
+        Ok(())
     }
 
     /// The current poses, one per object.

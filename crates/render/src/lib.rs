@@ -413,37 +413,23 @@ impl Renderer {
     /// the direct light, and relights the cache as after a light move.
     pub fn move_objects(&mut self, poses: &[(usize, geometry::Pose)]) -> Result<MoveReport, RenderError> {
         let start = Instant::now();
-        let mut trial = self.scene.objects().to_vec();
-        for &(object, pose) in poses {
-            let Some(o) = trial.get_mut(object) else {
-                return Err(geometry::SceneError::BadObjects(format!("no object {object}")).into());
-            };
-            let world = pose.transform_bounds(&o.local_bounds);
-            if !(pose.is_valid() && world.min.is_finite() && world.max.is_finite()) {
-                return Err(geometry::SceneError::BadPose {
-                    object,
-                    name: o.name.clone(),
-                    reason: format!("{pose:?}"),
-                }
-                .into());
-            }
-            o.pose = pose;
-        }
+        let before: Vec<(usize, geometry::Pose, geometry::Bounds)> = poses
+            .iter()
+            .filter_map(|&(o, pose)| {
+                self.scene.objects().get(o).filter(|ob| ob.pose != pose).map(|ob| (o, ob.pose, ob.bounds))
+            })
+            .collect();
+        // All or nothing: a bad pose is refused before anything moved.
+        self.scene.set_poses(poses)?;
+        let emissive_moved = before.iter().any(|&(o, ..)| self.scene.objects()[o].emissive);
+        let t = Instant::now();
         let mut moves = Vec::new();
-        let mut bvh_ms = 0.0;
-        let emissive_moved = poses.iter().any(|&(o, _)| self.scene.objects()[o].emissive);
-        for &(object, pose) in poses {
-            let (from, old_bounds) = (self.scene.objects()[object].pose, self.scene.objects()[object].bounds);
-            if from == pose {
-                continue;
-            }
-            self.scene.set_pose(object, pose)?;
-            let t = Instant::now();
+        for &(object, from, old_bounds) in &before {
             self.bvh.set_pose(&self.scene, object);
-            bvh_ms += t.elapsed().as_secs_f64() * 1e3;
-            let new_bounds = self.scene.objects()[object].bounds;
-            moves.push(cache::ObjectMove { object, from, to: pose, old_bounds, new_bounds });
+            let (to, new_bounds) = (self.scene.objects()[object].pose, self.scene.objects()[object].bounds);
+            moves.push(cache::ObjectMove { object, from, to, old_bounds, new_bounds });
         }
+        let bvh_ms = t.elapsed().as_secs_f64() * 1e3;
         let mut report = MoveReport { bvh_ms, ..Default::default() };
         if !moves.is_empty() {
             let stats = self.cache.follow_move(&self.scene, &self.bvh, &moves);

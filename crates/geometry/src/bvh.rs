@@ -367,35 +367,13 @@ impl Bvh {
         if self.groups.len() == 1 {
             return (self.group_occluded::<COUNT>(0, ray, &test, &mut visits), visits);
         }
-        if self.top.nodes.is_empty() {
-            return (false, 0);
-        }
-        let top_ray = Bvh::obvhs_ray(ray, None, ray.t_max);
-        let mut state = self.top.new_traversal(top_ray.direction);
-        let mut node;
         let mut occluded = false;
-        obvhs::traverse!(
-            self.top,
-            node,
-            state,
-            {
-                if COUNT {
-                    visits += 1;
-                }
-                node.intersect_ray(&top_ray, state.oct_inv4)
-            },
-            {
-                let group = self.top.primitive_indices[state.primitive_id as usize] as usize;
-                if self.group_occluded::<COUNT>(group, ray, &test, &mut visits) {
-                    occluded = true;
-                    // Pitfall 6 in the module doc.
-                    state.stack.clear();
-                    state.current_group = UVec2::ZERO;
-                    break;
-                }
-            }
-        );
-        (occluded, visits)
+        let mut inner = 0u32;
+        visits += traverse::<COUNT>(&self.top, Bvh::obvhs_ray(ray, None, ray.t_max), |group, _| {
+            occluded = self.group_occluded::<COUNT>(self.top.primitive_indices[group] as usize, ray, &test, &mut inner);
+            if occluded { Visit::Stop } else { Visit::Continue }
+        });
+        (occluded, visits + inner)
     }
 
     /// Whether the ray meets a triangle of object `object` with `0 < t < ray.t_max` — the
@@ -413,41 +391,17 @@ impl Bvh {
 
     fn group_occluded<const COUNT: bool>(&self, g: usize, ray: &Ray, test: &WatertightRay, visits: &mut u32) -> bool {
         let group = &self.groups[g];
-        if group.cwbvh.nodes.is_empty() {
-            return false;
-        }
         let bvh_ray = Bvh::obvhs_ray(ray, group.to_built.as_ref(), ray.t_max);
         let triangles = &self.triangles[group.first as usize..];
         let left = self.left(g);
-        let mut state = group.cwbvh.new_traversal(bvh_ray.direction);
-        let mut node;
         let mut occluded = false;
-        obvhs::traverse!(
-            group.cwbvh,
-            node,
-            state,
-            {
-                if COUNT {
-                    *visits += 1;
-                }
-                node.intersect_ray(&bvh_ray, state.oct_inv4)
-            },
-            {
-                let primitive = state.primitive_id as usize;
-                if !left.is_empty() && left[primitive] {
-                    continue;
-                }
-                if test.intersect(&triangles[primitive], ray.t_max).is_some() {
-                    occluded = true;
-                    // `break` here leaves only the macro's loop over the leaf's primitives;
-                    // with the stack and the current node group emptied, the traversal ends
-                    // too (pitfall 6 in the module doc).
-                    state.stack.clear();
-                    state.current_group = UVec2::ZERO;
-                    break;
-                }
+        *visits += traverse::<COUNT>(&group.cwbvh, bvh_ray, |primitive, _| {
+            if !left.is_empty() && left[primitive] {
+                return Visit::Continue;
             }
-        );
+            occluded = test.intersect(&triangles[primitive], ray.t_max).is_some();
+            if occluded { Visit::Stop } else { Visit::Continue }
+        });
         occluded
     }
 
@@ -457,29 +411,18 @@ impl Bvh {
         let mut visits = 0u32;
         if self.groups.len() == 1 {
             self.group_closest::<COUNT>(0, ray, &test, &mut best, &mut visits);
-        } else if !self.top.nodes.is_empty() {
-            let mut top_ray = Bvh::obvhs_ray(ray, None, ray.t_max);
-            let mut state = self.top.new_traversal(top_ray.direction);
-            let mut node;
-            obvhs::traverse!(
-                self.top,
-                node,
-                state,
+        } else {
+            let mut inner = 0u32;
+            visits += traverse::<COUNT>(&self.top, Bvh::obvhs_ray(ray, None, ray.t_max), |group, t_max| {
+                let group = self.top.primitive_indices[group] as usize;
+                if self.group_closest::<COUNT>(group, ray, &test, &mut best, &mut inner)
+                    && let Some((t, ..)) = best
                 {
-                    if COUNT {
-                        visits += 1;
-                    }
-                    node.intersect_ray(&top_ray, state.oct_inv4)
-                },
-                {
-                    let group = self.top.primitive_indices[state.primitive_id as usize] as usize;
-                    if self.group_closest::<COUNT>(group, ray, &test, &mut best, &mut visits)
-                        && let Some((t, ..)) = best
-                    {
-                        top_ray.tmax = t + TRAVERSAL_BACKOFF;
-                    }
+                    *t_max = t + TRAVERSAL_BACKOFF;
                 }
-            );
+                Visit::Continue
+            });
+            visits += inner;
         }
         let hit = best.map(|(t, triangle, b1, b2)| Hit { triangle, t, b1, b2 });
         (hit, visits)
@@ -495,48 +438,32 @@ impl Bvh {
         visits: &mut u32,
     ) -> bool {
         let group = &self.groups[g];
-        if group.cwbvh.nodes.is_empty() {
-            return false;
-        }
         let t_best = best.map_or(ray.t_max, |b| b.0);
-        let mut bvh_ray = Bvh::obvhs_ray(ray, group.to_built.as_ref(), t_best);
+        let bvh_ray = Bvh::obvhs_ray(ray, group.to_built.as_ref(), t_best);
         let triangles = &self.triangles[group.first as usize..];
         let ids = &self.ids[group.first as usize..];
         let left = self.left(g);
-        let mut state = group.cwbvh.new_traversal(bvh_ray.direction);
-        let mut node;
         let mut found = false;
-        obvhs::traverse!(
-            group.cwbvh,
-            node,
-            state,
-            {
-                if COUNT {
-                    *visits += 1;
-                }
-                node.intersect_ray(&bvh_ray, state.oct_inv4)
-            },
-            {
-                let primitive = state.primitive_id as usize;
-                if !left.is_empty() && left[primitive] {
-                    continue;
-                }
-                // Accept t equal to the best so far, for the tie-break by triangle id.
-                let limit = match *best {
-                    Some((t, ..)) => t.next_up(),
-                    None => ray.t_max,
-                };
-                if let Some((t, b1, b2)) = test.intersect(&triangles[primitive], limit) {
-                    let id = ids[primitive];
-                    if best.is_none_or(|(t_best, id_best, ..)| t < t_best || id < id_best) {
-                        *best = Some((t, id, b1, b2));
-                        found = true;
-                        // Nodes beyond the hit are culled (in the backed-off ray's t).
-                        bvh_ray.tmax = t + TRAVERSAL_BACKOFF;
-                    }
+        *visits += traverse::<COUNT>(&group.cwbvh, bvh_ray, |primitive, t_max| {
+            if !left.is_empty() && left[primitive] {
+                return Visit::Continue;
+            }
+            // Accept t equal to the best so far, for the tie-break by triangle id.
+            let limit = match *best {
+                Some((t, ..)) => t.next_up(),
+                None => ray.t_max,
+            };
+            if let Some((t, b1, b2)) = test.intersect(&triangles[primitive], limit) {
+                let id = ids[primitive];
+                if best.is_none_or(|(t_best, id_best, ..)| t < t_best || id < id_best) {
+                    *best = Some((t, id, b1, b2));
+                    found = true;
+                    // Nodes beyond the hit are culled (in the backed-off ray's t).
+                    *t_max = t + TRAVERSAL_BACKOFF;
                 }
             }
-        );
+            Visit::Continue
+        });
         found
     }
 
@@ -574,6 +501,51 @@ impl Bvh {
         let distance = (target - origin).length() - self.offset_distance(target);
         (distance > 0.0).then(|| Ray::new(origin, direction, distance))
     }
+}
+
+/// What [`traverse`] does after a primitive.
+enum Visit {
+    Continue,
+    Stop,
+}
+
+/// Traverses `cwbvh` with `bvh_ray` (obvhs' `traverse!`), calling `primitive(index, t_max)`
+/// for every primitive of every leaf the ray reaches; it may lower `t_max` to cull the nodes
+/// beyond a hit, or stop the traversal. Returns the nodes visited (counted with `COUNT`).
+#[inline(always)]
+fn traverse<const COUNT: bool>(
+    cwbvh: &CwBvh,
+    mut bvh_ray: obvhs::ray::Ray,
+    mut primitive: impl FnMut(usize, &mut f32) -> Visit,
+) -> u32 {
+    if cwbvh.nodes.is_empty() {
+        return 0;
+    }
+    let mut visits = 0u32;
+    let mut state = cwbvh.new_traversal(bvh_ray.direction);
+    let mut node;
+    obvhs::traverse!(
+        cwbvh,
+        node,
+        state,
+        {
+            if COUNT {
+                visits += 1;
+            }
+            node.intersect_ray(&bvh_ray, state.oct_inv4)
+        },
+        {
+            if let Visit::Stop = primitive(state.primitive_id as usize, &mut bvh_ray.tmax) {
+                // `break` here leaves only the macro's loop over the leaf's primitives; with
+                // the stack and the current node group emptied, the traversal ends too
+                // (pitfall 6 in the module doc).
+                state.stack.clear();
+                state.current_group = UVec2::ZERO;
+                break;
+            }
+        }
+    );
+    visits
 }
 
 /// The per-ray part of the watertight ray/triangle test (Woop, Benthin, Wald 2013): a shear

@@ -185,6 +185,19 @@ pub fn visibility_ratio(
     out: &mut [Vec3],
     cancel: Option<&AtomicBool>,
 ) -> bool {
+    filter_ratio(sums, guides, width, out, cancel, true)
+}
+
+/// [`visibility_ratio`], filtering only where a shadow is within reach (`skip_lit`) or
+/// everywhere.
+fn filter_ratio(
+    sums: &[ShadowSums],
+    guides: &[Guide],
+    width: usize,
+    out: &mut [Vec3],
+    cancel: Option<&AtomicBool>,
+    skip_lit: bool,
+) -> bool {
     // Per radius, (offset in pixels, Gaussian weight with σ = radius / 2, the plane test's
     // 1 / (½ + offset)) for each pass.
     let kernel = |radius: usize, step: usize| -> Vec<(usize, f32, f32)> {
@@ -204,12 +217,24 @@ pub fn visibility_ratio(
         return true;
     }
     let height = sums.len() / width.max(1);
+    // Where no sample within reach saw a shadow the ratio is exactly 1: the filter adds
+    // every S and U with the same weights in the same order, so S = U holds bit for bit in
+    // the sums (and all-zero sums give 1 as well). The column pass runs only where a shadowed
+    // sample lies within the radius in both directions, the row pass where such a pixel can
+    // read it.
+    let shadowed = SummedArea::new(width, height, |i| !skip_lit || sums[i].shadowed != sums[i].unshadowed);
+    let reach = MAX_RADIUS;
+    let needed = |i: usize, rows: usize| shadowed.any_within(i % width, i / width, reach, rows);
     let filter = |input: &[ShadowSums], output: &mut [ShadowSums], horizontal: bool| {
         let kernels = if horizontal { &row_kernels } else { &column_kernels };
+        let rows = if horizontal { 2 * reach } else { reach };
         crate::fill_tiled(output, width, cancel, |i| {
             let g = &guides[i];
             if g.inv_footprint < 0.0 {
                 return ShadowSums::default();
+            }
+            if !needed(i, rows) {
+                return input[i];
             }
             let (x, y) = (i % width, i / width);
             let (position, limit, stride) = if horizontal { (x, width, 1) } else { (y, height, width) };
@@ -238,6 +263,43 @@ pub fn visibility_ratio(
     }
     out.par_iter_mut().zip(&both).for_each(|(r, s)| *r = ratio(s));
     true
+}
+
+/// A summed-area table of a per-pixel flag: whether any pixel of a rectangle is flagged,
+/// in four lookups.
+struct SummedArea {
+    width: usize,
+    height: usize,
+    /// (width + 1) × (height + 1) prefix counts, row-major.
+    counts: Vec<u32>,
+}
+
+impl SummedArea {
+    fn new(width: usize, height: usize, flag: impl Fn(usize) -> bool + Sync) -> SummedArea {
+        let stride = width + 1;
+        // Prefix sums along each row in parallel, then down the columns.
+        let mut counts = vec![0u32; stride * (height + 1)];
+        counts[stride..].par_chunks_mut(stride).enumerate().for_each(|(y, row)| {
+            for x in 0..width {
+                row[x + 1] = row[x] + flag(y * width + x) as u32;
+            }
+        });
+        for y in 1..=height {
+            let (above, row) = counts.split_at_mut(y * stride);
+            let above = &above[(y - 1) * stride..];
+            row[..stride].iter_mut().zip(above).for_each(|(c, a)| *c += a);
+        }
+        SummedArea { width, height, counts }
+    }
+
+    /// Whether a flagged pixel lies within `dx` columns and `dy` rows of (x, y).
+    fn any_within(&self, x: usize, y: usize, dx: usize, dy: usize) -> bool {
+        let (x0, x1) = (x.saturating_sub(dx), (x + dx + 1).min(self.width));
+        let (y0, y1) = (y.saturating_sub(dy), (y + dy + 1).min(self.height));
+        let stride = self.width + 1;
+        let at = |x: usize, y: usize| self.counts[y * stride + x];
+        at(x1, y1) + at(x0, y0) > at(x0, y1) + at(x1, y0)
+    }
 }
 
 /// ⟨S⟩/⟨U⟩ per colour channel, 1 where nothing was sampled.
@@ -327,6 +389,38 @@ mod tests {
         let full_blocks = (width / block) * (height / block);
         assert!(per_block.len() >= full_blocks);
         assert!((0..width * height).all(|p| samples_in_block_pass(p, width, 1)));
+    }
+
+    /// Filtering only near shadowed samples gives the ratio of filtering everywhere, bit for
+    /// bit: far from every shadow it is exactly 1.
+    #[test]
+    fn skipping_lit_regions_changes_no_ratio() {
+        let scene = geometry::builtin_scene("cornell-spheres").unwrap();
+        let bvh = geometry::Bvh::build(&scene);
+        let (w, h) = (96, 80);
+        let gbuffer = GBuffer::build(&scene, &bvh, &scene.cameras[0], w, h, 8);
+        let guides = guides(&scene, &gbuffer);
+        for (counts, shadow_every) in [(1u32, 97usize), (3, 13), (40, 7), (1, 1)] {
+            let sums: Vec<ShadowSums> = gbuffer
+                .pixels
+                .iter()
+                .enumerate()
+                .map(|(i, p)| {
+                    let mut rng = Rng::for_index(7, i as u64);
+                    let u = Vec3::new(rng.next_f32(), rng.next_f32(), rng.next_f32()) * 3.0;
+                    let s = if i % shadow_every == 0 { u * rng.next_f32() } else { u };
+                    match p.surface {
+                        Some(_) if i % 4 != 1 => ShadowSums { shadowed: s, unshadowed: u, count: counts },
+                        _ => ShadowSums::default(),
+                    }
+                })
+                .collect();
+            let mut skipped = vec![Vec3::ZERO; sums.len()];
+            let mut everywhere = vec![Vec3::ZERO; sums.len()];
+            assert!(filter_ratio(&sums, &guides, w as usize, &mut skipped, None, true));
+            assert!(filter_ratio(&sums, &guides, w as usize, &mut everywhere, None, false));
+            assert_eq!(skipped, everywhere, "{counts} samples, every {shadow_every}th shadowed");
+        }
     }
 
     #[test]

@@ -160,7 +160,7 @@ pub fn area_irradiance_sample(
     }
 }
 
-/// Reflected direct radiance L_o at a diffuse surface (towards `surface.wo`),
+/// Reflected direct radiance L_o at a diffuse surface (the same in every direction),
 /// W/(m²·sr): (ρ/π)·E with E from every punctual light and `area_samples` stratified
 /// samples of the area lights, drawn from `Rng::for_index(seed, pixel)`.
 #[allow(clippy::too_many_arguments)]

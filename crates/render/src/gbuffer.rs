@@ -18,8 +18,6 @@ pub struct Surface {
     pub triangle: u32,
     /// Diffuse albedo ρ.
     pub albedo: Vec3,
-    /// Unit direction from the surface towards the previous path vertex.
-    pub wo: Vec3,
 }
 
 /// What one pixel sees.
@@ -164,7 +162,6 @@ fn trace_primary(
                     shading_normal: ns,
                     triangle: hit.triangle,
                     albedo,
-                    wo,
                 };
                 return GPixel { surface: Some(surface), emitted, throughput };
             }

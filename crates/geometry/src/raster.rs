@@ -252,7 +252,9 @@ mod tests {
                             );
                             other_triangle += (a.triangle != b.triangle) as usize;
                         }
-                        (a, b) => panic!("{name} view {k}, pixel ({x}, {y}): {a:?} through the rasteriser, {b:?} traced"),
+                        (a, b) => {
+                            panic!("{name} view {k}, pixel ({x}, {y}): {a:?} through the rasteriser, {b:?} traced")
+                        }
                     }
                 }
             }

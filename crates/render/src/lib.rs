@@ -205,15 +205,37 @@ pub struct Renderer {
     lighting: Lighting,
     settings: RenderSettings,
     area_lights: AreaLights,
-    /// What the current lights made (from the first frame on).
-    lit: Option<Lit>,
-    /// The G-buffer of the current camera through pixel centres: the frame right after a
-    /// move is made from it, refinement passes add jittered sub-frames.
-    gbuffer: Option<GBuffer>,
-    /// The filter guide of the G-buffer's pixels.
+    /// The frame on screen and what it was made of: `None` before the first frame, and
+    /// after objects moved (all of it was of the old scene).
+    current: Option<Current>,
+    /// The last move, until the frame after it reports it.
+    moved: Option<MoveReport>,
+    image: Image,
+    frame: usize,
+}
+
+/// What the picture on screen is made of: its lights, its view and its sub-frames. Each
+/// part is replaced only when what it depends on changes.
+struct Current {
+    lit: Lit,
+    view: View,
+    subframes: Subframes,
+    /// The cache points the last sub-frame's pixels used: when only the lights change, the
+    /// same pixels use the same points, so they are relit up front and one pass interpolates.
+    last_used: Vec<u32>,
+}
+
+/// The current camera's G-buffer through pixel centres (the frame right after a move is
+/// made from it, refinement passes add jittered sub-frames) and its pixels' filter guides
+/// (empty without area lights).
+struct View {
+    gbuffer: GBuffer,
     guides: Vec<Guide>,
-    /// The picture is an average over sub-frames (pixel centre, then jittered), of three
-    /// parts, each W/(m²·sr) as seen by the camera (specular throughput applied):
+}
+
+/// The picture as an average over sub-frames (pixel centre, then jittered), of three parts,
+/// each W/(m²·sr) as seen by the camera (specular throughput applied).
+struct Subframes {
     /// Σ emitted + punctual and directional lights' reflected radiance, over `lit_frames`
     /// sub-frames since the lights or camera last changed;
     punctual_sum: Vec<Vec3>,
@@ -221,10 +243,19 @@ pub struct Renderer {
     indirect_sum: Vec<Vec3>,
     lit_frames: u32,
     indirect_frames: u32,
-    /// Σ area lights' unshadowed reflected radiance, over `area_frames` sub-frames since the
-    /// camera last changed (a light-only change keeps it), times the visibility ratio.
-    area_sum: Vec<Vec3>,
-    area_frames: u32,
+    /// the area lights' part (kept by a light-only change);
+    area: AreaSubframes,
+    /// Refinement passes since the last change.
+    refinements: u32,
+}
+
+/// Σ area lights' unshadowed reflected radiance over `frames` sub-frames since the camera
+/// last changed, times the visibility ratio of the shadow samples; all empty without area
+/// lights.
+#[derive(Default)]
+struct AreaSubframes {
+    sum: Vec<Vec3>,
+    frames: u32,
     /// Per pixel, the sums of its shadow-ray estimates, weighted by the reflectance they
     /// are seen with (so a pixel that mixes surfaces gets their ratio in proportion).
     shadow_sums: Vec<ShadowSums>,
@@ -232,15 +263,39 @@ pub struct Renderer {
     shadow_samples: f32,
     /// The filtered visibility ratio of `shadow_sums`.
     ratio: Vec<Vec3>,
-    /// Refinement passes since the last change.
-    refinements: u32,
-    /// The cache points the last frame's pixels used: when only the lights change, the same
-    /// pixels use the same points, so they are relit up front and one pass interpolates.
-    last_used: Option<Vec<u32>>,
-    /// The last move, until the frame after it reports it.
-    moved: Option<MoveReport>,
-    image: Image,
-    frame: usize,
+}
+
+impl AreaSubframes {
+    /// Adds one sub-frame's area light: its shadow sums to the pixels' (`spp`: the shadow
+    /// samples per pixel it brings, on average, per `samples` per pass), the visibility
+    /// ratio filtered again with `guides`, and its unshadowed light as a new sub-frame if
+    /// given. The new sums and ratio are made first (the filter is cancellable): `false`,
+    /// and nothing changed, when cancelled.
+    #[allow(clippy::too_many_arguments)]
+    fn add(
+        &mut self,
+        guides: &[Guide],
+        width: usize,
+        unshadowed: Option<Vec<Vec3>>,
+        sums: Vec<ShadowSums>,
+        spp: f32,
+        samples: u32,
+        cancel: Option<&AtomicBool>,
+    ) -> bool {
+        let mut combined = sums;
+        combined.par_iter_mut().zip(&self.shadow_sums).for_each(|(new, old)| *new += *old);
+        let mut ratio = par_vec(combined.len(), Vec3::ONE);
+        if !shadow::visibility_ratio(&combined, guides, width, &mut ratio, cancel) {
+            return false;
+        }
+        (self.shadow_sums, self.ratio) = (combined, ratio);
+        self.shadow_samples += spp * samples as f32;
+        if let Some(unshadowed) = unshadowed {
+            self.sum.par_iter_mut().zip(&unshadowed).for_each(|(a, u)| *a += *u);
+            self.frames += 1;
+        }
+        true
+    }
 }
 
 /// The lights of the frames since they last changed, and what was made for them: they are
@@ -267,6 +322,26 @@ fn seen(gbuffer: &GBuffer, reflected: &[Vec3], emitted: bool) -> Vec<Vec3> {
         .map(|(px, l)| {
             let reflected = if px.surface.is_some() { px.throughput * *l } else { Vec3::ZERO };
             if emitted { px.emitted + reflected } else { reflected }
+        })
+        .collect()
+}
+
+/// The image of `frames`: the mean of each part over its sub-frames, the area lights'
+/// (`has_area`) times the visibility ratio; non-finite pixels are black.
+fn compose(frames: &Subframes, has_area: bool) -> Vec<Vec3> {
+    let (lit, indirect, area) = (
+        1.0 / frames.lit_frames.max(1) as f32,
+        1.0 / frames.indirect_frames.max(1) as f32,
+        1.0 / frames.area.frames.max(1) as f32,
+    );
+    (0..frames.punctual_sum.len())
+        .into_par_iter()
+        .map(|i| {
+            let mut radiance = frames.punctual_sum[i] * lit + frames.indirect_sum[i] * indirect;
+            if has_area {
+                radiance += frames.area.sum[i] * area * frames.area.ratio[i];
+            }
+            if radiance.is_finite() { radiance } else { Vec3::ZERO }
         })
         .collect()
 }
@@ -354,31 +429,7 @@ impl Renderer {
         let lighting = Lighting::new(&cache);
         let area_lights = AreaLights::new(&scene);
         let image = Image::new(settings.width, settings.height);
-        Ok(Renderer {
-            scene,
-            bvh,
-            cache,
-            lighting,
-            settings,
-            area_lights,
-            lit: None,
-            gbuffer: None,
-            guides: Vec::new(),
-            punctual_sum: Vec::new(),
-            indirect_sum: Vec::new(),
-            lit_frames: 0,
-            indirect_frames: 0,
-            area_sum: Vec::new(),
-            area_frames: 0,
-            shadow_sums: Vec::new(),
-            shadow_samples: 0.0,
-            ratio: Vec::new(),
-            refinements: 0,
-            last_used: None,
-            moved: None,
-            image,
-            frame: 0,
-        })
+        Ok(Renderer { scene, bvh, cache, lighting, settings, area_lights, current: None, moved: None, image, frame: 0 })
     }
 
     pub fn scene(&self) -> &Scene {
@@ -394,10 +445,10 @@ impl Renderer {
         &self.lighting
     }
     pub fn photon_map(&self) -> Option<&PhotonMap> {
-        self.lit.as_ref().map(|l| &l.photon_map)
+        self.current.as_ref().map(|c| &c.lit.photon_map)
     }
     pub fn gbuffer(&self) -> Option<&GBuffer> {
-        self.gbuffer.as_ref()
+        self.current.as_ref().map(|c| &c.view.gbuffer)
     }
     pub fn image(&self) -> &Image {
         &self.image
@@ -446,8 +497,7 @@ impl Renderer {
             }
             // Everything seen, lit and carried over is of the old scene: the next frame is made
             // as a first one.
-            (self.gbuffer, self.lit, self.last_used) = (None, None, None);
-            self.shadow_sums = Vec::new();
+            self.current = None;
             report.update_ms = start.elapsed().as_secs_f64() * 1e3;
             self.moved = Some(report);
         }
@@ -460,10 +510,10 @@ impl Renderer {
         let start = Instant::now();
         let mut stats = FrameStats { frame: self.frame, ..Default::default() };
         self.frame += 1;
-        let camera_changed = self.gbuffer.as_ref().is_none_or(|g| g.camera != *camera);
-        let lights_changed = self.lit.as_ref().is_none_or(|l| l.lights != *lights);
+        let camera_changed = self.current.as_ref().is_none_or(|c| c.view.gbuffer.camera != *camera);
+        let lights_changed = self.current.as_ref().is_none_or(|c| c.lit.lights != *lights);
         stats.moved = self.moved.take();
-        stats.change = Some(match (self.gbuffer.is_none(), camera_changed, lights_changed) {
+        stats.change = Some(match (self.current.is_none(), camera_changed, lights_changed) {
             _ if stats.moved.is_some() => Change::Objects,
             (true, _, _) => Change::First,
             (false, true, true) => Change::CameraAndLights,
@@ -478,104 +528,143 @@ impl Renderer {
             return Ok(stats);
         }
 
-        if lights_changed {
-            let t = Instant::now();
-            let photon_map = PhotonMap::build(&self.scene, lights, &self.bvh, &self.settings.photons)?;
-            self.lighting.invalidate();
-            let shadows = direct::Shadows::bvh_only();
-            self.lit = Some(Lit { lights: lights.clone(), photon_map, shadows, shadows_ready: false });
-            stats.photons_ms = t.elapsed().as_secs_f64() * 1e3;
-            stats.photon_map_rebuilt = true;
-        }
-        let Some(lit) = &self.lit else { unreachable!("made above, if not by an earlier frame") };
-        let map = &lit.photon_map;
-        stats.photons_stored = map.report.stored_global;
-        stats.caustic_photons_stored = map.report.stored_caustic;
+        // The lights: kept, or new ones with their photon map (an error leaves the frame on
+        // screen as it was).
+        let (lit, previous) = match self.current.take() {
+            Some(Current { mut lit, view, subframes, last_used }) if !lights_changed => {
+                self.prepare_shadows(&mut lit);
+                (lit, Some((view, subframes, last_used)))
+            }
+            previous => {
+                let t = Instant::now();
+                match PhotonMap::build(&self.scene, lights, &self.bvh, &self.settings.photons) {
+                    Ok(photon_map) => {
+                        self.lighting.invalidate();
+                        stats.photons_ms = t.elapsed().as_secs_f64() * 1e3;
+                        stats.photon_map_rebuilt = true;
+                        let shadows = direct::Shadows::bvh_only();
+                        let lit = Lit { lights: lights.clone(), photon_map, shadows, shadows_ready: false };
+                        (lit, previous.map(|c| (c.view, c.subframes, c.last_used)))
+                    }
+                    Err(e) => {
+                        self.current = previous;
+                        return Err(e.into());
+                    }
+                }
+            }
+        };
+        stats.photons_stored = lit.photon_map.report.stored_global;
+        stats.caustic_photons_stored = lit.photon_map.report.stored_caustic;
 
-        // The previous camera's G-buffer, until the area lights have taken what they carry
-        // over from it.
-        let mut previous_gbuffer = None;
-        if camera_changed {
-            let t = Instant::now();
-            let s = &self.settings;
-            previous_gbuffer = self.gbuffer.replace(GBuffer::build(
-                &self.scene,
-                &self.bvh,
-                camera,
-                s.width,
-                s.height,
-                s.max_specular_depth,
-            ));
-            stats.gbuffer_ms = t.elapsed().as_secs_f64() * 1e3;
-        } else {
-            stats.gbuffer_reused = true;
-        }
+        // The view: kept, or a new G-buffer; the previous view stays until the area lights
+        // have taken what they carry over from it.
+        let (view, previous_view, previous_subframes, same_view_used) = match previous {
+            Some((view, subframes, used)) if !camera_changed => {
+                stats.gbuffer_reused = true;
+                (view, None, Some(subframes), Some(used))
+            }
+            previous => {
+                let t = Instant::now();
+                let s = &self.settings;
+                let gbuffer = GBuffer::build(&self.scene, &self.bvh, camera, s.width, s.height, s.max_specular_depth);
+                let guides =
+                    if self.area_lights.is_empty() { Vec::new() } else { shadow::guides(&self.scene, &gbuffer) };
+                stats.gbuffer_ms = t.elapsed().as_secs_f64() * 1e3;
+                let (previous_view, previous_subframes) = previous.map(|(v, f, _)| (v, f)).unzip();
+                (View { gbuffer, guides }, previous_view, previous_subframes, None)
+            }
+        };
+        let gbuffer = &view.gbuffer;
+
         // Direct light: the punctual lights' after either change; the area lights' (which
         // depend on the visible surfaces only) after a camera change.
         let t = Instant::now();
-        if !lights_changed {
-            self.prepare_shadows();
-        }
-        let gbuffer = self.gbuffer.take().expect("built above or by an earlier frame");
-        let punctual = self.punctual_pass(&gbuffer, None).expect("not cancellable");
+        let punctual = self.punctual_pass(&lit, gbuffer, None).expect("not cancellable");
         stats.punctual_ms = t.elapsed().as_secs_f64() * 1e3;
-        if camera_changed {
-            let t = Instant::now();
-            let n = gbuffer.pixels.len();
-            let previous = (previous_gbuffer, std::mem::take(&mut self.guides), std::mem::take(&mut self.shadow_sums));
-            (self.area_frames, self.shadow_samples) = (0, 0.0);
-            if !self.area_lights.is_empty() {
-                self.area_sum = par_vec(n, Vec3::ZERO);
-                self.shadow_sums = par_vec(n, ShadowSums::default());
-                self.ratio = par_vec(n, Vec3::ONE);
-                self.guides = shadow::guides(&self.scene, &gbuffer);
-                // The previous view's shadow samples, where it saw the same surfaces.
-                if let (Some(old), guides, sums) = previous
-                    && self.settings.shadow_history > 0
-                    && sums.len() == n
-                {
-                    (self.shadow_sums, self.shadow_samples) =
-                        shadow::reproject(&old, &guides, &sums, &gbuffer, &self.guides, self.settings.shadow_history);
-                }
-                let block = self.settings.moving_shadow_block as usize;
-                let (unshadowed, sums) = self
-                    .area_pass(&gbuffer, |i| shadow::samples_in_block_pass(i, gbuffer.width as usize, block), None)
-                    .expect("not cancellable");
-                self.add_area(Some(unshadowed), sums, 1.0 / (block * block).max(1) as f32, None);
+        let area = match previous_subframes {
+            Some(previous) if !camera_changed => previous.area,
+            previous => {
+                let t = Instant::now();
+                let area = self.area_subframe(&view, previous_view.as_ref().zip(previous.map(|p| p.area)));
+                stats.area_direct_ms = t.elapsed().as_secs_f64() * 1e3;
+                area
             }
-            stats.area_direct_ms = t.elapsed().as_secs_f64() * 1e3;
-        }
+        };
         stats.direct_ms = t.elapsed().as_secs_f64() * 1e3;
 
-        if camera_changed {
-            self.last_used = None;
-        }
-        let indirect = self.indirect(&gbuffer, &mut stats);
-        self.refinements = 0;
-        (self.punctual_sum, self.lit_frames) = (seen(&gbuffer, &punctual, true), 1);
-        (self.indirect_sum, self.indirect_frames) = (seen(&gbuffer, &indirect, false), 1);
-        self.gbuffer = Some(gbuffer);
-        self.compose();
+        // The points the same view used before are relit up front after a light change.
+        let (indirect, last_used) = self.indirect(&lit, same_view_used.as_deref(), gbuffer, &mut stats);
+        let subframes = Subframes {
+            punctual_sum: seen(gbuffer, &punctual, true),
+            indirect_sum: seen(gbuffer, &indirect, false),
+            lit_frames: 1,
+            indirect_frames: 1,
+            area,
+            refinements: 0,
+        };
+        let current = Current { lit, view, subframes, last_used };
+        self.image.pixels = compose(&current.subframes, !self.area_lights.is_empty());
+        self.current = Some(current);
         stats.gi_ms = stats.photons_ms + stats.relight_ms + stats.indirect_ms;
         stats.total_ms = start.elapsed().as_secs_f64() * 1e3;
         Ok(stats)
     }
 
-    /// Builds the shadow grids of the current lights if they are not built yet.
-    fn prepare_shadows(&mut self) {
-        if let Some(lit) = self.lit.as_mut().filter(|l| !l.shadows_ready) {
+    /// The area lights' first sub-frame of a new view: exact unshadowed light at every pixel,
+    /// the previous view's shadow samples where it saw the same surfaces (`previous`: its
+    /// view and area sub-frames), and shadow samples at one pixel of each
+    /// `moving_shadow_block`² block. Empty without area lights.
+    fn area_subframe(&self, view: &View, previous: Option<(&View, AreaSubframes)>) -> AreaSubframes {
+        if self.area_lights.is_empty() {
+            return AreaSubframes::default();
+        }
+        let n = view.gbuffer.pixels.len();
+        let mut area = AreaSubframes {
+            sum: par_vec(n, Vec3::ZERO),
+            frames: 0,
+            shadow_sums: par_vec(n, ShadowSums::default()),
+            shadow_samples: 0.0,
+            ratio: par_vec(n, Vec3::ONE),
+        };
+        if let Some((old, old_area)) = previous
+            && self.settings.shadow_history > 0
+            && old_area.shadow_sums.len() == n
+        {
+            (area.shadow_sums, area.shadow_samples) = shadow::reproject(
+                &old.gbuffer,
+                &old.guides,
+                &old_area.shadow_sums,
+                &view.gbuffer,
+                &view.guides,
+                self.settings.shadow_history,
+            );
+        }
+        let block = self.settings.moving_shadow_block as usize;
+        let width = view.gbuffer.width as usize;
+        let (unshadowed, sums) = self
+            .area_pass(&view.gbuffer, &area.shadow_sums, |i| shadow::samples_in_block_pass(i, width, block), None)
+            .expect("not cancellable");
+        let spp = 1.0 / (block * block).max(1) as f32;
+        area.add(&view.guides, width, Some(unshadowed), sums, spp, self.settings.area_light_samples, None);
+        area
+    }
+
+    /// Builds the shadow grids of `lit`'s lights if they are not built yet.
+    fn prepare_shadows(&self, lit: &mut Lit) {
+        if !lit.shadows_ready {
             lit.shadows = direct::Shadows::build(&self.scene, &lit.lights);
             lit.shadows_ready = true;
         }
     }
 
-    /// Reflected radiance of the punctual and directional lights per pixel of `gbuffer`,
+    /// Reflected radiance of `lit`'s punctual and directional lights per pixel of `gbuffer`,
     /// W/(m²·sr); `None` when cancelled.
-    fn punctual_pass(&self, gbuffer: &GBuffer, cancel: Option<&AtomicBool>) -> Option<Vec<Vec3>> {
+    fn punctual_pass(&self, lit: &Lit, gbuffer: &GBuffer, cancel: Option<&AtomicBool>) -> Option<Vec<Vec3>> {
         let mut punctual = par_vec(gbuffer.pixels.len(), Vec3::ZERO);
-        let Some(Lit { lights, shadows, .. }) = self.lit.as_ref().filter(|l| !l.lights.is_empty()) else {
+        let Lit { lights, shadows, .. } = lit;
+        if lights.is_empty() {
             return Some(punctual);
-        };
+        }
         let bvh = &self.bvh;
         fill_tiled(&mut punctual, gbuffer.width as usize, cancel, |i| {
             let Some(s) = gbuffer.pixels[i].surface.as_ref() else { return Vec3::ZERO };
@@ -587,16 +676,16 @@ impl Renderer {
 
     /// The area lights at the surfaces of `gbuffer`: per pixel the unshadowed reflected
     /// radiance as the camera sees it (exact), and `area_light_samples` shadow samples where
-    /// `sampled(pixel)` — their estimates weighted by the same reflectance. `None` when
-    /// cancelled.
+    /// `sampled(pixel)` — their estimates weighted by the same reflectance, numbered on from
+    /// the pixels' counts in `sums`. `None` when cancelled.
     fn area_pass(
         &self,
         gbuffer: &GBuffer,
+        sums: &[ShadowSums],
         sampled: impl Fn(usize) -> bool + Sync,
         cancel: Option<&AtomicBool>,
     ) -> Option<(Vec<Vec3>, Vec<ShadowSums>)> {
-        let (lights, bvh, samples, sums) =
-            (&self.area_lights, &self.bvh, self.settings.area_light_samples, &self.shadow_sums);
+        let (lights, bvh, samples) = (&self.area_lights, &self.bvh, self.settings.area_light_samples);
         let mut pass = par_vec(gbuffer.pixels.len(), (Vec3::ZERO, ShadowSums::default()));
         fill_tiled_with(
             &mut pass,
@@ -622,54 +711,6 @@ impl Renderer {
         Some(pass.into_par_iter().unzip())
     }
 
-    /// Adds one sub-frame's area light: its shadow sums to the pixels' (`spp`: the shadow
-    /// samples per pixel it brings, on average, per `area_light_samples`), the visibility
-    /// ratio filtered again, and its unshadowed light as a new sub-frame if given. The new
-    /// sums and ratio are made first (the filter is cancellable): `false`, and nothing
-    /// changed, when cancelled.
-    fn add_area(
-        &mut self,
-        unshadowed: Option<Vec<Vec3>>,
-        sums: Vec<ShadowSums>,
-        spp: f32,
-        cancel: Option<&AtomicBool>,
-    ) -> bool {
-        let mut combined = sums;
-        combined.par_iter_mut().zip(&self.shadow_sums).for_each(|(new, old)| *new += *old);
-        let mut ratio = par_vec(combined.len(), Vec3::ONE);
-        if !shadow::visibility_ratio(&combined, &self.guides, self.settings.width as usize, &mut ratio, cancel) {
-            return false;
-        }
-        (self.shadow_sums, self.ratio) = (combined, ratio);
-        self.shadow_samples += spp * self.settings.area_light_samples as f32;
-        if let Some(unshadowed) = unshadowed {
-            self.area_sum.par_iter_mut().zip(&unshadowed).for_each(|(a, u)| *a += *u);
-            self.area_frames += 1;
-        }
-        true
-    }
-
-    /// The image: the mean of each part over its sub-frames, the area lights' times the
-    /// visibility ratio.
-    fn compose(&mut self) {
-        let (lit, indirect, area) = (
-            1.0 / self.lit_frames.max(1) as f32,
-            1.0 / self.indirect_frames.max(1) as f32,
-            1.0 / self.area_frames.max(1) as f32,
-        );
-        let has_area = !self.area_lights.is_empty();
-        self.image.pixels = (0..self.punctual_sum.len())
-            .into_par_iter()
-            .map(|i| {
-                let mut radiance = self.punctual_sum[i] * lit + self.indirect_sum[i] * indirect;
-                if has_area {
-                    radiance += self.area_sum[i] * area * self.ratio[i];
-                }
-                if radiance.is_finite() { radiance } else { Vec3::ZERO }
-            })
-            .collect();
-    }
-
     /// Progressive refinement while nothing moves: one more sub-frame — with
     /// `jitter_refinement`, a jittered G-buffer (box-filtered pixels: anti-aliasing) and its
     /// direct and indirect light; otherwise shadow samples only — adding
@@ -681,22 +722,44 @@ impl Renderer {
     pub fn refine(&mut self, cancel: &AtomicBool) -> Option<Refinement> {
         let jitter = self.settings.jitter_refinement;
         let shadows = !self.area_lights.is_empty() && self.settings.area_light_samples > 0;
-        if self.gbuffer.is_none() || !(jitter || shadows) {
+        if !(jitter || shadows) {
             return None;
         }
         let t = Instant::now();
-        self.prepare_shadows();
-        let centre = self.gbuffer.as_ref().expect("checked");
-        let (camera, s) = (centre.camera.clone(), &self.settings);
+        let mut current = self.current.take()?;
+        let refined = self.refine_current(&mut current, jitter, shadows, cancel);
+        if refined.is_some() {
+            self.image.pixels = compose(&current.subframes, !self.area_lights.is_empty());
+        }
+        self.current = Some(current);
+        refined?;
+        Some(Refinement {
+            area_samples_per_pixel: self.area_samples_per_pixel(),
+            subframes: self.subframes(),
+            ms: t.elapsed().as_secs_f64() * 1e3,
+        })
+    }
+
+    /// [`Renderer::refine`]'s pass over the frame `current`; `None`, with the picture's sums
+    /// unchanged, when cancelled.
+    fn refine_current(
+        &mut self,
+        current: &mut Current,
+        jitter: bool,
+        shadows: bool,
+        cancel: &AtomicBool,
+    ) -> Option<()> {
+        self.prepare_shadows(&mut current.lit);
+        let (centre, s) = (&current.view.gbuffer, &self.settings);
         let subframe = if jitter {
             Some(GBuffer::build_jittered(
                 &self.scene,
                 &self.bvh,
-                &camera,
+                &centre.camera,
                 s.width,
                 s.height,
                 s.max_specular_depth,
-                gbuffer::Jitter::Subframe(self.area_frames.max(1)),
+                gbuffer::Jitter::Subframe(current.subframes.area.frames.max(1)),
                 Some(cancel),
             )?)
         } else {
@@ -706,37 +769,39 @@ impl Renderer {
         let area = if self.area_lights.is_empty() {
             None
         } else {
-            Some(self.area_pass(gbuffer, |_| shadows, Some(cancel))?)
+            Some(self.area_pass(gbuffer, &current.subframes.area.shadow_sums, |_| shadows, Some(cancel))?)
         };
         let lit = match &subframe {
-            Some(g) => Some(self.punctual_pass(g, Some(cancel))?),
+            Some(g) => Some(self.punctual_pass(&current.lit, g, Some(cancel))?),
             None => None,
         };
         if let Some((unshadowed, sums)) = area {
             // Without jitter the sub-frame is the centre again: its unshadowed light is
             // already in the mean, only the shadow samples are new.
-            if !self.add_area(jitter.then_some(unshadowed), sums, 1.0, Some(cancel)) {
+            let (guides, width, samples) =
+                (&current.view.guides, self.settings.width as usize, self.settings.area_light_samples);
+            let area = &mut current.subframes.area;
+            if !area.add(guides, width, jitter.then_some(unshadowed), sums, 1.0, samples, Some(cancel)) {
                 return None;
             }
         }
         if let (Some(g), Some(punctual)) = (subframe, lit) {
             let p = seen(&g, &punctual, true);
-            self.punctual_sum.par_iter_mut().zip(&p).for_each(|(a, b)| *a += *b);
-            self.lit_frames += 1;
+            let frames = &mut current.subframes;
+            frames.punctual_sum.par_iter_mut().zip(&p).for_each(|(a, b)| *a += *b);
+            frames.lit_frames += 1;
             if self.settings.indirect_per_subframe {
-                let indirect = self.indirect(&g, &mut FrameStats::default());
+                let (indirect, used) =
+                    self.indirect(&current.lit, Some(&current.last_used), &g, &mut FrameStats::default());
                 let l = seen(&g, &indirect, false);
-                self.indirect_sum.par_iter_mut().zip(&l).for_each(|(a, b)| *a += *b);
-                self.indirect_frames += 1;
+                let frames = &mut current.subframes;
+                frames.indirect_sum.par_iter_mut().zip(&l).for_each(|(a, b)| *a += *b);
+                frames.indirect_frames += 1;
+                current.last_used = used;
             }
         }
-        self.refinements += 1;
-        self.compose();
-        Some(Refinement {
-            area_samples_per_pixel: self.area_samples_per_pixel(),
-            subframes: self.subframes(),
-            ms: t.elapsed().as_secs_f64() * 1e3,
-        })
+        current.subframes.refinements += 1;
+        Some(())
     }
 
     /// Refines (without cancellation) until the frame holds `subframes` sub-frames (with
@@ -757,30 +822,36 @@ impl Renderer {
     /// Sub-frames in the picture: the frame after the last change and the refinement passes
     /// since (0 before the first frame).
     pub fn subframes(&self) -> u32 {
-        if self.gbuffer.is_none() { 0 } else { 1 + self.refinements }
+        self.current.as_ref().map_or(0, |c| 1 + c.subframes.refinements)
     }
 
     /// Area-light shadow samples per pixel in the current direct light, on average.
     pub fn area_samples_per_pixel(&self) -> f32 {
-        if self.area_lights.is_empty() { 0.0 } else { self.shadow_samples }
+        match &self.current {
+            Some(c) if !self.area_lights.is_empty() => c.subframes.area.shadow_samples,
+            _ => 0.0,
+        }
     }
 
     /// The visibility-ratio filter's radius in pixels for the current samples per pixel
     /// (each pixel's own follows its own count).
     pub fn shadow_filter_radius(&self) -> usize {
-        if self.shadow_samples > 0.0 { shadow::filter_radius(self.shadow_samples) } else { 0 }
+        let samples = self.area_samples_per_pixel();
+        if samples > 0.0 { shadow::filter_radius(samples) } else { 0 }
     }
 
     /// Direct radiance per pixel as the camera sees it (emission seen, punctual and area
     /// lights reflected, through the specular throughput), W/(m²·sr), averaged over the
     /// sub-frames; empty before the first frame.
     pub fn direct_image(&self) -> Vec<Vec3> {
-        let (lit, area) = (1.0 / self.lit_frames.max(1) as f32, 1.0 / self.area_frames.max(1) as f32);
+        let Some(c) = &self.current else { return Vec::new() };
+        let f = &c.subframes;
+        let (lit, area) = (1.0 / f.lit_frames.max(1) as f32, 1.0 / f.area.frames.max(1) as f32);
         let has_area = !self.area_lights.is_empty();
-        (0..self.punctual_sum.len())
+        (0..f.punctual_sum.len())
             .into_par_iter()
             .map(|i| {
-                self.punctual_sum[i] * lit + if has_area { self.area_sum[i] * area * self.ratio[i] } else { Vec3::ZERO }
+                f.punctual_sum[i] * lit + if has_area { f.area.sum[i] * area * f.area.ratio[i] } else { Vec3::ZERO }
             })
             .collect()
     }
@@ -789,19 +860,20 @@ impl Renderer {
     /// specular throughput), W/(m²·sr), averaged over the sub-frames; empty before the first
     /// frame.
     pub fn indirect_image(&self) -> Vec<Vec3> {
-        let scale = 1.0 / self.indirect_frames.max(1) as f32;
-        self.indirect_sum.par_iter().map(|l| *l * scale).collect()
+        let Some(c) = &self.current else { return Vec::new() };
+        let scale = 1.0 / c.subframes.indirect_frames.max(1) as f32;
+        c.subframes.indirect_sum.par_iter().map(|l| *l * scale).collect()
     }
 
     /// The cache points the last frame's pixels used (sorted), if a frame was rendered.
     pub fn cache_points_used(&self) -> Option<&[u32]> {
-        self.last_used.as_deref()
+        self.current.as_ref().map(|c| c.last_used.as_slice())
     }
 
     /// Per pixel of the last frame, the sum of the Ward weights of the usable cache points
     /// at a_render (0 for the background, or where no point is usable).
     pub fn ward_weight_sums(&self) -> Vec<f32> {
-        let Some(gbuffer) = self.gbuffer.as_ref() else { return Vec::new() };
+        let Some(gbuffer) = self.gbuffer() else { return Vec::new() };
         let a = self.settings.a_render.unwrap_or(self.cache.params().a_render);
         gbuffer
             .pixels
@@ -818,11 +890,19 @@ impl Renderer {
     /// Indirect radiance per pixel, (ρ/π)·E from the cache: interpolate where every usable
     /// point is fresh; relight the stale ones used; gather new points at holes; interpolate
     /// the rest.
-    fn indirect(&mut self, gbuffer: &GBuffer, stats: &mut FrameStats) -> Vec<Vec3> {
-        // Same view as the last frame: relight the points it used before the pass, so the
-        // pass finds them fresh and no pixel waits for a second pass.
+    /// Returns the radiance and the cache points the pixels used (sorted). `same_view_used`:
+    /// the points the previous sub-frame of the same view used, relit before the pass, so
+    /// that the pass finds them fresh and no pixel waits for a second pass.
+    fn indirect(
+        &mut self,
+        lit: &Lit,
+        same_view_used: Option<&[u32]>,
+        gbuffer: &GBuffer,
+        stats: &mut FrameStats,
+    ) -> (Vec<Vec3>, Vec<u32>) {
+        let map = &lit.photon_map;
         let mut early_relight_ms = 0.0;
-        if let (Some(ids), Some(Lit { photon_map: map, .. })) = (&self.last_used, &self.lit) {
+        if let Some(ids) = same_view_used {
             let t = Instant::now();
             let relit = self.lighting.relight(&self.cache, &self.scene, map, ids);
             stats.cache_points_relit += relit.points_relit;
@@ -870,7 +950,6 @@ impl Renderer {
         let mut used_ids: Vec<u32> =
             (0..self.cache.n_points() as u32).filter(|&k| used[(k >> 6) as usize] >> (k & 63) & 1 == 1).collect();
         stats.cache_points_used = used_ids.len();
-        let Some(Lit { photon_map: map, .. }) = &self.lit else { unreachable!("a frame's lights are made first") };
         let relit = self.lighting.relight(&self.cache, &self.scene, map, &used_ids);
         stats.cache_points_relit += relit.points_relit;
         stats.samples_estimated += relit.samples_estimated;
@@ -941,15 +1020,14 @@ impl Renderer {
         }
         stats.deferred_pixels = late.iter().filter(|l| l.is_some_and(|(_, deferred)| deferred)).count();
         stats.unfilled_pixels = late.iter().filter(|l| l.is_none()).count();
-        self.last_used = Some(used_ids);
-        if let Some(caustic) = self.photon_map().filter(|m| m.caustic.is_some()) {
+        if map.caustic.is_some() {
             indirect.par_iter_mut().zip(&gbuffer.pixels).for_each(|(l, px)| {
                 if let Some(s) = px.surface.as_ref() {
-                    *l += s.albedo / PI * caustic.caustic_irradiance(s.position, s.geometric_normal);
+                    *l += s.albedo / PI * map.caustic_irradiance(s.position, s.geometric_normal);
                 }
             });
         }
         stats.indirect_ms = first_ms + t.elapsed().as_secs_f64() * 1e3;
-        indirect
+        (indirect, used_ids)
     }
 }

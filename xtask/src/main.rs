@@ -21,6 +21,7 @@ mod measure;
 mod regress;
 mod report;
 mod scale;
+mod stages;
 mod viewer;
 
 use anyhow::{Context, Result, bail};
@@ -86,6 +87,15 @@ fn run() -> Result<()> {
             };
             let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build()?;
             pool.install(|| report::report(number("--size", 512)?, number("--ref-spp", 1024)?))
+        }
+        ["stages", rest @ ..] => {
+            let size = match rest {
+                ["--size", n] => n.parse().map_err(|_| anyhow::anyhow!("--size needs a number"))?,
+                [] => 512,
+                _ => anyhow::bail!("usage: cargo xtask stages [--size N]"),
+            };
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build()?;
+            pool.install(|| stages::run(size))
         }
         ["screenshot"] => viewer::screenshots(),
         ["fuzz", rest @ ..] => fuzz(rest),

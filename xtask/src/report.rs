@@ -92,7 +92,7 @@ fn view_sites(scene: &Scene, bvh: &Bvh, size: u32) -> Vec<Option<GatherSite>> {
 
 /// The reference view shaded like the renderer — emission, direct light (16 area samples),
 /// and (ρ/π)·E with E from `irradiance(pixel, surface)` — for the baselines.
-fn shade_view(
+pub(crate) fn shade_view(
     scene: &Scene,
     bvh: &Bvh,
     size: u32,
@@ -128,7 +128,7 @@ fn shade_view(
 }
 
 /// An image from a given cache and lighting.
-fn image_from_cache(scene: &Scene, bvh: &Bvh, cache: &Cache, lighting: &Lighting, size: u32) -> Image {
+pub(crate) fn image_from_cache(scene: &Scene, bvh: &Bvh, cache: &Cache, lighting: &Lighting, size: u32) -> Image {
     let a = cache.params().a_render;
     shade_view(scene, bvh, size, |_, s| {
         cache.interpolate(lighting, s.position, s.shading_normal, a).map_or(Vec3::ZERO, |e| e.irradiance)
@@ -137,7 +137,7 @@ fn image_from_cache(scene: &Scene, bvh: &Bvh, cache: &Cache, lighting: &Lighting
 
 /// Final gathering at every pixel, no cache: N gather rays per pixel, radiance at the hits
 /// from the photon map (direct density estimates).
-fn final_gather_image(scene: &Scene, bvh: &Bvh, map: &photons::PhotonMap, n: u32, size: u32) -> Image {
+pub(crate) fn final_gather_image(scene: &Scene, bvh: &Bvh, map: &photons::PhotonMap, n: u32, size: u32) -> Image {
     let pattern = cache::GatherPattern { n, offset: geometry::sampling::GatherOffset::Midpoint, rotate: true };
     shade_view(scene, bvh, size, |i, s| {
         let site = GatherSite {

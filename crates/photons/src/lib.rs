@@ -120,7 +120,11 @@ impl EstimateParams {
     /// k = 64, and `max_radius` twice the radius that holds k photons at the scene's mean
     /// photon density (`n_stored` photons over `surface_area` m²).
     pub fn for_scene(surface_area: f32, n_stored: usize) -> EstimateParams {
-        let k = 64usize;
+        EstimateParams::for_scene_k(surface_area, n_stored, 64)
+    }
+
+    /// [`EstimateParams::for_scene`] with `k` photons per estimate.
+    pub fn for_scene_k(surface_area: f32, n_stored: usize, k: usize) -> EstimateParams {
         let density = n_stored.max(1) as f32 / surface_area.max(f32::MIN_POSITIVE);
         let radius_for_k = (k as f32 / (PI * density)).sqrt();
         EstimateParams { k, max_radius: 2.0 * radius_for_k, filter: Filter::Box, min_cos: 0.7 }

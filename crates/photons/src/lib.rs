@@ -105,7 +105,9 @@ pub enum Filter {
 /// larger `max_radius` keeps k photons in dim regions at the price of more blur there; where
 /// fewer than k photons lie within it, the estimate uses `max_radius` and is noisier.
 /// Photons are only counted when their surface faces like the query's (`min_cos`), which
-/// keeps light from leaking through thin walls and around corners.
+/// keeps light from leaking through thin walls and around corners; on a curved or finely
+/// detailed surface the test also drops photons of the surface itself (the disk's area is
+/// still counted), so a strict test darkens it.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct EstimateParams {
     pub k: usize,
@@ -117,17 +119,19 @@ pub struct EstimateParams {
 }
 
 impl EstimateParams {
-    /// k = 64, and `max_radius` twice the radius that holds k photons at the scene's mean
-    /// photon density (`n_stored` photons over `surface_area` m²).
+    /// k = 48, photons within 60° of the query's normal (cos 0.5), and `max_radius` twice the
+    /// radius that holds k photons at the scene's mean photon density (`n_stored` photons over
+    /// `surface_area` m²). Chosen against the path-traced references (`cargo xtask stages`,
+    /// docs/CHOICES.md): with k = 64 and 45° the dragon of scene b came out 1.9% too dark.
     pub fn for_scene(surface_area: f32, n_stored: usize) -> EstimateParams {
-        EstimateParams::for_scene_k(surface_area, n_stored, 64)
+        EstimateParams::for_scene_k(surface_area, n_stored, 48)
     }
 
     /// [`EstimateParams::for_scene`] with `k` photons per estimate.
     pub fn for_scene_k(surface_area: f32, n_stored: usize, k: usize) -> EstimateParams {
         let density = n_stored.max(1) as f32 / surface_area.max(f32::MIN_POSITIVE);
         let radius_for_k = (k as f32 / (PI * density)).sqrt();
-        EstimateParams { k, max_radius: 2.0 * radius_for_k, filter: Filter::Box, min_cos: 0.7 }
+        EstimateParams { k, max_radius: 2.0 * radius_for_k, filter: Filter::Box, min_cos: 0.5 }
     }
 }
 

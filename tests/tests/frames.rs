@@ -332,3 +332,25 @@ fn moved_frame_equals_a_frame_of_the_regathered_cache() {
         assert!(r.image() == fresh.image(), "move {m}: the frames differ");
     }
 }
+
+/// A frame that cannot be made (no light left to emit photons) is an error that leaves the
+/// frame on screen as it was: the next frame with the old lights has nothing to do.
+#[test]
+fn a_failed_frame_keeps_the_frame_on_screen() {
+    let mut scene = scene_a_with_bulb(Vec3::new(0.3, 0.4, 0.3));
+    for m in 0..scene.materials().len() {
+        scene.set_emission(m, Vec3::ZERO).unwrap();
+    }
+    let (_, cache) = bake(&scene);
+    let mut r = renderer(&scene, cache);
+    let camera = camera(&scene);
+    r.render(&camera, scene.lights()).unwrap();
+    let before = r.image().clone();
+    let mut moved = camera.clone();
+    moved.eye += Vec3::new(0.02, 0.0, 0.0);
+    assert!(matches!(r.render(&moved, &geometry::Lights::none()), Err(render::RenderError::Photons(_))));
+    assert_eq!(r.image(), &before);
+    let stats = r.render(&camera, scene.lights()).unwrap();
+    assert_eq!(stats.change, Some(Change::Nothing));
+    assert_eq!(r.image(), &before);
+}

@@ -201,15 +201,20 @@ pub fn render_ours(case: &RegressCase, size: u32, rest: Rest) -> Frame {
             ms += start.elapsed().as_secs_f64() * 1e3;
         }
     }
-    let gbuffer = renderer.gbuffer().expect("rendered");
-    let sees_emitter: Vec<bool> = gbuffer.pixels.iter().map(|p| p.emitted != Vec3::ZERO).collect();
     Frame {
         image: renderer.image().clone(),
-        emitter_mask: grow(&sees_emitter, size as usize, EMITTER_MARGIN),
+        emitter_mask: emitter_mask(renderer.gbuffer().expect("rendered")),
         samples_per_pixel: renderer.subframes(),
         shadow_samples_per_pixel: renderer.area_samples_per_pixel(),
         ms,
     }
+}
+
+/// The pixels that see an emitter (directly or through mirrors), grown by
+/// [`EMITTER_MARGIN`] pixels: what the masked metrics leave out.
+pub fn emitter_mask(gbuffer: &render::GBuffer) -> Vec<bool> {
+    let sees_emitter: Vec<bool> = gbuffer.pixels.iter().map(|p| p.emitted != Vec3::ZERO).collect();
+    grow(&sees_emitter, gbuffer.width as usize, EMITTER_MARGIN)
 }
 
 /// `mask` grown by `margin` pixels (a square neighbourhood).
@@ -268,25 +273,7 @@ pub fn compare(ours: &Image, reference: &Image, emitter_mask: &[bool]) -> (Metri
         n += 3;
     }
     let rrmse_masked = if sum_ref > 0.0 { (squared / n as f64).sqrt() / (sum_ref / n as f64) } else { 0.0 };
-    let (width, height) = (ours.width as usize, ours.height as usize);
-    let mut biases = Vec::new();
-    for by in (0..height).step_by(BIAS_BLOCK) {
-        for bx in (0..width).step_by(BIAS_BLOCK) {
-            let pixels: Vec<usize> = (by..(by + BIAS_BLOCK).min(height))
-                .flat_map(|y| (bx..(bx + BIAS_BLOCK).min(width)).map(move |x| y * width + x))
-                .collect();
-            if pixels.iter().any(|&i| masked(i)) {
-                continue;
-            }
-            let (o, r): (f64, f64) = pixels
-                .iter()
-                .map(|&i| (luminance(ours.pixels[i]), luminance(reference.pixels[i])))
-                .fold((0.0, 0.0), |s, x| (s.0 + x.0, s.1 + x.1));
-            if r > 1e-6 * pixels.len() as f64 {
-                biases.push((o - r) / r);
-            }
-        }
-    }
+    let biases: Vec<f64> = block_biases(ours, reference, emitter_mask).into_iter().flatten().collect();
     let block_bias_rms =
         if biases.is_empty() { 0.0 } else { (biases.iter().map(|b| b * b).sum::<f64>() / biases.len() as f64).sqrt() };
     let mut magnitudes: Vec<f64> = biases.iter().map(|b| b.abs()).collect();
@@ -300,6 +287,29 @@ pub fn compare(ours: &Image, reference: &Image, emitter_mask: &[bool]) -> (Metri
     let flip = nv_flip::FlipPool::from_image(&error).mean() as f64;
     let map = error.apply_color_lut(&nv_flip::magma_lut()).to_vec();
     (Metrics { rel_mse, flip, rrmse_masked, block_bias_rms, block_bias_p99, mean_ratio }, map)
+}
+
+/// Per [`BIAS_BLOCK`]² block, row by row (`width.div_ceil(BIAS_BLOCK)` a row), the relative
+/// difference of its mean luminance to the reference's; `None` for blocks touching
+/// `emitter_mask` (empty: none) or black in the reference.
+pub fn block_biases(ours: &Image, reference: &Image, emitter_mask: &[bool]) -> Vec<Option<f64>> {
+    let masked = |i: usize| emitter_mask.get(i).copied().unwrap_or(false);
+    let (width, height) = (ours.width as usize, ours.height as usize);
+    let mut biases = Vec::new();
+    for by in (0..height).step_by(BIAS_BLOCK) {
+        for bx in (0..width).step_by(BIAS_BLOCK) {
+            let pixels: Vec<usize> = (by..(by + BIAS_BLOCK).min(height))
+                .flat_map(|y| (bx..(bx + BIAS_BLOCK).min(width)).map(move |x| y * width + x))
+                .collect();
+            let (o, r): (f64, f64) = pixels
+                .iter()
+                .map(|&i| (luminance(ours.pixels[i]), luminance(reference.pixels[i])))
+                .fold((0.0, 0.0), |s, x| (s.0 + x.0, s.1 + x.1));
+            let left_out = pixels.iter().any(|&i| masked(i)) || r <= 1e-6 * pixels.len() as f64;
+            biases.push((!left_out).then(|| (o - r) / r));
+        }
+    }
+    biases
 }
 
 /// Thresholds per case, frame and size, from `assets/refs/thresholds.json`:

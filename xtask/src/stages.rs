@@ -31,7 +31,7 @@ use glam::Vec3;
 use render::{Image, RenderSettings, Renderer};
 use std::fmt::Write as _;
 use std::time::Instant;
-use tests::regress::{self, BIAS_BLOCK, EMITTER_MARGIN};
+use tests::regress::{self, BIAS_BLOCK};
 
 /// Full scale of the block-bias maps: ±10% is full red / full blue.
 const MAP_SCALE: f64 = 0.10;
@@ -60,9 +60,7 @@ pub fn run(size: u32) -> Result<()> {
         renderer.render(&scene.cameras[0], scene.lights())?;
         renderer.refine_to(16);
         let frame_s = t.elapsed().as_secs_f64();
-        let sees_emitter: Vec<bool> =
-            renderer.gbuffer().context("rendered")?.pixels.iter().map(|p| p.emitted != Vec3::ZERO).collect();
-        let mask = regress::grow(&sees_emitter, size as usize, EMITTER_MARGIN);
+        let mask = regress::emitter_mask(renderer.gbuffer().context("rendered")?);
         // The cache with the frame's holes filled, and the frame's photon map.
         let cache = renderer.cache().clone();
         let map = renderer.photon_map().context("rendered")?;
@@ -148,33 +146,27 @@ pub fn run(size: u32) -> Result<()> {
     Ok(())
 }
 
-/// Per 16×16 block, the relative difference of mean luminance as a diverging colour (red too
-/// bright, blue too dark, white exact; grey where left out), 8 pixels a block.
+/// Per [`BIAS_BLOCK`]² block, its relative difference of mean luminance as a diverging
+/// colour (red too bright, blue too dark, white exact; grey where left out), 8 pixels a block.
 fn block_bias_map(ours: &Image, reference: &Image, mask: &[bool]) -> (u32, u32, Vec<u8>) {
-    let (width, height) = (ours.width as usize, ours.height as usize);
-    let (bw, bh) = (width.div_ceil(BIAS_BLOCK), height.div_ceil(BIAS_BLOCK));
     const SCALE: usize = 8;
-    let lum = |c: Vec3| (0.2126 * c.x + 0.7152 * c.y + 0.0722 * c.z) as f64;
+    let (bw, bh) = ((ours.width as usize).div_ceil(BIAS_BLOCK), (ours.height as usize).div_ceil(BIAS_BLOCK));
+    let biases = regress::block_biases(ours, reference, mask);
     let mut rgb = vec![0u8; bw * SCALE * bh * SCALE * 3];
-    for by in 0..bh {
-        for bx in 0..bw {
-            let pixels: Vec<usize> = (by * BIAS_BLOCK..((by + 1) * BIAS_BLOCK).min(height))
-                .flat_map(|y| (bx * BIAS_BLOCK..((bx + 1) * BIAS_BLOCK).min(width)).map(move |x| y * width + x))
-                .collect();
-            let (o, r) =
-                pixels.iter().fold((0.0, 0.0), |s, &i| (s.0 + lum(ours.pixels[i]), s.1 + lum(reference.pixels[i])));
-            let colour = if pixels.iter().any(|&i| mask[i]) || r <= 1e-6 * pixels.len() as f64 {
-                [128, 128, 128]
-            } else {
-                let t = ((o - r) / r / MAP_SCALE).clamp(-1.0, 1.0);
+    for (b, bias) in biases.iter().enumerate() {
+        let colour = match bias {
+            None => [128, 128, 128],
+            Some(bias) => {
+                let t = (bias / MAP_SCALE).clamp(-1.0, 1.0);
                 let fade = (255.0 * (1.0 - t.abs())) as u8;
                 if t >= 0.0 { [255, fade, fade] } else { [fade, fade, 255] }
-            };
-            for y in by * SCALE..(by + 1) * SCALE {
-                for x in bx * SCALE..(bx + 1) * SCALE {
-                    let i = (y * bw * SCALE + x) * 3;
-                    rgb[i..i + 3].copy_from_slice(&colour);
-                }
+            }
+        };
+        let (bx, by) = (b % bw, b / bw);
+        for y in by * SCALE..(by + 1) * SCALE {
+            for x in bx * SCALE..(bx + 1) * SCALE {
+                let i = (y * bw * SCALE + x) * 3;
+                rgb[i..i + 3].copy_from_slice(&colour);
             }
         }
     }

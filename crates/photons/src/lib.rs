@@ -119,12 +119,13 @@ pub struct EstimateParams {
 }
 
 impl EstimateParams {
-    /// k = 48, photons within 60° of the query's normal (cos 0.5), and `max_radius` twice the
+    /// k = 24, photons within 60° of the query's normal (cos 0.5), and `max_radius` twice the
     /// radius that holds k photons at the scene's mean photon density (`n_stored` photons over
     /// `surface_area` m²). Chosen against the path-traced references (`cargo xtask stages`,
-    /// docs/CHOICES.md): with k = 64 and 45° the dragon of scene b came out 1.9% too dark.
+    /// docs/CHOICES.md): with k = 64 and 45° the dragon of scene b came out 1.9% too dark;
+    /// with the estimate unbiased (the k-th photon left out) smaller k blurs less.
     pub fn for_scene(surface_area: f32, n_stored: usize) -> EstimateParams {
-        EstimateParams::for_scene_k(surface_area, n_stored, 48)
+        EstimateParams::for_scene_k(surface_area, n_stored, 24)
     }
 
     /// [`EstimateParams::for_scene`] with `k` photons per estimate.
@@ -300,7 +301,7 @@ impl PhotonMap {
     }
 }
 
-/// E = Σ w_p Φ_p / (norm · π r²) over the k nearest photons.
+/// E = Σ w_p Φ_p / (norm · π r²) over the photons inside the disk of the k nearest, W/m².
 pub fn density_estimate(grid: &PhotonGrid, p: Vec3, n: Vec3, params: &EstimateParams) -> Vec3 {
     thread_local! {
         static FOUND: std::cell::RefCell<Vec<(f32, u32)>> = const { std::cell::RefCell::new(Vec::new()) };
@@ -320,16 +321,55 @@ pub fn density_estimate_with(
     if found.is_empty() || r2 <= 0.0 {
         return Vec3::ZERO;
     }
+    // When the k-th nearest photon sets the radius, it lies on the disk's edge and is left
+    // out: (k − 1) / (π r_k²) is the unbiased k-nearest density (Loftsgaarden & Quesenberry
+    // 1965), k / (π r_k²) is high by k / (k − 1) — 2% at k = 48, the bias that grew with the
+    // photon count as the blur that offset it shrank (docs/CHOICES.md). Within `max_radius`
+    // with fewer than k photons, every photon is inside.
+    let inside = |d2: f32| found.len() < params.k || d2 < r2;
     match params.filter {
         Filter::Box => {
-            let sum: Vec3 = found.iter().map(|&(_, i)| grid.flux(i)).sum();
+            let sum: Vec3 = found.iter().filter(|x| inside(x.0)).map(|&(_, i)| grid.flux(i)).sum();
             sum / (PI * r2)
         }
         Filter::Cone { k } => {
             let k = k.max(1.0);
             let r = r2.sqrt();
-            let sum: Vec3 = found.iter().map(|&(d2, i)| grid.flux(i) * (1.0 - d2.sqrt() / (k * r))).sum();
+            let sum: Vec3 =
+                found.iter().filter(|x| inside(x.0)).map(|&(d2, i)| grid.flux(i) * (1.0 - d2.sqrt() / (k * r))).sum();
             sum / ((1.0 - 2.0 / (3.0 * k)) * PI * r2)
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use grid::{Photon, PhotonGrid};
+
+    /// Photons of 1 W each, uniform on the unit square: the density estimate's mean over the
+    /// inner square equals the density, not k / (k − 1) times it.
+    #[test]
+    fn k_nearest_estimate_is_unbiased_on_a_uniform_density() {
+        let n = 400_000;
+        let photons: Vec<Photon> = (0..n)
+            .map(|i| {
+                let mut rng = Rng::for_index(7, i as u64);
+                Photon { position: Vec3::new(rng.next_f32(), 0.0, rng.next_f32()), normal: Vec3::Y, flux: Vec3::ONE }
+            })
+            .collect();
+        let density = n as f32; // photons (W) per m²
+        let params = EstimateParams::for_scene_k(1.0, n, 48);
+        let grid = PhotonGrid::build(&photons, params.max_radius);
+        // 50 × 50 queries 10 mm apart over the inner half (each disk ~12 mm across): ~0.3% noise.
+        let mut sum = 0.0f64;
+        for i in 0..50 {
+            for j in 0..50 {
+                let p = Vec3::new(0.25 + 0.01 * i as f32, 0.0, 0.25 + 0.01 * j as f32);
+                sum += density_estimate(&grid, p, Vec3::Y, &params).x as f64;
+            }
+        }
+        let ratio = sum / 2500.0 / density as f64;
+        assert!((ratio - 1.0).abs() < 0.01, "mean estimate / density = {ratio}");
     }
 }

@@ -68,6 +68,11 @@ pub fn cases() -> Vec<Case> {
             run: concave_corners,
         },
         Case {
+            name: "a floor of 4,096 objects",
+            requirement: "local clamps: every floor point's lower clamp is the smallest (r_min / 64), and the bake stays within 4× the points of one floor object",
+            run: tiny_objects,
+        },
+        Case {
             name: "long thin triangles",
             requirement: "slivers 1e-4 wide: watertight hits, finite image",
             run: long_thin_triangles,
@@ -300,6 +305,58 @@ fn concave_corners() -> Outcome {
     outcome(
         c.clamped_min > 0 && cache.n_points() < 50_000,
         format!("{} points, {} clamped to r_min, {} to r_max", cache.n_points(), c.clamped_min, c.clamped_max),
+    )
+}
+
+fn tiny_objects() -> Outcome {
+    // The same room twice: its floor one object, and its floor cut into 64 × 64 tiles, each
+    // an object of its own, whose size makes every floor point's lower clamp the smallest.
+    let bake = |tiles: usize| {
+        let mut parts = SceneParts { materials: vec![Material::diffuse("w", Vec3::splat(0.7))], ..Default::default() };
+        closed_box(&mut parts, Vec3::ZERO, Vec3::ONE, 0, true);
+        // The box's floor (y = 0, its triangles 4 and 5) is replaced by the tiles.
+        parts.triangles.drain(4..6);
+        parts.material_ids.drain(4..6);
+        parts.objects.push(geometry::ObjectPart {
+            name: "walls".into(),
+            triangles: 0..parts.triangles.len() as u32,
+            pose: geometry::Pose::IDENTITY,
+        });
+        let step = 1.0 / tiles as f32;
+        for i in 0..tiles {
+            for j in 0..tiles {
+                let first = parts.triangles.len() as u32;
+                let (x, z) = (i as f32 * step, j as f32 * step);
+                let base = parts.positions.len() as u32;
+                parts.positions.extend([
+                    Vec3::new(x, 0.0, z),
+                    Vec3::new(x, 0.0, z + step),
+                    Vec3::new(x + step, 0.0, z + step),
+                    Vec3::new(x + step, 0.0, z),
+                ]);
+                parts.triangles.extend([[base, base + 1, base + 2], [base, base + 2, base + 3]]);
+                parts.material_ids.extend([0, 0]);
+                parts.objects.push(geometry::ObjectPart {
+                    name: format!("tile {i} {j}"),
+                    triangles: first..first + 2,
+                    pose: geometry::Pose::IDENTITY,
+                });
+            }
+        }
+        let scene = Scene::from_parts(parts, NonFinitePolicy::Reject).unwrap().0;
+        let bvh = Bvh::build(&scene);
+        quick_bake(&scene, &bvh, BakeParams { local_clamps: true, ..BakeParams::paper() })
+    };
+    let (one, tiled) = (bake(1), bake(64));
+    outcome(
+        tiled.n_points() <= 4 * one.n_points(),
+        format!(
+            "{} points ({} at the lower clamp) with one floor object, {} ({}) with 4,096",
+            one.n_points(),
+            one.report.placement.clamped_min,
+            tiled.n_points(),
+            tiled.report.placement.clamped_min
+        ),
     )
 }
 

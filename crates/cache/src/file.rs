@@ -24,9 +24,11 @@ use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
 pub const MAGIC: [u8; 8] = *b"RELUMEC\0";
-/// The format this build writes and reads. 2: hit records keep their specular chains
+/// The format this build writes and reads. 3: the bake parameters say whether R_k's lower
+/// clamp was local (`local_clamps`) and whether coverage had a site on every triangle
+/// (`coverage_per_triangle`); 2: hit records keep their specular chains
 /// (`ChainRecord`s); version 1 files stopped gather rays at mirrors and glass.
-pub const FORMAT_VERSION: u32 = 2;
+pub const FORMAT_VERSION: u32 = 3;
 const PREFIX: usize = 20;
 
 #[derive(Serialize, Deserialize)]
@@ -42,8 +44,10 @@ struct ParamsRecord {
     seed_rays: u32,
     r_min_fraction: f32,
     r_max_fraction: f32,
+    local_clamps: bool,
     sample_spacing_fraction: f32,
     coverage_samples: u32,
+    coverage_per_triangle: bool,
     fill_holes: bool,
 }
 
@@ -159,8 +163,10 @@ fn params_record(p: &BakeParams) -> ParamsRecord {
         seed_rays: p.seed_rays,
         r_min_fraction: p.r_min_fraction,
         r_max_fraction: p.r_max_fraction,
+        local_clamps: p.local_clamps,
         sample_spacing_fraction: p.sample_spacing_fraction,
         coverage_samples: p.coverage_samples,
+        coverage_per_triangle: p.coverage_per_triangle,
         fill_holes: p.fill_holes,
     }
 }
@@ -182,8 +188,10 @@ fn params_from(r: &ParamsRecord) -> Result<BakeParams, FileErrorKind> {
         seed_rays: r.seed_rays,
         r_min_fraction: r.r_min_fraction,
         r_max_fraction: r.r_max_fraction,
+        local_clamps: r.local_clamps,
         sample_spacing_fraction: r.sample_spacing_fraction,
         coverage_samples: r.coverage_samples,
+        coverage_per_triangle: r.coverage_per_triangle,
         fill_holes: r.fill_holes,
     };
     let ok = |x: f32| x.is_finite() && x > 0.0;

@@ -42,12 +42,29 @@ pub struct GatherSite {
 }
 
 /// The result of gathering: the hit records (sample fields still unset), the specular chains
-/// of the rays that had one (`hit` = the ray's index here), and the raw harmonic mean
-/// distance, m.
+/// of the rays that had one (`hit` = the ray's index here), the raw harmonic mean
+/// distance, m, and the [`feature_length`], m.
 pub struct Gathered {
     pub hits: Vec<HitRecord>,
     pub chains: Vec<ChainRecord>,
     pub harmonic_mean_distance: f32,
+    pub feature_length: f32,
+}
+
+/// The size of the features that make a point's R_k small: the smallest
+/// [`geometry::Object::size`] among the object the point lies on (`triangle`) and the
+/// objects of the hit records whose ray's first surface lies nearer than the harmonic mean
+/// distance, m. R_k's lower clamp is a fraction of it
+/// ([`crate::placement::RadiusClamp`]), so a contact or a crevice is resolved at the scale
+/// of the objects that make it, however large the room around them.
+pub fn feature_length(scene: &Scene, triangle: u32, hits: &[HitRecord], distances: &[f32], harmonic_mean: f32) -> f32 {
+    let objects = scene.objects();
+    let size = |t: u32| objects[scene.object_of(t)].size();
+    hits.iter()
+        .zip(distances)
+        .filter(|(hit, d)| !hit.is_miss() && **d <= harmonic_mean)
+        .map(|(hit, _)| size(hit.triangle))
+        .fold(size(triangle), f32::min)
 }
 
 /// Traces the N gather rays at `site`, each through mirrors and glass to its first diffuse
@@ -64,7 +81,9 @@ pub fn gather(scene: &Scene, bvh: &Bvh, site: &GatherSite, pattern: &GatherPatte
         hits.push(traced.hit);
         chains.extend(traced.chain);
     }
-    Gathered { hits, chains, harmonic_mean_distance: harmonic_mean_distance(distances) }
+    let harmonic_mean = harmonic_mean_distance(distances.iter().copied());
+    let feature_length = feature_length(scene, site.triangle, &hits, &distances, harmonic_mean);
+    Gathered { hits, chains, harmonic_mean_distance: harmonic_mean, feature_length }
 }
 
 /// The gather rays of one site: ray `i` is the same ray whenever it is asked for, so a move

@@ -77,10 +77,19 @@ pub struct BakeParams {
     /// Clamp of R_k = r0: [r_min, r_max] × extent.
     pub r_min_fraction: f32,
     pub r_max_fraction: f32,
+    /// R_k's lower clamp follows the local features: r_min_fraction × the size of the
+    /// smallest object near the point instead of × the scene's extent
+    /// ([`placement::RadiusClamp`]). Off by default: measured no more accurate on any
+    /// scene, halls and growing rooms included (docs/CHOICES.md).
+    pub local_clamps: bool,
     /// Spacing of irradiance sample points × extent.
     pub sample_spacing_fraction: f32,
     /// Points sampled by area for the coverage measure.
     pub coverage_samples: u32,
+    /// Also `coverage_samples` coverage sites spread by triangle count (one on every
+    /// triangle when there are fewer, [`placement::triangle_samples`]), so that fine detail
+    /// is covered at the bake, not at the first frame that sees it.
+    pub coverage_per_triangle: bool,
     /// Gather new cache points at the holes the coverage measure finds.
     pub fill_holes: bool,
 }
@@ -99,8 +108,10 @@ impl BakeParams {
             seed_rays: 4096,
             r_min_fraction: 0.02,
             r_max_fraction: 0.2,
+            local_clamps: false,
             sample_spacing_fraction: 0.01,
             coverage_samples: 100_000,
+            coverage_per_triangle: true,
             fill_holes: true,
         }
     }
@@ -344,24 +355,44 @@ impl Cache {
         let candidates = placement::placement_candidates(scene, bvh, &seeds, params.seed_rays);
         placement.run(&candidates, &|done, total| progress("placing", done, total));
 
-        // Coverage, and filling the holes it finds.
-        let coverage_sites = placement::area_samples(scene, params.coverage_samples as usize, COVERAGE_STREAM);
+        // Coverage, and filling the holes it finds. The holes' fraction is measured on the
+        // sites sampled by area (a fraction of the surface); the sites of the triangles
+        // only add where to fill.
+        let mut coverage_sites = placement::area_samples(scene, params.coverage_samples as usize, COVERAGE_STREAM);
+        let by_area = coverage_sites.len();
+        if params.coverage_per_triangle {
+            coverage_sites.extend(placement::triangle_samples(
+                scene,
+                params.coverage_samples as usize,
+                COVERAGE_STREAM ^ 2,
+            ));
+        }
         let holes = |placement: &Placement| -> Vec<usize> {
             let a = placement.params.a_render;
             let flags: Vec<bool> = coverage_sites.par_iter().map(|s| !placement.covered(s, a)).collect();
             flags.iter().enumerate().filter(|(_, h)| **h).map(|(i, _)| i).collect()
         };
-        let fraction = |n: usize| if coverage_sites.is_empty() { 0.0 } else { n as f32 / coverage_sites.len() as f32 };
+        let fraction = |ids: &[usize]| {
+            if by_area == 0 { 0.0 } else { ids.iter().filter(|&&i| i < by_area).count() as f32 / by_area as f32 }
+        };
         let mut hole_ids = holes(&placement);
-        let holes_before_fill = fraction(hole_ids.len());
+        let holes_before_fill = fraction(&hole_ids);
         if params.fill_holes && !hole_ids.is_empty() {
+            // The area's holes as placement places points (a_pre), then the triangles' as a
+            // frame would fill them (a_render): fine detail gets the points the first frame
+            // to see it would add, not the preprocess's density.
             let first_seed = candidates.len() as u32;
-            let fill: Vec<Candidate> =
-                hole_ids.iter().map(|&i| Candidate { site: coverage_sites[i], seed: first_seed + i as u32 }).collect();
-            placement.run(&fill, &|done, total| progress("filling holes", done, total));
+            let fill = |ids: &mut dyn Iterator<Item = usize>| -> Vec<Candidate> {
+                ids.map(|i| Candidate { site: coverage_sites[i], seed: first_seed + i as u32 }).collect()
+            };
+            let by_area_holes = fill(&mut hole_ids.iter().copied().filter(|&i| i < by_area));
+            placement.run(&by_area_holes, &|done, total| progress("filling holes", done, total));
+            let triangle_holes = fill(&mut hole_ids.iter().copied().filter(|&i| i >= by_area));
+            let a_render = placement.params.a_render;
+            placement.run_at(&triangle_holes, a_render, &|done, total| progress("covering detail", done, total));
             hole_ids = holes(&placement);
         }
-        let holes_fraction = fraction(hole_ids.len());
+        let holes_fraction = fraction(&hole_ids);
 
         let report = BakeReport { seed_points: seeds.len(), holes_before_fill, holes_fraction, ..Default::default() };
         Ok(Cache::from_placement(scene, placement, params.clone(), extent, report, start))
@@ -588,8 +619,8 @@ impl Cache {
     /// one already taken lies within the round's spacing and faces the same way — whose
     /// gathers run in parallel; the points are then added in that order, each only where
     /// the points added before it leave its site uncovered. The spacing starts at
-    /// a·r_max/2 and halves each round down to a·r_min/2, within which a new point always
-    /// covers its neighbour's site (its radius is at least r_min). Every round covers at
+    /// a·r_max/2 and halves each round down to a·r/2 for the smallest lower clamp r, within
+    /// which a new point always covers its neighbour's site. Every round covers at
     /// least its first site, so the rounds end; the result depends only on `sites`' order,
     /// not on the thread count. The frozen candidate lists are not rebuilt: new points go to
     /// per-slot extra lists. A [`Lighting`] must then [`Lighting::grow`].
@@ -612,8 +643,8 @@ impl Cache {
         let (mut new_hits, mut new_chains) = (Vec::new(), Vec::new());
         let mut gathered_sites = 0;
         let mut uncovered: Vec<usize> = (0..sites.len()).collect();
-        let mut spacing = 0.5 * a * params.r_max;
-        let min_spacing = 0.5 * a * params.r_min;
+        let mut spacing = 0.5 * a * params.clamp.r_max;
+        let min_spacing = 0.5 * a * params.clamp.smallest_lower();
         while self.points.len() - before < budget {
             let cache = &*self;
             uncovered = uncovered.into_par_iter().filter(|&i| !cache.covered(&sites[i], a)).collect();
@@ -631,7 +662,7 @@ impl Cache {
                 if self.covered(site, a) {
                     continue;
                 }
-                let r0 = g.harmonic_mean_distance.clamp(params.r_min, params.r_max);
+                let r0 = params.clamp.radius_of(&g);
                 let id = self.points.len() as u32;
                 let point = CachePoint {
                     position: site.position.to_array(),
@@ -770,8 +801,11 @@ fn placement_params(params: &BakeParams, extent: f32) -> PlacementParams {
         pattern: GatherPattern { n: params.gather_rays, offset: params.gather_offset, rotate: params.rotate_pattern },
         a_pre: params.a_pre,
         a_render: params.a_render.max(params.a_pre),
-        r_min: params.r_min_fraction * extent,
-        r_max: params.r_max_fraction * extent,
+        clamp: placement::RadiusClamp {
+            r_min: params.r_min_fraction * extent,
+            local_fraction: params.local_clamps.then_some(params.r_min_fraction),
+            r_max: params.r_max_fraction * extent,
+        },
     }
 }
 
@@ -789,7 +823,7 @@ fn empty_index(scene: &Scene, params: &PlacementParams) -> index::GrowingIndex {
     let b = scene.bounds();
     // Voxels of twice the smallest sphere of influence (a_render · r_min), the fastest
     // lookups measured (docs/CHOICES.md).
-    let grid = index::VoxelGrid::new(b.min, b.max, VOXEL_PER_MIN_INFLUENCE * params.a_render * params.r_min);
+    let grid = index::VoxelGrid::new(b.min, b.max, VOXEL_PER_MIN_INFLUENCE * params.a_render * params.clamp.r_min);
     let surface = index::surface_voxels(scene, &grid);
     index::GrowingIndex::new(grid, surface)
 }

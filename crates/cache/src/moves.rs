@@ -26,7 +26,7 @@
 //! point skipped when the moved boxes lie below its tangent plane (docs/CHOICES.md has the
 //! measurements).
 
-use crate::gather::GatherRays;
+use crate::gather::{GatherRays, feature_length};
 use crate::{Cache, CachePoint, ChainRecord, HitRecord, harmonic_mean_distance, point_site, samples};
 use geometry::bvh::intersect_triangle;
 use geometry::{Bounds, Bvh, Pose, Ray, Scene};
@@ -176,7 +176,9 @@ impl Cache {
                         new_hits.push(HitRecord { sample: HitRecord::MISS, ..hit });
                     }
                 }
-                let r0 = harmonic_mean_distance(distances).clamp(params.r_min, params.r_max);
+                let harmonic_mean = harmonic_mean_distance(distances.iter().copied());
+                let feature = feature_length(scene, point.triangle, &new_hits, &distances, harmonic_mean);
+                let r0 = params.clamp.radius(harmonic_mean, feature).0;
                 Some(Regathered { hits: new_hits, chains: new_chains, r0, retraced })
             })
             .collect();
@@ -204,7 +206,7 @@ impl Cache {
         // before the move and is not now, points are placed as the bake places them (Ward's
         // criterion at a_pre), so the cache keeps the bake's density.
         let t = std::time::Instant::now();
-        let reach = params.r_max;
+        let reach = params.clamp.r_max;
         let regions: Vec<Bounds> =
             moves.iter().flat_map(|m| [m.old_bounds.grown(reach), m.new_bounds.grown(reach)]).collect();
         let near = |t: u32| regions.iter().any(|r| r.overlaps(&Bounds::from_points(scene.vertices(t))));
@@ -256,7 +258,7 @@ impl Cache {
         cache.hits.clear();
         cache.chains.clear();
         for (point, g) in cache.points.iter_mut().zip(gathered) {
-            point.r0 = g.harmonic_mean_distance.clamp(params.r_min, params.r_max);
+            point.r0 = params.clamp.radius_of(&g);
             crate::placement::push_chains(&mut cache.chains, cache.hits.len() as u32, &g.chains);
             cache.hits.extend(g.hits);
         }

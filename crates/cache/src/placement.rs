@@ -131,9 +131,72 @@ pub struct PlacementParams {
     pub a_pre: f32,
     /// The render threshold: sets the candidate lists' reach (a_render · R_k).
     pub a_render: f32,
-    /// Clamp of R_k, m.
+    pub clamp: RadiusClamp,
+}
+
+/// How R_k follows from a point's gather: its harmonic mean distance clamped to
+/// [lower, r_max]. The upper clamp is the scene's (open space is as open as the room is
+/// large); the lower one, which stops the points from crowding ever closer into concave
+/// corners, is either the scene's too (r_min = r_min_fraction × scene extent, the paper's)
+/// or **local**: r_min_fraction × the point's [`crate::gather::feature_length`] (the
+/// smallest object that makes its R_k small), never above r_min nor below
+/// r_min / [`FEATURE_RANGE`]. With local clamps the cache around an object is the same in
+/// a small box and in a large hall.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RadiusClamp {
+    /// The lower clamp at the scene's scale, m: the largest lower clamp (and the scale of
+    /// the candidate index's voxels).
     pub r_min: f32,
+    /// r_min_fraction when the lower clamp follows the local features.
+    pub local_fraction: Option<f32>,
+    /// m.
     pub r_max: f32,
+}
+
+/// The smallest local lower clamp is the scene's divided by this: a budget guard for scenes
+/// cut into many tiny objects.
+pub const FEATURE_RANGE: f32 = 64.0;
+
+/// Which clamp, if any, set a point's R_k.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Clamped {
+    No,
+    /// Raised to the lower clamp (a concave corner, a contact).
+    Min,
+    /// Lowered to r_max (open space).
+    Max,
+}
+
+impl RadiusClamp {
+    /// The smallest lower clamp any point can have, m.
+    pub fn smallest_lower(&self) -> f32 {
+        if self.local_fraction.is_some() { self.r_min / FEATURE_RANGE } else { self.r_min }
+    }
+
+    /// The lower clamp of a point whose features are `feature_length` m large.
+    pub fn lower(&self, feature_length: f32) -> f32 {
+        match self.local_fraction {
+            Some(fraction) => (fraction * feature_length).clamp(self.smallest_lower(), self.r_min),
+            None => self.r_min,
+        }
+    }
+
+    /// R_k, m, and which clamp set it.
+    pub fn radius(&self, harmonic_mean_distance: f32, feature_length: f32) -> (f32, Clamped) {
+        let lower = self.lower(feature_length);
+        if harmonic_mean_distance < lower {
+            (lower, Clamped::Min)
+        } else if harmonic_mean_distance > self.r_max {
+            (self.r_max, Clamped::Max)
+        } else {
+            (harmonic_mean_distance, Clamped::No)
+        }
+    }
+
+    /// R_k of a gather.
+    pub fn radius_of(&self, gathered: &Gathered) -> f32 {
+        self.radius(gathered.harmonic_mean_distance, gathered.feature_length).0
+    }
 }
 
 /// Counters of a placement run.
@@ -144,7 +207,8 @@ pub struct PlacementCounts {
     pub gathers: u64,
     /// Gathers thrown away because a point accepted earlier in the same batch covered them.
     pub discarded_gathers: u64,
-    /// Points whose R_k was raised to r_min (concave corners) or lowered to r_max (open space).
+    /// Points whose R_k was raised to its lower clamp (concave corners, contacts) or lowered
+    /// to r_max (open space).
     pub clamped_min: u64,
     pub clamped_max: u64,
 }
@@ -192,12 +256,17 @@ impl<'a> Placement<'a> {
         })
     }
 
-    /// Runs the batch procedure over `candidates` (in order). `progress(done, total)` is
-    /// called after each batch.
+    /// Runs the batch procedure over `candidates` (in order) with Ward's threshold `a_pre`.
+    /// `progress(done, total)` is called after each batch.
     pub fn run(&mut self, candidates: &[Candidate], progress: &(dyn Fn(usize, usize) + Sync)) {
+        self.run_at(candidates, self.params.a_pre, progress)
+    }
+
+    /// [`Placement::run`] with threshold `a_pre` (the render threshold places only the points
+    /// a frame would add).
+    pub fn run_at(&mut self, candidates: &[Candidate], a_pre: f32, progress: &(dyn Fn(usize, usize) + Sync)) {
         self.counts.candidates += candidates.len() as u64;
         for (b, batch) in candidates.chunks(BATCH).enumerate() {
-            let a_pre = self.params.a_pre;
             let uncovered: Vec<&Candidate> = {
                 let flags: Vec<bool> = batch.par_iter().map(|c| !self.covered(&c.site, a_pre)).collect();
                 batch.iter().zip(flags).filter(|(_, f)| *f).map(|(c, _)| c).collect()
@@ -220,17 +289,9 @@ impl<'a> Placement<'a> {
     }
 
     fn accept(&mut self, candidate: &Candidate, gathered: Gathered) {
-        let harmonic_mean = gathered.harmonic_mean_distance;
-        let p = &self.params;
-        let r0 = if harmonic_mean < p.r_min {
-            self.counts.clamped_min += 1;
-            p.r_min
-        } else if harmonic_mean > p.r_max {
-            self.counts.clamped_max += 1;
-            p.r_max
-        } else {
-            harmonic_mean
-        };
+        let (r0, clamped) = self.params.clamp.radius(gathered.harmonic_mean_distance, gathered.feature_length);
+        self.counts.clamped_min += (clamped == Clamped::Min) as u64;
+        self.counts.clamped_max += (clamped == Clamped::Max) as u64;
         let id = self.points.len() as u32;
         let point = CachePoint {
             position: candidate.site.position.to_array(),
@@ -258,6 +319,47 @@ pub fn area_samples(scene: &Scene, n: usize, stream: u64) -> Vec<GatherSite> {
     area_samples_where(scene, n, stream, |_| true)
 }
 
+/// Points spread by triangle count rather than by area over the triangles a cache point
+/// could be placed on: one on every triangle when there are at most `n`, else `n` stratified
+/// over them in triangle order (at a random spot of the triangle, on a random side of a
+/// double-sided one). With the [`area_samples`], the bake's coverage sites, so that finely
+/// tessellated detail, whose area is small but whose triangles are many, is covered before
+/// any view looks at it; `n` bounds what it costs in a scene of millions of triangles.
+/// Deterministic in `stream`.
+pub fn triangle_samples(scene: &Scene, n: usize, stream: u64) -> Vec<GatherSite> {
+    let eligible: Vec<u32> = (0..scene.n_triangles() as u32)
+        .filter(|&t| scene.material(t).specular == Specular::None && scene.triangle_area(t) > 0.0)
+        .collect();
+    let count = eligible.len().min(n);
+    (0..count)
+        .into_par_iter()
+        .map(|i| {
+            let mut rng = Rng::for_index(stream, i as u64);
+            let k = if count == eligible.len() {
+                i
+            } else {
+                (((i as f64 + rng.next_f32() as f64) / count as f64 * eligible.len() as f64) as usize)
+                    .min(eligible.len() - 1)
+            };
+            let t = eligible[k];
+            let b = geometry::sampling::uniform_triangle(rng.next_vec2());
+            site_on(scene, t, b, scene.material(t).double_sided && rng.next_f32() < 0.5)
+        })
+        .collect()
+}
+
+/// The gather site at barycentrics `b` of triangle `t`, on its back if `back`.
+fn site_on(scene: &Scene, t: u32, b: Vec2, back: bool) -> GatherSite {
+    let point = scene.surface_point(t, b.x, b.y);
+    let sign = if back { -1.0 } else { 1.0 };
+    GatherSite {
+        position: point.position,
+        geometric_normal: point.geometric_normal * sign,
+        shading_normal: point.shading_normal * sign,
+        triangle: t,
+    }
+}
+
 /// [`area_samples`] on the triangles `keep` keeps.
 pub fn area_samples_where(scene: &Scene, n: usize, stream: u64, keep: impl Fn(u32) -> bool) -> Vec<GatherSite> {
     let eligible: Vec<u32> =
@@ -279,15 +381,88 @@ pub fn area_samples_where(scene: &Scene, n: usize, stream: u64, keep: impl Fn(u3
             let k = cdf.partition_point(|&c| c <= x).min(eligible.len() - 1);
             let t = eligible[k];
             let b = geometry::sampling::uniform_triangle(rng.next_vec2());
-            let point = scene.surface_point(t, b.x, b.y);
-            let back = scene.material(t).double_sided && rng.next_f32() < 0.5;
-            let sign = if back { -1.0 } else { 1.0 };
-            GatherSite {
-                position: point.position,
-                geometric_normal: point.geometric_normal * sign,
-                shading_normal: point.shading_normal * sign,
-                triangle: t,
-            }
+            site_on(scene, t, b, scene.material(t).double_sided && rng.next_f32() < 0.5)
         })
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use geometry::{Material, NonFinitePolicy, ObjectPart, Pose, SceneParts};
+
+    /// A cuboid's six faces as one object, facing in or out.
+    fn cuboid(parts: &mut SceneParts, name: &str, lo: Vec3, hi: Vec3, inward: bool) {
+        let first = parts.triangles.len() as u32;
+        let corner = |i: u32| {
+            Vec3::new(
+                if i & 1 == 0 { lo.x } else { hi.x },
+                if i & 2 == 0 { lo.y } else { hi.y },
+                if i & 4 == 0 { lo.z } else { hi.z },
+            )
+        };
+        for quad in [[0, 2, 3, 1], [4, 5, 7, 6], [0, 1, 5, 4], [2, 6, 7, 3], [0, 4, 6, 2], [1, 3, 7, 5]] {
+            let base = parts.positions.len() as u32;
+            parts.positions.extend(quad.map(corner));
+            let (a, b) = if inward { ([0, 2, 1], [0, 3, 2]) } else { ([0, 1, 2], [0, 2, 3]) };
+            parts.triangles.extend([a.map(|i| base + i), b.map(|i| base + i)]);
+            parts.material_ids.extend([0, 0]);
+        }
+        parts.objects.push(ObjectPart {
+            name: name.into(),
+            triangles: first..parts.triangles.len() as u32,
+            pose: Pose::IDENTITY,
+        });
+    }
+
+    /// A 10 cm cube on the floor of a cubic room `side` m wide.
+    fn cube_in_room(side: f32) -> Scene {
+        let mut parts = SceneParts { materials: vec![Material::diffuse("w", Vec3::splat(0.7))], ..Default::default() };
+        cuboid(&mut parts, "room", Vec3::ZERO, Vec3::splat(side), true);
+        let c = 0.5 * side;
+        cuboid(&mut parts, "cube", Vec3::new(c - 0.05, 0.0, c - 0.05), Vec3::new(c + 0.05, 0.1, c + 0.05), false);
+        Scene::from_parts(parts, NonFinitePolicy::Reject).unwrap().0
+    }
+
+    fn clamp(scene: &Scene, local: bool) -> RadiusClamp {
+        let extent = scene.bounds().extent();
+        RadiusClamp { r_min: 0.02 * extent, local_fraction: local.then_some(0.02), r_max: 0.2 * extent }
+    }
+
+    #[test]
+    fn the_lower_clamp_stays_within_its_range() {
+        let c = RadiusClamp { r_min: 0.1, local_fraction: Some(0.02), r_max: 1.0 };
+        assert_eq!(c.lower(100.0), 0.1);
+        assert_eq!(c.lower(1.0), 0.02);
+        assert_eq!(c.lower(1e-9), 0.1 / FEATURE_RANGE);
+        assert_eq!(RadiusClamp { local_fraction: None, ..c }.lower(1.0), 0.1);
+        assert_eq!(c.radius(0.0, 1.0), (0.02, Clamped::Min));
+        assert_eq!(c.radius(0.5, 1.0), (0.5, Clamped::No));
+        assert_eq!(c.radius(f32::INFINITY, 1.0), (1.0, Clamped::Max));
+    }
+
+    /// In the crease where the cube meets the floor, the lower clamp is the cube's, so it is
+    /// the same in a 1 m room and a 4 m one; the scene-wide clamp grows with the room.
+    #[test]
+    fn local_clamps_do_not_grow_with_the_room() {
+        let pattern = GatherPattern { n: 128, offset: geometry::sampling::GatherOffset::Midpoint, rotate: false };
+        let radii: Vec<(f32, f32)> = [1.0f32, 4.0]
+            .iter()
+            .map(|&side| {
+                let scene = cube_in_room(side);
+                let bvh = Bvh::build(&scene);
+                let c = 0.5 * side;
+                let position = Vec3::new(c + 0.0505, 0.0, c);
+                let hit = bvh.closest_hit(&Ray::new(position + 0.05 * Vec3::Y, -Vec3::Y, 1.0)).expect("the floor");
+                let site =
+                    GatherSite { position, geometric_normal: Vec3::Y, shading_normal: Vec3::Y, triangle: hit.triangle };
+                let g = gather(&scene, &bvh, &site, &pattern, 0);
+                assert_eq!(g.feature_length, scene.objects()[1].size());
+                (clamp(&scene, true).radius_of(&g), clamp(&scene, false).radius_of(&g))
+            })
+            .collect();
+        // Equal but for the rounding of the cube's corners at another place.
+        assert!((radii[0].0 / radii[1].0 - 1.0).abs() < 1e-5, "local: {radii:?}");
+        assert!(radii[1].1 > 3.0 * radii[0].1, "scene-wide: {radii:?}");
+    }
 }

@@ -45,11 +45,10 @@ fn bake_is_sane() {
     assert_eq!(c.hits().len(), c.n_points() * 64);
     assert!(c.report.holes_fraction < 0.01, "holes {}", c.report.holes_fraction);
     assert!(c.report.holes_fraction <= c.report.holes_before_fill);
+    let r_min = c.params().r_min_fraction * c.extent;
+    let lowest = if c.params().local_clamps { r_min / cache::placement::FEATURE_RANGE } else { r_min };
     for p in c.points() {
-        assert!(
-            p.r0 >= c.params().r_min_fraction * c.extent * 0.999
-                && p.r0 <= c.params().r_max_fraction * c.extent * 1.001
-        );
+        assert!(p.r0 >= lowest * 0.999 && p.r0 <= c.params().r_max_fraction * c.extent * 1.001);
         assert!(p.normal().is_normalized());
     }
     // Inside a closed-but-for-the-front box most gather rays hit something.

@@ -99,6 +99,13 @@ struct BakeArgs {
     /// Do not gather extra cache points at the holes coverage finds.
     #[arg(long)]
     no_fill_holes: bool,
+    /// R_k's lower clamp from the size of the objects near each point instead of the whole
+    /// scene's (docs/CHOICES.md: "Local clamps").
+    #[arg(long)]
+    local_clamps: bool,
+    /// Coverage sites sampled by area only, without one on every triangle.
+    #[arg(long)]
+    no_triangle_coverage: bool,
 }
 
 impl BakeArgs {
@@ -120,6 +127,8 @@ impl BakeArgs {
             p.seed_rays = m;
         }
         p.fill_holes = !self.no_fill_holes;
+        p.local_clamps = self.local_clamps;
+        p.coverage_per_triangle = !self.no_triangle_coverage;
         if !(p.gather_rays >= 1 && p.gather_rays <= 1 << 16) {
             bail!("--gather-rays must be between 1 and 65536");
         }
@@ -299,7 +308,7 @@ fn info_command(file: &Path) -> Result<()> {
         info.n_points, info.n_hits, p.gather_rays, info.n_samples, info.n_index_entries
     );
     println!(
-        "  parameters: a_pre {}, a_render {}, gather offset {:?}, rotated pattern {}, seed points {} × {} rays, R in [{}, {}] × extent, sample spacing {} × extent, fill holes {}",
+        "  parameters: a_pre {}, a_render {}, gather offset {:?}, rotated pattern {}, seed points {} × {} rays, R in [{}, {}] × extent (lower clamp local: {}), sample spacing {} × extent, coverage {} by area (and one per triangle: {}), fill holes {}",
         p.a_pre,
         p.a_render,
         p.gather_offset,
@@ -308,7 +317,10 @@ fn info_command(file: &Path) -> Result<()> {
         p.seed_rays,
         p.r_min_fraction,
         p.r_max_fraction,
+        p.local_clamps,
         p.sample_spacing_fraction,
+        p.coverage_samples,
+        p.coverage_per_triangle,
         p.fill_holes
     );
     let r = &info.report;

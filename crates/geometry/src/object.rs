@@ -152,6 +152,14 @@ pub struct Object {
     pub emissive: bool,
 }
 
+impl Object {
+    /// Its size: the diagonal of its object-space box times its scale, m. Unlike the world
+    /// box's diagonal it does not change when the object turns.
+    pub fn size(&self) -> f32 {
+        self.local_bounds.extent() * self.pose.scale
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

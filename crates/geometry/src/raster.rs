@@ -7,13 +7,13 @@
 //! missed) and the nearest candidate by depth wins. The caller verifies it with the exact,
 //! watertight ray/triangle test ([`crate::bvh::intersect_triangle`]) and traces the ray
 //! through the BVH where the test fails or no triangle covers the pixel, so the hits are the
-//! ray tracer's own; rasterisation only decides how they are found. (Seen from just above a
-//! large triangle, a few pixels in a thousand can lose their candidate — presumably the f32
-//! edge functions of a triangle clipped at the near plane and projected far off-screen round
-//! by more than the margin; not investigated — and the BVH finds their hit; the test below
-//! bounds them.) (Two surfaces whose depths
-//! differ by less than f32 rounding at a pixel may be resolved either way, as a ray tracer
-//! may.)
+//! ray tracer's own; rasterisation only decides how they are found. Two things keep f32
+//! honest on large triangles seen from close by: triangles are clipped to the view's sides
+//! (a guard band a few pixels wide) as well as to the near plane, so projected coordinates
+//! stay near the screen and the edge functions exact to far below the margin; and depth is
+//! each triangle's plane evaluated at the pixel, not interpolated from projected vertices
+//! (whose 1/z is huge next to the near plane). (Two surfaces whose depths differ by less
+//! than f32 rounding at a pixel may be resolved either way, as a ray tracer may.)
 
 use crate::bvh::{Bvh, Hit, Ray};
 use crate::scene::{Camera, Scene};
@@ -31,13 +31,26 @@ const BAND: usize = 16;
 /// pixels near shared edges pick the neighbour and need the BVH.
 pub const COVERAGE_MARGIN: f32 = 1e-3;
 
-/// A triangle projected to the screen: pixel coordinates and 1/z (z = depth along the
-/// camera's forward axis), linear in screen space.
+/// A triangle projected to the screen: pixel coordinates, and its plane as 1/z (z = depth
+/// along the camera's forward axis) = `inv_z` · (u, v, 1), where (u, v) = (x/z, y/z) is the
+/// pixel's direction. The plane is the whole triangle's, in view space, not interpolated from
+/// the projected vertices: a large triangle clipped at the near plane has vertices with huge
+/// 1/z, whose interpolation in f32 loses the depth of far pixels — far enough for a ceiling
+/// to win over a light panel 5 mm below it.
 #[derive(Clone, Copy)]
 struct ScreenTriangle {
     triangle: u32,
     p: [Vec2; 3],
-    inv_z: [f32; 3],
+    inv_z: Vec3,
+}
+
+/// The screen mapping: pixel (px, py) looks along (u, v) = ((px − cx)/sx, (cy − py)/sy).
+#[derive(Clone, Copy)]
+struct Screen {
+    cx: f32,
+    cy: f32,
+    sx: f32,
+    sy: f32,
 }
 
 /// For each pixel of a `width`×`height` image from `camera` (row-major, top row first), the
@@ -62,35 +75,67 @@ pub fn visible_triangles_at(scene: &Scene, camera: &Camera, width: u32, height: 
     // rasteriser tests.
     let (cx, cy) = (0.5 * width as f32 + 0.5 - offset.x, 0.5 * height as f32 + 0.5 - offset.y);
     let eye = camera.eye;
-    let view: Vec<Vec3> = scene
-        .positions()
-        .par_iter()
-        .map(|&v| {
-            let d = v - eye;
-            Vec3::new(d.dot(right), d.dot(up), d.dot(forward))
-        })
-        .collect();
+    let to_view = |v: Vec3| {
+        let d = v - eye;
+        Vec3::new(d.dot(right), d.dot(up), d.dot(forward))
+    };
     let bounds = scene.bounds();
     let near = (bounds.extent() * 1e-6).max(f32::MIN_POSITIVE);
-    let project = |v: Vec3| (Vec2::new(cx + sx * v.x / v.z, cy - sy * v.y / v.z), 1.0 / v.z);
+    // The view frustum in view space, its sides widened by four pixels (the sample offset
+    // moves the screen by up to half of one) so that coverage stays conservative.
+    let volume = ViewVolume { near, tan_x: (0.5 * width as f32 + 4.0) / sx, tan_y: (0.5 * height as f32 + 4.0) / sy };
+    let outside = |v: &[Vec3]| (0..5).any(|plane| v.iter().all(|&p| volume.inside(p)[plane] < 0.0));
+    // Objects whose box lies wholly outside the frustum are skipped, vertices and triangles.
+    let objects: Vec<&crate::Object> = scene
+        .objects()
+        .iter()
+        .filter(|o| {
+            let (lo, hi) = (o.bounds.min, o.bounds.max);
+            let corners: [Vec3; 8] = std::array::from_fn(|i| {
+                to_view(Vec3::new(
+                    if i & 1 == 0 { lo.x } else { hi.x },
+                    if i & 2 == 0 { lo.y } else { hi.y },
+                    if i & 4 == 0 { lo.z } else { hi.z },
+                ))
+            });
+            !outside(&corners)
+        })
+        .collect();
+    let mut view = vec![Vec3::ZERO; scene.positions().len()];
+    for o in &objects {
+        let range = o.vertices.start as usize..o.vertices.end as usize;
+        view[range.clone()].par_iter_mut().zip(&scene.positions()[range]).for_each(|(v, &p)| *v = to_view(p));
+    }
+    let project = |v: Vec3| Vec2::new(cx + sx * v.x / v.z, cy - sy * v.y / v.z);
+    let mapping = Screen { cx, cy, sx, sy };
+    // Whether a projected triangle's box holds a pixel centre of the image (with the
+    // coverage margin): the many triangles of fine meshes smaller than a pixel mostly hold
+    // none and are dropped before binning.
+    let covers_a_centre = |p: &[Vec2; 3]| {
+        let (min, max) = (p[0].min(p[1]).min(p[2]), p[0].max(p[1]).max(p[2]));
+        let x0 = (min.x - 0.5 - COVERAGE_MARGIN).ceil().max(0.0);
+        let x1 = (max.x - 0.5 + COVERAGE_MARGIN).floor().min(w as f32 - 1.0);
+        let y0 = (min.y - 0.5 - COVERAGE_MARGIN).ceil().max(0.0);
+        let y1 = (max.y - 0.5 + COVERAGE_MARGIN).floor().min(h as f32 - 1.0);
+        x0 <= x1 && y0 <= y1
+    };
 
-    let screen: Vec<ScreenTriangle> = scene
-        .triangles()
+    let triangles = scene.triangles();
+    let screen: Vec<ScreenTriangle> = objects
+        .iter()
+        .flat_map(|o| o.triangles.start..o.triangles.end)
+        .collect::<Vec<u32>>()
         .par_iter()
-        .enumerate()
-        .flat_map_iter(|(t, idx)| {
-            let v = idx.map(|i| view[i as usize]);
-            let mut out = Vec::new();
-            for poly in clip_near(v, near) {
-                let (p0, z0) = project(poly[0]);
-                let (p1, z1) = project(poly[1]);
-                let (p2, z2) = project(poly[2]);
-                let tri = ScreenTriangle { triangle: t as u32, p: [p0, p1, p2], inv_z: [z0, z1, z2] };
-                if tri.p.iter().all(|p| p.is_finite()) {
-                    out.push(tri);
-                }
-            }
-            out.into_iter()
+        .flat_map_iter(|&t| {
+            let v = triangles[t as usize].map(|i| view[i as usize]);
+            let clipped = if outside(&v) { Clipped::default() } else { volume.clip(v) };
+            // The plane n · p = d: 1/z = n · (u, v, 1) / d.
+            let n = (v[1] - v[0]).cross(v[2] - v[0]);
+            let inv_z = n / n.dot(v[0]);
+            clipped.into_iter().filter_map(move |poly| {
+                let tri = ScreenTriangle { triangle: t, p: poly.map(project), inv_z };
+                (tri.p.iter().all(|p| p.is_finite()) && inv_z.is_finite() && covers_a_centre(&tri.p)).then_some(tri)
+            })
         })
         .collect();
 
@@ -116,7 +161,7 @@ pub fn visible_triangles_at(scene: &Scene, camera: &Camera, width: u32, height: 
         let n_rows = rows.len() / w;
         let mut depth = vec![0.0f32; rows.len()]; // 1/z: larger is nearer; 0 = nothing yet
         for &i in bin {
-            rasterise(&screen[i as usize], rows, &mut depth, w, row0, n_rows);
+            rasterise(&screen[i as usize], &mapping, rows, &mut depth, w, row0, n_rows);
         }
     });
     ids
@@ -135,16 +180,22 @@ pub fn primary_hit(scene: &Scene, bvh: &Bvh, ray: &Ray, candidate: u32) -> (Opti
 }
 
 /// Writes `tri` into the band of `n_rows` rows starting at image row `row0`.
-fn rasterise(tri: &ScreenTriangle, ids: &mut [u32], depth: &mut [f32], w: usize, row0: usize, n_rows: usize) {
+fn rasterise(
+    tri: &ScreenTriangle,
+    screen: &Screen,
+    ids: &mut [u32],
+    depth: &mut [f32],
+    w: usize,
+    row0: usize,
+    n_rows: usize,
+) {
     let [a, b, c] = tri.p;
     let area = (b - a).perp_dot(c - a);
     if area.abs() < 1e-12 || !area.is_finite() {
         return; // edge-on: the rays pass it by (the caller traces what is behind)
     }
     // Orient counter-clockwise in screen space (y down), so "inside" is E ≥ −margin·|edge|.
-    let (b, c, zb, zc, area) =
-        if area > 0.0 { (b, c, tri.inv_z[1], tri.inv_z[2], area) } else { (c, b, tri.inv_z[2], tri.inv_z[1], -area) };
-    let za = tri.inv_z[0];
+    let (b, c) = if area > 0.0 { (b, c) } else { (c, b) };
     let edges = [(b, c), (c, a), (a, b)];
     let margins = edges.map(|(p, q)| COVERAGE_MARGIN * (q - p).length());
     let (min, max) = (a.min(b).min(c), a.max(b).max(c));
@@ -159,6 +210,8 @@ fn rasterise(tri: &ScreenTriangle, ids: &mut [u32], depth: &mut [f32], w: usize,
     for y in y0..=y1 {
         let py = y as f32 + 0.5;
         let row = (y - row0) * w;
+        // 1/z along the row: inv_z · (u, v, 1), v fixed.
+        let v_term = tri.inv_z.y * ((screen.cy - py) / screen.sy) + tri.inv_z.z;
         for x in x0..=x1 {
             let p = Vec2::new(x as f32 + 0.5, py);
             // Edge functions: twice the signed areas of the sub-triangles opposite a, b, c.
@@ -166,7 +219,7 @@ fn rasterise(tri: &ScreenTriangle, ids: &mut [u32], depth: &mut [f32], w: usize,
             if e[0] < -margins[0] || e[1] < -margins[1] || e[2] < -margins[2] {
                 continue;
             }
-            let inv_z = (e[0] * za + e[1] * zb + e[2] * zc) / area;
+            let inv_z = tri.inv_z.x * ((p.x - screen.cx) / screen.sx) + v_term;
             let k = row + x;
             if inv_z > depth[k] {
                 depth[k] = inv_z;
@@ -176,29 +229,88 @@ fn rasterise(tri: &ScreenTriangle, ids: &mut [u32], depth: &mut [f32], w: usize,
     }
 }
 
-/// The parts of the camera-space triangle `v` in front of the plane z = `near`, as
-/// triangles (none, one, or two).
-fn clip_near(v: [Vec3; 3], near: f32) -> Vec<[Vec3; 3]> {
-    let inside = v.map(|p| p.z >= near);
-    match inside.iter().filter(|&&i| i).count() {
-        3 => vec![v],
-        0 => Vec::new(),
-        _ => {
-            let mut poly: Vec<Vec3> = Vec::with_capacity(4);
-            for i in 0..3 {
-                let (p, q) = (v[i], v[(i + 1) % 3]);
-                if inside[i] {
-                    poly.push(p);
+/// The most triangles clipping one triangle by five planes leaves (a polygon of up to
+/// 3 + 5 vertices, as a fan).
+const MAX_CLIPPED: usize = 6;
+
+/// The parts of a triangle inside the view volume, as a fan of triangles.
+#[derive(Clone, Copy, Default)]
+struct Clipped {
+    triangles: [[Vec3; 3]; MAX_CLIPPED],
+    len: usize,
+}
+
+impl IntoIterator for Clipped {
+    type Item = [Vec3; 3];
+    type IntoIter = std::iter::Take<std::array::IntoIter<[Vec3; 3], MAX_CLIPPED>>;
+    fn into_iter(self) -> Self::IntoIter {
+        self.triangles.into_iter().take(self.len)
+    }
+}
+
+/// The view volume triangles are clipped to, in view space: in front of z = `near`, and
+/// within the side planes |x| ≤ z · `tan_x`, |y| ≤ z · `tan_y` (a guard band a few pixels
+/// wider than the image). Clipping to the sides keeps projected vertices near the screen:
+/// a large triangle clipped only at a tiny near plane projects to coordinates of 10⁷ pixels
+/// and more, where f32 edge functions round by more than the coverage margin.
+#[derive(Clone, Copy)]
+struct ViewVolume {
+    near: f32,
+    tan_x: f32,
+    tan_y: f32,
+}
+
+impl ViewVolume {
+    /// Signed distances (≥ 0 inside) of `p` to the five planes.
+    fn inside(&self, p: Vec3) -> [f32; 5] {
+        [
+            p.z - self.near,
+            p.z * self.tan_x - p.x,
+            p.z * self.tan_x + p.x,
+            p.z * self.tan_y - p.y,
+            p.z * self.tan_y + p.y,
+        ]
+    }
+
+    /// The parts of the view-space triangle `v` inside the volume.
+    fn clip(&self, v: [Vec3; 3]) -> Clipped {
+        let d = v.map(|p| self.inside(p));
+        if d.iter().all(|d| d.iter().all(|&x| x >= 0.0)) {
+            let mut out = Clipped { len: 1, ..Clipped::default() };
+            out.triangles[0] = v;
+            return out;
+        }
+        // Sutherland–Hodgman, plane by plane.
+        let (mut poly, mut n) = ([Vec3::ZERO; 3 + 5], 3);
+        poly[..3].copy_from_slice(&v);
+        for plane in 0..5 {
+            let (mut next, mut m) = ([Vec3::ZERO; 3 + 5], 0);
+            for i in 0..n {
+                let (p, q) = (poly[i], poly[(i + 1) % n]);
+                let (dp, dq) = (self.inside(p)[plane], self.inside(q)[plane]);
+                if dp >= 0.0 {
+                    next[m] = p;
+                    m += 1;
                 }
-                if inside[i] != inside[(i + 1) % 3] {
-                    let t = (near - p.z) / (q.z - p.z);
-                    let mut r = p + (q - p) * t;
-                    r.z = near;
-                    poly.push(r);
+                if (dp >= 0.0) != (dq >= 0.0) {
+                    let mut r = p + (q - p) * (dp / (dp - dq));
+                    if plane == 0 {
+                        r.z = self.near;
+                    }
+                    next[m] = r;
+                    m += 1;
                 }
             }
-            (1..poly.len() - 1).map(|i| [poly[0], poly[i], poly[i + 1]]).collect()
+            (poly, n) = (next, m);
+            if n < 3 {
+                return Clipped::default();
+            }
         }
+        let mut out = Clipped { len: n - 2, ..Clipped::default() };
+        for i in 1..n - 1 {
+            out.triangles[i - 1] = [poly[0], poly[i], poly[i + 1]];
+        }
+        out
     }
 }
 
@@ -216,20 +328,56 @@ mod tests {
         }
     }
 
+    /// A ceiling 10 m wide and light panels 5 mm under it, seen from across the room: the
+    /// panels' pixels must show the panels (interpolated 1/z of the ceiling clipped at the
+    /// near plane once lost them to the ceiling).
+    #[test]
+    fn a_panel_just_under_a_far_ceiling_is_in_front() {
+        use crate::{Material, NonFinitePolicy, SceneParts};
+        let mut parts = SceneParts { materials: vec![Material::diffuse("w", Vec3::splat(0.7))], ..Default::default() };
+        let mut quad = |c: Vec3, half: f32| {
+            let base = parts.positions.len() as u32;
+            parts.positions.extend([
+                c + Vec3::new(-half, 0.0, -half),
+                c + Vec3::new(half, 0.0, -half),
+                c + Vec3::new(half, 0.0, half),
+                c + Vec3::new(-half, 0.0, half),
+            ]);
+            parts.triangles.extend([[base, base + 1, base + 2], [base, base + 2, base + 3]]);
+            parts.material_ids.extend([0, 0]);
+        };
+        quad(Vec3::new(5.0, 1.2, 5.0), 5.0);
+        for i in 0..4 {
+            for j in 0..4 {
+                quad(Vec3::new(1.2 + 2.4 * i as f32, 1.195, 1.2 + 2.4 * j as f32), 0.1);
+            }
+        }
+        let scene = Scene::from_parts(parts, NonFinitePolicy::Reject).unwrap().0;
+        let camera =
+            Camera::look_at("hall", Vec3::new(5.0, 0.66, 0.05), Vec3::new(5.0, 0.2, 5.0), Vec3::Y, 1.05).unwrap();
+        primary_hits_equal_the_ray_tracers_for(&scene, "ceiling", &[camera]);
+    }
+
     fn primary_hits_equal_the_ray_tracers_in(name: &str) {
         let scene = crate::builtin_scene(name).unwrap();
-        let bvh = Bvh::build(&scene);
         let cameras = [
             scene.cameras[0].clone(),
             Camera::look_at("inside", Vec3::new(0.1, 0.1, 0.2), Vec3::new(0.4, 0.3, 0.5), Vec3::Y, 1.4).unwrap(),
             // Grazing the floor from just above it, the dragon in front.
             Camera::look_at("grazing", Vec3::new(0.05, 0.002, 0.5), Vec3::new(0.5, 0.01, 0.3), Vec3::Y, 1.2).unwrap(),
+            // Narrow, into a corner: most objects lie outside the view, some behind it.
+            Camera::look_at("corner", Vec3::new(0.3, 0.25, 0.3), Vec3::new(0.0, 0.0, 0.56), Vec3::Y, 0.4).unwrap(),
         ];
+        primary_hits_equal_the_ray_tracers_for(&scene, name, &cameras);
+    }
+
+    fn primary_hits_equal_the_ray_tracers_for(scene: &Scene, name: &str, cameras: &[Camera]) {
+        let bvh = Bvh::build(scene);
         // Pixel centres, and sub-pixel points of a jittered sub-frame.
         let offsets = [Vec2::splat(0.5), Vec2::new(0.0, 0.0), Vec2::new(0.9, 0.15)];
         for (k, (camera, offset)) in cameras.iter().flat_map(|c| offsets.iter().map(move |o| (c, *o))).enumerate() {
             let (w, h) = (160, 120);
-            let ids = visible_triangles_at(&scene, camera, w, h, offset);
+            let ids = visible_triangles_at(scene, camera, w, h, offset);
             let plane = camera.image_plane(w as f32 / h as f32);
             let (mut rejected, mut cracks, mut other_triangle) = (0, 0, 0);
             for y in 0..h {
@@ -237,7 +385,7 @@ mod tests {
                     let ndc = Vec2::new((x as f32 + offset.x) / w as f32, (y as f32 + offset.y) / h as f32);
                     let ray = Ray::new(camera.eye, plane.direction(ndc), f32::INFINITY);
                     let candidate = ids[(y * w + x) as usize];
-                    let (hit, traced) = primary_hit(&scene, &bvh, &ray, candidate);
+                    let (hit, traced) = primary_hit(scene, &bvh, &ray, candidate);
                     let reference = bvh.closest_hit(&ray);
                     rejected += (traced && candidate != NO_TRIANGLE) as usize;
                     cracks += (candidate == NO_TRIANGLE && reference.is_some()) as usize;
@@ -259,11 +407,11 @@ mod tests {
                 }
             }
             // The BVH is needed where the candidate is not hit (near edges) and where no
-            // triangle is a candidate, which is where the ray meets nothing — but for a few
-            // pixels of the grazing view (see the module doc).
+            // triangle is a candidate, which is only where the ray meets nothing (before
+            // triangles were clipped to the view's sides, 19 pixels of the grazing view and
+            // 32 of the corner view lost their candidate).
             assert!(rejected * 500 < (w * h) as usize, "view {k}: {rejected} of {} candidates rejected", w * h);
-            let allowed = if camera.name == "grazing" { (w * h) as usize / 500 } else { 0 };
-            assert!(cracks <= allowed, "{name} view {k}: {cracks} pixels without a candidate see a surface");
+            assert!(cracks == 0, "{name} view {k}: {cracks} pixels without a candidate see a surface");
             assert!(
                 other_triangle * 100 < (w * h) as usize,
                 "view {k}: {other_triangle} pixels hit another triangle at the same distance"
@@ -273,12 +421,29 @@ mod tests {
 
     #[test]
     fn clipping_keeps_what_is_in_front() {
+        let volume = ViewVolume { near: 0.5, tan_x: 10.0, tan_y: 10.0 };
         let v = [Vec3::new(0.0, 0.0, 1.0), Vec3::new(1.0, 0.0, -1.0), Vec3::new(0.0, 1.0, -1.0)];
-        let parts = clip_near(v, 0.5);
+        let parts: Vec<[Vec3; 3]> = volume.clip(v).into_iter().collect();
         assert_eq!(parts.len(), 1);
         assert!(parts[0].iter().all(|p| p.z >= 0.5 - 1e-6));
         let v = [Vec3::new(0.0, 0.0, 1.0), Vec3::new(1.0, 0.0, 1.0), Vec3::new(0.0, 1.0, -1.0)];
-        assert_eq!(clip_near(v, 0.5).len(), 2);
-        assert!(clip_near(v.map(|p| p - Vec3::Z * 3.0), 0.5).is_empty());
+        let parts: Vec<[Vec3; 3]> = volume.clip(v).into_iter().collect();
+        assert_eq!(parts.len(), 2);
+        assert!(parts.iter().flatten().all(|p| p.z >= 0.5 - 1e-6));
+        assert_eq!(volume.clip(v.map(|p| p - Vec3::Z * 3.0)).into_iter().count(), 0);
+    }
+
+    /// A triangle far larger than the view keeps only what the view sees: its parts'
+    /// vertices lie on or inside the side planes, and their area is the view's cross-section.
+    #[test]
+    fn clipping_to_the_sides_bounds_the_projection() {
+        let volume = ViewVolume { near: 1e-6, tan_x: 0.5, tan_y: 0.5 };
+        let huge = [Vec3::new(-1e4, -1.0, 1e-3), Vec3::new(1e4, -1.0, 1e-3), Vec3::new(0.0, -1.0, 1e4)];
+        let parts: Vec<[Vec3; 3]> = volume.clip(huge).into_iter().collect();
+        assert!(!parts.is_empty());
+        for p in parts.iter().flatten() {
+            // Within rounding of inputs 10⁴ large.
+            assert!(p.x.abs() <= p.z * 0.5 * 1.001 + 1e-3 && p.y.abs() <= p.z * 0.5 * 1.001 + 1e-3, "{p}");
+        }
     }
 }

@@ -103,6 +103,8 @@ fn run() -> Result<()> {
         ["bench", "scale", "--replot"] => scale::replot(),
         ["bench", "scale", rest @ ..] => {
             let mut rest = rest.to_vec();
+            let mut flag = |name: &str| rest.iter().position(|a| *a == name).map(|i| rest.remove(i)).is_some();
+            let scale = scale::ScaleOptions { local_clamps: flag("--local-clamps"), accuracy: !flag("--no-accuracy") };
             let max_k = match rest.iter().position(|a| *a == "--max-k") {
                 Some(i) => {
                     let k = rest
@@ -114,19 +116,17 @@ fn run() -> Result<()> {
                 }
                 None => usize::MAX,
             };
-            scale::bench(&measure::Options::parse(&rest)?, max_k)
+            scale::bench(&measure::Options::parse(&rest)?, max_k, scale)
         }
-        ["scale-one", k, phase, dir] => scale::one(
-            k.parse().map_err(|_| anyhow::anyhow!("scale-one: K must be a number"))?,
-            phase,
-            std::path::Path::new(dir),
-        ),
+        ["scale-one", name, phase, dir, rest @ ..] => {
+            scale::one(name, phase, std::path::Path::new(dir), rest.contains(&"--local-clamps"))
+        }
         ["bench", what, rest @ ..] => bench::run(what, &measure::Options::parse(rest)?),
         _ => bail!(
             "usage: cargo xtask <command>\n\
              commands:\n  assets                 regenerate assets/*.glb from assets/source\n  \
              bench rays|photons|cache|frames|lookups|area|move|view [--json]   measured figures on scenes a, b and c (view: a and b)\n  \
-             bench scale [--json] [--max-k K] | --replot   halls of K = 1, 4, 16, 64 dragons (48k to 3M triangles): every cost against size\n  \
+             bench scale [--json] [--max-k K] [--local-clamps] [--no-accuracy] | --replot   halls of K = 1, 4, 16, 64 dragons (48k to 3M triangles): every cost, and the error against a path-traced view, against size\n  \
              fuzz [--cases N] [--seed S]   mutated cache and .glb files (default 20000 cases per reader)\n  \
              stiff                  the stiff and extreme cases, pass/fail with what was measured\n  \
              refs [--full] [--spp N] [--case PREFIX]   path-traced references for the regression suite (assets/refs)\n  \

@@ -13,16 +13,39 @@ use std::time::Instant;
 
 /// The dragon counts the bench runs.
 pub const HALL_SIZES: [usize; 4] = [1, 4, 16, 64];
+/// How many times wider and taller than hall-1 the rooms around its one dragon are: the
+/// scenes whose extent grows while their detail does not.
+pub const ROOM_SIZES: [usize; 3] = [2, 4, 8];
 
 /// Side of a dragon's floor cell, m.
 const CELL: f32 = 0.6;
 /// Height of the hall, m.
 const HEIGHT: f32 = 1.2;
 
+/// A bench scene: a hall of dragons, or one dragon in a room that grows around it.
+pub struct Hall {
+    pub scene: Scene,
+    /// Where the dragons stand: the square [origin, origin + side]² of the floor (x, z), m.
+    origin: Vec2,
+    side: f32,
+}
+
+/// The scenes `bench scale` measures, by name: `hall-K` (K dragons, the room just holding
+/// them) and `room-F` (hall-1's dragon, lights and camera in a room F times as wide and tall).
+pub fn scene_named(name: &str) -> Result<Hall> {
+    let number = |prefix: &str| name.strip_prefix(prefix).and_then(|n| n.parse::<usize>().ok()).filter(|&n| n >= 1);
+    match (number("hall-"), number("room-")) {
+        (Some(k), _) => Ok(hall(k, 1.0)),
+        (_, Some(f)) => Ok(hall(1, f as f32)),
+        _ => bail!("unknown scale scene {name} (hall-K or room-F)"),
+    }
+}
+
 /// A closed hall with K dragons on a square grid of cells (each turned and scaled by its
-/// index), a ceiling light panel over every 2×2 cells, and the camera inside by the front
-/// wall, looking in.
-pub fn hall(k: usize) -> Scene {
+/// index), a light panel 5 mm under the hall's ceiling over every 2×2 cells, and the camera
+/// inside by the front wall, looking in; the room around them `grow` times as wide, deep and
+/// tall (everything else in its middle, where it was).
+pub fn hall(k: usize, grow: f32) -> Hall {
     let dragon_scene = geometry::builtin_scene("cornell-dragon").expect("built-in");
     let d = dragon_scene.find_object("dragon").expect("scene b has a dragon");
     let dragon = &dragon_scene.objects()[d];
@@ -37,6 +60,10 @@ pub fn hall(k: usize) -> Scene {
 
     let side = (k as f64).sqrt().ceil() as usize;
     let size = side as f32 * CELL + 0.4;
+    // The room, and where the hall's content stands in it.
+    let (room, room_height) = (grow * size, grow * HEIGHT);
+    let origin = Vec2::splat(0.5 * (room - size));
+    let at = |x: f32, y: f32, z: f32| Vec3::new(origin.x + x, y, origin.y + z);
     let mut light = Material::diffuse("light", Vec3::splat(0.78));
     light.emission = Vec3::new(17.0, 12.0, 4.0);
     let materials = vec![
@@ -45,10 +72,11 @@ pub fn hall(k: usize) -> Scene {
         Material::diffuse("green", Vec3::new(0.14, 0.45, 0.091)),
         light,
     ];
-    let mut parts = SceneParts { name: format!("hall-{k}"), materials, ..Default::default() };
+    let name = if grow == 1.0 { format!("hall-{k}") } else { format!("room-{grow}") };
+    let mut parts = SceneParts { name, materials, ..Default::default() };
     // The room: six inward-facing quads (left wall red, right wall green).
     let first = parts.triangles.len() as u32;
-    let (x1, y1, z1) = (size, HEIGHT, size);
+    let (x1, y1, z1) = (room, room_height, room);
     let corner = |x: f32, y: f32, z: f32| Vec3::new(x, y, z);
     let quads = [
         ([corner(0.0, 0.0, 0.0), corner(0.0, 0.0, z1), corner(x1, 0.0, z1), corner(x1, 0.0, 0.0)], 0), // floor
@@ -71,7 +99,8 @@ pub fn hall(k: usize) -> Scene {
     let panels = side.div_ceil(2);
     for i in 0..panels {
         for j in 0..panels {
-            let c = Vec2::new(0.2 + (2 * i + 1).min(side) as f32 * CELL, 0.2 + (2 * j + 1).min(side) as f32 * CELL);
+            let c = origin
+                + Vec2::new(0.2 + (2 * i + 1).min(side) as f32 * CELL, 0.2 + (2 * j + 1).min(side) as f32 * CELL);
             let y = HEIGHT - 0.005;
             let h = 0.1;
             let q = [
@@ -99,8 +128,8 @@ pub fn hall(k: usize) -> Scene {
         parts.material_ids.resize(parts.triangles.len(), 0);
         let turn = (n as f32 * 2.399_963).rem_euclid(std::f32::consts::TAU);
         let scale = 0.8 + 0.4 * ((n as f32 * 0.618_034).fract());
-        let at = Vec3::new(0.2 + (i as f32 + 0.5) * CELL, 0.0, 0.2 + (j as f32 + 0.5) * CELL);
-        let pose = Pose::new(at, Quat::from_rotation_y(turn), scale).expect("a valid pose");
+        let place = at(0.2 + (i as f32 + 0.5) * CELL, 0.0, 0.2 + (j as f32 + 0.5) * CELL);
+        let pose = Pose::new(place, Quat::from_rotation_y(turn), scale).expect("a valid pose");
         parts.objects.push(ObjectPart {
             name: format!("dragon {n}"),
             triangles: first..parts.triangles.len() as u32,
@@ -108,10 +137,11 @@ pub fn hall(k: usize) -> Scene {
         });
     }
     parts.uvs = vec![Vec2::ZERO; parts.positions.len()];
-    let eye = Vec3::new(0.5 * size, 0.55 * HEIGHT, 0.05);
-    let target = Vec3::new(0.5 * size, 0.2, 0.5 * size);
+    let eye = at(0.5 * size, 0.55 * HEIGHT, 0.05);
+    let target = at(0.5 * size, 0.2, 0.5 * size);
     parts.cameras.push(Camera::look_at("hall", eye, target, Vec3::Y, 60f32.to_radians()).expect("a valid camera"));
-    Scene::from_parts(parts, NonFinitePolicy::Reject).expect("the hall is valid").0
+    let scene = Scene::from_parts(parts, NonFinitePolicy::Reject).expect("the hall is valid").0;
+    Hall { scene, origin, side: size }
 }
 
 fn add_quad(parts: &mut SceneParts, q: [Vec3; 4], material: u32) {
@@ -123,14 +153,13 @@ fn add_quad(parts: &mut SceneParts, q: [Vec3; 4], material: u32) {
     parts.material_ids.extend([material, material]);
 }
 
-/// The bulb the light-move frames move, at `t` ∈ [0, 1) of its circle.
-fn bulb(scene: &Scene, t: f32) -> Lights {
-    let b = scene.bounds();
-    let (c, r) = (b.center(), 0.3 * b.diagonal().x);
+/// The bulb the light-move frames move, at `t` ∈ [0, 1) of its circle over the dragons.
+fn bulb(hall: &Hall, t: f32) -> Lights {
+    let (c, r) = (hall.origin + Vec2::splat(0.5 * hall.side), 0.3 * hall.side);
     let angle = std::f32::consts::TAU * t;
-    let position = Vec3::new(c.x + r * angle.cos(), 0.7 * HEIGHT, c.z + r * angle.sin());
+    let position = Vec3::new(c.x + r * angle.cos(), 0.7 * HEIGHT, c.y + r * angle.sin());
     let mut light = render::shots::bulb(position);
-    light.intensity *= (b.diagonal().x / 0.556).powi(2);
+    light.intensity *= (hall.side / 0.556).powi(2);
     Lights::new(vec![light]).expect("a valid bulb")
 }
 
@@ -142,27 +171,30 @@ fn peak_mb() -> Option<f64> {
     Some(kb / 1024.0)
 }
 
-/// `scale-one K bake|render DIR`: one phase of one hall, its figures as one JSON object.
-pub fn one(k: usize, phase: &str, dir: &Path) -> Result<()> {
-    let cache_path = dir.join(format!("hall-{k}.relume"));
-    let scene = hall(k);
+/// `scale-one NAME bake|render|accuracy DIR [--local-clamps]`: one phase of one hall, its
+/// figures as one JSON object.
+pub fn one(name: &str, phase: &str, dir: &Path, local_clamps: bool) -> Result<()> {
+    let cache_path = dir.join(format!("{name}.relume"));
+    let hall = scene_named(name)?;
+    let scene = hall.scene.clone();
     match phase {
         "bake" => {
             let start = Instant::now();
             let bvh = Bvh::build(&scene);
-            let params = cache::BakeParams::paper();
+            let params = cache::BakeParams { local_clamps, ..cache::BakeParams::paper() };
             let baked = cache::Cache::bake(&scene, &bvh, &params, &|_, _, _| {})?;
             let bake_s = start.elapsed().as_secs_f64();
             let bytes = cache::file::save(&baked, &scene, &cache_path)?;
-            let (r_min, r_max) = (params.r_min_fraction * baked.extent, params.r_max_fraction * baked.extent);
-            let clamped = baked.points().iter().filter(|p| p.r0 <= r_min || p.r0 >= r_max).count();
+            // Every point of a bake went through placement, which counts the clamps.
+            let counts = &baked.report.placement;
+            let fraction = |n: u64| n as f64 / baked.n_points().max(1) as f64;
             println!(
                 "{}",
                 serde_json::json!({
                     "triangles": scene.n_triangles(), "bake_s": bake_s, "bake_peak_mb": peak_mb(),
                     "file_mb": bytes as f64 / 1e6, "cache_points": baked.n_points(),
-                    "clamped_fraction": clamped as f64 / baked.n_points().max(1) as f64,
-                    "clamped_min_fraction": baked.points().iter().filter(|p| p.r0 <= r_min).count() as f64 / baked.n_points().max(1) as f64,
+                    "clamped_fraction": fraction(counts.clamped_min + counts.clamped_max),
+                    "clamped_min_fraction": fraction(counts.clamped_min),
                 })
             );
         }
@@ -175,21 +207,24 @@ pub fn one(k: usize, phase: &str, dir: &Path) -> Result<()> {
             let settings = render::RenderSettings { width: 512, height: 512, ..Default::default() };
             let mut renderer = render::Renderer::new(scene.clone(), bvh, loaded, settings)?;
             let camera = scene.cameras[0].clone();
-            let first = renderer.render(&camera, &bulb(&scene, 0.0))?;
-            let png = dir.join(format!("hall-{k}.png"));
+            let first = renderer.render(&camera, &bulb(&hall, 0.0))?;
+            let png = dir.join(format!("{name}.png"));
             renderer
                 .image()
                 .save_png(&png, render::Exposure::Auto)
                 .with_context(|| format!("writing {}", png.display()))?;
             let orbit = render::Shots::orbit_camera(&scene, &camera, 5);
-            let (mut cam, mut lights) = (camera.clone(), bulb(&scene, 0.0));
-            let mut camera_ms = Vec::new();
+            let (mut cam, mut lights) = (camera.clone(), bulb(&hall, 0.0));
+            let mut camera = Vec::new();
             for (i, shot) in orbit.frames.iter().enumerate() {
                 shot.apply(i, &mut cam, &mut lights)?;
-                camera_ms.push(renderer.render(&cam, &lights)?.total_ms);
+                camera.push(renderer.render(&cam, &lights)?);
             }
+            // Where a camera move's time goes (the first move left out, as in the total).
+            let stage = |f: fn(&render::FrameStats) -> f64| median(camera[1..].iter().map(f).collect());
+            let camera_ms: Vec<f64> = camera.iter().map(|s| s.total_ms).collect();
             let light_ms: Vec<f64> = (1..5)
-                .map(|i| renderer.render(&cam, &bulb(&scene, i as f32 / 5.0)).map(|s| s.total_ms))
+                .map(|i| renderer.render(&cam, &bulb(&hall, i as f32 / 5.0)).map(|s| s.total_ms))
                 .collect::<Result<_, _>>()?;
             println!(
                 "{}",
@@ -197,17 +232,103 @@ pub fn one(k: usize, phase: &str, dir: &Path) -> Result<()> {
                     "load_ms": load_ms, "render_peak_mb": peak_mb(), "holes_first_frame": first.holes_filled,
                     "first_frame_ms": first.total_ms,
                     "camera_frame_ms": median(camera_ms[1..].to_vec()), "light_frame_ms": median(light_ms),
+                    "camera_gbuffer_ms": stage(|s| s.gbuffer_ms), "camera_punctual_ms": stage(|s| s.punctual_ms),
+                    "camera_area_direct_ms": stage(|s| s.area_direct_ms), "camera_relight_ms": stage(|s| s.relight_ms),
+                    "camera_indirect_ms": stage(|s| s.indirect_ms), "camera_hole_filling_ms": stage(|s| s.hole_filling_ms),
+                    "camera_holes_filled": median(camera[1..].iter().map(|s| s.holes_filled as f64).collect()),
                 })
             );
         }
-        other => bail!("scale-one: unknown phase {other} (bake, render)"),
+        "accuracy" => {
+            let figures = accuracy(&hall, &cache_path, dir)?;
+            println!("{figures}");
+        }
+        other => bail!("scale-one: unknown phase {other} (bake, render, accuracy)"),
     }
     Ok(())
 }
 
-/// Runs both phases of every hall up to `max_k` dragons in child processes; one JSON object
+/// Side of the accuracy phase's images, pixels.
+const ACCURACY_SIZE: u32 = 256;
+/// Samples per pixel of a hall's path-traced reference.
+const REFERENCE_SPP: u32 = 512;
+/// The photon counts the accuracy phase tries, smallest first.
+const PHOTON_COUNTS: [usize; 4] = [50_000, 200_000, 800_000, 3_200_000];
+/// The 16-px block bias the scale issue asks of every scene.
+const BLOCK_BIAS_TARGET: f64 = 0.03;
+
+/// The accuracy phase: the hall's first camera with the bulb, our frame refined at rest to
+/// 16 samples per pixel against a path-traced reference (cached in `dir`), once per photon
+/// count of [`PHOTON_COUNTS`]; the figures at the first count are the row's.
+fn accuracy(hall: &Hall, cache_path: &Path, dir: &Path) -> Result<serde_json::Value> {
+    let scene = &hall.scene;
+    let name = scene.name();
+    let bvh = Bvh::build(scene);
+    let lights = bulb(hall, 0.0);
+    let camera = scene.cameras[0].clone();
+    let reference_path = dir.join(format!("{name}-reference-{ACCURACY_SIZE}.exr"));
+    let reference = match render::Image::load_exr(&reference_path) {
+        Ok(image) if image.width == ACCURACY_SIZE && image.height == ACCURACY_SIZE => image,
+        _ => {
+            let start = Instant::now();
+            let mut estimate = render::pathtracer::Progressive::new(ACCURACY_SIZE, ACCURACY_SIZE);
+            estimate.refine(scene, &lights, &bvh, &camera, &render::pathtracer::PathSettings::default(), REFERENCE_SPP);
+            let image = estimate.image();
+            image.save_exr(&reference_path)?;
+            eprintln!("{name}: reference ({REFERENCE_SPP} spp) in {:.0} s", start.elapsed().as_secs_f64());
+            image
+        }
+    };
+    let mut rows = Vec::new();
+    for photons in PHOTON_COUNTS {
+        let cache =
+            cache::file::load(cache_path, scene).with_context(|| format!("loading {}", cache_path.display()))?;
+        let mut settings = render::RenderSettings { width: ACCURACY_SIZE, height: ACCURACY_SIZE, ..Default::default() };
+        settings.photons.emitted = photons;
+        let mut renderer = render::Renderer::new(scene.clone(), Bvh::build(scene), cache, settings)?;
+        let stats = renderer.render(&camera, &lights)?;
+        renderer.refine_to(16);
+        let mask = tests::regress::emitter_mask(renderer.gbuffer().expect("rendered"));
+        let (m, _) = tests::regress::compare(renderer.image(), &reference, &mask);
+        if photons == PHOTON_COUNTS[0] {
+            // The two pictures, at the reference's exposure.
+            let exposure = render::Exposure::Fixed(reference.exposure_scale(render::Exposure::Auto));
+            for (image, what) in [(renderer.image(), "ours"), (&reference, "reference")] {
+                let png = dir.join(format!("{name}-{what}-{ACCURACY_SIZE}.png"));
+                image.save_png(&png, exposure).with_context(|| format!("writing {}", png.display()))?;
+            }
+            renderer.image().save_exr(&dir.join(format!("{name}-ours-{ACCURACY_SIZE}.exr")))?;
+        }
+        rows.push(serde_json::json!({
+            "photons": photons, "photons_ms": stats.photons_ms, "mean_ratio": m.mean_ratio,
+            "block_bias_rms": m.block_bias_rms, "rrmse_masked": m.rrmse_masked,
+        }));
+    }
+    let first = &rows[0];
+    Ok(serde_json::json!({
+        "mean_ratio": first["mean_ratio"], "block_bias_rms": first["block_bias_rms"],
+        "rrmse_masked": first["rrmse_masked"], "photon_sweep": rows,
+    }))
+}
+
+/// The smallest photon count of a row's sweep whose block bias is at most `target`.
+fn photons_for(row: &serde_json::Value, target: f64) -> Option<u64> {
+    row["photon_sweep"].as_array()?.iter().find(|r| r["block_bias_rms"].as_f64().is_some_and(|b| b <= target))?["photons"]
+        .as_u64()
+}
+
+/// What `bench scale` runs besides the costs.
+#[derive(Clone, Copy, Debug)]
+pub struct ScaleOptions {
+    /// Bake with R_k's lower clamp from the objects near each point (the comparison run).
+    pub local_clamps: bool,
+    /// Run the accuracy phase (a path-traced reference per hall, cached; photon sweep).
+    pub accuracy: bool,
+}
+
+/// Runs the phases of every hall up to `max_k` dragons in child processes; one JSON object
 /// per hall a line with `--json`.
-pub fn bench(options: &Options, max_k: usize) -> Result<()> {
+pub fn bench(options: &Options, max_k: usize, scale: ScaleOptions) -> Result<()> {
     let dir = crate::workspace_root().join("target/scale");
     std::fs::create_dir_all(&dir)?;
     let exe = std::env::current_exe()?;
@@ -218,15 +339,25 @@ pub fn bench(options: &Options, max_k: usize) -> Result<()> {
         );
     }
     let mut rows = Vec::new();
-    for &k in HALL_SIZES.iter().filter(|&&k| k <= max_k) {
-        let mut row = serde_json::json!({ "scene": format!("hall-{k}"), "dragons": k, "threads": options.threads });
-        for phase in ["bake", "render"] {
+    let halls = HALL_SIZES.iter().filter(|&&k| k <= max_k).map(|&k| (format!("hall-{k}"), k, 1));
+    let rooms = ROOM_SIZES.iter().map(|&f| (format!("room-{f}"), 1, f));
+    for (name, dragons, grow) in halls.chain(rooms) {
+        let mut row = serde_json::json!({
+            "scene": name, "dragons": dragons, "room_scale": grow, "threads": options.threads,
+            "local_clamps": scale.local_clamps,
+        });
+        let phases: &[&str] = if scale.accuracy { &["bake", "render", "accuracy"] } else { &["bake", "render"] };
+        for &phase in phases {
+            let mut args = vec!["scale-one".to_owned(), name.clone(), phase.to_owned(), dir.to_string_lossy().into()];
+            if scale.local_clamps {
+                args.push("--local-clamps".into());
+            }
             let out = std::process::Command::new(&exe)
-                .args(["scale-one", &k.to_string(), phase, &dir.to_string_lossy()])
+                .args(&args)
                 .env("RAYON_NUM_THREADS", options.threads.to_string())
                 .output()?;
             if !out.status.success() {
-                bail!("hall-{k} {phase}: {}", String::from_utf8_lossy(&out.stderr));
+                bail!("{name} {phase}: {}", String::from_utf8_lossy(&out.stderr));
             }
             let text = String::from_utf8_lossy(&out.stdout);
             let figures: serde_json::Value =
@@ -235,12 +366,19 @@ pub fn bench(options: &Options, max_k: usize) -> Result<()> {
                 row[key] = value.clone();
             }
         }
+        if scale.accuracy {
+            // Photons for the issue's block bias, and to keep the smallest hall's (at the
+            // first count, +10%).
+            let keep = rows.first().unwrap_or(&row)["block_bias_rms"].as_f64().map(|b| 1.1 * b);
+            row["photons_for_target"] = photons_for(&row, BLOCK_BIAS_TARGET).into();
+            row["photons_to_keep_hall_1"] = keep.and_then(|b| photons_for(&row, b)).into();
+        }
         if options.json {
             println!("{row}");
         } else {
             let f = |key: &str| row[key].as_f64().unwrap_or(f64::NAN);
             println!(
-                "hall-{k}: {} triangles | bake {:.1} s, peak {:.0} MB, file {:.1} MB, {} points ({:.0}% clamped) | load {:.0} ms, render peak {:.0} MB, first frame {:.0} ms ({} holes), camera {:.0} ms, light {:.0} ms",
+                "{name}: {} triangles | bake {:.1} s, peak {:.0} MB, file {:.1} MB, {} points ({:.0}% clamped) | load {:.0} ms, render peak {:.0} MB, first frame {:.0} ms ({} holes), camera {:.0} ms, light {:.0} ms",
                 row["triangles"],
                 f("bake_s"),
                 f("bake_peak_mb"),
@@ -254,15 +392,42 @@ pub fn bench(options: &Options, max_k: usize) -> Result<()> {
                 f("camera_frame_ms"),
                 f("light_frame_ms")
             );
+            if scale.accuracy {
+                let sweep: Vec<String> = row["photon_sweep"]
+                    .as_array()
+                    .into_iter()
+                    .flatten()
+                    .map(|r| {
+                        format!(
+                            "{}k {:.2}%",
+                            r["photons"].as_u64().unwrap_or(0) / 1000,
+                            100.0 * r["block_bias_rms"].as_f64().unwrap_or(f64::NAN)
+                        )
+                    })
+                    .collect();
+                println!(
+                    "  against a path-traced view ({ACCURACY_SIZE}², 16 spp at rest, {}k photons): mean ratio {:.4}, block bias {:.2}%, rRMSE masked {:.3}; block bias by photons: {}; photons for ≤ {:.0}%: {}, to keep hall-1's: {}",
+                    PHOTON_COUNTS[0] / 1000,
+                    f("mean_ratio"),
+                    100.0 * f("block_bias_rms"),
+                    f("rrmse_masked"),
+                    sweep.join(", "),
+                    100.0 * BLOCK_BIAS_TARGET,
+                    row["photons_for_target"],
+                    row["photons_to_keep_hall_1"]
+                );
+            }
         }
         rows.push(row);
     }
-    if rows.len() > 1 {
+    // Kept for `--replot` and for docs/SCALING.md; a run with local clamps is the
+    // comparison, kept beside it and not plotted.
+    let lines: Vec<String> = rows.iter().map(|r| r.to_string()).collect();
+    let file = if scale.local_clamps { "scale-local-clamps.json" } else { "scale.json" };
+    geometry::fs::write_atomic(&dir.join(file), (lines.join("\n") + "\n").as_bytes())?;
+    if !scale.local_clamps && rows.len() > 1 {
         write_plot(&rows)?;
     }
-    // Kept for `--replot`-like reuse and for docs/SCALING.md.
-    let lines: Vec<String> = rows.iter().map(|r| r.to_string()).collect();
-    geometry::fs::write_atomic(&dir.join("scale.json"), (lines.join("\n") + "\n").as_bytes())?;
     Ok(())
 }
 
@@ -287,11 +452,14 @@ fn write_plot(rows: &[serde_json::Value]) -> Result<()> {
         ("camera_frame_ms", "camera-move frame, ms"),
         ("light_frame_ms", "light-move frame, ms"),
     ];
+    // The halls: the rooms have one dragon's triangles each.
+    let halls: Vec<&serde_json::Value> =
+        rows.iter().filter(|r| r["room_scale"].as_u64().is_none_or(|f| f == 1)).collect();
     let triangles = |r: &serde_json::Value| r["triangles"].as_f64().unwrap_or(f64::NAN);
     let series: Vec<crate::report::Series> = costs
         .iter()
         .map(|&(key, label)| {
-            let points: Vec<(f64, f64, String)> = rows
+            let points: Vec<(f64, f64, String)> = halls
                 .iter()
                 .filter_map(|r| r[key].as_f64().map(|y| (triangles(r), y, format!("{}: {label} {y:.3}", r["scene"]))))
                 .collect();
@@ -315,6 +483,7 @@ fn write_plot(rows: &[serde_json::Value]) -> Result<()> {
     geometry::fs::write_atomic(&dir.join("scale.png"), &crate::report::svg_to_png(&svg)?)?;
     let keys = [
         "scene",
+        "room_scale",
         "triangles",
         "bake_s",
         "bake_peak_mb",
@@ -327,6 +496,10 @@ fn write_plot(rows: &[serde_json::Value]) -> Result<()> {
         "first_frame_ms",
         "camera_frame_ms",
         "light_frame_ms",
+        "mean_ratio",
+        "block_bias_rms",
+        "photons_for_target",
+        "photons_to_keep_hall_1",
     ];
     let mut csv = keys.join(",") + "\n";
     for r in rows {

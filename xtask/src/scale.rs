@@ -223,9 +223,10 @@ pub fn one(name: &str, phase: &str, dir: &Path, local_clamps: bool) -> Result<()
             // Where a camera move's time goes (the first move left out, as in the total).
             let stage = |f: fn(&render::FrameStats) -> f64| median(camera[1..].iter().map(f).collect());
             let camera_ms: Vec<f64> = camera.iter().map(|s| s.total_ms).collect();
-            let light_ms: Vec<f64> = (1..5)
-                .map(|i| renderer.render(&cam, &bulb(&hall, i as f32 / 5.0)).map(|s| s.total_ms))
-                .collect::<Result<_, _>>()?;
+            let light: Vec<render::FrameStats> =
+                (1..5).map(|i| renderer.render(&cam, &bulb(&hall, i as f32 / 5.0))).collect::<Result<_, _>>()?;
+            let light_stage = |f: fn(&render::FrameStats) -> f64| median(light.iter().map(f).collect());
+            let light_ms: Vec<f64> = light.iter().map(|s| s.total_ms).collect();
             println!(
                 "{}",
                 serde_json::json!({
@@ -236,6 +237,8 @@ pub fn one(name: &str, phase: &str, dir: &Path, local_clamps: bool) -> Result<()
                     "camera_area_direct_ms": stage(|s| s.area_direct_ms), "camera_relight_ms": stage(|s| s.relight_ms),
                     "camera_indirect_ms": stage(|s| s.indirect_ms), "camera_hole_filling_ms": stage(|s| s.hole_filling_ms),
                     "camera_holes_filled": median(camera[1..].iter().map(|s| s.holes_filled as f64).collect()),
+                    "light_photons_ms": light_stage(|s| s.photons_ms), "light_relight_ms": light_stage(|s| s.relight_ms),
+                    "light_direct_ms": light_stage(|s| s.direct_ms), "light_indirect_ms": light_stage(|s| s.indirect_ms),
                 })
             );
         }

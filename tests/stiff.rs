@@ -111,23 +111,6 @@ pub fn cases() -> Vec<Case> {
     ]
 }
 
-fn closed_box(parts: &mut SceneParts, lo: Vec3, hi: Vec3, material: u32, inward: bool) {
-    let corner = |i: u32| {
-        Vec3::new(
-            if i & 1 == 0 { lo.x } else { hi.x },
-            if i & 2 == 0 { lo.y } else { hi.y },
-            if i & 4 == 0 { lo.z } else { hi.z },
-        )
-    };
-    for quad in [[0, 2, 3, 1], [4, 5, 7, 6], [0, 1, 5, 4], [2, 6, 7, 3], [0, 4, 6, 2], [1, 3, 7, 5]] {
-        let base = parts.positions.len() as u32;
-        parts.positions.extend(quad.map(corner));
-        let (a, b) = if inward { ([0, 2, 1], [0, 3, 2]) } else { ([0, 1, 2], [0, 2, 3]) };
-        parts.triangles.extend([a.map(|i| base + i), b.map(|i| base + i)]);
-        parts.material_ids.extend([material, material]);
-    }
-}
-
 fn point(name: &str, position: Vec3, intensity: f32) -> Light {
     Light { name: name.into(), intensity: Vec3::splat(intensity), kind: LightKind::Point { position } }
 }
@@ -154,7 +137,7 @@ fn furnace(albedo: f32) -> Outcome {
     let mut wall = Material::diffuse("wall", Vec3::splat(albedo));
     wall.emission = Vec3::ONE;
     let mut parts = SceneParts { materials: vec![wall], ..Default::default() };
-    closed_box(&mut parts, Vec3::ZERO, Vec3::ONE, 0, true);
+    parts.add_box(Vec3::ZERO, Vec3::ONE, 0, true);
     let scene = Scene::from_parts(parts, NonFinitePolicy::Reject).unwrap().0;
     let bvh = Bvh::build(&scene);
     let camera = Camera::look_at("in", Vec3::splat(0.5), Vec3::new(0.6, 0.45, 1.0), Vec3::Y, 1.2).unwrap();
@@ -175,7 +158,7 @@ fn furnace(albedo: f32) -> Outcome {
     // Photon map: a point light inside, no emitting walls.
     let mut parts =
         SceneParts { materials: vec![Material::diffuse("wall", Vec3::splat(albedo))], ..Default::default() };
-    closed_box(&mut parts, Vec3::ZERO, Vec3::ONE, 0, true);
+    parts.add_box(Vec3::ZERO, Vec3::ONE, 0, true);
     parts.lights.push(point("p", Vec3::new(0.31, 0.52, 0.47), 1.0));
     let scene = Scene::from_parts(parts, NonFinitePolicy::Reject).unwrap().0;
     let bvh = Bvh::build(&scene);
@@ -200,7 +183,7 @@ fn furnace(albedo: f32) -> Outcome {
 
 fn light_touching_wall() -> Outcome {
     let mut parts = SceneParts { materials: vec![Material::diffuse("black", Vec3::ZERO)], ..Default::default() };
-    closed_box(&mut parts, Vec3::ZERO, Vec3::ONE, 0, true);
+    parts.add_box(Vec3::ZERO, Vec3::ONE, 0, true);
     parts.lights.push(point("p", Vec3::new(0.5, 1e-3 * 3f32.sqrt(), 0.5), 1.0));
     let scene = Scene::from_parts(parts, NonFinitePolicy::Reject).unwrap().0;
     let bvh = Bvh::build(&scene);
@@ -217,7 +200,7 @@ fn light_touching_wall() -> Outcome {
 
 fn spot_grazing_wall() -> Outcome {
     let mut parts = SceneParts { materials: vec![Material::diffuse("black", Vec3::ZERO)], ..Default::default() };
-    closed_box(&mut parts, Vec3::ZERO, Vec3::ONE, 0, true);
+    parts.add_box(Vec3::ZERO, Vec3::ONE, 0, true);
     // Just above the floor, aimed along it.
     parts.lights.push(Light {
         name: "spot".into(),
@@ -294,9 +277,9 @@ fn grazing_gather_ray() -> Outcome {
 fn concave_corners() -> Outcome {
     // A box with a deep narrow slot: concave corners everywhere.
     let mut parts = SceneParts { materials: vec![Material::diffuse("w", Vec3::splat(0.7))], ..Default::default() };
-    closed_box(&mut parts, Vec3::ZERO, Vec3::ONE, 0, true);
-    closed_box(&mut parts, Vec3::new(0.3, 0.0, 0.3), Vec3::new(0.7, 0.5, 0.35), 0, false);
-    closed_box(&mut parts, Vec3::new(0.3, 0.0, 0.36), Vec3::new(0.7, 0.5, 0.7), 0, false);
+    parts.add_box(Vec3::ZERO, Vec3::ONE, 0, true);
+    parts.add_box(Vec3::new(0.3, 0.0, 0.3), Vec3::new(0.7, 0.5, 0.35), 0, false);
+    parts.add_box(Vec3::new(0.3, 0.0, 0.36), Vec3::new(0.7, 0.5, 0.7), 0, false);
     parts.lights.push(point("p", Vec3::new(0.5, 0.9, 0.5), 0.5));
     let scene = Scene::from_parts(parts, NonFinitePolicy::Reject).unwrap().0;
     let bvh = Bvh::build(&scene);
@@ -313,7 +296,7 @@ fn tiny_objects() -> Outcome {
     // an object of its own, whose size makes every floor point's lower clamp the smallest.
     let bake = |tiles: usize| {
         let mut parts = SceneParts { materials: vec![Material::diffuse("w", Vec3::splat(0.7))], ..Default::default() };
-        closed_box(&mut parts, Vec3::ZERO, Vec3::ONE, 0, true);
+        parts.add_box(Vec3::ZERO, Vec3::ONE, 0, true);
         // The box's floor (y = 0, its triangles 4 and 5) is replaced by the tiles.
         parts.triangles.drain(4..6);
         parts.material_ids.drain(4..6);
@@ -364,7 +347,7 @@ fn long_thin_triangles() -> Outcome {
     // A floor of 400 slivers 1e-4 wide... in the Cornell box.
     let mut scene_parts =
         SceneParts { materials: vec![Material::diffuse("w", Vec3::splat(0.7))], ..Default::default() };
-    closed_box(&mut scene_parts, Vec3::ZERO, Vec3::ONE, 0, true);
+    scene_parts.add_box(Vec3::ZERO, Vec3::ONE, 0, true);
     for i in 0..400 {
         let x = 0.3 + i as f32 * 1e-3;
         let base = scene_parts.positions.len() as u32;
@@ -417,7 +400,7 @@ fn hdr_extremes() -> Outcome {
 
 fn degenerate_triangles() -> Outcome {
     let mut parts = SceneParts { materials: vec![Material::diffuse("w", Vec3::splat(0.7))], ..Default::default() };
-    closed_box(&mut parts, Vec3::ZERO, Vec3::ONE, 0, true);
+    parts.add_box(Vec3::ZERO, Vec3::ONE, 0, true);
     let base = parts.positions.len() as u32;
     parts.positions.extend([
         Vec3::new(0.2, 0.2, 0.2),
@@ -446,7 +429,7 @@ fn coincident_and_flipped() -> Outcome {
         materials: vec![Material::diffuse("w", Vec3::splat(0.7)), Material::diffuse("r", Vec3::new(0.7, 0.1, 0.1))],
         ..Default::default()
     };
-    closed_box(&mut parts, Vec3::ZERO, Vec3::ONE, 0, true);
+    parts.add_box(Vec3::ZERO, Vec3::ONE, 0, true);
     // A second floor exactly on the first (other material) and a flipped (outward) ceiling.
     let floor: Vec<[u32; 3]> = parts.triangles[4..6].to_vec();
     parts.triangles.extend(floor);
@@ -467,8 +450,8 @@ fn coincident_and_flipped() -> Outcome {
 
 fn buried_light() -> Outcome {
     let mut parts = SceneParts { materials: vec![Material::diffuse("w", Vec3::splat(0.7))], ..Default::default() };
-    closed_box(&mut parts, Vec3::ZERO, Vec3::ONE, 0, true);
-    closed_box(&mut parts, Vec3::splat(0.4), Vec3::splat(0.6), 0, false);
+    parts.add_box(Vec3::ZERO, Vec3::ONE, 0, true);
+    parts.add_box(Vec3::splat(0.4), Vec3::splat(0.6), 0, false);
     parts.lights.push(point("buried", Vec3::splat(0.5), 1.0));
     let scene = Scene::from_parts(parts, NonFinitePolicy::Reject).unwrap().0;
     let bvh = Bvh::build(&scene);

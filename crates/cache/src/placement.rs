@@ -394,20 +394,7 @@ mod tests {
     /// A cuboid's six faces as one object, facing in or out.
     fn cuboid(parts: &mut SceneParts, name: &str, lo: Vec3, hi: Vec3, inward: bool) {
         let first = parts.triangles.len() as u32;
-        let corner = |i: u32| {
-            Vec3::new(
-                if i & 1 == 0 { lo.x } else { hi.x },
-                if i & 2 == 0 { lo.y } else { hi.y },
-                if i & 4 == 0 { lo.z } else { hi.z },
-            )
-        };
-        for quad in [[0, 2, 3, 1], [4, 5, 7, 6], [0, 1, 5, 4], [2, 6, 7, 3], [0, 4, 6, 2], [1, 3, 7, 5]] {
-            let base = parts.positions.len() as u32;
-            parts.positions.extend(quad.map(corner));
-            let (a, b) = if inward { ([0, 2, 1], [0, 3, 2]) } else { ([0, 1, 2], [0, 2, 3]) };
-            parts.triangles.extend([a.map(|i| base + i), b.map(|i| base + i)]);
-            parts.material_ids.extend([0, 0]);
-        }
+        parts.add_box(lo, hi, 0, inward);
         parts.objects.push(ObjectPart {
             name: name.into(),
             triangles: first..parts.triangles.len() as u32,

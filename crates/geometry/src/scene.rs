@@ -427,6 +427,28 @@ pub struct SceneParts {
     pub objects: Vec<ObjectPart>,
 }
 
+impl SceneParts {
+    /// Appends the axis-aligned box [lo, hi]: six faces of two triangles each, four
+    /// vertices a face, facing in (`inward`) or out, all of `material`. Adds no object.
+    pub fn add_box(&mut self, lo: Vec3, hi: Vec3, material: u32, inward: bool) {
+        let corner = |i: u32| {
+            Vec3::new(
+                if i & 1 == 0 { lo.x } else { hi.x },
+                if i & 2 == 0 { lo.y } else { hi.y },
+                if i & 4 == 0 { lo.z } else { hi.z },
+            )
+        };
+        // Faces as corner quads, counter-clockwise seen from outside.
+        for quad in [[0, 2, 3, 1], [4, 5, 7, 6], [0, 1, 5, 4], [2, 6, 7, 3], [0, 4, 6, 2], [1, 3, 7, 5]] {
+            let base = self.positions.len() as u32;
+            self.positions.extend(quad.map(corner));
+            let (a, b) = if inward { ([0, 2, 1], [0, 3, 2]) } else { ([0, 1, 2], [0, 2, 3]) };
+            self.triangles.extend([a.map(|i| base + i), b.map(|i| base + i)]);
+            self.material_ids.extend([material, material]);
+        }
+    }
+}
+
 /// Why [`Scene::from_parts`] refused its input.
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
 pub enum SceneError {

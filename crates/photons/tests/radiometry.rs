@@ -7,27 +7,6 @@ use glam::Vec3;
 use photons::{CausticStatus, Emission, EmitError, PhotonMap, PhotonParams};
 use std::f32::consts::PI;
 
-/// Adds an axis-aligned box [lo, hi] with normals pointing inwards (`inward`) or outwards.
-fn add_box(parts: &mut SceneParts, lo: Vec3, hi: Vec3, material: u32, inward: bool) {
-    let corner = |i: u32| {
-        Vec3::new(
-            if i & 1 == 0 { lo.x } else { hi.x },
-            if i & 2 == 0 { lo.y } else { hi.y },
-            if i & 4 == 0 { lo.z } else { hi.z },
-        )
-    };
-    // Faces as corner quads, counter-clockwise seen from outside.
-    let faces: [[u32; 4]; 6] = [[0, 2, 3, 1], [4, 5, 7, 6], [0, 1, 5, 4], [2, 6, 7, 3], [0, 4, 6, 2], [1, 3, 7, 5]];
-    for quad in faces {
-        let base = parts.positions.len() as u32;
-        parts.positions.extend(quad.map(corner));
-        let (a, b) = if inward { ([0, 2, 1], [0, 3, 2]) } else { ([0, 1, 2], [0, 2, 3]) };
-        parts.triangles.push(a.map(|i| base + i));
-        parts.triangles.push(b.map(|i| base + i));
-        parts.material_ids.extend([material, material]);
-    }
-}
-
 fn point_light(position: Vec3, intensity: f32) -> Light {
     Light { name: "point".into(), intensity: Vec3::splat(intensity), kind: LightKind::Point { position } }
 }
@@ -35,7 +14,7 @@ fn point_light(position: Vec3, intensity: f32) -> Light {
 fn furnace(albedo: f32) -> Scene {
     let mut parts =
         SceneParts { materials: vec![Material::diffuse("wall", Vec3::splat(albedo))], ..Default::default() };
-    add_box(&mut parts, Vec3::ZERO, Vec3::ONE, 0, true);
+    parts.add_box(Vec3::ZERO, Vec3::ONE, 0, true);
     parts.lights.push(point_light(Vec3::new(0.31, 0.52, 0.47), 1.0));
     Scene::from_parts(parts, NonFinitePolicy::Reject).unwrap().0
 }
@@ -208,7 +187,7 @@ fn bounce_cap_is_reported() {
 fn light_touching_a_wall() {
     // 1e-3 of the box size from the floor, walls black: every photon lands exactly once.
     let mut parts = SceneParts { materials: vec![Material::diffuse("black", Vec3::ZERO)], ..Default::default() };
-    add_box(&mut parts, Vec3::ZERO, Vec3::ONE, 0, true);
+    parts.add_box(Vec3::ZERO, Vec3::ONE, 0, true);
     parts.lights.push(point_light(Vec3::new(0.5, 1e-3, 0.5), 1.0));
     let scene = Scene::from_parts(parts, NonFinitePolicy::Reject).unwrap().0;
     let bvh = Bvh::build(&scene);
@@ -229,8 +208,8 @@ fn enclosed_light_stays_inside() {
         materials: vec![Material::diffuse("grey", Vec3::splat(0.5)), Material::diffuse("white", Vec3::splat(0.8))],
         ..Default::default()
     };
-    add_box(&mut parts, Vec3::splat(0.4), Vec3::splat(0.6), 0, false);
-    add_box(&mut parts, Vec3::ZERO, Vec3::ONE, 1, true);
+    parts.add_box(Vec3::splat(0.4), Vec3::splat(0.6), 0, false);
+    parts.add_box(Vec3::ZERO, Vec3::ONE, 1, true);
     parts.lights.push(point_light(Vec3::splat(0.5), 1.0));
     let scene = Scene::from_parts(parts, NonFinitePolicy::Reject).unwrap().0;
     let bvh = Bvh::build(&scene);
@@ -250,7 +229,7 @@ fn enclosed_light_stays_inside() {
 #[test]
 fn no_lights_is_a_clear_error_and_bad_lights_are_refused() {
     let mut parts = SceneParts { materials: vec![Material::diffuse("white", Vec3::ONE)], ..Default::default() };
-    add_box(&mut parts, Vec3::ZERO, Vec3::ONE, 0, true);
+    parts.add_box(Vec3::ZERO, Vec3::ONE, 0, true);
     let scene = Scene::from_parts(parts, NonFinitePolicy::Reject).unwrap().0;
     let bvh = Bvh::build(&scene);
     let err = PhotonMap::build(&scene, scene.lights(), &bvh, &PhotonParams::default()).unwrap_err();
@@ -283,7 +262,7 @@ fn caustic_map_only_for_specular_scenes() {
         ],
         ..Default::default()
     };
-    add_box(&mut parts, Vec3::ZERO, Vec3::ONE, 0, true);
+    parts.add_box(Vec3::ZERO, Vec3::ONE, 0, true);
     parts.material_ids[0] = 1;
     parts.material_ids[1] = 1;
     parts.lights.push(point_light(Vec3::splat(0.5), 1.0));

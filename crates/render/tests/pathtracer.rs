@@ -6,23 +6,6 @@ use glam::Vec3;
 use render::pathtracer::{PathSettings, Progressive};
 use std::f32::consts::PI;
 
-fn add_box(parts: &mut SceneParts, lo: Vec3, hi: Vec3, material: u32) {
-    let corner = |i: u32| {
-        Vec3::new(
-            if i & 1 == 0 { lo.x } else { hi.x },
-            if i & 2 == 0 { lo.y } else { hi.y },
-            if i & 4 == 0 { lo.z } else { hi.z },
-        )
-    };
-    for quad in [[0, 2, 3, 1], [4, 5, 7, 6], [0, 1, 5, 4], [2, 6, 7, 3], [0, 4, 6, 2], [1, 3, 7, 5]] {
-        let base = parts.positions.len() as u32;
-        parts.positions.extend(quad.map(corner));
-        // Inward-facing.
-        parts.triangles.extend([[base, base + 2, base + 1], [base, base + 3, base + 2]]);
-        parts.material_ids.extend([material, material]);
-    }
-}
-
 /// The white furnace: a closed box whose walls all emit L_e (inwards) and reflect ρ has
 /// L = L_e / (1 − ρ) everywhere inside.
 #[test]
@@ -31,7 +14,7 @@ fn white_furnace() {
         let mut wall = Material::diffuse("wall", Vec3::splat(albedo));
         wall.emission = Vec3::ONE;
         let mut parts = SceneParts { materials: vec![wall], ..Default::default() };
-        add_box(&mut parts, Vec3::ZERO, Vec3::ONE, 0);
+        parts.add_box(Vec3::ZERO, Vec3::ONE, 0, true);
         let scene = Scene::from_parts(parts, NonFinitePolicy::Reject).unwrap().0;
         let bvh = Bvh::build(&scene);
         let camera = Camera::look_at("in", Vec3::splat(0.5), Vec3::new(0.6, 0.45, 1.0), Vec3::Y, 1.2).unwrap();

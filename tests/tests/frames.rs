@@ -405,3 +405,57 @@ fn a_failed_frame_keeps_the_frame_on_screen() {
     assert_eq!(stats.change, Some(Change::Nothing));
     assert_eq!(r.image(), &before);
 }
+
+/// A camera move carries the light that does not depend on the view (indirect and unshadowed
+/// area irradiance, punctual visibility) at the surfaces both views see: most pixels take it
+/// over, and the frame agrees with one computed afresh from the same cache and shadow samples;
+/// a light change carries no indirect light or visibility; with carrying off, nothing is
+/// carried.
+#[test]
+fn a_camera_move_carries_what_does_not_depend_on_the_view() {
+    let scene = scene_a_with_bulb(Vec3::new(0.3, 0.4, 0.3));
+    let (_, cache) = bake(&scene);
+    let settings = render::RenderSettings { width: 128, height: 128, ..quick_settings() };
+    let new = |cache, carry_shading| {
+        let settings = render::RenderSettings { carry_shading, ..settings.clone() };
+        render::Renderer::new(scene.clone(), geometry::Bvh::build(&scene), cache, settings).unwrap()
+    };
+    let (mut carrying, mut fresh) = (new(cache.clone(), true), new(cache, false));
+    let orbit = render::Shots::orbit_camera(&scene, &camera(&scene), 9);
+    let mut lights = scene.lights().clone();
+    for (i, shot) in orbit.frames.iter().enumerate() {
+        let mut cam = camera(&scene);
+        shot.apply(i, &mut cam, &mut lights).unwrap();
+        let (a, b) = (carrying.render(&cam, &lights).unwrap(), fresh.render(&cam, &lights).unwrap());
+        assert_eq!((b.shading_carried, b.visibility_carried), (0, 0));
+        if i == 0 {
+            continue;
+        }
+        let seen = carrying.gbuffer().unwrap().pixels.iter().filter(|p| p.surface.is_some()).count();
+        assert!(a.shading_carried * 2 > seen && a.visibility_carried * 2 > seen, "{a:?}");
+        // The same cache (hole filling differs where pixels were carried) and no carrying:
+        // the reference for this frame.
+        let mut reference = new(carrying.cache().clone(), false);
+        reference.render(&cam, &lights).unwrap();
+        let (x, y) = (carrying.indirect_image(), reference.indirect_image());
+        let sum = |v: &[Vec3]| v.iter().map(|l| l.element_sum() as f64).sum::<f64>();
+        let (sx, sy) = (sum(&x), sum(&y));
+        assert!((sx / sy - 1.0).abs() < 0.003, "indirect mean ratio {}", sx / sy);
+        let d: f64 = x.iter().zip(&y).map(|(a, b)| (*a - *b).abs().element_sum() as f64).sum();
+        assert!(d / sy < 0.02, "mean |difference| {:.4} of the mean", d / sy);
+        // Direct light: the punctual part is exact where visibility was carried (away from
+        // shadow edges), and the shadow samples are the same in both renderers.
+        let (x, y) = (carrying.direct_image(), fresh.direct_image());
+        let d: f64 = x.iter().zip(&y).map(|(a, b)| (*a - *b).abs().element_sum() as f64).sum();
+        assert!(d / sum(&y) < 0.01, "direct: mean |difference| {:.4} of the mean", d / sum(&y));
+    }
+    let moved = lights
+        .with_changed(0, |l| l.kind = geometry::LightKind::Point { position: Vec3::new(0.2, 0.35, 0.2) })
+        .unwrap();
+    let mut cam = camera(&scene);
+    cam.eye += Vec3::new(0.01, 0.0, 0.0);
+    let both = carrying.render(&cam, &moved).unwrap();
+    assert_eq!(both.change, Some(Change::CameraAndLights));
+    assert_eq!(both.visibility_carried, 0);
+    assert!(both.cache_points_used > 0, "indirect light is interpolated again");
+}

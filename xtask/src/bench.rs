@@ -401,12 +401,14 @@ fn spread(frames: &[&render::FrameStats], f: impl Fn(&render::FrameStats) -> f64
 }
 
 /// Camera orbit then light orbit, at `size`², with the scene's area lights switched off
-/// (`point_only`) or kept, a moving point light in both.
+/// (`point_only`) or kept, a moving point light in both; camera moves carry shading over
+/// (`carry_shading`) or not.
 fn frame_run(
     scene: &Scene,
     baked: &cache::Cache,
     size: u32,
     point_only: bool,
+    carry_shading: bool,
     n: usize,
 ) -> Result<Vec<render::FrameStats>> {
     let mut scene = scene.clone();
@@ -415,7 +417,7 @@ fn frame_run(
             scene.set_emission(m, Vec3::ZERO)?;
         }
     }
-    let settings = render::RenderSettings { width: size, height: size, ..Default::default() };
+    let settings = render::RenderSettings { width: size, height: size, carry_shading, ..Default::default() };
     let mut renderer = render::Renderer::new(scene.clone(), Bvh::build(&scene), baked.clone(), settings)?;
     let camera = scene.cameras[0].clone();
     let mut shots = render::Shots::orbit_camera(&scene, &camera, n);
@@ -452,8 +454,8 @@ fn frames_bench(options: &Options) -> Result<()> {
         let scene = load(name);
         let bvh = Bvh::build(&scene);
         let baked = cache::Cache::bake(&scene, &bvh, &cache::BakeParams::paper(), &|_, _, _| {})?;
-        for point_only in [true, false] {
-            let stats = frame_run(&scene, &baked, size, point_only, n)?;
+        for (point_only, carry) in [(true, true), (false, true), (false, false)] {
+            let stats = frame_run(&scene, &baked, size, point_only, carry, n)?;
             let camera: Vec<&render::FrameStats> =
                 stats.iter().filter(|s| s.change == Some(render::Change::Camera)).collect();
             let light: Vec<&render::FrameStats> =
@@ -462,6 +464,8 @@ fn frames_bench(options: &Options) -> Result<()> {
             let (lg, lt) = (spread(&light, |s| s.gi_ms), spread(&light, |s| s.total_ms));
             let stage = |frames: &[&render::FrameStats], f: fn(&render::FrameStats) -> f64| spread(frames, f).median;
             let lights = if point_only { "point" } else { "point+area" };
+            let (shading_carried, visibility_carried) =
+                (stage(&camera, |s| s.shading_carried as f64), stage(&camera, |s| s.visibility_carried as f64));
             let (p_cam, p_light) = render::paper::scene(label).map_or((0.0, 0.0), |p| (p.camera_gi_s, p.light_gi_s));
             let paper = render::paper::scene(label)
                 .map_or(String::new(), |p| format!(" | paper {} s / {} s", p.camera_gi_s, p.light_gi_s));
@@ -470,6 +474,7 @@ fn frames_bench(options: &Options) -> Result<()> {
                     "{}",
                     serde_json::json!({
                         "scene": label, "name": name, "size": size, "threads": options.threads, "lights": lights,
+                        "carry_shading": carry, "camera_shading_carried": shading_carried, "camera_visibility_carried": visibility_carried,
                         "cache_points": baked.n_points(),
                         "camera_gi_ms": cg.median, "camera_total_ms": ct.median, "light_gi_ms": lg.median, "light_total_ms": lt.median,
                         "camera_gi_p10_ms": cg.p10, "camera_gi_p90_ms": cg.p90, "light_gi_p10_ms": lg.p10, "light_gi_p90_ms": lg.p90,
@@ -484,7 +489,8 @@ fn frames_bench(options: &Options) -> Result<()> {
                 );
             } else {
                 println!(
-                    "scene {label} ({lights}): camera GI {:.1} [{:.1}–{:.1}] ms, total {:.1} [{:.1}–{:.1}] ms | light GI {:.1} [{:.1}–{:.1}] ms, total {:.1} [{:.1}–{:.1}] ms{paper}",
+                    "scene {label} ({lights}{}): camera GI {:.1} [{:.1}–{:.1}] ms, total {:.1} [{:.1}–{:.1}] ms | light GI {:.1} [{:.1}–{:.1}] ms, total {:.1} [{:.1}–{:.1}] ms{paper}",
+                    if carry { "" } else { ", carrying nothing" },
                     cg.median,
                     cg.p10,
                     cg.p90,
@@ -499,12 +505,14 @@ fn frames_bench(options: &Options) -> Result<()> {
                     lt.p90
                 );
                 println!(
-                    "    camera frame: gbuffer {:.1}, direct {:.1} (area {:.1}), relight {:.1}, indirect {:.1} ms | light frame: photons {:.1}, relight {:.1}, indirect {:.1}, direct {:.1} ms",
+                    "    camera frame: gbuffer {:.1}, direct {:.1} (area {:.1}), relight {:.1}, indirect {:.1} ms, pixels carried {:.0} (visibility {:.0}) | light frame: photons {:.1}, relight {:.1}, indirect {:.1}, direct {:.1} ms",
                     stage(&camera, |s| s.gbuffer_ms),
                     stage(&camera, |s| s.direct_ms),
                     stage(&camera, |s| s.area_direct_ms),
                     stage(&camera, |s| s.relight_ms),
                     stage(&camera, |s| s.indirect_ms),
+                    shading_carried,
+                    visibility_carried,
                     stage(&light, |s| s.photons_ms),
                     stage(&light, |s| s.relight_ms),
                     stage(&light, |s| s.indirect_ms),

@@ -99,6 +99,35 @@ impl Shadows {
 /// side) from the punctual and directional `lights`, W/m², with one shadow ray each:
 /// E = I·cos θ/d² (× the spot falloff) or E_⊥·cos θ.
 pub fn punctual_irradiance(lights: &Lights, bvh: &Bvh, shadows: &Shadows, p: Vec3, ng: Vec3, ns: Vec3) -> Vec3 {
+    punctual_irradiance_with_visibility(lights, bvh, shadows, p, ng, ns, UNKNOWN_VISIBILITY).0
+}
+
+/// A visibility mask of punctual lights: bit `l` set when light `l` lights the point (an
+/// unoccluded shadow ray). Only lights `0..MAX_MASKED_LIGHTS` have bits.
+pub type Visibility = u32;
+
+/// No light's visibility known: every shadow ray is traced.
+pub const UNKNOWN_VISIBILITY: Visibility = u32::MAX;
+
+/// The lights a [`Visibility`] mask can hold; with more, no mask is known.
+pub const MAX_MASKED_LIGHTS: usize = 31;
+
+/// [`punctual_irradiance`] with the lights' visibility taken from `known` (a mask of a
+/// point the caller knows sees the same lights) instead of shadow rays, unless it is
+/// [`UNKNOWN_VISIBILITY`]. Returns the irradiance and the visibility mask (unknown with
+/// more than [`MAX_MASKED_LIGHTS`] lights).
+pub fn punctual_irradiance_with_visibility(
+    lights: &Lights,
+    bvh: &Bvh,
+    shadows: &Shadows,
+    p: Vec3,
+    ng: Vec3,
+    ns: Vec3,
+    known: Visibility,
+) -> (Vec3, Visibility) {
+    let masked = lights.len() <= MAX_MASKED_LIGHTS;
+    let known = if masked { known } else { UNKNOWN_VISIBILITY };
+    let mut visibility = 0;
     let mut irradiance = Vec3::ZERO;
     for (index, light) in lights.iter().enumerate() {
         let (towards, distance2, intensity) = match light.kind {
@@ -117,20 +146,22 @@ pub fn punctual_irradiance(lights: &Lights, bvh: &Bvh, shadows: &Shadows, p: Vec
         if cos <= 0.0 || ng.dot(wi) <= 0.0 {
             continue;
         }
-        let visible = match light.kind {
-            LightKind::Directional { .. } => !bvh.occluded(&bvh.spawn_ray(p, ng, wi)),
-            _ => bvh.spawn_ray_to(p, ng, p + towards).is_some_and(|ray| !shadows.occluded(bvh, index, &ray)),
+        let visible = if known != UNKNOWN_VISIBILITY {
+            known >> index & 1 == 1
+        } else {
+            match light.kind {
+                LightKind::Directional { .. } => !bvh.occluded(&bvh.spawn_ray(p, ng, wi)),
+                _ => bvh.spawn_ray_to(p, ng, p + towards).is_some_and(|ray| !shadows.occluded(bvh, index, &ray)),
+            }
         };
         if visible {
             irradiance += intensity * (cos / distance2);
+            visibility |= 1 << index.min(MAX_MASKED_LIGHTS);
         }
     }
-    irradiance
+    (irradiance, if masked { visibility } else { UNKNOWN_VISIBILITY })
 }
 
-/// One sample of the irradiance from the area lights at a diffuse point, W/m²: the emitter
-/// picked by power with `u_pick`, a uniform point on it with `u_point`;
-/// E ≈ L_e cos θ cos θ_l / d² / pdf_area, pdf_area = p_k / A_k.
 #[allow(clippy::too_many_arguments)]
 pub fn area_irradiance_sample(
     scene: &Scene,

@@ -15,6 +15,7 @@
 //! Depends on `geometry`, `photons` and `cache`; the CLI and the harness sit on top of it.
 
 pub mod area;
+pub mod carry;
 pub mod direct;
 pub mod figures;
 pub mod gbuffer;
@@ -30,6 +31,7 @@ pub use shots::{ObjectSpec, Shot, Shots, ShotsError};
 
 use area::AreaLights;
 use cache::{Cache, GatherSite, Lighting};
+use carry::Shading;
 use geometry::{Bvh, Camera, Lights, Scene};
 use glam::Vec3;
 use photons::{PhotonMap, PhotonParams};
@@ -87,6 +89,11 @@ pub struct RenderSettings {
     /// blur less (1: never). Only with jittered, per-sub-frame indirect refinement (which
     /// recomputes indirect light every pass).
     pub rest_photon_factor: u32,
+    /// A camera move takes over, from the previous view, the light at surface points both
+    /// views see that does not depend on the view ([`carry`]): indirect and unshadowed area
+    /// irradiance computed within 1.5 pixel extents, punctual visibility away from shadow
+    /// edges. Without, every camera move computes every pixel afresh.
+    pub carry_shading: bool,
 }
 
 impl Default for RenderSettings {
@@ -106,6 +113,7 @@ impl Default for RenderSettings {
             rotational_gradients: true,
             translational_gradients: true,
             rest_photon_factor: 8,
+            carry_shading: true,
         }
     }
 }
@@ -163,6 +171,11 @@ pub struct FrameStats {
     pub deferred_pixels: usize,
     /// Pixels left without indirect light (only if hole filling failed; normally 0).
     pub unfilled_pixels: usize,
+    /// Pixels whose indirect and unshadowed area irradiance a camera move carried over from
+    /// the previous view ([`RenderSettings::carry_shading`]).
+    pub shading_carried: usize,
+    /// Pixels whose punctual visibility it carried over (no shadow ray traced).
+    pub visibility_carried: usize,
     /// After objects moved: what the move did to the cache (in the frame after the move).
     pub moved: Option<MoveReport>,
 }
@@ -240,12 +253,55 @@ struct Current {
     subframes: Subframes,
     /// The cache points the last sub-frame's pixels used: when only the lights change, the
     /// same pixels use the same points, so they are relit up front and one pass interpolates.
+    /// (Pixels whose indirect light a camera move carried used none.)
     last_used: Vec<u32>,
+    /// The view-independent light at the pixels of `view` (pixel centres), for the next
+    /// camera move to carry over; its indirect part only while `indirect_carriable` (a new
+    /// photon map at rest makes it stale).
+    shading: Vec<Shading>,
+    indirect_carriable: bool,
+}
+
+/// What a new frame takes from the frame before it.
+struct Previous {
+    view: View,
+    subframes: Subframes,
+    last_used: Vec<u32>,
+    shading: Vec<Shading>,
+    indirect_carriable: bool,
+    /// The lights are the new frame's (the visibility and indirect light hold).
+    lights_kept: bool,
+}
+
+/// The view-independent light of `gbuffer`'s pixels after a frame: where the irradiances
+/// were computed (`base`'s origin where the frame took them over, else the pixel's point),
+/// the frame's visibility masks and indirect irradiance, and its area-light irradiance
+/// (`None`: the view's, kept in `base`).
+fn new_shading(
+    gbuffer: &GBuffer,
+    base: Option<&[Shading]>,
+    visibility: Vec<direct::Visibility>,
+    area: Option<Vec<Vec3>>,
+    indirect: Vec<Vec3>,
+) -> Vec<Shading> {
+    (0..gbuffer.pixels.len())
+        .into_par_iter()
+        .map(|i| {
+            let Some(s) = gbuffer.pixels[i].surface.as_ref() else { return Shading::NONE };
+            let base = base.map_or(Shading::NONE, |b| b[i]);
+            Shading {
+                origin: if base.has_irradiance() { base.origin } else { s.position },
+                area: area.as_ref().map_or(base.area, |a| a[i]),
+                indirect: indirect[i],
+                visibility: visibility[i],
+            }
+        })
+        .collect()
 }
 
 /// The current camera's G-buffer through pixel centres (the frame right after a move is
-/// made from it, refinement passes add jittered sub-frames) and its pixels' filter guides
-/// (empty without area lights).
+/// made from it, refinement passes add jittered sub-frames) and its pixels' guides for the
+/// shadow filter and for carrying light to the next view (empty when neither is needed).
 struct View {
     gbuffer: GBuffer,
     guides: Vec<Guide>,
@@ -563,9 +619,10 @@ impl Renderer {
         // The lights: kept, or new ones with their photon map (an error leaves the frame on
         // screen as it was).
         let (lit, previous) = match self.current.take() {
-            Some(Current { mut lit, view, subframes, last_used }) if !lights_changed => {
-                self.prepare_shadows(&mut lit);
-                (lit, Some((view, subframes, last_used)))
+            Some(mut current) if !lights_changed => {
+                self.prepare_shadows(&mut current.lit);
+                let Current { lit, view, subframes, last_used, shading, indirect_carriable } = current;
+                (lit, Some(Previous { view, subframes, last_used, shading, indirect_carriable, lights_kept: true }))
             }
             previous => {
                 let t = Instant::now();
@@ -577,7 +634,15 @@ impl Renderer {
                         let shadows = direct::Shadows::bvh_only();
                         let lit =
                             Lit { lights: lights.clone(), photon_map, photon_factor: 1, shadows, shadows_ready: false };
-                        (lit, previous.map(|c| (c.view, c.subframes, c.last_used)))
+                        let previous = previous.map(|c| Previous {
+                            view: c.view,
+                            subframes: c.subframes,
+                            last_used: c.last_used,
+                            shading: c.shading,
+                            indirect_carriable: false,
+                            lights_kept: false,
+                        });
+                        (lit, previous)
                     }
                     Err(e) => {
                         self.current = previous;
@@ -589,44 +654,75 @@ impl Renderer {
         stats.photons_stored = lit.photon_map.report.stored_global;
         stats.caustic_photons_stored = lit.photon_map.report.stored_caustic;
 
-        // The view: kept, or a new G-buffer; the previous view stays until the area lights
-        // have taken what they carry over from it.
-        let (view, previous_view, previous_subframes, same_view_used) = match previous {
-            Some((view, subframes, used)) if !camera_changed => {
+        // The view: kept, or a new G-buffer with what it takes over from the previous view
+        // (which stays until the area lights have taken their shadow samples from it).
+        let carry = self.settings.carry_shading;
+        let (view, previous_view, previous_subframes, same_view_used, kept, carried) = match previous {
+            Some(p) if !camera_changed => {
                 stats.gbuffer_reused = true;
-                (view, None, Some(subframes), Some(used))
+                // The same pixels: their area-light irradiance is the one they had.
+                (p.view, None, Some(p.subframes), Some(p.last_used), Some(p.shading), None)
             }
             previous => {
                 let t = Instant::now();
                 let s = &self.settings;
                 let gbuffer = GBuffer::build(&self.scene, &self.bvh, camera, s.width, s.height, s.max_specular_depth);
-                let guides =
-                    if self.area_lights.is_empty() { Vec::new() } else { shadow::guides(&self.scene, &gbuffer) };
+                let guides = if self.area_lights.is_empty() && !carry {
+                    Vec::new()
+                } else {
+                    shadow::guides(&self.scene, &gbuffer)
+                };
                 stats.gbuffer_ms = t.elapsed().as_secs_f64() * 1e3;
-                let (previous_view, previous_subframes) = previous.map(|(v, f, _)| (v, f)).unzip();
-                (View { gbuffer, guides }, previous_view, previous_subframes, None)
+                let view = View { gbuffer, guides };
+                match previous {
+                    Some(p) if !p.view.guides.is_empty() && !view.guides.is_empty() => {
+                        let matches = carry::matches(&p.view.gbuffer, &p.view.guides, &view.gbuffer, &view.guides);
+                        let carried = carry.then(|| {
+                            let previous = carry::PreviousView {
+                                matches: &matches,
+                                guides: &p.view.guides,
+                                shading: &p.shading,
+                                width: p.view.gbuffer.width as usize,
+                                indirect_valid: p.indirect_carriable,
+                                visibility_valid: p.lights_kept,
+                            };
+                            carry::carried(&previous, &view.gbuffer, &view.guides)
+                        });
+                        (view, Some((p.view, matches)), Some(p.subframes), None, None, carried)
+                    }
+                    p => (view, None, p.map(|p| p.subframes), None, None, None),
+                }
             }
         };
         let gbuffer = &view.gbuffer;
+        let (kept, carried) = (kept.as_deref(), carried.as_deref());
 
         // Direct light: the punctual lights' after either change; the area lights' (which
         // depend on the visible surfaces only) after a camera change.
         let t = Instant::now();
-        let punctual = self.punctual_pass(&lit, gbuffer, None).expect("not cancellable");
+        let (punctual, visibility) = self.punctual_pass(&lit, gbuffer, carried, None).expect("not cancellable");
         stats.punctual_ms = t.elapsed().as_secs_f64() * 1e3;
-        let area = match previous_subframes {
-            Some(previous) if !camera_changed => previous.area,
+        let (area, area_irradiance) = match previous_subframes {
+            Some(previous) if !camera_changed => (previous.area, None),
             previous => {
                 let t = Instant::now();
-                let area = self.area_subframe(&view, previous_view.as_ref().zip(previous.map(|p| p.area)));
+                let previous = previous_view.as_ref().zip(previous.map(|p| p.area));
+                let (area, irradiance) = self.area_subframe(&view, previous, carried);
                 stats.area_direct_ms = t.elapsed().as_secs_f64() * 1e3;
-                area
+                (area, Some(irradiance))
             }
         };
+        drop(previous_view);
         stats.direct_ms = t.elapsed().as_secs_f64() * 1e3;
 
         // The points the same view used before are relit up front after a light change.
-        let (indirect, last_used) = self.indirect(&lit, same_view_used.as_deref(), gbuffer, &mut stats);
+        let (indirect, last_used, indirect_irradiance) =
+            self.indirect(&lit, same_view_used.as_deref(), gbuffer, carried, &mut stats);
+        if let Some(c) = carried {
+            stats.shading_carried = c.par_iter().filter(|c| c.has_irradiance()).count();
+            stats.visibility_carried = c.par_iter().filter(|c| c.visibility != direct::UNKNOWN_VISIBILITY).count();
+        }
+        let shading = new_shading(gbuffer, carried.or(kept), visibility, area_irradiance, indirect_irradiance);
         let subframes = Subframes {
             punctual_sum: seen(gbuffer, &punctual, true),
             indirect_sum: seen(gbuffer, &indirect, false),
@@ -636,7 +732,7 @@ impl Renderer {
             area,
             refinements: 0,
         };
-        let current = Current { lit, view, subframes, last_used };
+        let current = Current { lit, view, subframes, last_used, shading, indirect_carriable: true };
         self.image.pixels = compose(&current.subframes, !self.area_lights.is_empty());
         self.current = Some(current);
         stats.gi_ms = stats.photons_ms + stats.relight_ms + stats.indirect_ms;
@@ -644,15 +740,21 @@ impl Renderer {
         Ok(stats)
     }
 
-    /// The area lights' first sub-frame of a new view: exact unshadowed light at every pixel,
-    /// the previous view's shadow samples where it saw the same surfaces (`previous`: its
-    /// view and area sub-frames), and shadow samples at one pixel of each
-    /// `moving_shadow_block`² block. Empty without area lights.
-    fn area_subframe(&self, view: &View, previous: Option<(&View, AreaSubframes)>) -> AreaSubframes {
-        if self.area_lights.is_empty() {
-            return AreaSubframes::default();
-        }
+    /// The area lights' first sub-frame of a new view: exact unshadowed light at every pixel
+    /// (the irradiance `carried` holds, else computed), the previous view's shadow samples
+    /// where it saw the same surfaces (`previous`: its view, the pixel matches and its area
+    /// sub-frames), and shadow samples at one pixel of each `moving_shadow_block`² block.
+    /// Also returns the unshadowed irradiance per pixel, W/m². Empty without area lights.
+    fn area_subframe(
+        &self,
+        view: &View,
+        previous: Option<(&(View, Vec<u32>), AreaSubframes)>,
+        carried: Option<&[Shading]>,
+    ) -> (AreaSubframes, Vec<Vec3>) {
         let n = view.gbuffer.pixels.len();
+        if self.area_lights.is_empty() {
+            return (AreaSubframes::default(), par_vec(n, Vec3::ZERO));
+        }
         let mut area = AreaSubframes {
             sum: par_vec(n, Vec3::ZERO),
             frames: 0,
@@ -660,27 +762,21 @@ impl Renderer {
             shadow_samples: 0.0,
             ratio: par_vec(n, Vec3::ONE),
         };
-        if let Some((old, old_area)) = previous
+        if let Some(((_, matches), old_area)) = previous
             && self.settings.shadow_history > 0
             && old_area.shadow_sums.len() == n
         {
-            (area.shadow_sums, area.shadow_samples) = shadow::reproject(
-                &old.gbuffer,
-                &old.guides,
-                &old_area.shadow_sums,
-                &view.gbuffer,
-                &view.guides,
-                self.settings.shadow_history,
-            );
+            (area.shadow_sums, area.shadow_samples) =
+                shadow::reproject(&old_area.shadow_sums, matches, &view.gbuffer, self.settings.shadow_history);
         }
         let block = self.settings.moving_shadow_block as usize;
         let width = view.gbuffer.width as usize;
-        let (unshadowed, sums) = self
-            .area_pass(&view.gbuffer, &area.shadow_sums, |i| shadow::samples_in_block_pass(i, width, block), None)
-            .expect("not cancellable");
+        let sampled = |i| shadow::samples_in_block_pass(i, width, block);
+        let (unshadowed, sums, irradiance) =
+            self.area_pass(&view.gbuffer, &area.shadow_sums, sampled, carried, None).expect("not cancellable");
         let spp = 1.0 / (block * block).max(1) as f32;
         area.add(&view.guides, width, Some(unshadowed), sums, spp, self.settings.area_light_samples, None);
-        area
+        (area, irradiance)
     }
 
     /// Builds the shadow grids of `lit`'s lights if they are not built yet.
@@ -692,35 +788,49 @@ impl Renderer {
     }
 
     /// Reflected radiance of `lit`'s punctual and directional lights per pixel of `gbuffer`,
-    /// W/(m²·sr); `None` when cancelled.
-    fn punctual_pass(&self, lit: &Lit, gbuffer: &GBuffer, cancel: Option<&AtomicBool>) -> Option<Vec<Vec3>> {
-        let mut punctual = par_vec(gbuffer.pixels.len(), Vec3::ZERO);
+    /// W/(m²·sr), and the pixels' visibility masks (taken from `carried` where it knows
+    /// them); `None` when cancelled.
+    fn punctual_pass(
+        &self,
+        lit: &Lit,
+        gbuffer: &GBuffer,
+        carried: Option<&[Shading]>,
+        cancel: Option<&AtomicBool>,
+    ) -> Option<(Vec<Vec3>, Vec<direct::Visibility>)> {
+        let n = gbuffer.pixels.len();
         let Lit { lights, shadows, .. } = lit;
         if lights.is_empty() {
-            return Some(punctual);
+            return Some((par_vec(n, Vec3::ZERO), par_vec(n, 0)));
         }
+        let mut punctual = par_vec(n, (Vec3::ZERO, direct::UNKNOWN_VISIBILITY));
         let bvh = &self.bvh;
         fill_tiled(&mut punctual, gbuffer.width as usize, cancel, |i| {
-            let Some(s) = gbuffer.pixels[i].surface.as_ref() else { return Vec3::ZERO };
-            s.albedo / PI
-                * direct::punctual_irradiance(lights, bvh, shadows, s.position, s.geometric_normal, s.shading_normal)
+            let Some(s) = gbuffer.pixels[i].surface.as_ref() else { return (Vec3::ZERO, direct::UNKNOWN_VISIBILITY) };
+            let known = carried.map_or(direct::UNKNOWN_VISIBILITY, |c| c[i].visibility);
+            let (p, ng, ns) = (s.position, s.geometric_normal, s.shading_normal);
+            let (e, visibility) = direct::punctual_irradiance_with_visibility(lights, bvh, shadows, p, ng, ns, known);
+            (s.albedo / PI * e, visibility)
         })
-        .then_some(punctual)
+        .then(|| punctual.into_par_iter().unzip())
     }
 
     /// The area lights at the surfaces of `gbuffer`: per pixel the unshadowed reflected
-    /// radiance as the camera sees it (exact), and `area_light_samples` shadow samples where
-    /// `sampled(pixel)` — their estimates weighted by the same reflectance, numbered on from
-    /// the pixels' counts in `sums`. `None` when cancelled.
+    /// radiance as the camera sees it (exact; from the irradiance `carried` holds where it
+    /// holds one and the pixel takes no sample), and `area_light_samples` shadow samples
+    /// where `sampled(pixel)` — their estimates weighted by the same reflectance, numbered
+    /// on from the pixels' counts in `sums` — and the unshadowed irradiance, W/m². `None`
+    /// when cancelled.
     fn area_pass(
         &self,
         gbuffer: &GBuffer,
         sums: &[ShadowSums],
         sampled: impl Fn(usize) -> bool + Sync,
+        carried: Option<&[Shading]>,
         cancel: Option<&AtomicBool>,
-    ) -> Option<(Vec<Vec3>, Vec<ShadowSums>)> {
+    ) -> Option<(Vec<Vec3>, Vec<ShadowSums>, Vec<Vec3>)> {
         let (lights, bvh, samples) = (&self.area_lights, &self.bvh, self.settings.area_light_samples);
-        let mut pass = par_vec(gbuffer.pixels.len(), (Vec3::ZERO, ShadowSums::default()));
+        let none = (Vec3::ZERO, ShadowSums::default(), Vec3::ZERO);
+        let mut pass = par_vec(gbuffer.pixels.len(), none);
         fill_tiled_with(
             &mut pass,
             gbuffer.width as usize,
@@ -728,21 +838,30 @@ impl Renderer {
             || (Vec::new(), Vec::new()),
             |(by_group, weights), i| {
                 let px = &gbuffer.pixels[i];
-                let Some(s) = px.surface.as_ref() else { return (Vec3::ZERO, ShadowSums::default()) };
-                lights.irradiance_by_group(s.position, s.shading_normal, by_group);
-                let unshadowed: Vec3 = by_group.iter().sum();
-                if unshadowed == Vec3::ZERO {
-                    return (Vec3::ZERO, ShadowSums::default());
-                }
+                let Some(s) = px.surface.as_ref() else { return none };
                 let reflectance = px.throughput * s.albedo / PI;
                 let count = if sampled(i) { samples } else { 0 };
+                let known = carried.map(|c| c[i]).filter(|c| c.has_irradiance());
+                let unshadowed = match known {
+                    Some(c) if count == 0 => c.area,
+                    _ => {
+                        lights.irradiance_by_group(s.position, s.shading_normal, by_group);
+                        by_group.iter().sum()
+                    }
+                };
+                if unshadowed == Vec3::ZERO || count == 0 {
+                    return (reflectance * unshadowed, ShadowSums::default(), unshadowed);
+                }
                 let mut sums =
                     shadow::shadow_samples(lights, bvh, s, by_group, weights, i as u64, sums[i].count as u64, count);
                 (sums.shadowed, sums.unshadowed) = (sums.shadowed * reflectance, sums.unshadowed * reflectance);
-                (reflectance * unshadowed, sums)
+                (reflectance * unshadowed, sums, unshadowed)
             },
         )?;
-        Some(pass.into_par_iter().unzip())
+        let (radiance, rest): (Vec<Vec3>, Vec<(ShadowSums, Vec3)>) =
+            pass.into_par_iter().map(|(l, s, e)| (l, (s, e))).unzip();
+        let (sums, irradiance) = rest.into_par_iter().unzip();
+        Some((radiance, sums, irradiance))
     }
 
     /// Progressive refinement while nothing moves: one more sub-frame — with
@@ -807,10 +926,12 @@ impl Renderer {
         let area = if self.area_lights.is_empty() {
             None
         } else {
-            Some(self.area_pass(gbuffer, &current.subframes.area.shadow_sums, |_| shadows, Some(cancel))?)
+            let sums = &current.subframes.area.shadow_sums;
+            let (unshadowed, sums, _) = self.area_pass(gbuffer, sums, |_| shadows, None, Some(cancel))?;
+            Some((unshadowed, sums))
         };
         let lit = match &subframe {
-            Some(g) => Some(self.punctual_pass(&current.lit, g, Some(cancel))?),
+            Some(g) => Some(self.punctual_pass(&current.lit, g, None, Some(cancel))?.0),
             None => None,
         };
         if let Some((unshadowed, sums)) = area {
@@ -829,8 +950,8 @@ impl Renderer {
             frames.punctual_sum.par_iter_mut().zip(&p).for_each(|(a, b)| *a += *b);
             frames.lit_frames += 1;
             if self.settings.indirect_per_subframe {
-                let (indirect, used) =
-                    self.indirect(&current.lit, Some(&current.last_used), &g, &mut FrameStats::default());
+                let (indirect, used, _) =
+                    self.indirect(&current.lit, Some(&current.last_used), &g, None, &mut FrameStats::default());
                 let l = seen(&g, &indirect, false);
                 let frames = &mut current.subframes;
                 if frames.indirect_outdated {
@@ -867,6 +988,7 @@ impl Renderer {
         {
             (lit.photon_map, lit.photon_factor) = (map, factor);
             self.lighting.invalidate();
+            current.indirect_carriable = false;
             current.subframes.indirect_outdated = true;
         }
     }
@@ -962,16 +1084,19 @@ impl Renderer {
     /// Indirect radiance per pixel, (ρ/π)·E from the cache: interpolate where every usable
     /// point is fresh; relight the stale ones used; gather new points at holes; interpolate
     /// the rest.
-    /// Returns the radiance and the cache points the pixels used (sorted). `same_view_used`:
-    /// the points the previous sub-frame of the same view used, relit before the pass, so
-    /// that the pass finds them fresh and no pixel waits for a second pass.
+    /// Returns the radiance, the cache points the pixels used (sorted) and the irradiance
+    /// (cache and caustic map, W/m²). `same_view_used`: the points the previous sub-frame of
+    /// the same view used, relit before the pass, so that the pass finds them fresh and no
+    /// pixel waits for a second pass. Pixels whose irradiance `carried` holds take it (and
+    /// use no point).
     fn indirect(
         &mut self,
         lit: &Lit,
         same_view_used: Option<&[u32]>,
         gbuffer: &GBuffer,
+        carried: Option<&[Shading]>,
         stats: &mut FrameStats,
-    ) -> (Vec<Vec3>, Vec<u32>) {
+    ) -> (Vec<Vec3>, Vec<u32>, Vec<Vec3>) {
         let map = &lit.photon_map;
         let mut early_relight_ms = 0.0;
         if let Some(ids) = same_view_used {
@@ -987,7 +1112,10 @@ impl Renderer {
 
         #[derive(Clone, Copy, PartialEq)]
         enum Pass {
+            /// Irradiance from the cache.
             Done(Vec3),
+            /// Irradiance carried over, caustics included.
+            Carried(Vec3),
             Stale,
             Hole,
             Background,
@@ -1002,11 +1130,14 @@ impl Renderer {
             || vec![0u64; words],
             |used, i| {
                 let Some(s) = gbuffer.pixels[i].surface.as_ref() else { return Pass::Background };
+                if let Some(c) = carried.map(|c| c[i]).filter(|c| c.has_irradiance() && !c.indirect.x.is_nan()) {
+                    return Pass::Carried(c.indirect);
+                }
                 let g = cache.gather_usable(lighting, s.position, s.shading_normal, a, used.as_mut_slice());
                 match (g.n_used > 0, g.stale) {
                     (false, _) => Pass::Hole,
                     (true, true) => Pass::Stale,
-                    (true, false) => Pass::Done(s.albedo / PI * (g.weighted_irradiance / g.weight_sum)),
+                    (true, false) => Pass::Done(g.weighted_irradiance / g.weight_sum),
                 }
             },
         )
@@ -1079,27 +1210,38 @@ impl Renderer {
                         .find_map(|k| cache.interpolate(lighting, s.position, s.shading_normal, k * a))
                 };
                 match (exact, budgeted) {
-                    (Some(e), _) => Some((s.albedo / PI * e.irradiance, false)),
-                    (None, true) => stand_in().map(|e| (s.albedo / PI * e.irradiance, true)),
+                    (Some(e), _) => Some((e.irradiance, false)),
+                    (None, true) => stand_in().map(|e| (e.irradiance, true)),
                     (None, false) => None,
                 }
             })
             .collect();
-        let mut indirect: Vec<Vec3> =
-            first.par_iter().map(|p| if let Pass::Done(l) = p { *l } else { Vec3::ZERO }).collect();
+        // Irradiance: the cache's plus the caustic map's, or the carried sum.
+        let mut irradiance: Vec<Vec3> = first
+            .par_iter()
+            .zip(&gbuffer.pixels)
+            .map(|(p, px)| match (p, px.surface.as_ref()) {
+                (Pass::Done(e), Some(s)) => *e + map.caustic_irradiance(s.position, s.geometric_normal),
+                _ => Vec3::ZERO,
+            })
+            .collect();
         for (&i, l) in waiting.iter().zip(&late) {
-            indirect[i] = l.map_or(Vec3::ZERO, |(l, _)| l);
+            let s = gbuffer.pixels[i].surface.as_ref().expect("waiting pixels see a surface");
+            irradiance[i] = l.map_or(Vec3::ZERO, |(e, _)| e) + map.caustic_irradiance(s.position, s.geometric_normal);
         }
+        irradiance.par_iter_mut().zip(&first).for_each(|(e, p)| {
+            if let Pass::Carried(c) = p {
+                *e = *c;
+            }
+        });
         stats.deferred_pixels = late.iter().filter(|l| l.is_some_and(|(_, deferred)| deferred)).count();
         stats.unfilled_pixels = late.iter().filter(|l| l.is_none()).count();
-        if map.caustic.is_some() {
-            indirect.par_iter_mut().zip(&gbuffer.pixels).for_each(|(l, px)| {
-                if let Some(s) = px.surface.as_ref() {
-                    *l += s.albedo / PI * map.caustic_irradiance(s.position, s.geometric_normal);
-                }
-            });
-        }
+        let radiance = irradiance
+            .par_iter()
+            .zip(&gbuffer.pixels)
+            .map(|(e, px)| px.surface.as_ref().map_or(Vec3::ZERO, |s| s.albedo / PI * *e))
+            .collect();
         stats.indirect_ms = first_ms + t.elapsed().as_secs_f64() * 1e3;
-        (indirect, used_ids)
+        (radiance, used_ids, irradiance)
     }
 }

@@ -107,12 +107,12 @@ pub fn shadow_samples(
 /// of a pixel there.
 #[derive(Clone, Copy, Debug)]
 pub struct Guide {
-    position: Vec3,
-    normal: Vec3,
-    material: u32,
+    pub(crate) position: Vec3,
+    pub(crate) normal: Vec3,
+    pub(crate) material: u32,
     /// 1 / the width of a pixel at the surface, 1/m (the plane-distance tolerance scales with
     /// the width); negative for pixels without a surface.
-    inv_footprint: f32,
+    pub(crate) inv_footprint: f32,
 }
 
 impl Guide {
@@ -313,51 +313,16 @@ fn ratio(s: &ShadowSums) -> Vec3 {
 }
 
 /// The shadow sums of the previous view carried to the current one: a pixel whose surface
-/// point the previous view saw at (nearly) the same place — same material, normal within
-/// ~18°, within two pixel footprints of the previous pixel's point — takes that pixel's sums,
-/// scaled down to at most `cap` samples. Visibility of a static area light is a property of
-/// the surface point, not of the view, so the carried samples stay valid; the cap bounds
-/// how long a sample borrowed from a neighbouring point stays in the estimate. Returns the
-/// sums and the mean carried sample count.
-pub fn reproject(
-    previous: &GBuffer,
-    previous_guides: &[Guide],
-    previous_sums: &[ShadowSums],
-    current: &GBuffer,
-    current_guides: &[Guide],
-    cap: u32,
-) -> (Vec<ShadowSums>, f32) {
-    let (w, h) = (previous.width as usize, previous.height as usize);
-    let camera = &previous.camera;
-    // Camera::project with its basis and scale computed once.
-    let (right, tan_half) = (camera.right(), (0.5 * camera.yfov).tan());
-    let (sx, sy) = (0.5 / (tan_half * w as f32 / h as f32), 0.5 / tan_half);
-    let carried: Vec<ShadowSums> = current
-        .pixels
+/// point the previous view saw (`matches`, [`crate::carry::matches`]) takes that pixel's
+/// sums, scaled down to at most `cap` samples. Visibility of a static area light is a
+/// property of the surface point, not of the view, so the carried samples stay valid; the
+/// cap bounds how long a sample borrowed from a neighbouring point stays in the estimate.
+/// Returns the sums and the mean carried sample count.
+pub fn reproject(previous_sums: &[ShadowSums], matches: &[u32], current: &GBuffer, cap: u32) -> (Vec<ShadowSums>, f32) {
+    let carried: Vec<ShadowSums> = matches
         .par_iter()
-        .zip(current_guides)
-        .map(|(px, g)| {
-            let Some(s) = px.surface.as_ref() else { return ShadowSums::default() };
-            let d = s.position - camera.eye;
-            let z = d.dot(camera.forward);
-            if z.is_nan() || z <= 0.0 {
-                return ShadowSums::default();
-            }
-            let (u, v) = (0.5 + sx * d.dot(right) / z, 0.5 - sy * d.dot(camera.up) / z);
-            let (x, y) = ((u * w as f32).floor(), (v * h as f32).floor());
-            if !(x >= 0.0 && y >= 0.0 && (x as usize) < w && (y as usize) < h) {
-                return ShadowSums::default();
-            }
-            let j = y as usize * w + x as usize;
-            let old = &previous_guides[j];
-            let same = old.inv_footprint >= 0.0
-                && old.material == g.material
-                && old.normal.dot(g.normal) > 0.95
-                && (s.position - old.position).length() * old.inv_footprint <= 2.0;
-            let sums = previous_sums[j];
-            if !same || sums.count == 0 {
-                return ShadowSums::default();
-            }
+        .map(|&j| {
+            let Some(&sums) = previous_sums.get(j as usize) else { return ShadowSums::default() };
             let scale = if sums.count > cap { cap as f32 / sums.count as f32 } else { 1.0 };
             ShadowSums {
                 shadowed: sums.shadowed * scale,
@@ -433,10 +398,10 @@ mod tests {
         assert!((1..400).all(|n| filter_radius(n as f32 + 1.0) <= filter_radius(n as f32)));
     }
 
-    /// The same view carries every sample (up to the cap); a view of the other side of the
-    /// scene carries none of them.
+    /// The same view carries every sample, scaled to the cap with the ratio unchanged (which
+    /// pixels match is `carry::matches`', tested there).
     #[test]
-    fn reprojection_carries_what_both_views_see() {
+    fn reprojection_carries_samples_up_to_the_cap() {
         let scene = geometry::builtin_scene("cornell-spheres").unwrap();
         let bvh = geometry::Bvh::build(&scene);
         let camera = scene.cameras[0].clone();
@@ -453,7 +418,8 @@ mod tests {
                 }
             })
             .collect();
-        let (carried, mean) = reproject(&gbuffer, &guides, &sums, &gbuffer, &guides, 16);
+        let same = crate::carry::matches(&gbuffer, &guides, &gbuffer, &guides);
+        let (carried, mean) = reproject(&sums, &same, &gbuffer, 16);
         let seen = gbuffer.pixels.iter().filter(|p| p.surface.is_some()).count();
         let kept = carried.iter().filter(|s| s.count == 16).count();
         assert!(kept as f64 > 0.99 * seen as f64, "{kept} of {seen} carried");
@@ -465,18 +431,5 @@ mod tests {
                 .filter(|s| s.count > 0)
                 .all(|s| (s.shadowed / s.unshadowed - Vec3::splat(0.5)).abs().max_element() < 1e-6)
         );
-        // Looking back from behind the box's open side sees other surfaces (or their backs).
-        let behind = geometry::Camera::look_at(
-            "behind",
-            Vec3::new(0.28, 0.27, 1.2),
-            Vec3::new(0.28, 0.27, 0.0),
-            Vec3::Y,
-            camera.yfov,
-        )
-        .unwrap();
-        let other = GBuffer::build(&scene, &bvh, &behind, 64, 64, 8);
-        let (carried, _) = reproject(&gbuffer, &guides, &sums, &other, &super::guides(&scene, &other), 16);
-        let kept = carried.iter().filter(|s| s.count > 0).count();
-        assert!(kept * 20 < seen, "{kept} pixels carried into an unrelated view");
     }
 }

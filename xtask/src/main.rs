@@ -28,6 +28,10 @@ use anyhow::{Context, Result, bail};
 use std::path::{Path, PathBuf};
 
 fn main() {
+    if let Err(e) = geometry::cpu_supported() {
+        eprintln!("error: {e}");
+        std::process::exit(1);
+    }
     if let Err(e) = run() {
         eprintln!("error: {e:#}");
         std::process::exit(1);

@@ -197,6 +197,10 @@ struct RenderArgs {
 }
 
 fn main() {
+    if let Err(e) = geometry::cpu_supported() {
+        eprintln!("error: {e}");
+        std::process::exit(1);
+    }
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Bake { scene, out, bake } => bake_command(&scene, &out, &bake),

@@ -829,6 +829,7 @@ impl Renderer {
         cancel: Option<&AtomicBool>,
     ) -> Option<(Vec<Vec3>, Vec<ShadowSums>, Vec<Vec3>)> {
         let (lights, bvh, samples) = (&self.area_lights, &self.bvh, self.settings.area_light_samples);
+        let single_group = lights.groups().len() == 1;
         let none = (Vec3::ZERO, ShadowSums::default(), Vec3::ZERO);
         let mut pass = par_vec(gbuffer.pixels.len(), none);
         fill_tiled_with(
@@ -842,8 +843,15 @@ impl Renderer {
                 let reflectance = px.throughput * s.albedo / PI;
                 let count = if sampled(i) { samples } else { 0 };
                 let known = carried.map(|c| c[i]).filter(|c| c.has_irradiance());
+                // The samples need the irradiance per group (to choose among groups); with
+                // one group it is the carried total.
                 let unshadowed = match known {
                     Some(c) if count == 0 => c.area,
+                    Some(c) if single_group => {
+                        by_group.clear();
+                        by_group.push(c.area);
+                        c.area
+                    }
                     _ => {
                         lights.irradiance_by_group(s.position, s.shading_normal, by_group);
                         by_group.iter().sum()

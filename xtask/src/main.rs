@@ -28,10 +28,11 @@ use anyhow::{Context, Result, bail};
 use std::path::{Path, PathBuf};
 
 fn main() {
-    if let Err(e) = geometry::cpu_supported() {
+    if let Err(e) = geometry::process::cpu_supported() {
         eprintln!("error: {e}");
         std::process::exit(1);
     }
+    geometry::process::keep_freed_memory();
     if let Err(e) = run() {
         eprintln!("error: {e:#}");
         std::process::exit(1);

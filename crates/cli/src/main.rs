@@ -197,10 +197,11 @@ struct RenderArgs {
 }
 
 fn main() {
-    if let Err(e) = geometry::cpu_supported() {
+    if let Err(e) = geometry::process::cpu_supported() {
         eprintln!("error: {e}");
         std::process::exit(1);
     }
+    geometry::process::keep_freed_memory();
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Bake { scene, out, bake } => bake_command(&scene, &out, &bake),

@@ -29,6 +29,7 @@ pub mod gltf_export;
 pub mod gltf_import;
 pub mod light_grid;
 pub mod object;
+pub mod process;
 pub mod raster;
 pub mod sampling;
 pub mod scene;
@@ -52,17 +53,4 @@ pub fn load_scene(spec: &str) -> Result<(Scene, ImportReport), ImportError> {
         });
     }
     import_gltf(std::path::Path::new(spec), ImportOptions::default())
-}
-
-/// Whether this CPU runs the instructions the build was compiled for. The workspace builds
-/// for x86-64-v3 (AVX2, FMA; `.cargo/config.toml`): a binary started on an older x86-64
-/// CPU says so instead of dying on an illegal instruction. Call it first thing in `main`.
-pub fn cpu_supported() -> Result<(), String> {
-    #[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
-    if !(std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma")) {
-        return Err("this build of relume needs an x86-64-v3 CPU (AVX2 and FMA, 2013 or later); \
-             rebuild it with RUSTFLAGS=\"-C target-cpu=x86-64\""
-            .to_owned());
-    }
-    Ok(())
 }

@@ -52,8 +52,8 @@ pub struct RenderSettings {
     /// ([`area`]); the samples only estimate the shadows' visibility ratio ([`shadow`]).
     pub area_light_samples: u32,
     /// The frame after a camera move traces the shadow samples of one pixel in each block of
-    /// `moving_shadow_block`² pixels (1: of every pixel); refinement passes sample every
-    /// pixel.
+    /// `moving_shadow_block`² pixels (1: of every pixel) — where its carried history is thin,
+    /// else one frame in [`shadow::REFRESH_FRAMES`]; refinement passes sample every pixel.
     pub moving_shadow_block: u32,
     /// Refinement passes are jittered sub-frames (box-filtered pixels: anti-aliased edges,
     /// direct and indirect light per sub-sample); without, they add shadow samples only.
@@ -771,10 +771,12 @@ impl Renderer {
         }
         let block = self.settings.moving_shadow_block as usize;
         let width = view.gbuffer.width as usize;
-        let sampled = |i| shadow::samples_in_block_pass(i, width, block);
+        let (history, frame, carried_sums) = (self.settings.shadow_history, self.frame as u64, &area.shadow_sums);
+        let sampled = |i| shadow::samples_in_moving_pass(i, width, block, carried_sums[i].count, history, frame);
         let (unshadowed, sums, irradiance) =
             self.area_pass(&view.gbuffer, &area.shadow_sums, sampled, carried, None).expect("not cancellable");
-        let spp = 1.0 / (block * block).max(1) as f32;
+        // The share of pixels the pass sampled.
+        let spp = (0..n).into_par_iter().filter(|&i| sampled(i)).count() as f32 / n.max(1) as f32;
         area.add(&view.guides, width, Some(unshadowed), sums, spp, self.settings.area_light_samples, None);
         (area, irradiance)
     }

@@ -51,6 +51,31 @@ pub fn samples_in_block_pass(pixel: usize, width: usize, block: usize) -> bool {
     (y % block) * block + x % block == chosen
 }
 
+/// Whether `pixel` takes a sample in a camera move's pass: the pixel [`samples_in_block_pass`]
+/// chooses in its block, if its carried history holds fewer than half of `history` samples
+/// (always without history), and otherwise only every [`REFRESH_FRAMES`]-th frame (staggered
+/// by block), so the samples carried frame after frame are replaced as the cap ages them out
+/// while most of a moving camera's shadow rays go where the history is thin (disocclusions,
+/// the image's edges). `frame`: the frame's number.
+pub fn samples_in_moving_pass(
+    pixel: usize,
+    width: usize,
+    block: usize,
+    carried: u32,
+    history: u32,
+    frame: u64,
+) -> bool {
+    if !samples_in_block_pass(pixel, width, block) {
+        return false;
+    }
+    let (x, y) = (pixel % width, pixel / width);
+    let index = (y / block.max(1)) as u64 * width.div_ceil(block.max(1)) as u64 + (x / block.max(1)) as u64;
+    2 * carried < history.max(1) || (index + frame).is_multiple_of(REFRESH_FRAMES)
+}
+
+/// See [`samples_in_moving_pass`].
+pub const REFRESH_FRAMES: u64 = 4;
+
 /// Stream of the per-pixel sample rotations.
 const ROTATION_STREAM: u64 = 0x5ad0_7e57;
 
@@ -340,8 +365,10 @@ pub fn reproject(previous_sums: &[ShadowSums], matches: &[u32], current: &GBuffe
 mod tests {
     use super::*;
 
+    /// A block pass samples one pixel of every block; a camera move's pass samples those of
+    /// them with a thin history, and the rest in turn.
     #[test]
-    fn a_block_pass_samples_one_pixel_of_every_block() {
+    fn block_passes_sample_one_pixel_of_every_block() {
         let (width, height, block) = (37, 23, 2);
         let mut per_block = std::collections::HashMap::new();
         for pixel in 0..width * height {
@@ -354,6 +381,24 @@ mod tests {
         let full_blocks = (width / block) * (height / block);
         assert!(per_block.len() >= full_blocks);
         assert!((0..width * height).all(|p| samples_in_block_pass(p, width, 1)));
+
+        // A camera move samples thin histories every frame, full ones one frame in
+        // REFRESH_FRAMES, and everything without history.
+        let chosen: Vec<usize> = (0..width * height).filter(|&p| samples_in_block_pass(p, width, block)).collect();
+        for frame in 0..8 {
+            assert!(chosen.iter().all(|&p| samples_in_moving_pass(p, width, block, 7, 16, frame)));
+            assert!(chosen.iter().all(|&p| samples_in_moving_pass(p, width, block, 0, 0, frame)));
+        }
+        let full = |frame| chosen.iter().filter(|&&p| samples_in_moving_pass(p, width, block, 16, 16, frame)).count();
+        assert!((0..8).all(|f| full(f) * 3 < chosen.len() && full(f) * 5 > chosen.len()), "{}", full(0));
+        let mut refreshed = vec![0; width * height];
+        for frame in 0..REFRESH_FRAMES {
+            for &p in &chosen {
+                refreshed[p] += samples_in_moving_pass(p, width, block, 16, 16, frame) as u32;
+            }
+        }
+        assert!(chosen.iter().all(|&p| refreshed[p] == 1), "every block once in REFRESH_FRAMES frames");
+        assert!((0..width * height).all(|p| chosen.contains(&p) || !samples_in_moving_pass(p, width, block, 0, 16, 0)));
     }
 
     /// Filtering only near shadowed samples gives the ratio of filtering everywhere, bit for

@@ -343,36 +343,54 @@ struct AreaSubframes {
 }
 
 impl AreaSubframes {
-    /// Adds one sub-frame's area light: its shadow sums to the pixels' (`spp`: the shadow
-    /// samples per pixel it brings, on average, per `samples` per pass), the visibility
-    /// ratio filtered again with `guides`, and its unshadowed light as a new sub-frame if
-    /// given. The new sums and ratio are made first (the filter is cancellable): `false`,
-    /// and nothing changed, when cancelled.
+    /// Adds one sub-frame's area light (`pass`, [`Renderer::area_pass`]'s): its shadow sums
+    /// to the pixels' (`spp`: the shadow samples per pixel it brings, on average, per
+    /// `samples` per pass), the visibility ratio filtered again with `guides`, and its
+    /// unshadowed light as a new sub-frame if `new_subframe`. The new sums and ratio are
+    /// made first (the filter is cancellable): `false`, and nothing changed, when cancelled.
     #[allow(clippy::too_many_arguments)]
     fn add(
         &mut self,
         guides: &[Guide],
         width: usize,
-        unshadowed: Option<Vec<Vec3>>,
-        sums: Vec<ShadowSums>,
+        pass: &[AreaPixel],
+        new_subframe: bool,
         spp: f32,
         samples: u32,
         cancel: Option<&AtomicBool>,
     ) -> bool {
-        let mut combined = sums;
-        combined.par_iter_mut().zip(&self.shadow_sums).for_each(|(new, old)| *new += *old);
+        let combined: Vec<ShadowSums> = pass
+            .par_iter()
+            .zip(&self.shadow_sums)
+            .map(|(new, old)| {
+                let mut sums = new.sums;
+                sums += *old;
+                sums
+            })
+            .collect();
         let mut ratio = par_vec(combined.len(), Vec3::ONE);
         if !shadow::visibility_ratio(&combined, guides, width, &mut ratio, cancel) {
             return false;
         }
         (self.shadow_sums, self.ratio) = (combined, ratio);
         self.shadow_samples += spp * samples as f32;
-        if let Some(unshadowed) = unshadowed {
-            self.sum.par_iter_mut().zip(&unshadowed).for_each(|(a, u)| *a += *u);
+        if new_subframe {
+            self.sum.par_iter_mut().zip(pass).for_each(|(a, p)| *a += p.radiance);
             self.frames += 1;
         }
         true
     }
+}
+
+/// One pixel of an area-light pass ([`Renderer::area_pass`]).
+#[derive(Clone, Copy, Default)]
+struct AreaPixel {
+    /// Unshadowed reflected radiance as the camera sees it, W/(m²·sr).
+    radiance: Vec3,
+    /// The pass's shadow samples.
+    sums: ShadowSums,
+    /// Unshadowed irradiance, W/m².
+    irradiance: Vec3,
 }
 
 /// The lights of the frames since they last changed, and what was made for them: they are
@@ -773,12 +791,11 @@ impl Renderer {
         let width = view.gbuffer.width as usize;
         let (history, frame, carried_sums) = (self.settings.shadow_history, self.frame as u64, &area.shadow_sums);
         let sampled = |i| shadow::samples_in_moving_pass(i, width, block, carried_sums[i].count, history, frame);
-        let (unshadowed, sums, irradiance) =
-            self.area_pass(&view.gbuffer, &area.shadow_sums, sampled, carried, None).expect("not cancellable");
+        let pass = self.area_pass(&view.gbuffer, &area.shadow_sums, sampled, carried, None).expect("not cancellable");
         // The share of pixels the pass sampled.
         let spp = (0..n).into_par_iter().filter(|&i| sampled(i)).count() as f32 / n.max(1) as f32;
-        area.add(&view.guides, width, Some(unshadowed), sums, spp, self.settings.area_light_samples, None);
-        (area, irradiance)
+        area.add(&view.guides, width, &pass, true, spp, self.settings.area_light_samples, None);
+        (area, pass.par_iter().map(|p| p.irradiance).collect())
     }
 
     /// Builds the shadow grids of `lit`'s lights if they are not built yet.
@@ -816,12 +833,12 @@ impl Renderer {
         .then(|| punctual.into_par_iter().unzip())
     }
 
-    /// The area lights at the surfaces of `gbuffer`: per pixel the unshadowed reflected
-    /// radiance as the camera sees it (exact; from the irradiance `carried` holds where it
-    /// holds one and the pixel takes no sample), and `area_light_samples` shadow samples
-    /// where `sampled(pixel)` — their estimates weighted by the same reflectance, numbered
-    /// on from the pixels' counts in `sums` — and the unshadowed irradiance, W/m². `None`
-    /// when cancelled.
+    /// The area lights at the surfaces of `gbuffer`, per pixel ([`AreaPixel`]): the
+    /// unshadowed reflected radiance as the camera sees it (exact; from the irradiance
+    /// `carried` holds where it holds one and the pixel takes no sample), the
+    /// `area_light_samples` shadow samples where `sampled(pixel)` — their estimates weighted
+    /// by the same reflectance, numbered on from the pixels' counts in `sums` — and the
+    /// unshadowed irradiance. `None` when cancelled.
     fn area_pass(
         &self,
         gbuffer: &GBuffer,
@@ -829,11 +846,10 @@ impl Renderer {
         sampled: impl Fn(usize) -> bool + Sync,
         carried: Option<&[Shading]>,
         cancel: Option<&AtomicBool>,
-    ) -> Option<(Vec<Vec3>, Vec<ShadowSums>, Vec<Vec3>)> {
+    ) -> Option<Vec<AreaPixel>> {
         let (lights, bvh, samples) = (&self.area_lights, &self.bvh, self.settings.area_light_samples);
         let single_group = lights.groups().len() == 1;
-        let none = (Vec3::ZERO, ShadowSums::default(), Vec3::ZERO);
-        let mut pass = par_vec(gbuffer.pixels.len(), none);
+        let mut pass = par_vec(gbuffer.pixels.len(), AreaPixel::default());
         fill_tiled_with(
             &mut pass,
             gbuffer.width as usize,
@@ -841,7 +857,7 @@ impl Renderer {
             || (Vec::new(), Vec::new()),
             |(by_group, weights), i| {
                 let px = &gbuffer.pixels[i];
-                let Some(s) = px.surface.as_ref() else { return none };
+                let Some(s) = px.surface.as_ref() else { return AreaPixel::default() };
                 let reflectance = px.throughput * s.albedo / PI;
                 let count = if sampled(i) { samples } else { 0 };
                 let known = carried.map(|c| c[i]).filter(|c| c.has_irradiance());
@@ -859,19 +875,17 @@ impl Renderer {
                         by_group.iter().sum()
                     }
                 };
+                let radiance = reflectance * unshadowed;
                 if unshadowed == Vec3::ZERO || count == 0 {
-                    return (reflectance * unshadowed, ShadowSums::default(), unshadowed);
+                    return AreaPixel { radiance, sums: ShadowSums::default(), irradiance: unshadowed };
                 }
                 let mut sums =
                     shadow::shadow_samples(lights, bvh, s, by_group, weights, i as u64, sums[i].count as u64, count);
                 (sums.shadowed, sums.unshadowed) = (sums.shadowed * reflectance, sums.unshadowed * reflectance);
-                (reflectance * unshadowed, sums, unshadowed)
+                AreaPixel { radiance, sums, irradiance: unshadowed }
             },
         )?;
-        let (radiance, rest): (Vec<Vec3>, Vec<(ShadowSums, Vec3)>) =
-            pass.into_par_iter().map(|(l, s, e)| (l, (s, e))).unzip();
-        let (sums, irradiance) = rest.into_par_iter().unzip();
-        Some((radiance, sums, irradiance))
+        Some(pass)
     }
 
     /// Progressive refinement while nothing moves: one more sub-frame — with
@@ -937,20 +951,19 @@ impl Renderer {
             None
         } else {
             let sums = &current.subframes.area.shadow_sums;
-            let (unshadowed, sums, _) = self.area_pass(gbuffer, sums, |_| shadows, None, Some(cancel))?;
-            Some((unshadowed, sums))
+            Some(self.area_pass(gbuffer, sums, |_| shadows, None, Some(cancel))?)
         };
         let lit = match &subframe {
             Some(g) => Some(self.punctual_pass(&current.lit, g, None, Some(cancel))?.0),
             None => None,
         };
-        if let Some((unshadowed, sums)) = area {
+        if let Some(pass) = area {
             // Without jitter the sub-frame is the centre again: its unshadowed light is
             // already in the mean, only the shadow samples are new.
             let (guides, width, samples) =
                 (&current.view.guides, self.settings.width as usize, self.settings.area_light_samples);
             let area = &mut current.subframes.area;
-            if !area.add(guides, width, jitter.then_some(unshadowed), sums, 1.0, samples, Some(cancel)) {
+            if !area.add(guides, width, &pass, jitter, 1.0, samples, Some(cancel)) {
                 return None;
             }
         }

@@ -18,7 +18,12 @@
 //!   stay where the rays put them).
 //!
 //! Everything else is computed as in any frame; reflectances (textures) are always the new
-//! pixel's own.
+//! pixel's own. A carried indirect irradiance is the cache's as it was when computed: cache
+//! points gathered at holes since (elsewhere in the view) are not in it, so a moving camera's
+//! frame can differ from one computed afresh by what such a point would add to the
+//! interpolation there (`tests/tests/frames.rs` bounds the difference).
+//! Carried pixels use no cache point, so they are not in the frame's
+//! [`crate::FrameStats::cache_points_used`].
 
 use crate::direct::{UNKNOWN_VISIBILITY, Visibility};
 use crate::gbuffer::GBuffer;

@@ -159,6 +159,8 @@ pub struct FrameStats {
     pub photons_stored: usize,
     pub caustic_photons_stored: usize,
     pub cache_points: usize,
+    /// Cache points the frame's interpolations used (pixels whose indirect light a camera
+    /// move carried over use none).
     pub cache_points_used: usize,
     pub cache_points_relit: usize,
     pub samples_estimated: usize,
@@ -737,8 +739,10 @@ impl Renderer {
         let (indirect, last_used, indirect_irradiance) =
             self.indirect(&lit, same_view_used.as_deref(), gbuffer, carried, &mut stats);
         if let Some(c) = carried {
-            stats.shading_carried = c.par_iter().filter(|c| c.has_irradiance()).count();
-            stats.visibility_carried = c.par_iter().filter(|c| c.visibility != direct::UNKNOWN_VISIBILITY).count();
+            (stats.shading_carried, stats.visibility_carried) = c
+                .par_iter()
+                .map(|c| (c.has_irradiance() as usize, (c.visibility != direct::UNKNOWN_VISIBILITY) as usize))
+                .reduce(|| (0, 0), |a, b| (a.0 + b.0, a.1 + b.1));
         }
         let shading = new_shading(gbuffer, carried.or(kept), visibility, area_irradiance, indirect_irradiance);
         let subframes = Subframes {

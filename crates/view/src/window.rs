@@ -258,6 +258,14 @@ impl App {
                 "{} spp - area shadows {:.1} spp, filter {} px - {state}",
                 shown.subframes, shown.area_samples_per_pixel, shown.shadow_filter_radius
             ));
+            if s.change == Some(render::Change::Camera) && s.shading_carried > 0 {
+                let pixels = (o.width as usize * o.height as usize).max(1);
+                lines.push(format!(
+                    "carried from the last view: light at {:.0}%, visibility at {:.0}% of the pixels",
+                    100.0 * s.shading_carried as f64 / pixels as f64,
+                    100.0 * s.visibility_carried as f64 / pixels as f64
+                ));
+            }
             if let Some(m) = &s.moved {
                 lines.push(format!(
                     "object move: {} of {} gather rays re-traced ({:.1}%), update {:.1} ms",

@@ -46,9 +46,15 @@ pub fn samples_in_block_pass(pixel: usize, width: usize, block: usize) -> bool {
         return true;
     }
     let (x, y) = (pixel % width, pixel / width);
-    let index = (y / block) as u64 * width.div_ceil(block) as u64 + (x / block) as u64;
-    let chosen = Rng::for_index(ROTATION_STREAM ^ 0xb10c, index).next_u32() as usize % (block * block);
+    let chosen = Rng::for_index(ROTATION_STREAM ^ 0xb10c, block_index(pixel, width, block)).next_u32() as usize
+        % (block * block);
     (y % block) * block + x % block == chosen
+}
+
+/// The row-major index of the `block`×`block` block holding `pixel`.
+fn block_index(pixel: usize, width: usize, block: usize) -> u64 {
+    let (x, y, block) = (pixel % width, pixel / width, block.max(1));
+    (y / block) as u64 * width.div_ceil(block) as u64 + (x / block) as u64
 }
 
 /// Whether `pixel` takes a sample in a camera move's pass: the pixel [`samples_in_block_pass`]
@@ -65,12 +71,8 @@ pub fn samples_in_moving_pass(
     history: u32,
     frame: u64,
 ) -> bool {
-    if !samples_in_block_pass(pixel, width, block) {
-        return false;
-    }
-    let (x, y) = (pixel % width, pixel / width);
-    let index = (y / block.max(1)) as u64 * width.div_ceil(block.max(1)) as u64 + (x / block.max(1)) as u64;
-    2 * carried < history.max(1) || (index + frame).is_multiple_of(REFRESH_FRAMES)
+    samples_in_block_pass(pixel, width, block)
+        && (2 * carried < history.max(1) || (block_index(pixel, width, block) + frame).is_multiple_of(REFRESH_FRAMES))
 }
 
 /// See [`samples_in_moving_pass`].

@@ -68,6 +68,12 @@ impl Shading {
     pub fn has_irradiance(&self) -> bool {
         !self.origin.x.is_nan()
     }
+
+    /// The indirect irradiance, if known (a carried one is NaN when the photon map or the
+    /// lights changed since it was computed).
+    pub fn known_indirect(&self) -> Option<Vec3> {
+        (self.has_irradiance() && !self.indirect.x.is_nan()).then_some(self.indirect)
+    }
 }
 
 /// For each pixel of `current`, the pixel of `previous` that saw the same surface point —
@@ -260,7 +266,7 @@ mod tests {
         // Without a valid photon map the indirect part is not carried; with other lights, no
         // visibility.
         let c = carried(&previous(false, false), &gbuffer, &g);
-        assert!(c.iter().filter(|c| c.has_irradiance()).all(|c| c.indirect.x.is_nan()));
+        assert!(c.iter().filter(|c| c.has_irradiance()).all(|c| c.known_indirect().is_none()));
         assert!(c.iter().all(|c| c.visibility == UNKNOWN_VISIBILITY));
     }
 }

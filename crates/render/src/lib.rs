@@ -675,9 +675,10 @@ impl Renderer {
         stats.caustic_photons_stored = lit.photon_map.report.stored_caustic;
 
         // The view: kept, or a new G-buffer with what it takes over from the previous view
-        // (which stays until the area lights have taken their shadow samples from it).
+        // (its pixels matched to the new view's, for the shadow samples, and the carried
+        // shading).
         let carry = self.settings.carry_shading;
-        let (view, previous_view, previous_subframes, same_view_used, kept, carried) = match previous {
+        let (view, matches, previous_subframes, same_view_used, kept, carried) = match previous {
             Some(p) if !camera_changed => {
                 stats.gbuffer_reused = true;
                 // The same pixels: their area-light irradiance is the one they had.
@@ -708,7 +709,7 @@ impl Renderer {
                             };
                             carry::carried(&previous, &view.gbuffer, &view.guides)
                         });
-                        (view, Some((p.view, matches)), Some(p.subframes), None, None, carried)
+                        (view, Some(matches), Some(p.subframes), None, None, carried)
                     }
                     p => (view, None, p.map(|p| p.subframes), None, None, None),
                 }
@@ -726,13 +727,12 @@ impl Renderer {
             Some(previous) if !camera_changed => (previous.area, None),
             previous => {
                 let t = Instant::now();
-                let previous = previous_view.as_ref().zip(previous.map(|p| p.area));
+                let previous = matches.as_deref().zip(previous.map(|p| p.area));
                 let (area, irradiance) = self.area_subframe(&view, previous, carried);
                 stats.area_direct_ms = t.elapsed().as_secs_f64() * 1e3;
                 (area, Some(irradiance))
             }
         };
-        drop(previous_view);
         stats.direct_ms = t.elapsed().as_secs_f64() * 1e3;
 
         // The points the same view used before are relit up front after a light change.
@@ -764,13 +764,13 @@ impl Renderer {
 
     /// The area lights' first sub-frame of a new view: exact unshadowed light at every pixel
     /// (the irradiance `carried` holds, else computed), the previous view's shadow samples
-    /// where it saw the same surfaces (`previous`: its view, the pixel matches and its area
-    /// sub-frames), and shadow samples at one pixel of each `moving_shadow_block`² block.
+    /// where it saw the same surfaces (`previous`: the pixel matches, [`carry::matches`], and
+    /// its area sub-frames), and shadow samples at one pixel of each `moving_shadow_block`² block.
     /// Also returns the unshadowed irradiance per pixel, W/m². Empty without area lights.
     fn area_subframe(
         &self,
         view: &View,
-        previous: Option<(&(View, Vec<u32>), AreaSubframes)>,
+        previous: Option<(&[u32], AreaSubframes)>,
         carried: Option<&[Shading]>,
     ) -> (AreaSubframes, Vec<Vec3>) {
         let n = view.gbuffer.pixels.len();
@@ -784,7 +784,7 @@ impl Renderer {
             shadow_samples: 0.0,
             ratio: par_vec(n, Vec3::ONE),
         };
-        if let Some(((_, matches), old_area)) = previous
+        if let Some((matches, old_area)) = previous
             && self.settings.shadow_history > 0
             && old_area.shadow_sums.len() == n
         {
@@ -1157,8 +1157,8 @@ impl Renderer {
             || vec![0u64; words],
             |used, i| {
                 let Some(s) = gbuffer.pixels[i].surface.as_ref() else { return Pass::Background };
-                if let Some(c) = carried.map(|c| c[i]).filter(|c| c.has_irradiance() && !c.indirect.x.is_nan()) {
-                    return Pass::Carried(c.indirect);
+                if let Some(e) = carried.and_then(|c| c[i].known_indirect()) {
+                    return Pass::Carried(e);
                 }
                 let g = cache.gather_usable(lighting, s.position, s.shading_normal, a, used.as_mut_slice());
                 match (g.n_used > 0, g.stale) {
@@ -1249,6 +1249,7 @@ impl Renderer {
             .zip(&gbuffer.pixels)
             .map(|(p, px)| match (p, px.surface.as_ref()) {
                 (Pass::Done(e), Some(s)) => *e + map.caustic_irradiance(s.position, s.geometric_normal),
+                (Pass::Carried(e), _) => *e,
                 _ => Vec3::ZERO,
             })
             .collect();
@@ -1256,11 +1257,6 @@ impl Renderer {
             let s = gbuffer.pixels[i].surface.as_ref().expect("waiting pixels see a surface");
             irradiance[i] = l.map_or(Vec3::ZERO, |(e, _)| e) + map.caustic_irradiance(s.position, s.geometric_normal);
         }
-        irradiance.par_iter_mut().zip(&first).for_each(|(e, p)| {
-            if let Pass::Carried(c) = p {
-                *e = *c;
-            }
-        });
         stats.deferred_pixels = late.iter().filter(|l| l.is_some_and(|(_, deferred)| deferred)).count();
         stats.unfilled_pixels = late.iter().filter(|l| l.is_none()).count();
         let radiance = irradiance

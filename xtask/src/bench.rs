@@ -754,7 +754,7 @@ fn move_bench(options: &Options) -> Result<()> {
         let mut renderer = render::Renderer::new(scene.clone(), Bvh::build(scene), cache.clone(), settings.clone())?;
         let camera = scene.cameras[0].clone();
         renderer.render(&camera, scene.lights())?;
-        let (mut updates, mut frames, mut retraced) = (Vec::new(), Vec::new(), Vec::new());
+        let (mut updates, mut frames, mut retraced, mut own_known) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
         let mut stages: [Vec<f64>; 7] = Default::default();
         let mut first_update = 0.0;
         let mut rays_total = 0;
@@ -769,6 +769,7 @@ fn move_bench(options: &Options) -> Result<()> {
             updates.push(update);
             frames.push(frame.total_ms - frame.photons_ms);
             retraced.push(report.rays_retraced as f64);
+            own_known.push(report.rays_own_known as f64);
             for (v, x) in stages.iter_mut().zip([
                 report.bvh_ms,
                 report.retrace_ms,
@@ -785,6 +786,7 @@ fn move_bench(options: &Options) -> Result<()> {
         let (update_ms, frame_ms) = (median(updates), median(frames));
         let [bvh_ms, retrace_ms, densify_ms, samples_ms, index_ms, photons_ms, points_added] = stages.map(median);
         let rays_retraced = median(retraced) as usize;
+        let rays_own_known = median(own_known) as usize;
 
         // A full re-bake of the moved scene and its first frame.
         let mut moved = scene.clone();
@@ -803,7 +805,7 @@ fn move_bench(options: &Options) -> Result<()> {
                 serde_json::json!({
                     "scene": label, "case": case, "object": object, "size": size, "threads": options.threads,
                     "update_ms": update_ms, "first_update_ms": first_update, "frame_ms": frame_ms, "total_ms": total,
-                    "rays_retraced": rays_retraced, "rays_total": rays_total,
+                    "rays_retraced": rays_retraced, "rays_own_known": rays_own_known, "rays_total": rays_total,
                     "rebake_ms": rebake_ms, "rebake_frame_ms": rebake_frame_ms, "speedup": rebake_total / total,
                     "bvh_ms": bvh_ms, "retrace_ms": retrace_ms, "densify_ms": densify_ms, "samples_ms": samples_ms,
                     "index_ms": index_ms, "photons_ms": photons_ms, "points_added": points_added,
@@ -812,7 +814,7 @@ fn move_bench(options: &Options) -> Result<()> {
         } else {
             println!(
                 "scene {label}, {case}: update {update_ms:.1} ms (first {first_update:.1}) + frame {frame_ms:.1} ms = {total:.1} ms; \
-                 {rays_retraced} of {rays_total} gather rays re-traced ({:.1}%) | re-bake {rebake_ms:.0} ms + frame {rebake_frame_ms:.0} ms: {:.1}× slower",
+                 {rays_retraced} of {rays_total} gather rays re-traced ({:.1}%; {rays_own_known} past their own object only) | re-bake {rebake_ms:.0} ms + frame {rebake_frame_ms:.0} ms: {:.1}× slower",
                 100.0 * rays_retraced as f64 / rays_total.max(1) as f64,
                 rebake_total / total
             );

@@ -30,7 +30,7 @@ const CHAIN_STREAM: u64 = 0x6368_6169_6e73; // "chains"
 pub const MAX_CHAIN: u32 = 8;
 
 /// A point where gathering happens: position and normals turned to the gathered side.
-#[derive(Clone, Copy, Debug)]
+#[derive(Clone, Copy, Debug, PartialEq)]
 pub struct GatherSite {
     pub position: Vec3,
     /// Unit geometric normal on the gathered side.
@@ -41,6 +41,49 @@ pub struct GatherSite {
     pub triangle: u32,
 }
 
+impl GatherSite {
+    /// The site in its object's rest space ([`geometry::Object::to_rest`]; itself, bit for
+    /// bit, while the object is at rest), with its triangle's rest-space geometric normal
+    /// turned to its side ([`GatherSite::at_rest`]).
+    pub fn to_rest(&self, scene: &Scene) -> GatherSite {
+        match scene.objects()[scene.object_of(self.triangle)].to_rest() {
+            None => *self,
+            Some(p) => GatherSite::at_rest(
+                scene,
+                p.transform_point(self.position),
+                p.transform_normal(self.shading_normal),
+                self.triangle,
+            ),
+        }
+    }
+
+    /// The site of a cache point kept in its object's rest space (position, shading normal),
+    /// with its triangle's rest-space geometric normal turned to the point's side.
+    pub fn at_rest(scene: &Scene, position: Vec3, shading_normal: Vec3, triangle: u32) -> GatherSite {
+        let g = scene.rest_geometric_normal(triangle);
+        let geometric_normal = if g.dot(shading_normal) >= 0.0 { g } else { -g };
+        GatherSite { position, geometric_normal, shading_normal, triangle }
+    }
+
+    /// A site given in its object's rest space, in the world.
+    pub fn from_rest(&self, scene: &Scene) -> GatherSite {
+        match scene.objects()[scene.object_of(self.triangle)].from_rest() {
+            None => *self,
+            Some(p) => {
+                let shading_normal = p.transform_normal(self.shading_normal);
+                let g = scene.geometric_normal(self.triangle);
+                let geometric_normal = if g.dot(shading_normal) >= 0.0 { g } else { -g };
+                GatherSite {
+                    position: p.transform_point(self.position),
+                    geometric_normal,
+                    shading_normal,
+                    triangle: self.triangle,
+                }
+            }
+        }
+    }
+}
+
 /// The result of gathering: the hit records (sample fields still unset), the specular chains
 /// of the rays that had one (`hit` = the ray's index here), the raw harmonic mean
 /// distance, m, and the [`feature_length`], m.
@@ -49,6 +92,35 @@ pub struct Gathered {
     pub chains: Vec<ChainRecord>,
     pub harmonic_mean_distance: f32,
     pub feature_length: f32,
+    /// Where the rays left from, in the object's rest space (what a cache keeps, so that a
+    /// later gather of the point traces the same rays) and in the world (where the point is).
+    pub rest_site: GatherSite,
+    pub site: GatherSite,
+    /// Per ray, the closest hit on the point's own object ([`OWN_UNKNOWN`] while the object
+    /// is not separated in the BVH, [`HitRecord::MISS`] for none).
+    pub own: Vec<u32>,
+}
+
+/// An own-object hit not known ([`Gathered::own`]).
+pub const OWN_UNKNOWN: u32 = u32::MAX - 1;
+
+/// An own-object hit as [`Bvh::closest_hit_leaving`] takes and gives it, from its
+/// [`Gathered::own`] code.
+pub fn own_hint(code: u32) -> Option<Option<u32>> {
+    match code {
+        OWN_UNKNOWN => None,
+        HitRecord::MISS => Some(None),
+        t => Some(Some(t)),
+    }
+}
+
+/// The [`Gathered::own`] code of what [`Bvh::closest_hit_leaving`] said.
+pub fn own_code(own: Option<Option<u32>>) -> u32 {
+    match own {
+        None => OWN_UNKNOWN,
+        Some(None) => HitRecord::MISS,
+        Some(Some(t)) => t,
+    }
 }
 
 /// The size of the features that make a point's R_k small: the smallest
@@ -67,30 +139,58 @@ pub fn feature_length(scene: &Scene, triangle: u32, hits: &[HitRecord], distance
         .fold(size(triangle), f32::min)
 }
 
-/// Traces the N gather rays at `site`, each through mirrors and glass to its first diffuse
-/// surface ([`follow_chain`]). `seed` (the placement candidate's index) picks the pattern
-/// rotation and the glass choices, so the same seed always traces the same rays.
+/// Traces the N gather rays at world site `site`, each through mirrors and glass to its first
+/// diffuse surface ([`follow_chain`]). `seed` (the placement candidate's index) picks the
+/// pattern rotation and the glass choices, so the same seed always traces the same rays. The
+/// rays leave from the site carried into its object's rest space ([`gather_at_rest`]).
 pub fn gather(scene: &Scene, bvh: &Bvh, site: &GatherSite, pattern: &GatherPattern, seed: u32) -> Gathered {
-    let rays = GatherRays::new(site, pattern, seed);
+    gather_at_rest(scene, bvh, &site.to_rest(scene), pattern, seed)
+}
+
+/// [`gather`] from a site given in its object's rest space: the gather of an existing point,
+/// whose rays are the same rays in its object's space wherever the object is.
+pub fn gather_at_rest(
+    scene: &Scene,
+    bvh: &Bvh,
+    rest_site: &GatherSite,
+    pattern: &GatherPattern,
+    seed: u32,
+) -> Gathered {
+    let rays = GatherRays::leaving(scene, rest_site, pattern, seed, None);
     let mut hits = Vec::with_capacity(pattern.n as usize);
+    let mut own = Vec::with_capacity(pattern.n as usize);
     let mut chains = Vec::new();
     let mut distances = Vec::with_capacity(pattern.n as usize);
     for i in 0..pattern.n {
-        let traced = rays.trace(scene, bvh, i);
+        let traced = rays.trace(scene, bvh, i, None);
         distances.push(traced.first_distance);
         hits.push(traced.hit);
+        own.push(own_code(traced.own));
         chains.extend(traced.chain);
     }
     let harmonic_mean = harmonic_mean_distance(distances.iter().copied());
-    let feature_length = feature_length(scene, site.triangle, &hits, &distances, harmonic_mean);
-    Gathered { hits, chains, harmonic_mean_distance: harmonic_mean, feature_length }
+    let feature_length = feature_length(scene, rest_site.triangle, &hits, &distances, harmonic_mean);
+    Gathered {
+        hits,
+        chains,
+        harmonic_mean_distance: harmonic_mean,
+        feature_length,
+        rest_site: *rest_site,
+        site: rest_site.from_rest(scene),
+        own,
+    }
 }
 
 /// The gather rays of one site: ray `i` is the same ray whenever it is asked for, so a move
-/// can re-trace some of a point's rays and keep the others.
+/// can re-trace some of a point's rays and keep the others. Made by [`GatherRays::leaving`],
+/// the site is in its object's rest space and the rays are too ([`GatherRays::ray`]); the
+/// gradients are given in the world.
 pub struct GatherRays<'a> {
     frame: Frame,
     site: GatherSite,
+    /// The site's object, and its rest space → world (`None`: the same).
+    object: usize,
+    from_rest: Option<geometry::Pose>,
     pattern: GatherPattern,
     rotation: f32,
     seed: u32,
@@ -102,7 +202,7 @@ pub struct GatherRays<'a> {
 }
 
 impl GatherPattern {
-    /// The local (z = normal) directions of an unrotated pattern, for [`GatherRays::with_table`]:
+    /// The local (z = normal) directions of an unrotated pattern, for [`GatherRays::leaving`]:
     /// `None` for a rotated one (each point's differ).
     pub fn local_directions(&self) -> Option<Vec<Vec3>> {
         (!self.rotate).then(|| (0..self.n).map(|i| gather_direction_local(i, self.n, self.offset, 0.0)).collect())
@@ -116,14 +216,21 @@ pub struct TracedRay {
     pub hit: HitRecord,
     /// Its chain through mirrors and glass, if it had one (`hit` = the ray's index).
     pub chain: Option<ChainRecord>,
+    /// Its closest hit on the site's own object, when the BVH tells it apart
+    /// ([`Bvh::closest_hit_leaving`]).
+    pub own: Option<Option<u32>>,
 }
 
 impl<'a> GatherRays<'a> {
+    /// The rays of a site at rest, or of one whose object is not to be told apart (tests of
+    /// the pattern alone).
     pub fn new(site: &GatherSite, pattern: &GatherPattern, seed: u32) -> GatherRays<'a> {
         let rotation = if pattern.rotate { Rng::for_index(ROTATION_STREAM, seed as u64).next_f32() } else { 0.0 };
         GatherRays {
             frame: Frame::from_normal(site.shading_normal),
             site: *site,
+            object: usize::MAX,
+            from_rest: None,
             pattern: *pattern,
             rotation,
             seed,
@@ -132,23 +239,59 @@ impl<'a> GatherRays<'a> {
         }
     }
 
-    /// [`GatherRays::new`] reading the pattern's directions from `table`
-    /// ([`GatherPattern::local_directions`] of the same pattern), if there is one.
-    pub fn with_table(
-        site: &GatherSite,
+    /// The rays leaving `rest_site` (in its object's rest space) of `scene`, reading the
+    /// pattern's directions from `table` ([`GatherPattern::local_directions`] of the same
+    /// pattern) if there is one.
+    pub fn leaving(
+        scene: &Scene,
+        rest_site: &GatherSite,
         pattern: &GatherPattern,
         seed: u32,
         table: Option<&'a [Vec3]>,
     ) -> GatherRays<'a> {
+        let object = scene.object_of(rest_site.triangle);
         GatherRays {
             local: table.filter(|t| t.len() == pattern.n as usize && !pattern.rotate),
-            ..GatherRays::new(site, pattern, seed)
+            object,
+            from_rest: scene.objects()[object].from_rest(),
+            ..GatherRays::new(rest_site, pattern, seed)
         }
     }
 
-    /// Where the rays start (before the spawn offset): the site's position, m.
-    pub fn origin(&self) -> Vec3 {
-        self.site.position
+    /// The object the rays leave.
+    pub fn object(&self) -> usize {
+        self.object
+    }
+
+    /// The triangle under the site.
+    pub fn site_triangle(&self) -> u32 {
+        self.site.triangle
+    }
+
+    /// Gather ray `i` in the world (the ray [`Bvh::closest_hit_leaving`] traces beyond the
+    /// site's own object).
+    #[inline]
+    pub fn world_ray(&self, bvh: &Bvh, i: u32) -> Ray {
+        let ray = self.ray(bvh, i);
+        self.from_rest.map_or(ray, |p| ray.transformed(&p))
+    }
+
+    /// A vector of the rays' (rest) space in the world.
+    #[inline]
+    fn in_world(&self, v: Vec3) -> Vec3 {
+        match &self.from_rest {
+            None => v,
+            Some(p) => p.rotation * v,
+        }
+    }
+
+    /// World distance of a `t` along a ray ([`GatherRays::ray`]), m.
+    #[inline]
+    pub fn world_distance(&self, t: f32) -> f32 {
+        match &self.from_rest {
+            None => t,
+            Some(p) => t * p.scale,
+        }
     }
 
     /// The pattern's direction `i` in the point's frame (z = the shading normal).
@@ -169,7 +312,7 @@ impl<'a> GatherRays<'a> {
     #[inline]
     pub fn rotational_weight(&self, i: u32) -> Vec3 {
         let l = self.local_direction(i);
-        self.frame.to_world(Vec3::new(-l.y, l.x, 0.0) / l.z.max(self.min_cos))
+        self.in_world(self.frame.to_world(Vec3::new(-l.y, l.x, 0.0) / l.z.max(self.min_cos)))
     }
 
     /// The pattern as Ward & Heckbert's stratified grid: the paper's directions (e0 = cos²θ
@@ -240,10 +383,10 @@ impl<'a> GatherRays<'a> {
                 }
             }
         }
-        gradient.map(|g| self.frame.to_world(g.extend(0.0)))
+        gradient.map(|g| self.in_world(self.frame.to_world(g.extend(0.0))))
     }
 
-    /// Gather ray `i`, leaving the surface.
+    /// Gather ray `i`, leaving the surface (in the site's space: its object's rest space).
     #[inline]
     pub fn ray(&self, bvh: &Bvh, i: u32) -> Ray {
         let ng = self.site.geometric_normal;
@@ -260,14 +403,27 @@ impl<'a> GatherRays<'a> {
         bvh.spawn_ray(self.site.position, ng, direction)
     }
 
-    /// Traces ray `i` through mirrors and glass to its first diffuse surface.
-    pub fn trace(&self, scene: &Scene, bvh: &Bvh, i: u32) -> TracedRay {
+    /// Traces ray `i` through mirrors and glass to its first diffuse surface;
+    /// `own` is its closest hit on the site's own object if known
+    /// ([`Bvh::closest_hit_leaving`]).
+    pub fn trace(&self, scene: &Scene, bvh: &Bvh, i: u32, own: Option<Option<u32>>) -> TracedRay {
         let ray = self.ray(bvh, i);
         // R_k is the distance to the geometry around the point: the first surface met,
         // specular or not.
-        let first = bvh.closest_hit(&ray);
-        let first_distance = first.map_or(f32::INFINITY, |h| h.t);
-        match first.map(|hit| follow_chain(scene, bvh, ray, hit, self.seed, i)) {
+        let (first, world, own) = if self.object == usize::MAX {
+            (bvh.closest_hit(&ray), ray, None)
+        } else {
+            let leaving = bvh.closest_hit_leaving(scene, self.object, &ray, own);
+            (leaving.hit, leaving.ray, leaving.own)
+        };
+        let first_distance = first.map_or(f32::INFINITY, |h| self.world_distance(h.t));
+        // A chain goes on in the world, along a unit direction.
+        let world = if self.from_rest.is_some_and(|p| p.scale != 1.0) {
+            Ray { direction: world.direction.normalize(), ..world }
+        } else {
+            world
+        };
+        match first.map(|hit| follow_chain(scene, bvh, world, hit, self.seed, i)) {
             Some(Chain::Diffuse { hit, via }) => TracedRay {
                 first_distance,
                 hit: HitRecord::new(hit.triangle, hit.b1, hit.b2),
@@ -276,8 +432,9 @@ impl<'a> GatherRays<'a> {
                     throughput: throughput.to_array(),
                     front: front as u32,
                 }),
+                own,
             },
-            Some(Chain::Lost) | None => TracedRay { first_distance, hit: HitRecord::miss(), chain: None },
+            Some(Chain::Lost) | None => TracedRay { first_distance, hit: HitRecord::miss(), chain: None, own },
         }
     }
 }

@@ -181,7 +181,31 @@ pub struct Cache {
     extra: Vec<Vec<PackedCandidate>>,
     /// The samples' keys, built on the first [`Cache::add_points`].
     sample_keys: Option<samples::SampleKeys>,
+    /// Per point, its gather site in its object's rest space: where its rays leave from,
+    /// wherever the object is ([`geometry::Object::to_rest`]; the point itself while the
+    /// object is at rest, as in every cache file).
+    rest_sites: Vec<RestSite>,
+    /// Per hit record, its ray's closest hit on its point's own object
+    /// ([`gather::Gathered::own`]: found when the object had a BVH of its own, never stale,
+    /// since it depends on the object's own shape alone); empty while none is known. A
+    /// memo for moves, not part of what the cache says.
+    own_hits: Vec<u32>,
     pub report: BakeReport,
+}
+
+/// A cache point's gather site in its object's rest space.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RestSite {
+    /// m.
+    pub position: Vec3,
+    /// Unit shading normal, turned to the gathered side.
+    pub normal: Vec3,
+}
+
+impl RestSite {
+    pub(crate) fn of(site: &GatherSite) -> RestSite {
+        RestSite { position: site.position, normal: site.shading_normal }
+    }
 }
 
 /// A candidate added at render time, with what Ward's test needs.
@@ -420,7 +444,7 @@ impl Cache {
         report: BakeReport,
         start: Instant,
     ) -> Cache {
-        let Placement { points, mut hits, chains, index, counts, .. } = placement;
+        let Placement { points, rest_sites, mut hits, chains, index, counts, .. } = placement;
         let samples = samples::assign_samples(
             scene,
             &points,
@@ -431,7 +455,10 @@ impl Cache {
         );
         let report = BakeReport { placement: counts, bake_seconds: start.elapsed().as_secs_f64(), ..report };
         let fingerprint = scene.fingerprint();
-        Cache::from_parts(params, fingerprint, extent, points, hits, chains, samples, index.freeze(), report)
+        let mut cache =
+            Cache::from_parts(params, fingerprint, extent, points, hits, chains, samples, index.freeze(), report);
+        cache.rest_sites = rest_sites;
+        cache
     }
 
     pub fn n_points(&self) -> usize {
@@ -616,7 +643,10 @@ impl Cache {
         let gathered: Vec<gather::Gathered> = self
             .points
             .par_iter()
-            .map(|point| gather::gather(scene, bvh, &point_site(scene, point), &pattern, point.gather_seed))
+            .enumerate()
+            .map(|(k, point)| {
+                gather::gather_at_rest(scene, bvh, &self.rest_site(scene, k), &pattern, point.gather_seed)
+            })
             .collect();
         let (mut hits, mut chains) = (Vec::with_capacity(self.points.len() * pattern.n as usize), Vec::new());
         for g in gathered {
@@ -665,7 +695,7 @@ impl Cache {
         if self.extra.is_empty() {
             self.extra = vec![Vec::new(); self.index.surface().len()];
         }
-        let (mut new_hits, mut new_chains) = (Vec::new(), Vec::new());
+        let (mut new_hits, mut new_chains, mut new_own) = (Vec::new(), Vec::new(), Vec::new());
         let mut gathered_sites = 0;
         let mut uncovered: Vec<usize> = (0..sites.len()).collect();
         let mut spacing = 0.5 * a * params.clamp.r_max;
@@ -683,12 +713,14 @@ impl Cache {
                 .map(|&i| gather::gather(scene, bvh, &sites[i], &params.pattern, first_seed.wrapping_add(i as u32)))
                 .collect();
             for (&i, g) in taken.iter().zip(gathered) {
-                let site = &sites[i];
-                if self.covered(site, a) {
+                if self.covered(&sites[i], a) {
                     continue;
                 }
                 let r0 = params.clamp.radius_of(&g);
                 let id = self.points.len() as u32;
+                // Where the point is: its rest-space site carried into the world (the site
+                // itself at rest).
+                let site = &g.site;
                 let point = CachePoint {
                     position: site.position.to_array(),
                     normal: site.shading_normal.to_array(),
@@ -697,8 +729,10 @@ impl Cache {
                     triangle: site.triangle,
                 };
                 self.points.push(point);
+                self.rest_sites.push(RestSite::of(&g.rest_site));
                 placement::push_chains(&mut new_chains, (self.hits.len() + new_hits.len()) as u32, &g.chains);
                 new_hits.extend(g.hits);
+                new_own.extend(g.own);
                 let packed =
                     PackedCandidate { position: site.position, inv_r0: 1.0 / r0, normal: site.shading_normal, id };
                 let extra = &mut self.extra;
@@ -720,8 +754,10 @@ impl Cache {
             keys,
             &mut self.samples,
         );
+        let first_hit = self.hits.len();
         self.hits.extend(new_hits);
         self.chains.extend(new_chains);
+        self.remember_own(first_hit, &new_own);
         HoleFill { added: self.points.len() - before, gathered: gathered_sites }
     }
 
@@ -734,9 +770,26 @@ impl Cache {
         self.placement_params().pattern
     }
 
-    /// Where `point` gathers: its position and normals, turned to its gathered side.
-    pub fn site_of(&self, scene: &Scene, point: &CachePoint) -> GatherSite {
-        point_site(scene, point)
+    /// Where point `k` gathers from, in its object's rest space (its rays are
+    /// [`gather::GatherRays::leaving`] it): position and normals, turned to its gathered
+    /// side.
+    pub fn rest_site(&self, scene: &Scene, k: usize) -> GatherSite {
+        let rest = &self.rest_sites[k];
+        GatherSite::at_rest(scene, rest.position, rest.normal, self.points[k].triangle)
+    }
+
+    /// Notes the own-object hits of hit records `first..` ([`Cache::own_hits`]).
+    fn remember_own(&mut self, first: usize, own: &[u32]) {
+        if self.own_hits.is_empty() && own.iter().all(|&o| o == gather::OWN_UNKNOWN) {
+            return;
+        }
+        self.own_hits.resize(self.hits.len(), gather::OWN_UNKNOWN);
+        self.own_hits[first..first + own.len()].copy_from_slice(own);
+    }
+
+    /// Hit record `h`'s own-object hit code ([`gather::OWN_UNKNOWN`] when not known).
+    fn own_hit(&self, h: usize) -> u32 {
+        self.own_hits.get(h).copied().unwrap_or(gather::OWN_UNKNOWN)
     }
 
     /// Ward's own method, the baseline: a cache filled from one view's visible points
@@ -769,6 +822,7 @@ impl Cache {
         report: BakeReport,
     ) -> Cache {
         let (blocks, block_offsets) = pack(&points, &index);
+        let rest_sites = points.iter().map(|p| RestSite { position: p.position(), normal: p.normal() }).collect();
         Cache {
             params,
             fingerprint,
@@ -782,6 +836,8 @@ impl Cache {
             block_offsets,
             extra: Vec::new(),
             sample_keys: None,
+            rest_sites,
+            own_hits: Vec::new(),
             report,
         }
     }
@@ -861,13 +917,4 @@ fn empty_index(scene: &Scene, params: &PlacementParams) -> index::GrowingIndex {
     let grid = index::VoxelGrid::new(b.min, b.max, VOXEL_PER_MIN_INFLUENCE * params.a_render * params.clamp.r_min);
     let surface = index::surface_voxels(scene, &grid);
     index::GrowingIndex::new(grid, surface)
-}
-
-/// The gather site of an existing cache point: its position and normal, with the geometric
-/// normal of its triangle turned to the point's side.
-fn point_site(scene: &Scene, point: &CachePoint) -> GatherSite {
-    let n = point.normal();
-    let g = scene.geometric_normal(point.triangle);
-    let geometric_normal = if g.dot(n) >= 0.0 { g } else { -g };
-    GatherSite { position: point.position(), geometric_normal, shading_normal: n, triangle: point.triangle }
 }

@@ -13,8 +13,16 @@
 //!
 //! Every other ray meets exactly the surfaces it met before: nothing on its segment moved.
 //! Its first surface's distance — needed for R_k — is recomputed bit for bit by the
-//! watertight test on the recorded triangle, which the BVH ran to find it. Points on a moved
-//! object move with it and gather again. Then R_k of every point that re-traced a ray, and
+//! watertight test on the recorded triangle, which the BVH ran to find it.
+//!
+//! Points on a moved object move with it and gather again — but their sites and rays live in
+//! the object's rest space ([`Cache::rest_site`], [`GatherRays::leaving`]), where the object's
+//! triangles are tested too ([`Bvh::closest_hit_leaving`]), so each ray's hit on the object
+//! itself is the same as before the move, bit for bit: taken from the record when the object
+//! was the ray's first surface, else from the memo of own hits (`Cache::own_hits`, filled
+//! by every gather on an object with a BVH group of its own), and only the rest of the scene
+//! is traversed. The first move of an object after a bake learns what its points' records do
+//! not tell (the rays that left it). Then R_k of every point that re-traced a ray, and
 //! the candidate index follow; where the object came near, points around it now cover less
 //! (smaller R_k), so where a surface near its old or new place was covered at the bake's
 //! `a_pre` and is not any more, points are placed as the bake places them; then the
@@ -26,11 +34,11 @@
 //! point skipped when the moved boxes lie below its tangent plane (docs/CHOICES.md has the
 //! measurements).
 
-use crate::gather::{GatherRays, feature_length};
-use crate::{Cache, CachePoint, ChainRecord, HitRecord, harmonic_mean_distance, point_site, samples};
-use geometry::bvh::intersect_triangle;
+use crate::gather::{GatherRays, feature_length, own_code, own_hint};
+use crate::{Cache, ChainRecord, HitRecord, harmonic_mean_distance, samples};
+use geometry::bvh::{WatertightRay, intersect_triangle};
 use geometry::{Bounds, Bvh, Pose, Ray, Scene};
-use glam::Vec3;
+use glam::{Vec3, Vec3A};
 use rayon::prelude::*;
 
 /// One object's move, as the cache needs to know it.
@@ -56,6 +64,9 @@ pub struct MoveStats {
     pub index_ms: f64,
     /// Gather rays traced again (all rays of moved points, the candidates of the others).
     pub rays_retraced: usize,
+    /// Of those, rays of moved points whose hit on their own object was known (kept from
+    /// the record or the memo): only the rest of the scene was traversed for them.
+    pub rays_own_known: usize,
     pub rays_total: usize,
     /// Cache points on moved objects (moved and gathered again).
     pub points_moved: usize,
@@ -68,12 +79,16 @@ pub struct MoveStats {
     pub densify_ms: f64,
 }
 
-/// A point's new rays: hit records (all N), chains (hit = flat index), R_k.
+/// A point's new rays: hit records (all N), chains (hit = flat index), own-object hits
+/// ([`crate::gather::Gathered::own`]), R_k; rays traced, and of those, traced with their
+/// own-object hit known.
 struct Regathered {
     hits: Vec<HitRecord>,
     chains: Vec<ChainRecord>,
+    own: Vec<u32>,
     r0: f32,
     retraced: usize,
+    own_known: usize,
 }
 
 impl Cache {
@@ -96,11 +111,14 @@ impl Cache {
         let new_boxes: Vec<(usize, Bounds)> = moves.iter().map(|m| (m.object, m.new_bounds.grown(margin))).collect();
         let mut stats = MoveStats { rays_total: self.hits.len(), ..Default::default() };
 
-        // Points on moved objects go with them.
-        for point in &mut self.points {
-            let object = scene.object_of(point.triangle);
-            if let Some(m) = moves.iter().rev().find(|m| m.object == object) {
-                move_point(point, &m.from, &m.to);
+        // Points on moved objects go with them: their rest-space sites carried to the new pose.
+        for k in 0..self.points.len() {
+            let object = scene.object_of(self.points[k].triangle);
+            if moved_object[object] {
+                let world = self.rest_site(scene, k).from_rest(scene);
+                let point = &mut self.points[k];
+                point.position = world.position.to_array();
+                point.normal = world.shading_normal.to_array();
                 stats.points_moved += 1;
             }
         }
@@ -113,73 +131,66 @@ impl Cache {
             .into_par_iter()
             .map(|k| {
                 let point = &cache.points[k];
-                let site = point_site(scene, point);
-                let rays = GatherRays::with_table(&site, &params.pattern, point.gather_seed, table.as_deref());
+                let site = cache.rest_site(scene, k);
+                let rays = GatherRays::leaving(scene, &site, &params.pattern, point.gather_seed, table.as_deref());
+                let object = rays.object();
                 let hits = &cache.hits[k * n..(k + 1) * n];
                 let chains = cache.chains_of(k as u32);
-                let on_moved = moved_object[scene.object_of(point.triangle)];
-                let reachable = on_moved || boxes.iter().any(|b| above_plane(b, site.position, site.geometric_normal));
                 let first_hit = (k * n) as u32;
                 let chained = |i: usize| chains.binary_search_by_key(&(first_hit + i as u32), |c| c.hit).is_ok();
-                let distance = |ray: &Ray, hit: &HitRecord| {
-                    if hit.is_miss() { f32::INFINITY } else { first_distance(scene, ray, hit) }
-                };
-                // Whether ray i must be traced again, and its first surface's distance if the
-                // test needed it (kept for R_k).
-                let stale = |i: usize, ray: &Ray| -> (bool, Option<f32>) {
+                if moved_object[object] {
+                    // Its rays are the same rays in its object's rest space, and so are their
+                    // hits on the object itself: known from the record where the object was
+                    // the ray's first surface, or from the memo; then only the rest of the
+                    // scene is traversed.
+                    let own = |i: usize| {
+                        let hit = &hits[i];
+                        if !chained(i) && !hit.is_miss() && scene.object_of(hit.triangle) == object {
+                            Some(Some(hit.triangle))
+                        } else {
+                            own_hint(cache.own_hit(k * n + i))
+                        }
+                    };
+                    return Some(regather_point(scene, bvh, hits, &rays, &params, first_hit, |i| {
+                        (true, own(i as usize))
+                    }));
+                }
+                let world_site = site.from_rest(scene);
+                let reachable = boxes.iter().any(|b| above_plane(b, world_site.position, world_site.geometric_normal));
+                if !reachable && chains.is_empty() && !(specular_misses && hits.iter().any(HitRecord::is_miss)) {
+                    return None;
+                }
+                // Whether ray i must be traced again.
+                let stale = |i: usize| -> bool {
                     let hit = &hits[i];
                     if chained(i) || (hit.is_miss() && specular_misses) {
-                        return (true, None);
+                        return true;
                     }
                     if !hit.is_miss() && moved_object[scene.object_of(hit.triangle)] {
-                        return (true, None);
+                        return true;
                     }
                     // Blocked now? Only rays whose line enters a moved object's new box can be.
+                    let ray = rays.world_ray(bvh, i as u32);
                     let mut end = None;
-                    let blocked = new_boxes.iter().any(|&(object, ref b)| {
-                        if slab_entry(b, ray).is_none() {
+                    new_boxes.iter().any(|&(object, ref b)| {
+                        if slab_entry(b, &ray).is_none() {
                             return false;
                         }
-                        let end = *end.get_or_insert_with(|| distance(ray, hit));
+                        let end = *end.get_or_insert_with(|| hit_t(scene, bvh, &rays, i as u32, hit));
                         // The closed segment: a new triangle exactly at the old hit's t may win
                         // the tie.
-                        let segment = Ray { t_max: end.next_up(), ..*ray };
+                        let segment = Ray { t_max: end.next_up(), ..ray };
                         bvh.occluded_by_object(object, &segment).unwrap_or(true)
-                    });
-                    (blocked, end)
+                    })
                 };
-                let fates: Vec<(bool, Option<f32>)> = if on_moved {
-                    vec![(true, None); n]
-                } else if !reachable && chains.is_empty() && !(specular_misses && hits.iter().any(HitRecord::is_miss)) {
-                    return None;
-                } else {
-                    (0..n).map(|i| stale(i, &rays.ray(bvh, i as u32))).collect()
-                };
-                if !fates.iter().any(|&(again, _)| again) {
+                let fates: Vec<bool> = (0..n).map(stale).collect();
+                if !fates.iter().any(|&again| again) {
                     return None;
                 }
-                let mut new_hits = Vec::with_capacity(n);
-                let mut new_chains = Vec::new();
-                let mut distances = Vec::with_capacity(n);
-                let mut retraced = 0;
-                for (i, &(again, end)) in fates.iter().enumerate() {
-                    if again {
-                        let traced = rays.trace(scene, bvh, i as u32);
-                        distances.push(traced.first_distance);
-                        new_hits.push(traced.hit);
-                        new_chains.extend(traced.chain.map(|c| ChainRecord { hit: first_hit + c.hit, ..c }));
-                        retraced += 1;
-                    } else {
-                        // Not a chain (those are re-traced): the record is its first surface.
-                        let hit = hits[i];
-                        distances.push(end.unwrap_or_else(|| distance(&rays.ray(bvh, i as u32), &hit)));
-                        new_hits.push(HitRecord { sample: HitRecord::MISS, ..hit });
-                    }
-                }
-                let harmonic_mean = harmonic_mean_distance(distances.iter().copied());
-                let feature = feature_length(scene, point.triangle, &new_hits, &distances, harmonic_mean);
-                let r0 = params.clamp.radius(harmonic_mean, feature).0;
-                Some(Regathered { hits: new_hits, chains: new_chains, r0, retraced })
+                Some(regather_point(scene, bvh, hits, &rays, &params, first_hit, |i| {
+                    let i = i as usize;
+                    (fates[i], own_hint(cache.own_hit(k * n + i)))
+                }))
             })
             .collect();
 
@@ -190,11 +201,15 @@ impl Cache {
                 None => chains.extend_from_slice(self.chains_of(k as u32)),
                 Some(new) => {
                     self.hits[k * n..(k + 1) * n].copy_from_slice(&new.hits);
+                    self.remember_own(k * n, &new.own);
                     chains.extend(new.chains);
                     self.points[k].r0 = new.r0;
                     stats.rays_retraced += new.retraced;
-                    let on_moved = moves.iter().any(|m| m.object == scene.object_of(self.points[k].triangle));
-                    stats.points_touched += !on_moved as usize;
+                    if moved_object[scene.object_of(self.points[k].triangle)] {
+                        stats.rays_own_known += new.own_known;
+                    } else {
+                        stats.points_touched += 1;
+                    }
                 }
             }
         }
@@ -247,21 +262,25 @@ impl Cache {
     /// and the index rebuilt: what [`Cache::follow_move`] must equal.
     pub fn regathered(&self, scene: &Scene, bvh: &Bvh) -> Cache {
         let params = self.placement_params();
-        let gathered: Vec<crate::gather::Gathered> = self
-            .points
-            .par_iter()
-            .map(|point| {
-                crate::gather::gather(scene, bvh, &point_site(scene, point), &params.pattern, point.gather_seed)
+        let gathered: Vec<crate::gather::Gathered> = (0..self.points.len())
+            .into_par_iter()
+            .map(|k| {
+                let seed = self.points[k].gather_seed;
+                crate::gather::gather_at_rest(scene, bvh, &self.rest_site(scene, k), &params.pattern, seed)
             })
             .collect();
         let mut cache = self.clone();
         cache.hits.clear();
         cache.chains.clear();
+        let mut own = Vec::with_capacity(self.hits.len());
         for (point, g) in cache.points.iter_mut().zip(gathered) {
             point.r0 = params.clamp.radius_of(&g);
             crate::placement::push_chains(&mut cache.chains, cache.hits.len() as u32, &g.chains);
             cache.hits.extend(g.hits);
+            own.extend(g.own);
         }
+        cache.own_hits = Vec::new();
+        cache.remember_own(0, &own);
         cache.rebuild_samples(scene);
         cache.rebuild_index(scene);
         cache
@@ -299,22 +318,67 @@ impl Cache {
 /// Stream of the surface samples where a move places new points.
 const DENSIFY_STREAM: u64 = 0x0064_656e_7369_6679; // "densify"
 
-/// Carries a cache point with its object from pose `from` to pose `to`.
-fn move_point(point: &mut CachePoint, from: &Pose, to: &Pose) {
-    let local = from.inverse_transform_point(point.position());
-    point.position = to.transform_point(local).to_array();
-    let normal = to.rotation * (from.rotation.inverse() * point.normal());
-    point.normal = normal.normalize_or_zero().to_array();
+/// A point's rays traced again where `again(i)` says so, each with its own-object hit if
+/// known ([`Bvh::closest_hit_leaving`]), the others kept from `old` (its hit records); R_k
+/// from the first surfaces.
+fn regather_point(
+    scene: &Scene,
+    bvh: &Bvh,
+    old: &[HitRecord],
+    rays: &GatherRays,
+    params: &crate::placement::PlacementParams,
+    first_hit: u32,
+    again: impl Fn(u32) -> (bool, Option<Option<u32>>),
+) -> Regathered {
+    let n = old.len();
+    let mut new = Regathered {
+        hits: Vec::with_capacity(n),
+        chains: Vec::new(),
+        own: Vec::with_capacity(n),
+        r0: 0.0,
+        retraced: 0,
+        own_known: 0,
+    };
+    let mut distances = Vec::with_capacity(n);
+    for (i, hit) in old.iter().enumerate() {
+        let (trace, own) = again(i as u32);
+        if trace {
+            let traced = rays.trace(scene, bvh, i as u32, own);
+            distances.push(traced.first_distance);
+            new.hits.push(traced.hit);
+            new.chains.extend(traced.chain.map(|c| ChainRecord { hit: first_hit + c.hit, ..c }));
+            new.own.push(own_code(traced.own));
+            new.retraced += 1;
+            new.own_known += own.is_some() as usize;
+        } else {
+            // Not a chain (those are re-traced): the record is its first surface.
+            distances.push(rays.world_distance(hit_t(scene, bvh, rays, i as u32, hit)));
+            new.hits.push(HitRecord { sample: HitRecord::MISS, ..*hit });
+            new.own.push(own_code(own));
+        }
+    }
+    let harmonic_mean = harmonic_mean_distance(distances.iter().copied());
+    let feature = feature_length(scene, rays.site_triangle(), &new.hits, &distances, harmonic_mean);
+    new.r0 = params.clamp.radius(harmonic_mean, feature).0;
+    new
 }
 
-/// The distance along `ray` to the recorded hit's triangle: the watertight test the BVH ran
-/// when it found it (the same ray, the same vertices: the same bits).
-fn first_distance(scene: &Scene, ray: &Ray, hit: &HitRecord) -> f32 {
-    intersect_triangle(scene, ray, hit.triangle).map_or(
-        // Not hit again (the triangle moved: such rays are re-traced before asking).
-        f32::INFINITY,
-        |h| h.t,
-    )
+/// The distance `t` along gather ray `i` of `rays` to the recorded hit's triangle: the
+/// watertight test the BVH ran when it found it (the same ray, the same vertices: the same
+/// bits) — in the rest space of the rays' own object for a hit on it, else in the world.
+/// Infinite for a miss, or a triangle not hit again (it moved: such rays are re-traced
+/// before asking).
+fn hit_t(scene: &Scene, bvh: &Bvh, rays: &GatherRays, i: u32, hit: &HitRecord) -> f32 {
+    if hit.is_miss() {
+        return f32::INFINITY;
+    }
+    let found = if scene.object_of(hit.triangle) == rays.object() {
+        let ray = rays.ray(bvh, i);
+        WatertightRay::new(&ray).intersect(&scene.rest_vertices(hit.triangle).map(Vec3A::from), ray.t_max).map(|h| h.0)
+    } else {
+        intersect_triangle(scene, &rays.world_ray(bvh, i), hit.triangle).map(|h| h.t)
+    };
+    found.unwrap_or(f32::INFINITY)
 }
 
 /// Whether any corner of the box lies on the front side of the plane through `p` with

@@ -217,6 +217,8 @@ pub struct PlacementCounts {
 pub struct Placement<'a> {
     pub params: PlacementParams,
     pub points: Vec<CachePoint>,
+    /// Their gather sites in their objects' rest spaces.
+    pub rest_sites: Vec<crate::RestSite>,
     pub hits: Vec<HitRecord>,
     /// The specular chains of the hits, sorted by hit index.
     pub chains: Vec<ChainRecord>,
@@ -239,6 +241,7 @@ impl<'a> Placement<'a> {
         Placement {
             params,
             points: Vec::new(),
+            rest_sites: Vec::new(),
             hits: Vec::new(),
             chains: Vec::new(),
             index,
@@ -293,17 +296,21 @@ impl<'a> Placement<'a> {
         self.counts.clamped_min += (clamped == Clamped::Min) as u64;
         self.counts.clamped_max += (clamped == Clamped::Max) as u64;
         let id = self.points.len() as u32;
+        // Where the point is: its rest-space site carried into the world (the candidate's
+        // site itself at rest).
+        let site = &gathered.site;
         let point = CachePoint {
-            position: candidate.site.position.to_array(),
-            normal: candidate.site.shading_normal.to_array(),
+            position: site.position.to_array(),
+            normal: site.shading_normal.to_array(),
             r0,
             gather_seed: candidate.seed,
-            triangle: candidate.site.triangle,
+            triangle: site.triangle,
         };
         self.points.push(point);
+        self.rest_sites.push(crate::RestSite::of(&gathered.rest_site));
         push_chains(&mut self.chains, self.hits.len() as u32, &gathered.chains);
         self.hits.extend(gathered.hits);
-        self.index.insert(id, candidate.site.position, self.params.a_render * r0);
+        self.index.insert(id, site.position, self.params.a_render * r0);
     }
 
     /// The scene this placement runs in.

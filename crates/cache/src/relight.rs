@@ -373,10 +373,11 @@ impl Lighting {
                     return (PointLighting { irradiance, ..Default::default() }, None);
                 }
                 let point = &cache.points()[k as usize];
-                let site = cache.site_of(scene, point);
-                let rays = GatherRays::with_table(&site, &pattern, point.gather_seed, table.as_deref());
-                let computed = (translational && known[k as usize].is_none())
-                    .then(|| first_surface_inv_distances(scene, hits, chains, first, site.position).into_boxed_slice());
+                let site = cache.rest_site(scene, k as usize);
+                let rays = GatherRays::leaving(scene, &site, &pattern, point.gather_seed, table.as_deref());
+                let computed = (translational && known[k as usize].is_none()).then(|| {
+                    first_surface_inv_distances(scene, hits, chains, first, point.position()).into_boxed_slice()
+                });
                 let inv_distances: &[f32] = match translational {
                     true => computed.as_deref().or(known[k as usize].as_deref()).unwrap_or_default(),
                     false => &[],

@@ -58,8 +58,11 @@ fn moves_equal_a_fresh_gather_bit_for_bit() {
     move_object(&mut scene, &mut bvh, &mut cache, back, turned);
     assert_same(&cache, &cache.regathered(&scene, &bvh), "back sphere turned");
 
-    move_object(&mut scene, &mut bvh, &mut cache, front, rest);
+    let stats = move_object(&mut scene, &mut bvh, &mut cache, front, rest);
     assert_same(&cache, &cache.regathered(&scene, &bvh), "front sphere back");
+    // The second move of the sphere knows every ray's hit on the sphere itself (none: it is
+    // convex) from the first: only the rest of the scene is traced for its points.
+    assert_eq!(stats.rays_own_known, stats.points_moved * params().gather_rays as usize, "{stats:?}");
     assert!(cache.n_points() >= original.n_points());
 }
 

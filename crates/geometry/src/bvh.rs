@@ -56,6 +56,15 @@ impl Ray {
     pub fn at(&self, t: f32) -> Vec3 {
         self.origin + self.direction * t
     }
+
+    /// The same ray in the space `pose` maps to, with the same `t` along it (the direction is
+    /// scaled with the pose, so it is unit only for a pose of scale 1).
+    #[inline]
+    pub fn transformed(&self, pose: &Pose) -> Ray {
+        // `+ 0.0` turns a −0 component into +0 (pitfall 2 in the module doc).
+        let direction = pose.rotation * self.direction * pose.scale + Vec3::ZERO;
+        Ray { origin: pose.transform_point(self.origin), direction, t_max: self.t_max }
+    }
 }
 
 /// The closest intersection of a ray with the scene.
@@ -69,6 +78,18 @@ pub struct Hit {
     pub b1: f32,
     /// Barycentric weight of vertex 2.
     pub b2: f32,
+}
+
+/// What [`Bvh::closest_hit_leaving`] found.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Leaving {
+    /// The closest hit (`t` along `ray`).
+    pub hit: Option<Hit>,
+    /// The ray in the world.
+    pub ray: Ray,
+    /// The leaving object's own closest hit, when the object has a BVH group of its own:
+    /// `Some(None)` if the ray never meets it.
+    pub own: Option<Option<TriangleId>>,
 }
 
 /// The build parameters relume uses: obvhs' `fast_build` with `search_depth_threshold = 0`
@@ -104,32 +125,34 @@ pub fn padded_aabb(vertices: &TriangleVertices, floor: f32) -> Aabb {
     Aabb::new(min - pad, max + pad)
 }
 
-/// The scene's BVH, in groups: at first one BVH over every triangle (a scene at rest pays
-/// nothing for being made of objects); an object that moves gets a BVH of its own, built once
-/// at the pose it moved to, and leaves the first group (its triangles there are skipped, not
-/// rebuilt, in a large scene; in a small one the first group is built again without it).
-/// With more than one group, a top-level BVH over the groups' boxes is rebuilt at
-/// every move ([`Bvh::set_pose`]): a move costs the top level only, plus one build of the
-/// object's BVH the first time it moves.
+/// The scene's BVH, in groups: at first one BVH over every triangle of the objects at rest
+/// (a scene at rest pays nothing for being made of objects); an object that is not at rest
+/// has a BVH of its own, built once over its triangles in its **rest space**
+/// ([`crate::Object::to_rest`]), and has left the first group (its triangles there are
+/// skipped, not rebuilt, in a large scene; in a small one the first group is built again
+/// without it). With more than one group, a top-level BVH over the groups' world boxes is
+/// rebuilt at every move ([`Bvh::set_pose`]): a move costs the top level only, plus one build
+/// of the object's BVH the first time it moves.
 ///
-/// After further moves a ray is carried into the space the object's BVH was built in for
-/// the node tests (the boxes are padded, so the transform's rounding cannot cull a hit) and
-/// the triangle test runs on the current world-space vertices, so every hit is the
-/// world-space watertight test's, bit for bit the one [`intersect_triangle`] and brute force
-/// find. Ties (two triangles at the same `t`) go to the lower triangle id, so a hit does not
-/// depend on the grouping or the order groups are visited in.
+/// **Which test decides a hit** (the same in [`intersect_triangle`] and brute force): the
+/// watertight test of the ray on a triangle's world vertices while its object is at rest,
+/// else of the ray carried into the object's rest space on its rest-space vertices. So the
+/// hits of a ray on a moved object's own surface, asked in its rest space, do not change when
+/// it moves again, bit for bit ([`Bvh::closest_hit_leaving`]: what lets a cache keep the
+/// gather rays a moved object's points cast at itself). Ties (two triangles at the same `t`)
+/// go to the lower triangle id, so a hit does not depend on the grouping or the order groups
+/// are visited in.
 pub struct Bvh {
     groups: Vec<Group>,
     /// Each object's group (0: the first).
     group_of: Vec<u32>,
-    /// The pose each object's group was built at.
-    built_at: Vec<Pose>,
     /// Per primitive of group 0: whether its object has left the group (empty while none has).
     left_first_group: Vec<bool>,
     /// Over the groups' current world boxes; empty with one group.
     top: CwBvh,
-    /// World-space vertices of each BVH primitive, group by group, each in BVH leaf order
-    /// (so a leaf's triangles are adjacent in memory).
+    /// Vertices of each BVH primitive in its group's space (world for the first group, the
+    /// object's rest space for the others), group by group, each in BVH leaf order (so a
+    /// leaf's triangles are adjacent in memory).
     triangles: Vec<TriangleVertices>,
     /// BVH primitive → scene triangle id.
     ids: Vec<TriangleId>,
@@ -145,7 +168,7 @@ struct Group {
     cwbvh: CwBvh,
     /// Its primitives' first index in [`Bvh::triangles`].
     first: u32,
-    /// Current world → the world the group was built in, `None` while they are the same.
+    /// World → the group's space (its object's rest space), `None` while they are the same.
     to_built: Option<Pose>,
     /// World box of its triangles (those still in it).
     bounds: Bounds,
@@ -184,7 +207,6 @@ impl Bvh {
         let mut bvh = Bvh {
             groups: Vec::new(),
             group_of: vec![0; scene.objects().len()],
-            built_at: scene.poses(),
             left_first_group: Vec::new(),
             top: CwBvh::default(),
             triangles: Vec::new(),
@@ -193,24 +215,42 @@ impl Bvh {
             rebuild_up_to: REBUILD_FIRST_GROUP_UP_TO,
             build_time: Duration::default(),
         };
-        bvh.add_group(scene, 0..scene.n_triangles() as u32, params, pad);
+        let objects = scene.objects();
+        let resting: Vec<TriangleId> =
+            objects.iter().filter(|o| o.at_rest()).flat_map(|o| o.triangles.clone()).collect();
+        bvh.add_group(scene, &resting, None, objects.iter().filter(|o| o.at_rest()).map(|o| o.bounds), params, pad);
+        // Objects away from their rest pose get a group of their own at once.
+        for (i, o) in objects.iter().enumerate().filter(|(_, o)| !o.at_rest()) {
+            bvh.group_of[i] = bvh.groups.len() as u32;
+            let triangles: Vec<TriangleId> = o.triangles.clone().collect();
+            bvh.add_group(scene, &triangles, o.to_rest(), [o.bounds], params, pad);
+        }
+        bvh.build_top();
         bvh.build_time = start.elapsed();
         bvh
     }
 
-    /// A group over `triangles` at their current world positions.
-    fn add_group(&mut self, scene: &Scene, triangles: std::ops::Range<u32>, params: BvhBuildParams, pad: bool) {
-        let triangles: Vec<TriangleId> = triangles.collect();
-        let (cwbvh, ids, vertices) = self.group_bvh(scene, &triangles, params, pad);
+    /// A group over `triangles` in their objects' rest space (the world while they are at
+    /// rest), `to_built` carrying the world there, `bounds` the world boxes of its objects.
+    fn add_group(
+        &mut self,
+        scene: &Scene,
+        triangles: &[TriangleId],
+        to_built: Option<Pose>,
+        bounds: impl IntoIterator<Item = Bounds>,
+        params: BvhBuildParams,
+        pad: bool,
+    ) {
+        let (cwbvh, ids, vertices) = self.group_bvh(scene, triangles, params, pad);
         let first = self.triangles.len() as u32;
-        let bounds = Bounds::from_points(vertices.iter().flatten().map(|&v| Vec3::from(v)));
+        let bounds = bounds.into_iter().fold(Bounds::EMPTY, |b, o| b.union(&o));
         self.ids.extend(ids);
         self.triangles.extend(vertices);
-        self.groups.push(Group { cwbvh, first, to_built: None, bounds });
+        self.groups.push(Group { cwbvh, first, to_built, bounds });
     }
 
-    /// A BVH over scene triangles `triangles` at their current world positions, with their
-    /// ids and vertices in its leaf order.
+    /// A BVH over scene triangles `triangles` in their rest space, with their ids and
+    /// vertices in its leaf order.
     fn group_bvh(
         &self,
         scene: &Scene,
@@ -218,7 +258,8 @@ impl Bvh {
         params: BvhBuildParams,
         pad: bool,
     ) -> (CwBvh, Vec<TriangleId>, Vec<TriangleVertices>) {
-        let vertices: Vec<TriangleVertices> = triangles.iter().map(|&t| scene.vertices(t).map(Vec3A::from)).collect();
+        let vertices: Vec<TriangleVertices> =
+            triangles.iter().map(|&t| scene.rest_vertices(t).map(Vec3A::from)).collect();
         let boxes: Vec<PaddedBox> = vertices
             .iter()
             .map(|v| PaddedBox(if pad { padded_aabb(v, self.offset_floor * 0.25) } else { Aabb::from_points(v) }))
@@ -251,25 +292,20 @@ impl Bvh {
     }
 
     /// Follows a pose change of `object` in `scene` (already made there). The first time an
-    /// object moves it gets a group of its own (built at its new pose) and leaves the first
-    /// group; later, its group's world-space triangles are copied from the scene. The top
-    /// level is rebuilt either way.
+    /// object moves it gets a group of its own (built in its rest space) and leaves the first
+    /// group; later only the transform into its rest space changes. The top level is rebuilt
+    /// either way.
     pub fn set_pose(&mut self, scene: &Scene, object: usize) {
         let start = std::time::Instant::now();
         let o = &scene.objects()[object];
         if self.group_of[object] == 0 {
             self.group_of[object] = self.groups.len() as u32;
-            self.built_at[object] = o.pose;
-            self.add_group(scene, o.triangles.clone(), build_params(), true);
+            let triangles: Vec<TriangleId> = o.triangles.clone().collect();
+            self.add_group(scene, &triangles, o.to_rest(), [o.bounds], build_params(), true);
             self.leave_first_group(scene, object);
         } else {
             let group = &mut self.groups[self.group_of[object] as usize];
-            let range = group.first as usize..group.first as usize + group.cwbvh.primitive_indices.len();
-            for (vertices, &t) in self.triangles[range.clone()].iter_mut().zip(&self.ids[range]) {
-                *vertices = scene.vertices(t).map(Vec3A::from);
-            }
-            let built_at = self.built_at[object];
-            group.to_built = (o.pose != built_at).then(|| built_at.after(&o.pose.inverse()));
+            group.to_built = o.to_rest();
             group.bounds = o.bounds;
         }
         self.build_top();
@@ -318,16 +354,24 @@ impl Bvh {
     }
 
     /// The ray as obvhs traverses it: started [`TRAVERSAL_BACKOFF`] behind the real origin
-    /// (pitfall 5 in the module doc), in the space the group was built in.
+    /// (pitfall 5 in the module doc).
     #[inline]
-    fn obvhs_ray(ray: &Ray, to_built: Option<&Pose>, t_max: f32) -> obvhs::ray::Ray {
+    fn obvhs_ray(ray: &Ray, t_max: f32) -> obvhs::ray::Ray {
         let origin = ray.origin - ray.direction * TRAVERSAL_BACKOFF;
-        let (origin, direction) = match to_built {
-            None => (origin, ray.direction),
-            // `+ 0.0` turns a −0 component into +0 (pitfall 2 in the module doc).
-            Some(p) => (p.transform_point(origin), p.rotation * ray.direction * p.scale + Vec3::ZERO),
-        };
-        obvhs::ray::Ray::new(origin.into(), direction.into(), 0.0, t_max + TRAVERSAL_BACKOFF)
+        obvhs::ray::Ray::new(origin.into(), ray.direction.into(), 0.0, t_max + TRAVERSAL_BACKOFF)
+    }
+
+    /// The world ray `ray` in group `g`'s space, with its triangle test (`test`, the world
+    /// ray's, is reused when the spaces are the same).
+    #[inline]
+    fn in_group(&self, g: usize, ray: &Ray, test: &WatertightRay) -> (Ray, WatertightRay) {
+        match &self.groups[g].to_built {
+            None => (*ray, *test),
+            Some(p) => {
+                let local = ray.transformed(p);
+                (local, WatertightRay::new(&local))
+            }
+        }
     }
 
     /// Wall-clock time the last build or [`Bvh::set_pose`] took.
@@ -369,7 +413,7 @@ impl Bvh {
         }
         let mut occluded = false;
         let mut inner = 0u32;
-        visits += traverse::<COUNT>(&self.top, Bvh::obvhs_ray(ray, None, ray.t_max), |group, _| {
+        visits += traverse::<COUNT>(&self.top, Bvh::obvhs_ray(ray, ray.t_max), |group, _| {
             occluded = self.group_occluded::<COUNT>(self.top.primitive_indices[group] as usize, ray, &test, &mut inner);
             if occluded { Visit::Stop } else { Visit::Continue }
         });
@@ -389,13 +433,14 @@ impl Bvh {
         if g == 0 { &self.left_first_group } else { &[] }
     }
 
+    /// Whether world ray `ray` (with its test `test`) meets a triangle of group `g`.
     fn group_occluded<const COUNT: bool>(&self, g: usize, ray: &Ray, test: &WatertightRay, visits: &mut u32) -> bool {
         let group = &self.groups[g];
-        let bvh_ray = Bvh::obvhs_ray(ray, group.to_built.as_ref(), ray.t_max);
+        let (ray, test) = self.in_group(g, ray, test);
         let triangles = &self.triangles[group.first as usize..];
         let left = self.left(g);
         let mut occluded = false;
-        *visits += traverse::<COUNT>(&group.cwbvh, bvh_ray, |primitive, _| {
+        *visits += traverse::<COUNT>(&group.cwbvh, Bvh::obvhs_ray(&ray, ray.t_max), |primitive, _| {
             if !left.is_empty() && left[primitive] {
                 return Visit::Continue;
             }
@@ -406,30 +451,53 @@ impl Bvh {
     }
 
     fn traverse_closest<const COUNT: bool>(&self, ray: &Ray) -> (Option<Hit>, u32) {
-        let test = WatertightRay::new(ray);
         let mut best: Best = None;
-        let mut visits = 0u32;
-        if self.groups.len() == 1 {
-            self.group_closest::<COUNT>(0, ray, &test, &mut best, &mut visits);
-        } else {
-            let mut inner = 0u32;
-            visits += traverse::<COUNT>(&self.top, Bvh::obvhs_ray(ray, None, ray.t_max), |group, t_max| {
-                let group = self.top.primitive_indices[group] as usize;
-                if self.group_closest::<COUNT>(group, ray, &test, &mut best, &mut inner)
-                    && let Some((t, ..)) = best
-                {
-                    *t_max = t + TRAVERSAL_BACKOFF;
-                }
-                Visit::Continue
-            });
-            visits += inner;
-        }
-        let hit = best.map(|(t, triangle, b1, b2)| Hit { triangle, t, b1, b2 });
-        (hit, visits)
+        let visits = self.closest_over_groups::<COUNT>(ray, &mut best, usize::MAX);
+        (best.map(|(t, triangle, b1, b2)| Hit { triangle, t, b1, b2 }), visits)
     }
 
-    /// Updates `best` with group `g`'s hits; whether it found a closer one.
+    /// Lowers `best` to the closest hit of world ray `ray` in every group but `skip`; the
+    /// nodes visited.
+    fn closest_over_groups<const COUNT: bool>(&self, ray: &Ray, best: &mut Best, skip: usize) -> u32 {
+        let test = WatertightRay::new(ray);
+        let mut visits = 0u32;
+        if self.groups.len() == 1 {
+            if skip != 0 {
+                self.group_closest::<COUNT>(0, ray, &test, best, &mut visits);
+            }
+            return visits;
+        }
+        let mut inner = 0u32;
+        let t_top = best.map_or(ray.t_max, |b| b.0);
+        visits += traverse::<COUNT>(&self.top, Bvh::obvhs_ray(ray, t_top), |group, t_max| {
+            let group = self.top.primitive_indices[group] as usize;
+            if group != skip
+                && self.group_closest::<COUNT>(group, ray, &test, best, &mut inner)
+                && let Some((t, ..)) = *best
+            {
+                *t_max = t + TRAVERSAL_BACKOFF;
+            }
+            Visit::Continue
+        });
+        visits + inner
+    }
+
+    /// Updates `best` with the hits of world ray `ray` (its test `test`) in group `g`;
+    /// whether it found a closer one.
     fn group_closest<const COUNT: bool>(
+        &self,
+        g: usize,
+        ray: &Ray,
+        test: &WatertightRay,
+        best: &mut Best,
+        visits: &mut u32,
+    ) -> bool {
+        let (ray, test) = self.in_group(g, ray, test);
+        self.group_closest_in::<COUNT>(g, &ray, &test, best, visits)
+    }
+
+    /// [`Bvh::group_closest`] for a ray already in the group's space.
+    fn group_closest_in<const COUNT: bool>(
         &self,
         g: usize,
         ray: &Ray,
@@ -439,12 +507,11 @@ impl Bvh {
     ) -> bool {
         let group = &self.groups[g];
         let t_best = best.map_or(ray.t_max, |b| b.0);
-        let bvh_ray = Bvh::obvhs_ray(ray, group.to_built.as_ref(), t_best);
         let triangles = &self.triangles[group.first as usize..];
         let ids = &self.ids[group.first as usize..];
         let left = self.left(g);
         let mut found = false;
-        *visits += traverse::<COUNT>(&group.cwbvh, bvh_ray, |primitive, t_max| {
+        *visits += traverse::<COUNT>(&group.cwbvh, Bvh::obvhs_ray(ray, t_best), |primitive, t_max| {
             if !left.is_empty() && left[primitive] {
                 return Visit::Continue;
             }
@@ -465,6 +532,50 @@ impl Bvh {
             Visit::Continue
         });
         found
+    }
+
+    /// The closest hit of a ray leaving a surface of `object`, given in the object's rest
+    /// space (`ray`; a cache's gather sites are kept there): the object's own triangles are
+    /// tested with `ray` itself, everything else with `ray` carried into the world. The
+    /// result is the object's own closest hit and the rest of the scene's, the nearer (ties
+    /// to the lower triangle id) — the same as [`Bvh::closest_hit`] of the world ray for an
+    /// object in the first group, and independent of where the object is for its own part.
+    ///
+    /// `own` is that own part when the caller knows it (`Some(None)`: the ray never meets
+    /// the object; `Some(Some(t))`: its closest own hit is on triangle `t`), so that only
+    /// the rest of the scene is traversed. The result says what the own part was, when the
+    /// object has a group of its own (`None` in the first group, where it is not separated).
+    pub fn closest_hit_leaving(
+        &self,
+        scene: &Scene,
+        object: usize,
+        ray: &Ray,
+        own: Option<Option<TriangleId>>,
+    ) -> Leaving {
+        let o = &scene.objects()[object];
+        let world = o.from_rest().map_or(*ray, |p| ray.transformed(&p));
+        let g = self.group_of[object] as usize;
+        if g == 0 {
+            return Leaving { hit: self.closest_hit(&world), ray: world, own: None };
+        }
+        let test = WatertightRay::new(ray);
+        let known = |t: TriangleId| {
+            let vertices = scene.rest_vertices(t).map(Vec3A::from);
+            test.intersect(&vertices, ray.t_max).map(|(d, b1, b2)| (d, t, b1, b2))
+        };
+        let own_hit: Best = match own {
+            Some(None) => None,
+            Some(Some(t)) if let Some(hit) = known(t) => Some(hit),
+            _ => {
+                let mut best = None;
+                self.group_closest_in::<false>(g, ray, &test, &mut best, &mut 0);
+                best
+            }
+        };
+        let mut best = own_hit;
+        self.closest_over_groups::<false>(&world, &mut best, g);
+        let hit = |b: Best| b.map(|(t, triangle, b1, b2)| Hit { triangle, t, b1, b2 });
+        Leaving { hit: hit(best), ray: world, own: Some(hit(own_hit).map(|h| h.triangle)) }
     }
 
     /// The distance a ray origin is pushed off a surface at `position`: 32 ulps of the
@@ -663,23 +774,30 @@ impl WatertightRay {
     }
 }
 
-/// The hit of `ray` on scene triangle `triangle` alone (the watertight test the BVH uses),
-/// with `0 < t < ray.t_max`.
+/// The hit of `ray` on scene triangle `triangle` alone (the watertight test the BVH uses,
+/// in the triangle's object's rest space when it is not at rest), with `0 < t < ray.t_max`.
 #[inline]
 pub fn intersect_triangle(scene: &Scene, ray: &Ray, triangle: TriangleId) -> Option<Hit> {
-    let vertices = scene.vertices(triangle).map(Vec3A::from);
-    WatertightRay::new(ray).intersect(&vertices, ray.t_max).map(|(t, b1, b2)| Hit { triangle, t, b1, b2 })
+    let (ray, vertices) = match scene.objects()[scene.object_of(triangle)].to_rest() {
+        None => (*ray, scene.vertices(triangle)),
+        Some(p) => (ray.transformed(&p), scene.rest_vertices(triangle)),
+    };
+    WatertightRay::new(&ray).intersect(&vertices.map(Vec3A::from), ray.t_max).map(|(t, b1, b2)| Hit {
+        triangle,
+        t,
+        b1,
+        b2,
+    })
 }
 
 /// Brute force over all triangles: the reference the BVH is tested against.
 pub fn brute_force_closest_hit(scene: &Scene, ray: &Ray) -> Option<Hit> {
-    let test = WatertightRay::new(ray);
     let mut best: Option<Hit> = None;
     for t in 0..scene.n_triangles() as u32 {
-        let vertices = scene.vertices(t).map(Vec3A::from);
-        let t_max = best.map_or(ray.t_max, |h| h.t);
-        if let Some((distance, b1, b2)) = test.intersect(&vertices, t_max) {
-            best = Some(Hit { triangle: t, t: distance, b1, b2 });
+        if let Some(hit) = intersect_triangle(scene, ray, t)
+            && best.is_none_or(|b| hit.t < b.t)
+        {
+            best = Some(hit);
         }
     }
     best
@@ -806,6 +924,63 @@ mod tests {
                     prop_assert_eq!(a, b);
                     let short = Ray::new(origin, ray.direction, rng.next_f32() * 2.0);
                     prop_assert_eq!(bvh.occluded(&short), brute_force_closest_hit(&scene, &short).is_some());
+                }
+            }
+        }
+
+        /// A ray leaving a moved object, given in its rest space: its own triangles tested
+        /// with that ray, the others with it carried into the world, as brute force does;
+        /// the same whether the own part is found, or given as known.
+        #[test]
+        fn leaving_rays_hit_as_brute_force(seed in any::<u64>(), n in 1usize..120, k in 1usize..5) {
+            let mut scene = posed_soup(seed, n, k);
+            let mut bvh = Bvh::build(&scene);
+            let mut rng = Rng::for_index(seed, 11);
+            let objects = scene.objects().len();
+            for _ in 0..2 {
+                let o = (rng.next_f32() * objects as f32) as usize % objects;
+                let pose = Pose::new(
+                    (Vec3::new(rng.next_f32(), rng.next_f32(), rng.next_f32()) - 0.5) * 0.8,
+                    glam::Quat::from_rotation_x(rng.next_f32() * 3.0),
+                    if rng.next_f32() < 0.5 { 1.0 } else { 0.5 + rng.next_f32() },
+                ).unwrap();
+                scene.set_pose(o, pose).unwrap();
+                bvh.set_pose(&scene, o);
+                for _ in 0..100 {
+                    let object = (rng.next_f32() * objects as f32) as usize % objects;
+                    let origin = Vec3::new(rng.next_f32(), rng.next_f32(), rng.next_f32()) * 3.0 - 1.5;
+                    let ray = Ray::new(origin, uniform_sphere(rng.next_vec2()), f32::INFINITY);
+                    let o = &scene.objects()[object];
+                    let world = o.from_rest().map_or(ray, |p| ray.transformed(&p));
+                    let test = WatertightRay::new(&ray);
+                    let mut own: Option<Hit> = None;
+                    let mut best: Option<Hit> = None;
+                    for t in 0..scene.n_triangles() as u32 {
+                        let hit = if o.triangles.contains(&t) && !o.at_rest() {
+                            let v = scene.rest_vertices(t).map(Vec3A::from);
+                            test.intersect(&v, ray.t_max).map(|(d, b1, b2)| Hit { triangle: t, t: d, b1, b2 })
+                        } else {
+                            intersect_triangle(&scene, &world, t)
+                        };
+                        if let Some(h) = hit {
+                            if o.triangles.contains(&t) && own.is_none_or(|b| h.t < b.t) {
+                                own = Some(h);
+                            }
+                            if best.is_none_or(|b| h.t < b.t) {
+                                best = Some(h);
+                            }
+                        }
+                    }
+                    let found = bvh.closest_hit_leaving(&scene, object, &ray, None);
+                    prop_assert_eq!(found.hit, best);
+                    prop_assert_eq!(found.ray, world);
+                    if let Some(reported) = found.own {
+                        prop_assert_eq!(reported, own.map(|h| h.triangle));
+                        let hinted = bvh.closest_hit_leaving(&scene, object, &ray, Some(reported));
+                        prop_assert_eq!(hinted.hit, best);
+                    } else {
+                        prop_assert!(o.at_rest());
+                    }
                 }
             }
         }

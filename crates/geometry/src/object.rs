@@ -158,6 +158,24 @@ impl Object {
     pub fn size(&self) -> f32 {
         self.local_bounds.extent() * self.pose.scale
     }
+
+    /// Whether it is at its rest pose: its world space is then its rest space, bit for bit.
+    pub fn at_rest(&self) -> bool {
+        self.pose == self.rest
+    }
+
+    /// World → its **rest space** (the world as it was at its rest pose), `None` at rest. A
+    /// moved object's triangles are tested against rays carried into its rest space, and a
+    /// cache keeps its points' gather sites there, so what an object's own surface does to
+    /// the rays leaving it does not change when it moves ([`crate::Bvh`]).
+    pub fn to_rest(&self) -> Option<Pose> {
+        (!self.at_rest()).then(|| self.rest.after(&self.pose.inverse()))
+    }
+
+    /// Its rest space → world, `None` at rest.
+    pub fn from_rest(&self) -> Option<Pose> {
+        (!self.at_rest()).then(|| self.pose.after(&self.rest.inverse()))
+    }
 }
 
 #[cfg(test)]

@@ -1020,6 +1020,23 @@ impl Scene {
         self.triangles[t as usize].map(|i| self.positions[i as usize])
     }
 
+    /// Triangle `t`'s vertices in its object's rest space ([`Object::to_rest`]): the world
+    /// vertices while the object is at rest, bit for bit (both are the rest pose applied to
+    /// the object-space vertices).
+    pub fn rest_vertices(&self, t: TriangleId) -> [Vec3; 3] {
+        let rest = self.objects[self.object_of(t)].rest;
+        self.triangles[t as usize].map(|i| rest.transform_point(self.local_positions[i as usize]))
+    }
+
+    /// The geometric normal of triangle `t` in its object's rest space (the world one at rest).
+    pub fn rest_geometric_normal(&self, t: TriangleId) -> Vec3 {
+        if self.objects[self.object_of(t)].at_rest() {
+            return self.geometric_normal(t);
+        }
+        let [a, b, c] = self.rest_vertices(t);
+        (b - a).cross(c - a).normalize_or_zero()
+    }
+
     pub fn triangle_area(&self, t: TriangleId) -> f32 {
         let [a, b, c] = self.vertices(t);
         0.5 * (b - a).cross(c - a).length()

@@ -187,6 +187,9 @@ pub struct FrameStats {
 pub struct MoveReport {
     /// Gather rays traced again, of all the cache's.
     pub rays_retraced: usize,
+    /// Of those, rays of moved points traced past their own object only (its hit on them
+    /// known, [`cache::MoveStats::rays_own_known`]).
+    pub rays_own_known: usize,
     pub rays_total: usize,
     /// Cache points on moved objects, carried and gathered again.
     pub points_moved: usize,
@@ -593,6 +596,7 @@ impl Renderer {
         if !moves.is_empty() {
             let stats = self.cache.follow_move(&self.scene, &self.bvh, &moves);
             report.rays_retraced = stats.rays_retraced;
+            report.rays_own_known = stats.rays_own_known;
             report.rays_total = stats.rays_total;
             report.points_moved = stats.points_moved;
             report.points_touched = stats.points_touched;

@@ -246,6 +246,10 @@ pub struct Renderer {
     current: Option<Current>,
     /// The last move, until the frame after it reports it.
     moved: Option<MoveReport>,
+    /// The camera of the frame before the last move and the cache points it used: the frame
+    /// after the move relights them up front when its camera is the same (most are still
+    /// what the view uses), as after a light change.
+    used_before_move: Option<(Camera, Vec<u32>)>,
     image: Image,
     frame: usize,
 }
@@ -540,7 +544,19 @@ impl Renderer {
         let lighting = new_lighting(&cache, &settings);
         let area_lights = AreaLights::new(&scene);
         let image = Image::new(settings.width, settings.height);
-        Ok(Renderer { scene, bvh, cache, lighting, settings, area_lights, current: None, moved: None, image, frame: 0 })
+        Ok(Renderer {
+            scene,
+            bvh,
+            cache,
+            lighting,
+            settings,
+            area_lights,
+            current: None,
+            moved: None,
+            used_before_move: None,
+            image,
+            frame: 0,
+        })
     }
 
     pub fn scene(&self) -> &Scene {
@@ -608,8 +624,10 @@ impl Renderer {
                 self.area_lights = AreaLights::new(&self.scene);
             }
             // Everything seen, lit and carried over is of the old scene: the next frame is made
-            // as a first one.
-            self.current = None;
+            // as a first one (the points its view used are kept as a guess of what it uses).
+            if let Some(c) = self.current.take() {
+                self.used_before_move = Some((c.view.gbuffer.camera, c.last_used));
+            }
             report.update_ms = start.elapsed().as_secs_f64() * 1e3;
             self.moved = Some(report);
         }
@@ -625,6 +643,8 @@ impl Renderer {
         let camera_changed = self.current.as_ref().is_none_or(|c| c.view.gbuffer.camera != *camera);
         let lights_changed = self.current.as_ref().is_none_or(|c| c.lit.lights != *lights);
         stats.moved = self.moved.take();
+        let used_before_move =
+            self.used_before_move.take().filter(|(seen_from, _)| seen_from == camera).map(|(_, used)| used);
         stats.change = Some(match (self.current.is_none(), camera_changed, lights_changed) {
             _ if stats.moved.is_some() => Change::Objects,
             (true, _, _) => Change::First,
@@ -739,7 +759,9 @@ impl Renderer {
         };
         stats.direct_ms = t.elapsed().as_secs_f64() * 1e3;
 
-        // The points the same view used before are relit up front after a light change.
+        // The points the same view used before are relit up front after a light change or a
+        // move.
+        let same_view_used = same_view_used.or(used_before_move);
         let (indirect, last_used, indirect_irradiance) =
             self.indirect(&lit, same_view_used.as_deref(), gbuffer, carried, &mut stats);
         if let Some(c) = carried {

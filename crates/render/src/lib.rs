@@ -250,6 +250,8 @@ pub struct Renderer {
     /// after the move relights them up front when its camera is the same (most are still
     /// what the view uses), as after a light change.
     used_before_move: Option<(Camera, Vec<u32>)>,
+    /// Which pixels a camera move's area-light pass samples ([`shadow::MovingPattern`]).
+    moving_pattern: shadow::MovingPattern,
     image: Image,
     frame: usize,
 }
@@ -544,6 +546,8 @@ impl Renderer {
         let lighting = new_lighting(&cache, &settings);
         let area_lights = AreaLights::new(&scene);
         let image = Image::new(settings.width, settings.height);
+        let (width, height) = (settings.width as usize, settings.height as usize);
+        let moving_pattern = shadow::MovingPattern::new(width, height, settings.moving_shadow_block as usize);
         Ok(Renderer {
             scene,
             bvh,
@@ -554,6 +558,7 @@ impl Renderer {
             current: None,
             moved: None,
             used_before_move: None,
+            moving_pattern,
             image,
             frame: 0,
         })
@@ -817,10 +822,16 @@ impl Renderer {
             (area.shadow_sums, area.shadow_samples) =
                 shadow::reproject(&old_area.shadow_sums, matches, &view.gbuffer, self.settings.shadow_history);
         }
-        let block = self.settings.moving_shadow_block as usize;
-        let width = view.gbuffer.width as usize;
+        let (block, width) = (self.settings.moving_shadow_block as usize, view.gbuffer.width as usize);
+        let height = view.gbuffer.height as usize;
+        let pattern = &self.moving_pattern;
+        let pattern = if pattern.fits(width, height, block) {
+            std::borrow::Cow::Borrowed(pattern)
+        } else {
+            std::borrow::Cow::Owned(shadow::MovingPattern::new(width, height, block))
+        };
         let (history, frame, carried_sums) = (self.settings.shadow_history, self.frame as u64, &area.shadow_sums);
-        let sampled = |i| shadow::samples_in_moving_pass(i, width, block, carried_sums[i].count, history, frame);
+        let sampled = |i| pattern.sampled(i, carried_sums[i].count, history, frame);
         let pass = self.area_pass(&view.gbuffer, &area.shadow_sums, sampled, carried, None).expect("not cancellable");
         // The share of pixels the pass sampled.
         let spp = (0..n).into_par_iter().filter(|&i| sampled(i)).count() as f32 / n.max(1) as f32;

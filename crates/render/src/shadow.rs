@@ -78,6 +78,41 @@ pub fn samples_in_moving_pass(
 /// See [`samples_in_moving_pass`].
 pub const REFRESH_FRAMES: u64 = 4;
 
+/// [`samples_in_moving_pass`] for every pixel of an image, with the block pattern worked out
+/// once: a camera move asks it of every pixel, and the pattern's hash and divisions would
+/// cost it several milliseconds a frame.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct MovingPattern {
+    /// Per pixel, its block's index if it is its block's chosen pixel, else `u32::MAX`.
+    chosen: Vec<u32>,
+    width: usize,
+    block: usize,
+}
+
+impl MovingPattern {
+    pub fn new(width: usize, height: usize, block: usize) -> MovingPattern {
+        let chosen = (0..width * height)
+            .into_par_iter()
+            .map(
+                |p| if samples_in_block_pass(p, width, block) { block_index(p, width, block) as u32 } else { u32::MAX },
+            )
+            .collect();
+        MovingPattern { chosen, width, block }
+    }
+
+    /// Whether it was made for this image and block.
+    pub fn fits(&self, width: usize, height: usize, block: usize) -> bool {
+        self.chosen.len() == width * height && self.width == width && self.block == block
+    }
+
+    /// [`samples_in_moving_pass`]`(pixel, width, block, carried, history, frame)`.
+    #[inline]
+    pub fn sampled(&self, pixel: usize, carried: u32, history: u32, frame: u64) -> bool {
+        let block = self.chosen[pixel];
+        block != u32::MAX && (2 * carried < history.max(1) || (block as u64 + frame).is_multiple_of(REFRESH_FRAMES))
+    }
+}
+
 /// Stream of the per-pixel sample rotations.
 const ROTATION_STREAM: u64 = 0x5ad0_7e57;
 
@@ -401,6 +436,13 @@ mod tests {
         }
         assert!(chosen.iter().all(|&p| refreshed[p] == 1), "every block once in REFRESH_FRAMES frames");
         assert!((0..width * height).all(|p| chosen.contains(&p) || !samples_in_moving_pass(p, width, block, 0, 16, 0)));
+
+        // The precomputed pattern answers the same.
+        let pattern = MovingPattern::new(width, height, block);
+        for (carried, history, frame) in [(7, 16, 0), (16, 16, 1), (16, 16, 2), (0, 0, 3), (3, 4, 5)] {
+            assert!((0..width * height).all(|p| pattern.sampled(p, carried, history, frame)
+                == samples_in_moving_pass(p, width, block, carried, history, frame)));
+        }
     }
 
     /// Filtering only near shadowed samples gives the ratio of filtering everywhere, bit for

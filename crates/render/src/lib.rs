@@ -526,6 +526,35 @@ pub(crate) fn fill_tiled_with<T: Send, S: Send>(
         .collect()
 }
 
+/// [`fill_tiled`] over the tiles `tile_needed(tile)` (tiles numbered row-major, [`TILE`]
+/// pixels square) only: the other tiles keep what `out` holds. `false` when cancelled.
+pub(crate) fn fill_tiles_where<T: Send>(
+    out: &mut [T],
+    width: usize,
+    cancel: Option<&AtomicBool>,
+    tile_needed: impl Fn(usize) -> bool + Sync,
+    f: impl Fn(usize) -> T + Sync,
+) -> bool {
+    let tiles_x = width.div_ceil(TILE);
+    out.par_chunks_mut(width * TILE).enumerate().all(|(band, rows)| {
+        if cancel.is_some_and(|c| c.load(Ordering::Relaxed)) {
+            return false;
+        }
+        let first = band * TILE * width;
+        for (tx, x0) in (0..width).step_by(TILE).enumerate() {
+            if !tile_needed(band * tiles_x + tx) {
+                continue;
+            }
+            for y in 0..rows.len() / width {
+                for x in x0..(x0 + TILE).min(width) {
+                    rows[y * width + x] = f(first + y * width + x);
+                }
+            }
+        }
+        true
+    })
+}
+
 /// A lighting of `cache` with nothing computed yet, as `settings` ask.
 fn new_lighting(cache: &Cache, settings: &RenderSettings) -> Lighting {
     let mut lighting = Lighting::new(cache);

@@ -283,48 +283,102 @@ fn filter_ratio(
     // every S and U with the same weights in the same order, so S = U holds bit for bit in
     // the sums (and all-zero sums give 1 as well). The column pass runs only where a shadowed
     // sample lies within the radius in both directions, the row pass where such a pixel can
-    // read it.
+    // read it; whole tiles with no shadowed sample within reach are not visited at all (most
+    // of an image: the passes would only copy its sums).
     let shadowed = SummedArea::new(width, height, |i| !skip_lit || sums[i].shadowed != sums[i].unshadowed);
     let reach = MAX_RADIUS;
     let needed = |i: usize, rows: usize| shadowed.any_within(i % width, i / width, reach, rows);
-    let filter = |input: &[ShadowSums], output: &mut [ShadowSums], horizontal: bool| {
-        let kernels = if horizontal { &row_kernels } else { &column_kernels };
-        let rows = if horizontal { 2 * reach } else { reach };
-        crate::fill_tiled(output, width, cancel, |i| {
+    let tiles_x = width.div_ceil(crate::TILE);
+    let tile_flags = |rows: usize| -> Vec<bool> {
+        let tiles_y = height.div_ceil(crate::TILE);
+        (0..tiles_x * tiles_y)
+            .into_par_iter()
+            .map(|t| {
+                let (x0, y0) = ((t % tiles_x) * crate::TILE, (t / tiles_x) * crate::TILE);
+                let (x1, y1) = ((x0 + crate::TILE).min(width) - 1, (y0 + crate::TILE).min(height) - 1);
+                shadowed.any_in(x0.saturating_sub(reach), x1 + reach, y0.saturating_sub(rows), y1 + rows)
+            })
+            .collect()
+    };
+    let tile_of = |i: usize| (i / width / crate::TILE) * tiles_x + (i % width) / crate::TILE;
+    let (row_tiles, column_tiles) = (tile_flags(2 * reach), tile_flags(reach));
+    // The sums after the row pass: `rows` where the pass ran, else the pass's input.
+    let mut rows = crate::par_vec(sums.len(), ShadowSums::default());
+    let row_pass = crate::fill_tiles_where(
+        &mut rows,
+        width,
+        cancel,
+        |t| row_tiles[t],
+        |i| {
             let g = &guides[i];
             if g.inv_footprint < 0.0 {
                 return ShadowSums::default();
             }
-            if !needed(i, rows) {
-                return input[i];
+            if !needed(i, 2 * reach) {
+                return sums[i];
             }
-            let (x, y) = (i % width, i / width);
-            let (position, limit, stride) = if horizontal { (x, width, 1) } else { (y, height, width) };
-            let mut sum = input[i];
-            for &(d, k, inv_tolerance) in &kernels[radius[i] as usize] {
-                if position >= d {
-                    let j = i - d * stride;
+            let (x, mut sum) = (i % width, sums[i]);
+            for &(d, k, inv_tolerance) in &row_kernels[radius[i] as usize] {
+                if x >= d {
+                    let j = i - d;
                     let w = k * edge_weight(g, &guides[j], inv_tolerance);
-                    sum.shadowed += input[j].shadowed * w;
-                    sum.unshadowed += input[j].unshadowed * w;
+                    sum.shadowed += sums[j].shadowed * w;
+                    sum.unshadowed += sums[j].unshadowed * w;
                 }
-                if position + d < limit {
-                    let j = i + d * stride;
+                if x + d < width {
+                    let j = i + d;
                     let w = k * edge_weight(g, &guides[j], inv_tolerance);
-                    sum.shadowed += input[j].shadowed * w;
-                    sum.unshadowed += input[j].unshadowed * w;
+                    sum.shadowed += sums[j].shadowed * w;
+                    sum.unshadowed += sums[j].unshadowed * w;
                 }
             }
             sum
-        })
-    };
-    let mut rows = crate::par_vec(sums.len(), ShadowSums::default());
-    let mut both = crate::par_vec(sums.len(), ShadowSums::default());
-    if !filter(sums, &mut rows, true) || !filter(&rows, &mut both, false) {
+        },
+    );
+    if !row_pass {
         return false;
     }
-    out.par_iter_mut().zip(&both).for_each(|(r, s)| *r = ratio(s));
-    true
+    let rows = &rows;
+    let after_rows = |j: usize| {
+        if row_tiles[tile_of(j)] {
+            rows[j]
+        } else if guides[j].inv_footprint < 0.0 {
+            ShadowSums::default()
+        } else {
+            sums[j]
+        }
+    };
+    out.par_iter_mut().for_each(|r| *r = Vec3::ONE);
+    crate::fill_tiles_where(
+        out,
+        width,
+        cancel,
+        |t| column_tiles[t],
+        |i| {
+            let g = &guides[i];
+            if g.inv_footprint < 0.0 || !needed(i, reach) {
+                return Vec3::ONE;
+            }
+            let (y, mut sum) = (i / width, after_rows(i));
+            for &(d, k, inv_tolerance) in &column_kernels[radius[i] as usize] {
+                if y >= d {
+                    let j = i - d * width;
+                    let w = k * edge_weight(g, &guides[j], inv_tolerance);
+                    let s = after_rows(j);
+                    sum.shadowed += s.shadowed * w;
+                    sum.unshadowed += s.unshadowed * w;
+                }
+                if y + d < height {
+                    let j = i + d * width;
+                    let w = k * edge_weight(g, &guides[j], inv_tolerance);
+                    let s = after_rows(j);
+                    sum.shadowed += s.shadowed * w;
+                    sum.unshadowed += s.unshadowed * w;
+                }
+            }
+            ratio(&sum)
+        },
+    )
 }
 
 /// A summed-area table of a per-pixel flag: whether any pixel of a rectangle is flagged,
@@ -356,8 +410,13 @@ impl SummedArea {
 
     /// Whether a flagged pixel lies within `dx` columns and `dy` rows of (x, y).
     fn any_within(&self, x: usize, y: usize, dx: usize, dy: usize) -> bool {
-        let (x0, x1) = (x.saturating_sub(dx), (x + dx + 1).min(self.width));
-        let (y0, y1) = (y.saturating_sub(dy), (y + dy + 1).min(self.height));
+        self.any_in(x.saturating_sub(dx), x + dx, y.saturating_sub(dy), y + dy)
+    }
+
+    /// Whether any pixel of columns `x0..=x1`, rows `y0..=y1` (clipped to the image) is
+    /// flagged.
+    fn any_in(&self, x0: usize, x1: usize, y0: usize, y1: usize) -> bool {
+        let (x1, y1) = ((x1 + 1).min(self.width), (y1 + 1).min(self.height));
         let stride = self.width + 1;
         let at = |x: usize, y: usize| self.counts[y * stride + x];
         at(x1, y1) + at(x0, y0) > at(x0, y1) + at(x1, y0)

@@ -79,15 +79,16 @@ pub struct MoveStats {
     pub densify_ms: f64,
 }
 
-/// A point's new rays: hit records (all N), chains (hit = flat index), own-object hits
-/// ([`crate::gather::Gathered::own`]), R_k; rays traced, and of those, traced with their
-/// own-object hit known.
+/// A point's new rays: hit records (all N; those traced again without a sample yet),
+/// chains (hit = flat index), own-object hits ([`crate::gather::Gathered::own`]), R_k; the
+/// rays traced (flat indices), and how many of those were traced with their own-object hit
+/// known.
 struct Regathered {
     hits: Vec<HitRecord>,
     chains: Vec<ChainRecord>,
     own: Vec<u32>,
     r0: f32,
-    retraced: usize,
+    retraced_rays: Vec<u32>,
     own_known: usize,
 }
 
@@ -196,6 +197,7 @@ impl Cache {
 
         // Splice the new rays in, point by point (chains stay sorted by hit index).
         let mut chains = Vec::with_capacity(self.chains.len());
+        let mut changed = Vec::new();
         for (k, new) in regathered.into_iter().enumerate() {
             match new {
                 None => chains.extend_from_slice(self.chains_of(k as u32)),
@@ -204,7 +206,8 @@ impl Cache {
                     self.remember_own(k * n, &new.own);
                     chains.extend(new.chains);
                     self.points[k].r0 = new.r0;
-                    stats.rays_retraced += new.retraced;
+                    stats.rays_retraced += new.retraced_rays.len();
+                    changed.extend(&new.retraced_rays);
                     if moved_object[scene.object_of(self.points[k].triangle)] {
                         stats.rays_own_known += new.own_known;
                     } else {
@@ -253,7 +256,27 @@ impl Cache {
         if stats.points_added > 0 {
             stats.index_ms += self.rebuild_index(scene);
         }
-        stats.samples_ms = self.rebuild_samples(scene);
+        // The samples: found again from the records kept where few changed, else assigned
+        // anew (the same result either way).
+        let t = std::time::Instant::now();
+        if 2 * changed.len() < self.hits.len() {
+            let spacing = self.params.sample_spacing_fraction * self.extent;
+            let keys = self.sample_keys.get_or_insert_with(Default::default);
+            samples::reassign_samples(
+                scene,
+                &self.points,
+                &mut self.hits,
+                &self.chains,
+                n,
+                spacing,
+                &mut self.samples,
+                keys,
+                &changed,
+            );
+            stats.samples_ms = t.elapsed().as_secs_f64() * 1e3;
+        } else {
+            stats.samples_ms = self.rebuild_samples(scene);
+        }
         stats
     }
 
@@ -336,7 +359,7 @@ fn regather_point(
         chains: Vec::new(),
         own: Vec::with_capacity(n),
         r0: 0.0,
-        retraced: 0,
+        retraced_rays: Vec::new(),
         own_known: 0,
     };
     let mut distances = Vec::with_capacity(n);
@@ -348,12 +371,13 @@ fn regather_point(
             new.hits.push(traced.hit);
             new.chains.extend(traced.chain.map(|c| ChainRecord { hit: first_hit + c.hit, ..c }));
             new.own.push(own_code(traced.own));
-            new.retraced += 1;
+            new.retraced_rays.push(first_hit + i as u32);
             new.own_known += own.is_some() as usize;
         } else {
-            // Not a chain (those are re-traced): the record is its first surface.
+            // Not a chain (those are re-traced): the record is its first surface, and it
+            // still reads its sample.
             distances.push(rays.world_distance(hit_t(scene, bvh, rays, i as u32, hit)));
-            new.hits.push(HitRecord { sample: HitRecord::MISS, ..*hit });
+            new.hits.push(*hit);
             new.own.push(own_code(own));
         }
     }

@@ -44,6 +44,100 @@ pub fn sample_keys(samples: &[SamplePoint], spacing: f32) -> SampleKeys {
     samples.iter().enumerate().map(|(i, s)| (key(s.position(), s.normal(), spacing), i as u32)).collect()
 }
 
+/// The key, position and normal a hit record reads its sample by (`None` for a miss): the
+/// cube of `spacing` holding the hit, and the side of its triangle facing its cache point —
+/// or the side its chain arrived on. `index` is the hit's flat index, `point` its cache point.
+fn hit_key(
+    scene: &Scene,
+    point: &CachePoint,
+    hit: &HitRecord,
+    index: u32,
+    chains: &[ChainRecord],
+    spacing: f32,
+) -> Option<(SampleKey, Vec3, Vec3)> {
+    if hit.is_miss() {
+        return None;
+    }
+    let (b1, b2) = hit.barycentrics();
+    let at = scene.surface_point(hit.triangle, b1, b2);
+    let front = match chains.binary_search_by_key(&index, |c| c.hit) {
+        Ok(c) => chains[c].front != 0,
+        Err(_) => at.geometric_normal.dot(point.position() - at.position) >= 0.0,
+    };
+    let normal = if front { at.geometric_normal } else { -at.geometric_normal };
+    Some((key(at.position, normal, spacing), at.position, normal))
+}
+
+/// [`assign_samples`]' result, found from the samples as they are when only the hit records
+/// `changed` (flat indices, ascending) are new — their sample fields [`HitRecord::MISS`] — and
+/// every other record still reads its sample: what a move that re-traced a few rays
+/// needs, instead of keying every record again. A key's sample is its first record in
+/// (point, ray) order among the records kept and the new ones; samples are numbered in that
+/// order; a sample no record reads any more goes. `keys` (the samples' keys, or empty to be
+/// made) follows. Equal to [`assign_samples`] bit for bit (tested, and by the move identity).
+#[allow(clippy::too_many_arguments)]
+pub fn reassign_samples(
+    scene: &Scene,
+    points: &[CachePoint],
+    hits: &mut [HitRecord],
+    chains: &[ChainRecord],
+    gather_rays: usize,
+    spacing: f32,
+    samples: &mut Vec<SamplePoint>,
+    keys: &mut SampleKeys,
+    changed: &[u32],
+) {
+    if keys.is_empty() {
+        *keys = sample_keys(samples, spacing);
+    }
+    // Each sample's first record among those that kept theirs.
+    let mut first = vec![u32::MAX; samples.len()];
+    for (j, hit) in hits.iter().enumerate() {
+        if hit.sample != HitRecord::MISS && first[hit.sample as usize] == u32::MAX {
+            first[hit.sample as usize] = j as u32;
+        }
+    }
+    // The new records' keys (in parallel), then in order: an earlier first for an existing
+    // key, or a new sample for a new one.
+    let n = gather_rays;
+    let keyed: Vec<Option<SampleKey>> = changed
+        .par_iter()
+        .map(|&j| {
+            let hit = &hits[j as usize];
+            hit_key(scene, &points[j as usize / n], hit, j, chains, spacing).map(|(key, ..)| key)
+        })
+        .collect();
+    for (&j, key) in changed.iter().zip(&keyed) {
+        let Some(key) = key else { continue };
+        let s = *keys.entry(*key).or_insert_with(|| {
+            first.push(u32::MAX);
+            first.len() as u32 - 1
+        });
+        let f = &mut first[s as usize];
+        *f = (*f).min(j);
+        hits[j as usize].sample = s;
+    }
+    // Numbered by first record; each at its first record's surface.
+    let mut order: Vec<u32> = (0..first.len() as u32).filter(|&s| first[s as usize] != u32::MAX).collect();
+    order.sort_unstable_by_key(|&s| first[s as usize]);
+    let mut renumbered = vec![HitRecord::MISS; first.len()];
+    for (new, &s) in order.iter().enumerate() {
+        renumbered[s as usize] = new as u32;
+    }
+    *samples = order
+        .par_iter()
+        .map(|&s| {
+            let j = first[s as usize];
+            let (_, position, normal) = hit_key(scene, &points[j as usize / n], &hits[j as usize], j, chains, spacing)
+                .expect("a sample's first record is a hit");
+            SamplePoint { position: position.to_array(), normal: normal.to_array() }
+        })
+        .collect();
+    hits.par_iter_mut().filter(|h| h.sample != HitRecord::MISS).for_each(|h| h.sample = renumbered[h.sample as usize]);
+    keys.retain(|_, s| renumbered[*s as usize] != HitRecord::MISS);
+    keys.values_mut().for_each(|s| *s = renumbered[*s as usize]);
+}
+
 /// Assigns each hit record its sample (`hit.sample`), creating samples for new keys.
 pub fn assign_samples(
     scene: &Scene,
@@ -81,20 +175,8 @@ pub fn assign_samples_to(
     // occurrence order; then each hit looks its sample up, in parallel.
     const CHUNK: usize = 1 << 15;
     const WAVE: usize = 16;
-    let key_of = |j: usize, hit: &HitRecord| -> Option<(SampleKey, Vec3, Vec3)> {
-        if hit.is_miss() {
-            return None;
-        }
-        let index = first_hit + j as u32;
-        let point = &points[j / gather_rays];
-        let (b1, b2) = hit.barycentrics();
-        let at = scene.surface_point(hit.triangle, b1, b2);
-        let front = match chains.binary_search_by_key(&index, |c| c.hit) {
-            Ok(c) => chains[c].front != 0,
-            Err(_) => at.geometric_normal.dot(point.position() - at.position) >= 0.0,
-        };
-        let normal = if front { at.geometric_normal } else { -at.geometric_normal };
-        Some((key(at.position, normal, spacing), at.position, normal))
+    let key_of = |j: usize, hit: &HitRecord| {
+        hit_key(scene, &points[j / gather_rays], hit, first_hit + j as u32, chains, spacing)
     };
     for (w, wave) in hits.chunks_mut(CHUNK * WAVE).enumerate() {
         let chunks: Vec<ChunkKeys> = wave
@@ -138,6 +220,42 @@ pub fn assign_samples_to(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Re-keying only the records that changed gives what keying every record
+    /// gives: the same samples, numbered the same, read by the same records — whether a
+    /// changed record takes a key's first place, leaves it, or opens a new key.
+    #[test]
+    fn reassigning_changed_points_equals_assigning_all() {
+        let scene = geometry::builtin_scene("cornell-spheres").unwrap();
+        let bvh = geometry::Bvh::build(&scene);
+        let params = crate::BakeParams { gather_rays: 16, ..crate::BakeParams::preview() };
+        let cache = crate::Cache::bake(&scene, &bvh, &params, &|_, _, _| {}).unwrap();
+        let (n, spacing) = (params.gather_rays as usize, params.sample_spacing_fraction * cache.extent);
+        let points = cache.points();
+        let mut rng = geometry::sampling::Rng::for_index(0x5a3, 0);
+        for round in 0..4 {
+            // Some points' records replaced by other points' (new surfaces for them), a few
+            // by misses; the first point always, to move first places.
+            let mut hits = cache.hits().to_vec();
+            let mut samples = cache.samples().to_vec();
+            let mut changed: Vec<u32> = (0..hits.len() as u32).filter(|_| rng.next_f32() < 0.05).collect();
+            if round % 2 == 0 && changed.first() != Some(&0) {
+                changed.insert(0, 0);
+            }
+            for &j in &changed {
+                let from = (rng.next_f32() * hits.len() as f32) as usize % hits.len();
+                let replaced = if rng.next_f32() < 0.1 { HitRecord::miss() } else { hits[from] };
+                hits[j as usize] = HitRecord { sample: HitRecord::MISS, ..replaced };
+            }
+            let mut expected_hits = hits.clone();
+            let expected = assign_samples(&scene, points, &mut expected_hits, &[], n, spacing);
+            let mut keys = SampleKeys::new();
+            reassign_samples(&scene, points, &mut hits, &[], n, spacing, &mut samples, &mut keys, &changed);
+            assert!(samples == expected, "round {round}: samples differ");
+            assert!(hits == expected_hits, "round {round}: sample ids differ");
+            assert_eq!(keys, sample_keys(&expected, spacing), "round {round}: keys");
+        }
+    }
 
     /// The waves of parallel chunks give what one pass in (point, ray) order gives: each
     /// key's sample is its first hit, samples numbered in that order.

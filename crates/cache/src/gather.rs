@@ -205,8 +205,24 @@ impl GatherPattern {
     /// The local (z = normal) directions of an unrotated pattern, for [`GatherRays::leaving`]:
     /// `None` for a rotated one (each point's differ).
     pub fn local_directions(&self) -> Option<Vec<Vec3>> {
-        (!self.rotate).then(|| (0..self.n).map(|i| gather_direction_local(i, self.n, self.offset, 0.0)).collect())
+        (!self.rotate).then(|| self.unrotated_directions())
     }
+
+    /// The pattern's local directions before any per-point rotation (for
+    /// [`GatherRays::may_enter`]).
+    pub fn unrotated_directions(&self) -> Vec<Vec3> {
+        (0..self.n).map(|i| gather_direction_local(i, self.n, self.offset, 0.0)).collect()
+    }
+}
+
+/// See [`GatherRays::ball_filter`]: the direction to a ball's centre and the geometric
+/// normal in a site's local frame, and the cosine below which a ray misses the ball
+/// (−∞: every ray may enter).
+#[derive(Clone, Copy, Debug)]
+pub struct BallFilter {
+    towards: Vec3,
+    cos_limit: f32,
+    geometric: Vec3,
 }
 
 /// What one gather ray found.
@@ -256,6 +272,46 @@ impl<'a> GatherRays<'a> {
             from_rest: scene.objects()[object].from_rest(),
             ..GatherRays::new(rest_site, pattern, seed)
         }
+    }
+
+    /// A conservative test for the rays that may enter the ball (`center`, `radius`, in the
+    /// world): a cone around the direction to its centre, read off the pattern's local
+    /// directions — a few multiply-adds a ray instead of making the ray. Rays whose
+    /// direction [`GatherRays::ray`] mirrors above the geometric tangent plane always pass.
+    pub fn ball_filter(&self, center: Vec3, radius: f32) -> BallFilter {
+        let (center, radius) = match &self.from_rest {
+            None => (center, radius),
+            Some(p) => (p.inverse_transform_point(center), radius / p.scale),
+        };
+        let v = center - self.site.position;
+        let distance = v.length();
+        // Within (or nearly within) the ball, or a degenerate one: every ray may enter.
+        let outside = distance > 1.01 * radius + 1e-6;
+        if !outside || !v.is_finite() {
+            return BallFilter { towards: Vec3::ZERO, cos_limit: f32::NEG_INFINITY, geometric: Vec3::ZERO };
+        }
+        let sin = radius / distance;
+        // In the unrotated pattern's frame: a point's pattern is the unrotated one turned by
+        // its rotation about the normal.
+        let (sin_r, cos_r) = (std::f32::consts::TAU * self.rotation).sin_cos();
+        let unturn = |w: Vec3| Vec3::new(w.x * cos_r + w.y * sin_r, w.y * cos_r - w.x * sin_r, w.z);
+        BallFilter {
+            towards: unturn(self.frame.to_local(v / distance)),
+            // A margin of 1e-4 in the cosine for the rounding of directions and frames.
+            cos_limit: (1.0 - sin * sin).max(0.0).sqrt() - 1e-4,
+            geometric: unturn(self.frame.to_local(self.site.geometric_normal)),
+        }
+    }
+
+    /// Whether ray `i` may enter `filter`'s ball ([`GatherRays::ball_filter`]); `unrotated`
+    /// is the pattern's [`GatherPattern::unrotated_directions`].
+    #[inline]
+    pub fn may_enter(&self, filter: &BallFilter, i: u32, unrotated: &[Vec3]) -> bool {
+        if filter.cos_limit == f32::NEG_INFINITY {
+            return true;
+        }
+        let l = unrotated[i as usize];
+        l.dot(filter.geometric) < 0.0 || l.dot(filter.towards) >= filter.cos_limit
     }
 
     /// The object the rays leave.
@@ -536,6 +592,52 @@ mod tests {
             let rays = GatherRays::new(&site, &GatherPattern { n, offset: GatherOffset::Midpoint, rotate: false }, 0);
             assert_eq!(rays.strata(), None, "N = {n}");
         }
+    }
+
+    /// The ball filter lets through every ray that enters the ball (many balls, near and
+    /// far, tilted shading normals so that some rays are mirrored, patterns rotated or not),
+    /// and keeps out most of those that pass a small far ball by.
+    #[test]
+    fn ball_filter_keeps_every_ray_that_enters() {
+        let scene = geometry::builtin_scene("cornell-spheres").unwrap();
+        let bvh = Bvh::build(&scene);
+        let (mut entering, mut kept_out, mut missing) = (0, 0, 0);
+        for rotate in [false, true] {
+            let pattern = GatherPattern { n: 200, offset: GatherOffset::Paper, rotate };
+            let table = pattern.local_directions();
+            let unrotated = pattern.unrotated_directions();
+            for case in 0..200u64 {
+                let mut rng = Rng::for_index(0xba11, case);
+                let mut unit = || geometry::sampling::uniform_sphere(glam::Vec2::new(rng.next_f32(), rng.next_f32()));
+                let ng = unit();
+                let tilt = unit();
+                let ns = (ng + 0.4 * tilt).normalize();
+                let ns = if ns.dot(ng) > 0.1 { ns } else { ng };
+                let site = GatherSite {
+                    position: Vec3::new(0.3, 0.2, 0.3),
+                    geometric_normal: ng,
+                    shading_normal: ns,
+                    triangle: 0,
+                };
+                let rays = GatherRays::new(&site, &pattern, case as u32);
+                let rays = GatherRays { local: table.as_deref(), ..rays };
+                let center = site.position + unit() * (0.05 + 2.0 * rng.next_f32());
+                let radius = 0.01 + 0.3 * rng.next_f32();
+                let ball = rays.ball_filter(center, radius + 2.0 * bvh.offset_distance(site.position));
+                for i in 0..pattern.n {
+                    let ray = rays.ray(&bvh, i);
+                    let to = center - ray.origin;
+                    let along = to.dot(ray.direction).max(0.0);
+                    let enters = (to - along * ray.direction).length() <= radius;
+                    let passes = rays.may_enter(&ball, i, &unrotated);
+                    entering += enters as u32;
+                    missing += (enters && !passes) as u32;
+                    kept_out += (!enters && !passes) as u32;
+                }
+            }
+        }
+        assert_eq!(missing, 0, "rays entering a ball kept out");
+        assert!(entering > 2000 && kept_out > 20_000, "{entering} entering, {kept_out} kept out");
     }
 
     /// The grazing ray i = 0 on the floor of the Cornell box: finite, not a self-hit.

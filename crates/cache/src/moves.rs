@@ -127,6 +127,7 @@ impl Cache {
         let specular_misses = scene.has_specular();
         let params = self.placement_params();
         let table = params.pattern.local_directions();
+        let unrotated = params.pattern.unrotated_directions();
         let cache = &*self;
         let regathered: Vec<Option<Regathered>> = (0..cache.points.len())
             .into_par_iter()
@@ -161,6 +162,13 @@ impl Cache {
                 if !reachable && chains.is_empty() && !(specular_misses && hits.iter().any(HitRecord::is_miss)) {
                     return None;
                 }
+                // The rays that can enter a moved object's new box: a cone test on the ball
+                // around it (the rays' spawn offset added) before a ray is made.
+                let offset = bvh.offset_distance(site.position);
+                let balls: Vec<_> = new_boxes
+                    .iter()
+                    .map(|(_, b)| rays.ball_filter(b.center(), 0.5 * b.diagonal().length() + 2.0 * offset))
+                    .collect();
                 // Whether ray i must be traced again.
                 let stale = |i: usize| -> bool {
                     let hit = &hits[i];
@@ -171,6 +179,9 @@ impl Cache {
                         return true;
                     }
                     // Blocked now? Only rays whose line enters a moved object's new box can be.
+                    if !balls.iter().any(|ball| rays.may_enter(ball, i as u32, &unrotated)) {
+                        return false;
+                    }
                     let ray = rays.world_ray(bvh, i as u32);
                     let mut end = None;
                     new_boxes.iter().any(|&(object, ref b)| {

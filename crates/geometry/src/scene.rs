@@ -1024,8 +1024,11 @@ impl Scene {
     /// vertices while the object is at rest, bit for bit (both are the rest pose applied to
     /// the object-space vertices).
     pub fn rest_vertices(&self, t: TriangleId) -> [Vec3; 3] {
-        let rest = self.objects[self.object_of(t)].rest;
-        self.triangles[t as usize].map(|i| rest.transform_point(self.local_positions[i as usize]))
+        let object = &self.objects[self.object_of(t)];
+        if object.at_rest() {
+            return self.vertices(t);
+        }
+        self.triangles[t as usize].map(|i| object.rest.transform_point(self.local_positions[i as usize]))
     }
 
     /// The geometric normal of triangle `t` in its object's rest space (the world one at rest).

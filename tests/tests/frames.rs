@@ -380,6 +380,15 @@ fn moved_frame_equals_a_frame_of_the_regathered_cache() {
         let fresh_cache = r.cache().regathered(&moved_scene, r.bvh());
         let mut fresh = renderer(&moved_scene, fresh_cache);
         fresh.render(&camera, scene.lights()).unwrap();
+        // The camera stayed: only the pixels whose rays the moves reach were traced again,
+        // and the G-buffer is the one the moved scene gives.
+        let pixels = r.gbuffer().unwrap().pixels.len();
+        assert!(
+            stats.pixels_retraced.is_some_and(|p| p > 0 && p < pixels / 2),
+            "move {m}: {:?}",
+            stats.pixels_retraced
+        );
+        assert!(r.gbuffer().unwrap().pixels == fresh.gbuffer().unwrap().pixels, "move {m}: the G-buffers differ");
         assert!(r.image() == fresh.image(), "move {m}: the frames differ");
     }
 }

@@ -185,7 +185,7 @@ impl Cache {
                     let ray = rays.world_ray(bvh, i as u32);
                     let mut end = None;
                     new_boxes.iter().any(|&(object, ref b)| {
-                        if slab_entry(b, &ray).is_none() {
+                        if b.ray_entry(&ray).is_none() {
                             return false;
                         }
                         let end = *end.get_or_insert_with(|| hit_t(scene, bvh, &rays, i as u32, hit));
@@ -427,42 +427,9 @@ fn above_plane(b: &Bounds, p: Vec3, n: Vec3) -> bool {
     (corner - p).dot(n) >= 0.0
 }
 
-/// Where the ray enters the (closed) box, `t ≥ 0`, if it does.
-fn slab_entry(b: &Bounds, ray: &Ray) -> Option<f32> {
-    if b.is_empty() {
-        return None;
-    }
-    let inv = ray.direction.recip();
-    let t0 = (b.min - ray.origin) * inv;
-    let t1 = (b.max - ray.origin) * inv;
-    // NaN (0 · ∞ for an origin on a slab face, parallel ray) counts as inside that slab.
-    let near = t0.min(t1);
-    let far = t0.max(t1);
-    let near = [near.x, near.y, near.z].into_iter().filter(|t| !t.is_nan()).fold(0.0f32, f32::max);
-    let far = [far.x, far.y, far.z].into_iter().filter(|t| !t.is_nan()).fold(f32::INFINITY, f32::min);
-    (near <= far).then_some(near)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn slab_entry_finds_the_box() {
-        let b = Bounds { min: Vec3::splat(1.0), max: Vec3::splat(2.0) };
-        let ray = Ray::new(Vec3::ZERO, Vec3::ONE.normalize(), f32::INFINITY);
-        assert!((slab_entry(&b, &ray).unwrap() - 3f32.sqrt()).abs() < 1e-5);
-        let away = Ray::new(Vec3::ZERO, -Vec3::ONE.normalize(), f32::INFINITY);
-        assert_eq!(slab_entry(&b, &away), None);
-        // Axis-parallel, inside two slabs.
-        let along = Ray::new(Vec3::new(0.0, 1.5, 1.5), Vec3::X, f32::INFINITY);
-        assert!((slab_entry(&b, &along).unwrap() - 1.0).abs() < 1e-6);
-        let beside = Ray::new(Vec3::new(0.0, 2.5, 1.5), Vec3::X, f32::INFINITY);
-        assert_eq!(slab_entry(&b, &beside), None);
-        // From inside: at 0.
-        let inside = Ray::new(Vec3::splat(1.5), Vec3::Y, f32::INFINITY);
-        assert_eq!(slab_entry(&b, &inside), Some(0.0));
-    }
 
     #[test]
     fn boxes_below_the_plane_are_out_of_reach() {

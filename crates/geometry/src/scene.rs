@@ -524,6 +524,23 @@ pub struct Bounds {
 impl Bounds {
     pub const EMPTY: Bounds = Bounds { min: Vec3::INFINITY, max: Vec3::NEG_INFINITY };
 
+    /// Where `ray` (its line from the origin on, `t ≥ 0`, whatever its `t_max`) enters the
+    /// closed box, if it does.
+    pub fn ray_entry(&self, ray: &crate::Ray) -> Option<f32> {
+        if self.is_empty() {
+            return None;
+        }
+        let inv = ray.direction.recip();
+        let t0 = (self.min - ray.origin) * inv;
+        let t1 = (self.max - ray.origin) * inv;
+        // NaN (0 · ∞ for an origin on a slab face, parallel ray) counts as inside that slab.
+        let near = t0.min(t1);
+        let far = t0.max(t1);
+        let near = [near.x, near.y, near.z].into_iter().filter(|t| !t.is_nan()).fold(0.0f32, f32::max);
+        let far = [far.x, far.y, far.z].into_iter().filter(|t| !t.is_nan()).fold(f32::INFINITY, f32::min);
+        (near <= far).then_some(near)
+    }
+
     pub fn from_points(points: impl IntoIterator<Item = Vec3>) -> Bounds {
         points.into_iter().fold(Bounds::EMPTY, |b, p| Bounds { min: b.min.min(p), max: b.max.max(p) })
     }
@@ -1219,6 +1236,23 @@ fn vertex_normals_from_faces(positions: &[Vec3], triangles: &[[u32; 3]]) -> Vec<
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn ray_entry_finds_the_box() {
+        let b = Bounds { min: Vec3::splat(1.0), max: Vec3::splat(2.0) };
+        let ray = crate::Ray::new(Vec3::ZERO, Vec3::ONE.normalize(), f32::INFINITY);
+        assert!((b.ray_entry(&ray).unwrap() - 3f32.sqrt()).abs() < 1e-5);
+        let away = crate::Ray::new(Vec3::ZERO, -Vec3::ONE.normalize(), f32::INFINITY);
+        assert_eq!(b.ray_entry(&away), None);
+        // Axis-parallel, inside two slabs.
+        let along = crate::Ray::new(Vec3::new(0.0, 1.5, 1.5), Vec3::X, f32::INFINITY);
+        assert!((b.ray_entry(&along).unwrap() - 1.0).abs() < 1e-6);
+        let beside = crate::Ray::new(Vec3::new(0.0, 2.5, 1.5), Vec3::X, f32::INFINITY);
+        assert_eq!(b.ray_entry(&beside), None);
+        // From inside: at 0.
+        let inside = crate::Ray::new(Vec3::splat(1.5), Vec3::Y, f32::INFINITY);
+        assert_eq!(b.ray_entry(&inside), Some(0.0));
+    }
 
     fn quad_parts() -> SceneParts {
         SceneParts {

@@ -5,6 +5,7 @@ use geometry::sampling::{Rng, radical_inverse};
 use geometry::{Bvh, Camera, Hit, Ray, Scene, Specular};
 use glam::{Vec2, Vec3};
 use photons::trace::{fresnel_dielectric, reflect, refract};
+use rayon::prelude::*;
 use std::sync::atomic::AtomicBool;
 
 /// The diffuse surface a pixel sees.
@@ -112,14 +113,93 @@ impl GBuffer {
             GPixel { surface: None, emitted: Vec3::ZERO, throughput: Vec3::ONE },
         );
         let done = crate::fill_tiled(&mut pixels, width as usize, cancel, |i| {
-            let (x, y) = (i as u32 % width, i as u32 / width);
-            let ndc = Vec2::new((x as f32 + offset.x) / width as f32, (y as f32 + offset.y) / height as f32);
-            let ray = Ray::new(camera.eye, plane.direction(ndc), f32::INFINITY);
+            let ray = camera_ray(camera, &plane, width, height, offset, i);
             let (first, _) = geometry::raster::primary_hit(scene, bvh, &ray, candidates[i]);
             trace_primary(scene, bvh, ray, first, max_specular_depth, jitter.glass_choices(i))
         });
         done.then(|| GBuffer { camera: camera.clone(), width, height, pixels })
     }
+
+    /// This G-buffer (through pixel centres, [`GBuffer::build`]'s) made to follow the moves
+    /// of the objects flagged in `moved` within `boxes` (their world boxes before and after,
+    /// grown by a margin), in the moved `scene`: a pixel whose camera ray went straight to a
+    /// surface of an object that did not move, its path there meeting no moved box — or,
+    /// having seen nothing, meeting none anywhere — sees what it saw; the others are traced
+    /// again. Only pixels within the boxes' outlines on the screen are looked at. Then equal
+    /// to [`GBuffer::build`] in the moved scene, bit for bit (its hits are the ray tracer's,
+    /// and nothing on a kept path changed). Returns the pixels traced again; `None`, and
+    /// nothing changed, in a scene with mirrors or glass, whose paths are not straight.
+    pub fn follow_moves(
+        &mut self,
+        scene: &Scene,
+        bvh: &Bvh,
+        moved: &[bool],
+        boxes: &[geometry::Bounds],
+        max_specular_depth: u32,
+    ) -> Option<usize> {
+        if scene.has_specular() {
+            return None;
+        }
+        let (width, height) = (self.width, self.height);
+        let aspect = width as f32 / height as f32;
+        let camera = &self.camera;
+        let plane = camera.image_plane(aspect);
+        // Each box's outline on the screen, in pixels (two of margin), or the whole screen
+        // when a corner is not in front of the camera.
+        let outlines: Vec<[f32; 4]> = boxes
+            .iter()
+            .filter(|b| !b.is_empty())
+            .map(|b| {
+                let corners = (0..8).map(|k| {
+                    let pick = |bit: u32, lo: f32, hi: f32| if k & bit == 0 { lo } else { hi };
+                    Vec3::new(pick(1, b.min.x, b.max.x), pick(2, b.min.y, b.max.y), pick(4, b.min.z, b.max.z))
+                });
+                let projected: Option<Vec<Vec2>> = corners.map(|c| camera.project(c, aspect)).collect();
+                match projected {
+                    Some(points) => {
+                        let (lo, hi) = points
+                            .iter()
+                            .fold((Vec2::INFINITY, Vec2::NEG_INFINITY), |(lo, hi), p| (lo.min(*p), hi.max(*p)));
+                        let scale = Vec2::new(width as f32, height as f32);
+                        let (lo, hi) = (lo * scale - 2.0, hi * scale + 2.0);
+                        [lo.x, hi.x, lo.y, hi.y]
+                    }
+                    None => [f32::NEG_INFINITY, f32::INFINITY, f32::NEG_INFINITY, f32::INFINITY],
+                }
+            })
+            .collect();
+        let offset = Jitter::Centre.offset();
+        let retraced = std::sync::atomic::AtomicUsize::new(0);
+        self.pixels.par_iter_mut().enumerate().for_each(|(i, px)| {
+            let centre = Vec2::new((i as u32 % width) as f32 + offset.x, (i as u32 / width) as f32 + offset.y);
+            let inside = |o: &[f32; 4]| (o[0]..=o[1]).contains(&centre.x) && (o[2]..=o[3]).contains(&centre.y);
+            if !outlines.iter().any(inside) {
+                return;
+            }
+            let ray = camera_ray(camera, &plane, width, height, offset, i);
+            let reach = match px.surface.as_ref() {
+                Some(s) if !moved[scene.object_of(s.triangle)] => (s.position - ray.origin).length() * (1.0 + 1e-5),
+                Some(_) => -1.0,
+                None => f32::INFINITY,
+            };
+            if reach >= 0.0 && !boxes.iter().any(|b| b.ray_entry(&ray).is_some_and(|t| t <= reach)) {
+                return;
+            }
+            retraced.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+            let first = bvh.closest_hit(&ray);
+            *px = trace_primary(scene, bvh, ray, first, max_specular_depth, None);
+        });
+        Some(retraced.into_inner())
+    }
+}
+
+/// The camera ray of pixel `i` of a `width`×`height` image through the point `offset` of
+/// its pixel.
+#[inline]
+fn camera_ray(camera: &Camera, plane: &geometry::ImagePlane, width: u32, height: u32, offset: Vec2, i: usize) -> Ray {
+    let (x, y) = (i as u32 % width, i as u32 / width);
+    let ndc = Vec2::new((x as f32 + offset.x) / width as f32, (y as f32 + offset.y) / height as f32);
+    Ray::new(camera.eye, plane.direction(ndc), f32::INFINITY)
 }
 
 /// Follows a camera ray to its first diffuse surface. At glass, with `choices` (a sub-frame's

@@ -168,6 +168,9 @@ pub struct FrameStats {
     pub holes_filled: usize,
     /// Of `relight_ms`: gathering the new points at holes and relighting them, ms.
     pub hole_filling_ms: f64,
+    /// After objects moved under an unchanged camera, the pixels whose camera rays were
+    /// traced again ([`GBuffer::after_moves`]; the others kept what they saw).
+    pub pixels_retraced: Option<usize>,
     /// Pixels whose holes wait for a later pass (`max_new_points_per_pass` reached), lit
     /// from points usable at a relaxed threshold meanwhile.
     pub deferred_pixels: usize,
@@ -246,10 +249,8 @@ pub struct Renderer {
     current: Option<Current>,
     /// The last move, until the frame after it reports it.
     moved: Option<MoveReport>,
-    /// The camera of the frame before the last move and the cache points it used: the frame
-    /// after the move relights them up front when its camera is the same (most are still
-    /// what the view uses), as after a light change.
-    used_before_move: Option<(Camera, Vec<u32>)>,
+    /// What the frame before the last moves saw, for the frame after them.
+    before_move: Option<BeforeMove>,
     /// Which pixels a camera move's area-light pass samples ([`shadow::MovingPattern`]).
     moving_pattern: shadow::MovingPattern,
     image: Image,
@@ -308,6 +309,18 @@ fn new_shading(
             }
         })
         .collect()
+}
+
+/// The view of the frame before objects moved: the frame after them, if its camera is the
+/// same, relights up front the cache points it used (most are still what the view uses), as
+/// after a light change, and traces again only the pixels whose camera rays the moves can
+/// have changed ([`GBuffer::after_moves`]).
+struct BeforeMove {
+    view: View,
+    used: Vec<u32>,
+    /// The objects moved since, and their world boxes before and after each move.
+    moved: Vec<bool>,
+    boxes: Vec<geometry::Bounds>,
 }
 
 /// The current camera's G-buffer through pixel centres (the frame right after a move is
@@ -586,7 +599,7 @@ impl Renderer {
             area_lights,
             current: None,
             moved: None,
-            used_before_move: None,
+            before_move: None,
             moving_pattern,
             image,
             frame: 0,
@@ -658,9 +671,17 @@ impl Renderer {
                 self.area_lights = AreaLights::new(&self.scene);
             }
             // Everything seen, lit and carried over is of the old scene: the next frame is made
-            // as a first one (the points its view used are kept as a guess of what it uses).
+            // as a first one, from what the view before saw where the moves did not reach.
             if let Some(c) = self.current.take() {
-                self.used_before_move = Some((c.view.gbuffer.camera, c.last_used));
+                let moved = vec![false; self.scene.objects().len()];
+                self.before_move = Some(BeforeMove { view: c.view, used: c.last_used, moved, boxes: Vec::new() });
+            }
+            if let Some(before) = self.before_move.as_mut() {
+                let margin = 1e-5 * self.scene.bounds().extent().max(f32::MIN_POSITIVE);
+                for m in &moves {
+                    before.moved[m.object] = true;
+                    before.boxes.extend([m.old_bounds.grown(margin), m.new_bounds.grown(margin)]);
+                }
             }
             report.update_ms = start.elapsed().as_secs_f64() * 1e3;
             self.moved = Some(report);
@@ -677,8 +698,11 @@ impl Renderer {
         let camera_changed = self.current.as_ref().is_none_or(|c| c.view.gbuffer.camera != *camera);
         let lights_changed = self.current.as_ref().is_none_or(|c| c.lit.lights != *lights);
         stats.moved = self.moved.take();
-        let used_before_move =
-            self.used_before_move.take().filter(|(seen_from, _)| seen_from == camera).map(|(_, used)| used);
+        let before_move = self.before_move.take().filter(|b| b.view.gbuffer.camera == *camera);
+        let (view_before_move, used_before_move) = match before_move {
+            Some(b) => (Some((b.view, b.moved, b.boxes)), Some(b.used)),
+            None => (None, None),
+        };
         stats.change = Some(match (self.current.is_none(), camera_changed, lights_changed) {
             _ if stats.moved.is_some() => Change::Objects,
             (true, _, _) => Change::First,
@@ -745,7 +769,16 @@ impl Renderer {
             previous => {
                 let t = Instant::now();
                 let s = &self.settings;
-                let gbuffer = GBuffer::build(&self.scene, &self.bvh, camera, s.width, s.height, s.max_specular_depth);
+                let followed = view_before_move.and_then(|(view, moved, boxes)| {
+                    let mut gbuffer = view.gbuffer;
+                    let retraced =
+                        gbuffer.follow_moves(&self.scene, &self.bvh, &moved, &boxes, s.max_specular_depth)?;
+                    stats.pixels_retraced = Some(retraced);
+                    Some(gbuffer)
+                });
+                let gbuffer = followed.unwrap_or_else(|| {
+                    GBuffer::build(&self.scene, &self.bvh, camera, s.width, s.height, s.max_specular_depth)
+                });
                 let guides = if self.area_lights.is_empty() && !carry {
                     Vec::new()
                 } else {

@@ -389,6 +389,8 @@ fn moved_frame_equals_a_frame_of_the_regathered_cache() {
             stats.pixels_retraced
         );
         assert!(r.gbuffer().unwrap().pixels == fresh.gbuffer().unwrap().pixels, "move {m}: the G-buffers differ");
+        // ... and the pixels the moves cannot shadow kept their visibility of the bulb.
+        assert!(stats.visibility_carried > pixels / 4, "move {m}: {} carried", stats.visibility_carried);
         assert!(r.image() == fresh.image(), "move {m}: the frames differ");
     }
 }

@@ -76,6 +76,11 @@ impl Jitter {
 }
 
 impl GBuffer {
+    /// A G-buffer of no pixels (a placeholder).
+    pub fn empty(camera: &Camera) -> GBuffer {
+        GBuffer { camera: camera.clone(), width: 0, height: 0, pixels: Vec::new() }
+    }
+
     /// The G-buffer through pixel centres.
     pub fn build(
         scene: &Scene,
@@ -127,8 +132,8 @@ impl GBuffer {
     /// having seen nothing, meeting none anywhere — sees what it saw; the others are traced
     /// again. Only pixels within the boxes' outlines on the screen are looked at. Then equal
     /// to [`GBuffer::build`] in the moved scene, bit for bit (its hits are the ray tracer's,
-    /// and nothing on a kept path changed). Returns the pixels traced again; `None`, and
-    /// nothing changed, in a scene with mirrors or glass, whose paths are not straight.
+    /// and nothing on a kept path changed). Returns which pixels were traced again; `None`,
+    /// and nothing changed, in a scene with mirrors or glass, whose paths are not straight.
     pub fn follow_moves(
         &mut self,
         scene: &Scene,
@@ -136,7 +141,7 @@ impl GBuffer {
         moved: &[bool],
         boxes: &[geometry::Bounds],
         max_specular_depth: u32,
-    ) -> Option<usize> {
+    ) -> Option<Vec<bool>> {
         if scene.has_specular() {
             return None;
         }
@@ -169,8 +174,8 @@ impl GBuffer {
             })
             .collect();
         let offset = Jitter::Centre.offset();
-        let retraced = std::sync::atomic::AtomicUsize::new(0);
-        self.pixels.par_iter_mut().enumerate().for_each(|(i, px)| {
+        let mut retraced = crate::par_vec(self.pixels.len(), false);
+        self.pixels.par_iter_mut().zip(&mut retraced).enumerate().for_each(|(i, (px, retraced))| {
             let centre = Vec2::new((i as u32 % width) as f32 + offset.x, (i as u32 / width) as f32 + offset.y);
             let inside = |o: &[f32; 4]| (o[0]..=o[1]).contains(&centre.x) && (o[2]..=o[3]).contains(&centre.y);
             if !outlines.iter().any(inside) {
@@ -185,11 +190,11 @@ impl GBuffer {
             if reach >= 0.0 && !boxes.iter().any(|b| b.ray_entry(&ray).is_some_and(|t| t <= reach)) {
                 return;
             }
-            retraced.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+            *retraced = true;
             let first = bvh.closest_hit(&ray);
             *px = trace_primary(scene, bvh, ray, first, max_specular_depth, None);
         });
-        Some(retraced.into_inner())
+        Some(retraced)
     }
 }
 

@@ -318,9 +318,46 @@ fn new_shading(
 struct BeforeMove {
     view: View,
     used: Vec<u32>,
-    /// The objects moved since, and their world boxes before and after each move.
+    /// Its shading and lights: a pixel the frame after keeps takes its unshadowed area
+    /// irradiance (if no emitter moved) and its punctual lights' visibility (if the lights
+    /// are the same and no moved box lies between it and any of them).
+    shading: Vec<Shading>,
+    lights: Lights,
+    /// The objects moved since, their world boxes before and after each move, and whether
+    /// an emitter was among them.
     moved: Vec<bool>,
     boxes: Vec<geometry::Bounds>,
+    emitters_moved: bool,
+}
+
+/// What the frame after moves carries over from `before` ([`BeforeMove::shading`]) to the
+/// pixels of `gbuffer` it kept (`retraced` false), lit by `lights`: never the indirect light
+/// (the cache changed).
+fn carried_after_moves(before: &BeforeMove, gbuffer: &GBuffer, retraced: &[bool], lights: &Lights) -> Vec<Shading> {
+    let positions: Option<Vec<Vec3>> =
+        (*lights == before.lights).then(|| lights.iter().map(geometry::Light::position).collect()).flatten();
+    let clear_to = |p: Vec3, light: Vec3| {
+        let to = light - p;
+        let ray = geometry::Ray { origin: p, direction: to.normalize_or_zero(), t_max: f32::INFINITY };
+        let reach = to.length() * (1.0 + 1e-5);
+        !before.boxes.iter().any(|b| b.ray_entry(&ray).is_some_and(|t| t <= reach))
+    };
+    gbuffer
+        .pixels
+        .par_iter()
+        .zip(retraced)
+        .zip(&before.shading)
+        .map(|((px, &retraced), old)| {
+            let Some(s) = px.surface.as_ref().filter(|_| !retraced) else { return Shading::NONE };
+            let clear = positions.as_ref().is_some_and(|lights| lights.iter().all(|&l| clear_to(s.position, l)));
+            Shading {
+                origin: if before.emitters_moved { Vec3::NAN } else { old.origin },
+                area: old.area,
+                indirect: Vec3::NAN,
+                visibility: if clear { old.visibility } else { direct::UNKNOWN_VISIBILITY },
+            }
+        })
+        .collect()
 }
 
 /// The current camera's G-buffer through pixel centres (the frame right after a move is
@@ -673,8 +710,15 @@ impl Renderer {
             // Everything seen, lit and carried over is of the old scene: the next frame is made
             // as a first one, from what the view before saw where the moves did not reach.
             if let Some(c) = self.current.take() {
-                let moved = vec![false; self.scene.objects().len()];
-                self.before_move = Some(BeforeMove { view: c.view, used: c.last_used, moved, boxes: Vec::new() });
+                self.before_move = Some(BeforeMove {
+                    view: c.view,
+                    used: c.last_used,
+                    shading: c.shading,
+                    lights: c.lit.lights,
+                    moved: vec![false; self.scene.objects().len()],
+                    boxes: Vec::new(),
+                    emitters_moved: false,
+                });
             }
             if let Some(before) = self.before_move.as_mut() {
                 let margin = 1e-5 * self.scene.bounds().extent().max(f32::MIN_POSITIVE);
@@ -682,6 +726,7 @@ impl Renderer {
                     before.moved[m.object] = true;
                     before.boxes.extend([m.old_bounds.grown(margin), m.new_bounds.grown(margin)]);
                 }
+                before.emitters_moved |= emissive_moved;
             }
             report.update_ms = start.elapsed().as_secs_f64() * 1e3;
             self.moved = Some(report);
@@ -699,10 +744,8 @@ impl Renderer {
         let lights_changed = self.current.as_ref().is_none_or(|c| c.lit.lights != *lights);
         stats.moved = self.moved.take();
         let before_move = self.before_move.take().filter(|b| b.view.gbuffer.camera == *camera);
-        let (view_before_move, used_before_move) = match before_move {
-            Some(b) => (Some((b.view, b.moved, b.boxes)), Some(b.used)),
-            None => (None, None),
-        };
+        let mut before_move = before_move;
+        let used_before_move = before_move.as_mut().map(|b| std::mem::take(&mut b.used));
         stats.change = Some(match (self.current.is_none(), camera_changed, lights_changed) {
             _ if stats.moved.is_some() => Change::Objects,
             (true, _, _) => Change::First,
@@ -769,11 +812,15 @@ impl Renderer {
             previous => {
                 let t = Instant::now();
                 let s = &self.settings;
-                let followed = view_before_move.and_then(|(view, moved, boxes)| {
-                    let mut gbuffer = view.gbuffer;
+                let mut carried_after_move = None;
+                let followed = before_move.and_then(|mut b| {
+                    let mut gbuffer = std::mem::replace(&mut b.view.gbuffer, GBuffer::empty(camera));
                     let retraced =
-                        gbuffer.follow_moves(&self.scene, &self.bvh, &moved, &boxes, s.max_specular_depth)?;
-                    stats.pixels_retraced = Some(retraced);
+                        gbuffer.follow_moves(&self.scene, &self.bvh, &b.moved, &b.boxes, s.max_specular_depth)?;
+                    stats.pixels_retraced = Some(retraced.iter().filter(|&&r| r).count());
+                    if carry {
+                        carried_after_move = Some(carried_after_moves(&b, &gbuffer, &retraced, lights));
+                    }
                     Some(gbuffer)
                 });
                 let gbuffer = followed.unwrap_or_else(|| {
@@ -802,7 +849,7 @@ impl Renderer {
                         });
                         (view, Some(matches), Some(p.subframes), None, None, carried)
                     }
-                    p => (view, None, p.map(|p| p.subframes), None, None, None),
+                    p => (view, None, p.map(|p| p.subframes), None, None, carried_after_move),
                 }
             }
         };

@@ -160,7 +160,9 @@ pub fn render_ours(case: &RegressCase, size: u32, rest: Rest) -> Frame {
     if case.fresh
         && let Some((o, pose)) = moved
     {
+        // The moved scene as a file of it would give it: the moved pose is its rest pose.
         scene.set_pose(o, pose).expect("a valid pose");
+        scene = Scene::from_parts(scene.to_parts(), geometry::NonFinitePolicy::Reject).expect("a valid scene").0;
     }
     let bvh = Bvh::build(&scene);
     let cache = Cache::bake(&scene, &bvh, &BakeParams::paper(), &|_, _, _| {}).expect("bake");

@@ -788,9 +788,11 @@ fn move_bench(options: &Options) -> Result<()> {
         let rays_retraced = median(retraced) as usize;
         let rays_own_known = median(own_known) as usize;
 
-        // A full re-bake of the moved scene and its first frame.
+        // A full re-bake of the moved scene and its first frame — the scene as a file of the
+        // moved scene would give it, the moved pose its rest pose (a BVH of one group).
         let mut moved = scene.clone();
         moved.set_pose(o, away)?;
+        let (moved, _) = Scene::from_parts(moved.to_parts(), geometry::NonFinitePolicy::Reject)?;
         let start = std::time::Instant::now();
         let bvh = Bvh::build(&moved);
         let rebaked = cache::Cache::bake(&moved, &bvh, &cache::BakeParams::paper(), &|_, _, _| {})?;

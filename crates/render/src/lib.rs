@@ -169,7 +169,7 @@ pub struct FrameStats {
     /// Of `relight_ms`: gathering the new points at holes and relighting them, ms.
     pub hole_filling_ms: f64,
     /// After objects moved under an unchanged camera, the pixels whose camera rays were
-    /// traced again ([`GBuffer::after_moves`]; the others kept what they saw).
+    /// traced again ([`GBuffer::follow_moves`]; the others kept what they saw).
     pub pixels_retraced: Option<usize>,
     /// Pixels whose holes wait for a later pass (`max_new_points_per_pass` reached), lit
     /// from points usable at a relaxed threshold meanwhile.
@@ -314,7 +314,8 @@ fn new_shading(
 /// The view of the frame before objects moved: the frame after them, if its camera is the
 /// same, relights up front the cache points it used (most are still what the view uses), as
 /// after a light change, and traces again only the pixels whose camera rays the moves can
-/// have changed ([`GBuffer::after_moves`]).
+/// have changed ([`GBuffer::follow_moves`]), carrying the rest of what it can
+/// ([`carried_after_moves`]).
 struct BeforeMove {
     view: View,
     used: Vec<u32>,
@@ -743,8 +744,7 @@ impl Renderer {
         let camera_changed = self.current.as_ref().is_none_or(|c| c.view.gbuffer.camera != *camera);
         let lights_changed = self.current.as_ref().is_none_or(|c| c.lit.lights != *lights);
         stats.moved = self.moved.take();
-        let before_move = self.before_move.take().filter(|b| b.view.gbuffer.camera == *camera);
-        let mut before_move = before_move;
+        let mut before_move = self.before_move.take().filter(|b| b.view.gbuffer.camera == *camera);
         let used_before_move = before_move.as_mut().map(|b| std::mem::take(&mut b.used));
         stats.change = Some(match (self.current.is_none(), camera_changed, lights_changed) {
             _ if stats.moved.is_some() => Change::Objects,

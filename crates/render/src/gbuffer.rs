@@ -76,11 +76,6 @@ impl Jitter {
 }
 
 impl GBuffer {
-    /// A G-buffer of no pixels (a placeholder).
-    pub fn empty(camera: &Camera) -> GBuffer {
-        GBuffer { camera: camera.clone(), width: 0, height: 0, pixels: Vec::new() }
-    }
-
     /// The G-buffer through pixel centres.
     pub fn build(
         scene: &Scene,

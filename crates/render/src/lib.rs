@@ -332,9 +332,9 @@ struct BeforeMove {
 }
 
 /// What the frame after moves carries over from `before` ([`BeforeMove::shading`]) to the
-/// pixels of `gbuffer` it kept (`retraced` false), lit by `lights`: never the indirect light
-/// (the cache changed).
-fn carried_after_moves(before: &BeforeMove, gbuffer: &GBuffer, retraced: &[bool], lights: &Lights) -> Vec<Shading> {
+/// pixels of its G-buffer, followed through the moves, that it kept (`retraced` false), lit
+/// by `lights`: never the indirect light (the cache changed).
+fn carried_after_moves(before: &BeforeMove, retraced: &[bool], lights: &Lights) -> Vec<Shading> {
     let positions: Option<Vec<Vec3>> =
         (*lights == before.lights).then(|| lights.iter().map(geometry::Light::position).collect()).flatten();
     let clear_to = |p: Vec3, light: Vec3| {
@@ -343,7 +343,9 @@ fn carried_after_moves(before: &BeforeMove, gbuffer: &GBuffer, retraced: &[bool]
         let reach = to.length() * (1.0 + 1e-5);
         !before.boxes.iter().any(|b| b.ray_entry(&ray).is_some_and(|t| t <= reach))
     };
-    gbuffer
+    before
+        .view
+        .gbuffer
         .pixels
         .par_iter()
         .zip(retraced)
@@ -814,14 +816,13 @@ impl Renderer {
                 let s = &self.settings;
                 let mut carried_after_move = None;
                 let followed = before_move.and_then(|mut b| {
-                    let mut gbuffer = std::mem::replace(&mut b.view.gbuffer, GBuffer::empty(camera));
-                    let retraced =
-                        gbuffer.follow_moves(&self.scene, &self.bvh, &b.moved, &b.boxes, s.max_specular_depth)?;
+                    let (scene, bvh) = (&self.scene, &self.bvh);
+                    let retraced = b.view.gbuffer.follow_moves(scene, bvh, &b.moved, &b.boxes, s.max_specular_depth)?;
                     stats.pixels_retraced = Some(retraced.iter().filter(|&&r| r).count());
                     if carry {
-                        carried_after_move = Some(carried_after_moves(&b, &gbuffer, &retraced, lights));
+                        carried_after_move = Some(carried_after_moves(&b, &retraced, lights));
                     }
-                    Some(gbuffer)
+                    Some(b.view.gbuffer)
                 });
                 let gbuffer = followed.unwrap_or_else(|| {
                     GBuffer::build(&self.scene, &self.bvh, camera, s.width, s.height, s.max_specular_depth)

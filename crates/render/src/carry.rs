@@ -26,7 +26,7 @@
 //! [`crate::FrameStats::cache_points_used`].
 
 use crate::direct::{UNKNOWN_VISIBILITY, Visibility};
-use crate::gbuffer::GBuffer;
+use crate::gbuffer::{GBuffer, GPixel};
 use crate::shadow::Guide;
 use glam::Vec3;
 use rayon::prelude::*;
@@ -76,101 +76,130 @@ impl Shading {
     }
 }
 
+/// Where the previous view's camera sees a point: [`geometry::Camera::project`] with the
+/// camera's basis and scale worked out once.
+struct Reprojection<'a> {
+    previous: &'a GBuffer,
+    previous_guides: &'a [Guide],
+    right: Vec3,
+    /// Half the image per unit of x/z and y/z.
+    scale: (f32, f32),
+}
+
+impl<'a> Reprojection<'a> {
+    fn new(previous: &'a GBuffer, previous_guides: &'a [Guide]) -> Reprojection<'a> {
+        let camera = &previous.camera;
+        let (w, h) = (previous.width as f32, previous.height as f32);
+        let tan_half = (0.5 * camera.yfov).tan();
+        Reprojection {
+            previous,
+            previous_guides,
+            right: camera.right(),
+            scale: (0.5 / (tan_half * w / h), 0.5 / tan_half),
+        }
+    }
+
+    /// The pixel of the previous view that saw the surface of the new pixel `px` (guide
+    /// `g`), or [`NO_MATCH`].
+    #[inline]
+    fn find(&self, px: &GPixel, g: &Guide) -> u32 {
+        let Some(s) = px.surface.as_ref() else { return NO_MATCH };
+        let (w, h) = (self.previous.width as usize, self.previous.height as usize);
+        let camera = &self.previous.camera;
+        let d = s.position - camera.eye;
+        let z = d.dot(camera.forward);
+        if z.is_nan() || z <= 0.0 {
+            return NO_MATCH;
+        }
+        let (u, v) = (0.5 + self.scale.0 * d.dot(self.right) / z, 0.5 - self.scale.1 * d.dot(camera.up) / z);
+        let (x, y) = ((u * w as f32).floor(), (v * h as f32).floor());
+        if !(x >= 0.0 && y >= 0.0 && (x as usize) < w && (y as usize) < h) {
+            return NO_MATCH;
+        }
+        let j = y as usize * w + x as usize;
+        let old = &self.previous_guides[j];
+        // The same surface: within a footprint of the old pixel's plane (the pixel
+        // containing the projection is next to the point along the surface).
+        let same = old.inv_footprint >= 0.0
+            && old.material == g.material
+            && old.normal.dot(g.normal) > 0.95
+            && (s.position - old.position).dot(old.normal).abs() * old.inv_footprint <= 1.0;
+        if same { j as u32 } else { NO_MATCH }
+    }
+}
+
 /// For each pixel of `current`, the pixel of `previous` that saw the same surface point —
 /// the pixel it projects into in the previous camera, with the same material, normal within
 /// ~18° and within a pixel footprint of that pixel's tangent plane — or [`NO_MATCH`].
 pub fn matches(previous: &GBuffer, previous_guides: &[Guide], current: &GBuffer, current_guides: &[Guide]) -> Vec<u32> {
-    let (w, h) = (previous.width as usize, previous.height as usize);
-    let camera = &previous.camera;
-    // Camera::project with its basis and scale computed once.
-    let (right, tan_half) = (camera.right(), (0.5 * camera.yfov).tan());
-    let (sx, sy) = (0.5 / (tan_half * w as f32 / h as f32), 0.5 / tan_half);
-    current
-        .pixels
-        .par_iter()
-        .zip(current_guides)
-        .map(|(px, g)| {
-            let Some(s) = px.surface.as_ref() else { return NO_MATCH };
-            let d = s.position - camera.eye;
-            let z = d.dot(camera.forward);
-            if z.is_nan() || z <= 0.0 {
-                return NO_MATCH;
-            }
-            let (u, v) = (0.5 + sx * d.dot(right) / z, 0.5 - sy * d.dot(camera.up) / z);
-            let (x, y) = ((u * w as f32).floor(), (v * h as f32).floor());
-            if !(x >= 0.0 && y >= 0.0 && (x as usize) < w && (y as usize) < h) {
-                return NO_MATCH;
-            }
-            let j = y as usize * w + x as usize;
-            let old = &previous_guides[j];
-            // The same surface: within a footprint of the old pixel's plane (the pixel
-            // containing the projection is next to the point along the surface).
-            let same = old.inv_footprint >= 0.0
-                && old.material == g.material
-                && old.normal.dot(g.normal) > 0.95
-                && (s.position - old.position).dot(old.normal).abs() * old.inv_footprint <= 1.0;
-            if same { j as u32 } else { NO_MATCH }
-        })
-        .collect()
+    let reprojection = Reprojection::new(previous, previous_guides);
+    current.pixels.par_iter().zip(current_guides).map(|(px, g)| reprojection.find(px, g)).collect()
 }
 
 /// What a new view can take over from the previous one.
 pub struct PreviousView<'a> {
-    /// Per new pixel, the previous pixel that saw its surface ([`matches`]).
-    pub matches: &'a [u32],
+    pub gbuffer: &'a GBuffer,
     pub guides: &'a [Guide],
     pub shading: &'a [Shading],
-    pub width: usize,
     /// The photon map the previous view was lit by is still the one.
     pub indirect_valid: bool,
     /// The punctual lights are still the previous view's.
     pub visibility_valid: bool,
 }
 
-/// What each pixel of `current` takes over from `previous`: its irradiances where they were
-/// computed within [`CARRY_FOOTPRINTS`] of the pixel's point (the indirect one only while
-/// valid), its visibility where the previous pixel's 3×3 neighbourhood agreed (while valid).
-/// A pixel that takes nothing gets [`Shading::NONE`].
-pub fn carried(previous: &PreviousView, current: &GBuffer, current_guides: &[Guide]) -> Vec<Shading> {
-    let PreviousView { matches, guides: previous_guides, shading, width, indirect_valid, visibility_valid } = *previous;
-    let height = shading.len() / width.max(1);
+impl PreviousView<'_> {
+    /// What the new pixel `px` (guide `g`, seen from `eye`) takes over from the previous
+    /// pixel `j` ([`matches`]): see [`carried`].
+    #[inline]
+    fn carry(&self, j: u32, px: &GPixel, g: &Guide, eye: Vec3) -> Shading {
+        let Some(s) = px.surface.as_ref() else { return Shading::NONE };
+        if j == NO_MATCH {
+            return Shading::NONE;
+        }
+        let (width, shading) = (self.gbuffer.width as usize, self.shading);
+        let height = shading.len() / width.max(1);
+        let old = shading[j as usize];
+        let mut carried = Shading::NONE;
+        // A pixel's extent along the surface: the footprint over the view's cosine.
+        let to_eye = (eye - s.position).normalize_or_zero();
+        let inv_extent = g.inv_footprint * g.normal.dot(to_eye).abs().max(MIN_VIEW_COSINE);
+        let d = old.origin - s.position;
+        let near = d.length() * inv_extent <= CARRY_FOOTPRINTS
+            && d.dot(g.normal).abs() * g.inv_footprint <= 0.5
+            && self.guides[j as usize].normal.dot(g.normal) >= CARRY_MIN_NORMAL_COSINE;
+        if old.has_irradiance() && near {
+            carried.origin = old.origin;
+            carried.area = old.area;
+            carried.indirect = if self.indirect_valid { old.indirect } else { Vec3::NAN };
+        }
+        let (x, y) = (j as usize % width, j as usize / width);
+        let uniform = self.visibility_valid
+            && old.visibility != UNKNOWN_VISIBILITY
+            && x > 0
+            && y > 0
+            && x + 1 < width
+            && y + 1 < height
+            && (y - 1..=y + 1)
+                .all(|yy| (x - 1..=x + 1).all(|xx| shading[yy * width + xx].visibility == old.visibility));
+        if uniform {
+            carried.visibility = old.visibility;
+        }
+        carried
+    }
+}
+
+/// What each pixel of `current` takes over from the pixel of `previous` that `matches`
+/// names: its irradiances where they were computed within [`CARRY_FOOTPRINTS`] of the
+/// pixel's point (the indirect one only while valid), its visibility where the previous
+/// pixel's 3×3 neighbourhood agreed (while valid). A pixel that takes nothing gets
+/// [`Shading::NONE`].
+pub fn carried(previous: &PreviousView, matches: &[u32], current: &GBuffer, current_guides: &[Guide]) -> Vec<Shading> {
+    let eye = current.camera.eye;
     matches
         .par_iter()
         .zip(&current.pixels)
         .zip(current_guides)
-        .map(|((&j, px), g)| {
-            let Some(s) = px.surface.as_ref() else { return Shading::NONE };
-            if j == NO_MATCH {
-                return Shading::NONE;
-            }
-            let old = shading[j as usize];
-            let mut carried = Shading::NONE;
-            // A pixel's extent along the surface: the footprint over the view's cosine.
-            let to_eye = (current.camera.eye - s.position).normalize_or_zero();
-            let inv_extent = g.inv_footprint * g.normal.dot(to_eye).abs().max(MIN_VIEW_COSINE);
-            let d = old.origin - s.position;
-            let near = d.length() * inv_extent <= CARRY_FOOTPRINTS
-                && d.dot(g.normal).abs() * g.inv_footprint <= 0.5
-                && previous_guides[j as usize].normal.dot(g.normal) >= CARRY_MIN_NORMAL_COSINE;
-            if old.has_irradiance() && near {
-                carried.origin = old.origin;
-                carried.area = old.area;
-                carried.indirect = if indirect_valid { old.indirect } else { Vec3::NAN };
-            }
-            let (x, y) = (j as usize % width, j as usize / width);
-            let uniform = visibility_valid
-                && old.visibility != UNKNOWN_VISIBILITY
-                && x > 0
-                && y > 0
-                && x + 1 < width
-                && y + 1 < height
-                && (y - 1..=y + 1)
-                    .all(|yy| (x - 1..=x + 1).all(|xx| shading[yy * width + xx].visibility == old.visibility));
-            if uniform {
-                carried.visibility = old.visibility;
-            }
-            carried
-        })
+        .map(|((&j, px), g)| previous.carry(j, px, g, eye))
         .collect()
 }
 
@@ -236,14 +265,13 @@ mod tests {
             .collect();
         let m = matches(&gbuffer, &g, &gbuffer, &g);
         let previous = |indirect_valid, visibility_valid| PreviousView {
-            matches: &m,
+            gbuffer: &gbuffer,
             guides: &g,
             shading: &shading,
-            width: w as usize,
             indirect_valid,
             visibility_valid,
         };
-        let c = carried(&previous(true, true), &gbuffer, &g);
+        let c = carried(&previous(true, true), &m, &gbuffer, &g);
         for (i, (c, s)) in c.iter().zip(&shading).enumerate() {
             let (x, y) = (i % w as usize, i / w as usize);
             if m[i] as usize != i {
@@ -265,7 +293,7 @@ mod tests {
         }
         // Without a valid photon map the indirect part is not carried; with other lights, no
         // visibility.
-        let c = carried(&previous(false, false), &gbuffer, &g);
+        let c = carried(&previous(false, false), &m, &gbuffer, &g);
         assert!(c.iter().filter(|c| c.has_irradiance()).all(|c| c.known_indirect().is_none()));
         assert!(c.iter().all(|c| c.visibility == UNKNOWN_VISIBILITY));
     }

@@ -112,11 +112,36 @@ impl GBuffer {
             (width * height) as usize,
             GPixel { surface: None, emitted: Vec3::ZERO, throughput: Vec3::ONE },
         );
-        let done = crate::fill_tiled(&mut pixels, width as usize, cancel, |i| {
-            let ray = camera_ray(camera, &plane, width, height, offset, i);
-            let (first, _) = geometry::raster::primary_hit(scene, bvh, &ray, candidates[i]);
-            trace_primary(scene, bvh, ray, first, max_specular_depth, jitter.glass_choices(i))
-        });
+        // In stages over a tile's row of pixels: the chains of divisions and memory loads of
+        // one pixel's ray, hit and surface are long, and independent of its neighbours'.
+        let done = crate::fill_tiled_runs(
+            &mut pixels,
+            width as usize,
+            cancel,
+            || (),
+            |_, first, run| {
+                let n = run.len();
+                let mut rays = [Ray::new(Vec3::ZERO, Vec3::Z, 0.0); crate::TILE];
+                for (k, ray) in rays[..n].iter_mut().enumerate() {
+                    *ray = camera_ray(camera, &plane, width, height, offset, first + k);
+                }
+                let mut hits = [None; crate::TILE];
+                for (k, hit) in hits[..n].iter_mut().enumerate() {
+                    *hit = geometry::raster::primary_hit(scene, bvh, &rays[k], candidates[first + k]).0;
+                }
+                for (k, px) in run.iter_mut().enumerate() {
+                    *px = trace_primary(
+                        scene,
+                        bvh,
+                        rays[k],
+                        hits[k],
+                        max_specular_depth,
+                        jitter.glass_choices(first + k),
+                    );
+                }
+            },
+        )
+        .is_some();
         done.then(|| GBuffer { camera: camera.clone(), width, height, pixels })
     }
 

@@ -285,26 +285,35 @@ struct Previous {
     lights_kept: bool,
 }
 
-/// The view-independent light of `gbuffer`'s pixels after a frame: where the irradiances
-/// were computed (`base`'s origin where the frame took them over, else the pixel's point),
-/// the frame's visibility masks and indirect irradiance, and its area-light irradiance
-/// (`None`: the view's, kept in `base`).
-fn new_shading(
+/// The end of a frame's pass over `gbuffer`, in one sweep: `punctual` and `indirect`, the
+/// reflected radiances at the pixels' first diffuse surfaces, become what the camera sees of
+/// them ([`seen_in_place`]), and the view-independent light of the pixels is returned:
+/// where the irradiances were computed (`base`'s origin where the frame took them over, else
+/// the pixel's point), the frame's visibility masks and indirect irradiance, and its
+/// area-light irradiance (`None`: the view's, kept in `base`).
+fn finish_frame_pixels(
     gbuffer: &GBuffer,
+    punctual: &mut [Vec3],
+    indirect: &mut [Vec3],
     base: Option<&[Shading]>,
-    visibility: Vec<direct::Visibility>,
-    area: Option<Vec<Vec3>>,
-    indirect: Vec<Vec3>,
+    visibility: &[direct::Visibility],
+    area: Option<&[Vec3]>,
+    indirect_irradiance: &[Vec3],
 ) -> Vec<Shading> {
-    (0..gbuffer.pixels.len())
-        .into_par_iter()
-        .map(|i| {
-            let Some(s) = gbuffer.pixels[i].surface.as_ref() else { return Shading::NONE };
+    punctual
+        .par_iter_mut()
+        .zip(indirect.par_iter_mut())
+        .zip(&gbuffer.pixels)
+        .enumerate()
+        .map(|(i, ((punctual, indirect), px))| {
+            *punctual = seen(px, *punctual, true);
+            *indirect = seen(px, *indirect, false);
+            let Some(s) = px.surface.as_ref() else { return Shading::NONE };
             let base = base.map_or(Shading::NONE, |b| b[i]);
             Shading {
                 origin: if base.has_irradiance() { base.origin } else { s.position },
-                area: area.as_ref().map_or(base.area, |a| a[i]),
-                indirect: indirect[i],
+                area: area.map_or(base.area, |a| a[i]),
+                indirect: indirect_irradiance[i],
                 visibility: visibility[i],
             }
         })
@@ -473,19 +482,19 @@ struct Lit {
     shadows_ready: bool,
 }
 
-/// Per pixel, what the camera sees of the reflected radiance `reflected` at the first
-/// diffuse surface: through the specular throughput, plus (with `emitted`) the emission
-/// seen on the way. W/(m²·sr).
-fn seen(gbuffer: &GBuffer, reflected: &[Vec3], emitted: bool) -> Vec<Vec3> {
-    gbuffer
-        .pixels
-        .par_iter()
-        .zip(reflected)
-        .map(|(px, l)| {
-            let reflected = if px.surface.is_some() { px.throughput * *l } else { Vec3::ZERO };
-            if emitted { px.emitted + reflected } else { reflected }
-        })
-        .collect()
+/// What the camera sees at pixel `px` of the radiance `reflected` (W/(m²·sr)) at its first
+/// diffuse surface: through the specular throughput, plus (with `emitted`) the emission seen
+/// on the way.
+#[inline]
+fn seen(px: &GPixel, reflected: Vec3, emitted: bool) -> Vec3 {
+    let reflected = if px.surface.is_some() { px.throughput * reflected } else { Vec3::ZERO };
+    if emitted { px.emitted + reflected } else { reflected }
+}
+
+/// [`seen`] at every pixel of `gbuffer`, turning the reflected radiances `radiance` into what
+/// the camera sees of them.
+fn seen_in_place(gbuffer: &GBuffer, radiance: &mut [Vec3], emitted: bool) {
+    radiance.par_iter_mut().zip(&gbuffer.pixels).for_each(|(l, px)| *l = seen(px, *l, emitted));
 }
 
 /// The image of `frames`: the mean of each part over its sub-frames, the area lights'
@@ -559,6 +568,24 @@ pub(crate) fn fill_tiled_with<T: Send, S: Send>(
     init: impl Fn() -> S + Sync,
     f: impl Fn(&mut S, usize) -> T + Sync,
 ) -> Option<Vec<S>> {
+    fill_tiled_runs(out, width, cancel, init, |state, first, run| {
+        for (k, out) in run.iter_mut().enumerate() {
+            *out = f(state, first + k);
+        }
+    })
+}
+
+/// [`fill_tiled_with`] handing `f` a tile's row at a time: `f(state, first, run)` sets
+/// `run[k]` for pixel `first + k` (at most [`TILE`] pixels of one image row). Work on a run
+/// can go in stages over all its pixels (all camera rays, then all hits, …), so the
+/// processor overlaps the long dependency chains of neighbouring pixels.
+pub(crate) fn fill_tiled_runs<T: Send, S: Send>(
+    out: &mut [T],
+    width: usize,
+    cancel: Option<&AtomicBool>,
+    init: impl Fn() -> S + Sync,
+    f: impl Fn(&mut S, usize, &mut [T]) + Sync,
+) -> Option<Vec<S>> {
     out.par_chunks_mut(width * TILE)
         .enumerate()
         .map(|(band, rows)| {
@@ -568,10 +595,9 @@ pub(crate) fn fill_tiled_with<T: Send, S: Send>(
             let mut state = init();
             let first = band * TILE * width;
             for x0 in (0..width).step_by(TILE) {
+                let x1 = (x0 + TILE).min(width);
                 for y in 0..rows.len() / width {
-                    for x in x0..(x0 + TILE).min(width) {
-                        rows[y * width + x] = f(&mut state, first + y * width + x);
-                    }
+                    f(&mut state, first + y * width + x0, &mut rows[y * width + x0..y * width + x1]);
                 }
             }
             Some(state)
@@ -836,18 +862,15 @@ impl Renderer {
                 let view = View { gbuffer, guides };
                 match previous {
                     Some(p) if !p.view.guides.is_empty() && !view.guides.is_empty() => {
+                        let previous = carry::PreviousView {
+                            gbuffer: &p.view.gbuffer,
+                            guides: &p.view.guides,
+                            shading: &p.shading,
+                            indirect_valid: p.indirect_carriable,
+                            visibility_valid: p.lights_kept,
+                        };
                         let matches = carry::matches(&p.view.gbuffer, &p.view.guides, &view.gbuffer, &view.guides);
-                        let carried = carry.then(|| {
-                            let previous = carry::PreviousView {
-                                matches: &matches,
-                                guides: &p.view.guides,
-                                shading: &p.shading,
-                                width: p.view.gbuffer.width as usize,
-                                indirect_valid: p.indirect_carriable,
-                                visibility_valid: p.lights_kept,
-                            };
-                            carry::carried(&previous, &view.gbuffer, &view.guides)
-                        });
+                        let carried = carry.then(|| carry::carried(&previous, &matches, &view.gbuffer, &view.guides));
                         (view, Some(matches), Some(p.subframes), None, None, carried)
                     }
                     p => (view, None, p.map(|p| p.subframes), None, None, carried_after_move),
@@ -860,7 +883,7 @@ impl Renderer {
         // Direct light: the punctual lights' after either change; the area lights' (which
         // depend on the visible surfaces only) after a camera change.
         let t = Instant::now();
-        let (punctual, visibility) = self.punctual_pass(&lit, gbuffer, carried, None).expect("not cancellable");
+        let (mut punctual, visibility) = self.punctual_pass(&lit, gbuffer, carried, None).expect("not cancellable");
         stats.punctual_ms = t.elapsed().as_secs_f64() * 1e3;
         let (area, area_irradiance) = match previous_subframes {
             Some(previous) if !camera_changed => (previous.area, None),
@@ -877,7 +900,7 @@ impl Renderer {
         // The points the same view used before are relit up front after a light change or a
         // move.
         let same_view_used = same_view_used.or(used_before_move);
-        let (indirect, last_used, indirect_irradiance) =
+        let (mut indirect, last_used, indirect_irradiance) =
             self.indirect(&lit, same_view_used.as_deref(), gbuffer, carried, &mut stats);
         if let Some(c) = carried {
             (stats.shading_carried, stats.visibility_carried) = c
@@ -885,10 +908,18 @@ impl Renderer {
                 .map(|c| (c.has_irradiance() as usize, (c.visibility != direct::UNKNOWN_VISIBILITY) as usize))
                 .reduce(|| (0, 0), |a, b| (a.0 + b.0, a.1 + b.1));
         }
-        let shading = new_shading(gbuffer, carried.or(kept), visibility, area_irradiance, indirect_irradiance);
+        let shading = finish_frame_pixels(
+            gbuffer,
+            &mut punctual,
+            &mut indirect,
+            carried.or(kept),
+            &visibility,
+            area_irradiance.as_deref(),
+            &indirect_irradiance,
+        );
         let subframes = Subframes {
-            punctual_sum: seen(gbuffer, &punctual, true),
-            indirect_sum: seen(gbuffer, &indirect, false),
+            punctual_sum: punctual,
+            indirect_sum: indirect,
             lit_frames: 1,
             indirect_frames: 1,
             indirect_outdated: false,
@@ -942,9 +973,10 @@ impl Renderer {
         };
         let (history, frame, carried_sums) = (self.settings.shadow_history, self.frame as u64, &area.shadow_sums);
         let sampled = |i| pattern.sampled(i, carried_sums[i].count, history, frame);
-        let pass = self.area_pass(&view.gbuffer, &area.shadow_sums, sampled, carried, None).expect("not cancellable");
+        let (pass, n_sampled) =
+            self.area_pass(&view.gbuffer, &area.shadow_sums, sampled, carried, None).expect("not cancellable");
         // The share of pixels the pass sampled.
-        let spp = (0..n).into_par_iter().filter(|&i| sampled(i)).count() as f32 / n.max(1) as f32;
+        let spp = n_sampled as f32 / n.max(1) as f32;
         area.add(&view.guides, width, &pass, true, spp, self.settings.area_light_samples, None);
         (area, pass.par_iter().map(|p| p.irradiance).collect())
     }
@@ -989,7 +1021,7 @@ impl Renderer {
     /// `carried` holds where it holds one and the pixel takes no sample), the
     /// `area_light_samples` shadow samples where `sampled(pixel)` — their estimates weighted
     /// by the same reflectance, numbered on from the pixels' counts in `sums` — and the
-    /// unshadowed irradiance. `None` when cancelled.
+    /// unshadowed irradiance; and how many pixels were `sampled`. `None` when cancelled.
     fn area_pass(
         &self,
         gbuffer: &GBuffer,
@@ -997,20 +1029,22 @@ impl Renderer {
         sampled: impl Fn(usize) -> bool + Sync,
         carried: Option<&[Shading]>,
         cancel: Option<&AtomicBool>,
-    ) -> Option<Vec<AreaPixel>> {
+    ) -> Option<(Vec<AreaPixel>, usize)> {
         let (lights, bvh, samples) = (&self.area_lights, &self.bvh, self.settings.area_light_samples);
         let single_group = lights.groups().len() == 1;
         let mut pass = par_vec(gbuffer.pixels.len(), AreaPixel::default());
-        fill_tiled_with(
+        let bands = fill_tiled_with(
             &mut pass,
             gbuffer.width as usize,
             cancel,
-            || (Vec::new(), Vec::new()),
-            |(by_group, weights), i| {
+            || (Vec::new(), Vec::new(), 0),
+            |(by_group, weights, n_sampled), i| {
+                let is_sampled = sampled(i);
+                *n_sampled += is_sampled as usize;
                 let px = &gbuffer.pixels[i];
                 let Some(s) = px.surface.as_ref() else { return AreaPixel::default() };
                 let reflectance = px.throughput * s.albedo / PI;
-                let count = if sampled(i) { samples } else { 0 };
+                let count = if is_sampled { samples } else { 0 };
                 let known = carried.map(|c| c[i]).filter(|c| c.has_irradiance());
                 // The samples need the irradiance per group (to choose among groups); with
                 // one group it is the carried total.
@@ -1036,7 +1070,7 @@ impl Renderer {
                 AreaPixel { radiance, sums, irradiance: unshadowed }
             },
         )?;
-        Some(pass)
+        Some((pass, bands.iter().map(|band| band.2).sum()))
     }
 
     /// Progressive refinement while nothing moves: one more sub-frame — with
@@ -1102,7 +1136,7 @@ impl Renderer {
             None
         } else {
             let sums = &current.subframes.area.shadow_sums;
-            Some(self.area_pass(gbuffer, sums, |_| shadows, None, Some(cancel))?)
+            Some(self.area_pass(gbuffer, sums, |_| shadows, None, Some(cancel))?.0)
         };
         let lit = match &subframe {
             Some(g) => Some(self.punctual_pass(&current.lit, g, None, Some(cancel))?.0),
@@ -1119,15 +1153,19 @@ impl Renderer {
             }
         }
         if let (Some(g), Some(punctual)) = (subframe, lit) {
-            let p = seen(&g, &punctual, true);
             let frames = &mut current.subframes;
-            frames.punctual_sum.par_iter_mut().zip(&p).for_each(|(a, b)| *a += *b);
+            frames
+                .punctual_sum
+                .par_iter_mut()
+                .zip(&punctual)
+                .zip(&g.pixels)
+                .for_each(|((a, l), px)| *a += seen(px, *l, true));
             frames.lit_frames += 1;
             if self.settings.indirect_per_subframe {
                 let (indirect, used, _) =
                     self.indirect(&current.lit, Some(&current.last_used), &g, None, &mut FrameStats::default());
-                let l = seen(&g, &indirect, false);
-                let frames = &mut current.subframes;
+                let (mut l, frames) = (indirect, &mut current.subframes);
+                seen_in_place(&g, &mut l, false);
                 if frames.indirect_outdated {
                     (frames.indirect_sum, frames.indirect_frames, frames.indirect_outdated) = (l, 1, false);
                 } else {

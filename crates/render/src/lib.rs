@@ -949,20 +949,15 @@ impl Renderer {
         if self.area_lights.is_empty() {
             return (AreaSubframes::default(), par_vec(n, Vec3::ZERO));
         }
-        let mut area = AreaSubframes {
-            sum: par_vec(n, Vec3::ZERO),
-            frames: 0,
-            shadow_sums: par_vec(n, ShadowSums::default()),
-            shadow_samples: 0.0,
-            ratio: par_vec(n, Vec3::ONE),
+        // The shadow samples carried over from the previous view, else none; the sums (and
+        // the ratio) are made by `add` below.
+        let (shadow_sums, shadow_samples) = match previous {
+            Some((matches, old_area)) if self.settings.shadow_history > 0 && old_area.shadow_sums.len() == n => {
+                shadow::reproject(&old_area.shadow_sums, matches, &view.gbuffer, self.settings.shadow_history)
+            }
+            _ => (par_vec(n, ShadowSums::default()), 0.0),
         };
-        if let Some((matches, old_area)) = previous
-            && self.settings.shadow_history > 0
-            && old_area.shadow_sums.len() == n
-        {
-            (area.shadow_sums, area.shadow_samples) =
-                shadow::reproject(&old_area.shadow_sums, matches, &view.gbuffer, self.settings.shadow_history);
-        }
+        let mut area = AreaSubframes { sum: Vec::new(), frames: 0, shadow_sums, shadow_samples, ratio: Vec::new() };
         let (block, width) = (self.settings.moving_shadow_block as usize, view.gbuffer.width as usize);
         let height = view.gbuffer.height as usize;
         let pattern = &self.moving_pattern;
@@ -977,8 +972,12 @@ impl Renderer {
             self.area_pass(&view.gbuffer, &area.shadow_sums, sampled, carried, None).expect("not cancellable");
         // The share of pixels the pass sampled.
         let spp = n_sampled as f32 / n.max(1) as f32;
-        area.add(&view.guides, width, &pass, true, spp, self.settings.area_light_samples, None);
-        (area, pass.par_iter().map(|p| p.irradiance).collect())
+        area.add(&view.guides, width, &pass, false, spp, self.settings.area_light_samples, None);
+        // The pass's unshadowed light is the first sub-frame.
+        let irradiance;
+        (area.sum, irradiance) = pass.par_iter().map(|p| (p.radiance, p.irradiance)).unzip();
+        area.frames = 1;
+        (area, irradiance)
     }
 
     /// Builds the shadow grids of `lit`'s lights if they are not built yet.
@@ -1371,7 +1370,7 @@ impl Renderer {
 
         // Holes: gather new cache points there (in pixel order: deterministic).
         let holes: Vec<GatherSite> = first
-            .iter()
+            .par_iter()
             .zip(&gbuffer.pixels)
             .filter(|(p, _)| **p == Pass::Hole)
             .filter_map(|(_, px)| {
@@ -1428,27 +1427,28 @@ impl Renderer {
                 }
             })
             .collect();
-        // Irradiance: the cache's plus the caustic map's, or the carried sum.
-        let mut irradiance: Vec<Vec3> = first
-            .par_iter()
-            .zip(&gbuffer.pixels)
-            .map(|(p, px)| match (p, px.surface.as_ref()) {
-                (Pass::Done(e), Some(s)) => *e + map.caustic_irradiance(s.position, s.geometric_normal),
-                (Pass::Carried(e), _) => *e,
-                _ => Vec3::ZERO,
-            })
-            .collect();
+        // The waiting pixels' irradiance goes into `first`, so that one pass makes both
+        // outputs.
         for (&i, l) in waiting.iter().zip(&late) {
-            let s = gbuffer.pixels[i].surface.as_ref().expect("waiting pixels see a surface");
-            irradiance[i] = l.map_or(Vec3::ZERO, |(e, _)| e) + map.caustic_irradiance(s.position, s.geometric_normal);
+            first[i] = Pass::Done(l.map_or(Vec3::ZERO, |(e, _)| e));
         }
         stats.deferred_pixels = late.iter().filter(|l| l.is_some_and(|(_, deferred)| deferred)).count();
         stats.unfilled_pixels = late.iter().filter(|l| l.is_none()).count();
-        let radiance = irradiance
+        // Irradiance: the cache's plus the caustic map's, or the carried sum; and the
+        // reflected radiance.
+        let (radiance, irradiance): (Vec<Vec3>, Vec<Vec3>) = first
             .par_iter()
             .zip(&gbuffer.pixels)
-            .map(|(e, px)| px.surface.as_ref().map_or(Vec3::ZERO, |s| s.albedo / PI * *e))
-            .collect();
+            .map(|(p, px)| {
+                let Some(s) = px.surface.as_ref() else { return (Vec3::ZERO, Vec3::ZERO) };
+                let e = match p {
+                    Pass::Done(e) => *e + map.caustic_irradiance(s.position, s.geometric_normal),
+                    Pass::Carried(e) => *e,
+                    _ => Vec3::ZERO,
+                };
+                (s.albedo / PI * e, e)
+            })
+            .unzip();
         stats.indirect_ms = first_ms + t.elapsed().as_secs_f64() * 1e3;
         (radiance, used_ids, irradiance)
     }

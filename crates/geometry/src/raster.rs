@@ -66,41 +66,14 @@ pub fn visible_triangles(scene: &Scene, camera: &Camera, width: u32, height: u32
 /// sub-frame of a box-filtered image).
 pub fn visible_triangles_at(scene: &Scene, camera: &Camera, width: u32, height: u32, offset: Vec2) -> Vec<u32> {
     let (w, h) = (width as usize, height as usize);
-    let aspect = width as f32 / height as f32;
-    let tan_half = (0.5 * camera.yfov).tan();
-    let (right, up, forward) = (camera.right(), camera.up, camera.forward);
-    // Pixels per unit of x/z and y/z.
-    let (sx, sy) = (0.5 * width as f32 / (tan_half * aspect), 0.5 * height as f32 / tan_half);
+    let space = ViewSpace::new(scene, camera, width, height);
+    let (sx, sy, volume) = (space.sx, space.sy, space.volume);
     // The screen is shifted so that the sample point lands on the pixel centre the
     // rasteriser tests.
     let (cx, cy) = (0.5 * width as f32 + 0.5 - offset.x, 0.5 * height as f32 + 0.5 - offset.y);
-    let eye = camera.eye;
-    let to_view = |v: Vec3| {
-        let d = v - eye;
-        Vec3::new(d.dot(right), d.dot(up), d.dot(forward))
-    };
-    let bounds = scene.bounds();
-    let near = (bounds.extent() * 1e-6).max(f32::MIN_POSITIVE);
-    // The view frustum in view space, its sides widened by four pixels (the sample offset
-    // moves the screen by up to half of one) so that coverage stays conservative.
-    let volume = ViewVolume { near, tan_x: (0.5 * width as f32 + 4.0) / sx, tan_y: (0.5 * height as f32 + 4.0) / sy };
-    let outside = |v: &[Vec3]| (0..5).any(|plane| v.iter().all(|&p| volume.inside(p)[plane] < 0.0));
-    // Objects whose box lies wholly outside the frustum are skipped, vertices and triangles.
-    let objects: Vec<&crate::Object> = scene
-        .objects()
-        .iter()
-        .filter(|o| {
-            let (lo, hi) = (o.bounds.min, o.bounds.max);
-            let corners: [Vec3; 8] = std::array::from_fn(|i| {
-                to_view(Vec3::new(
-                    if i & 1 == 0 { lo.x } else { hi.x },
-                    if i & 2 == 0 { lo.y } else { hi.y },
-                    if i & 4 == 0 { lo.z } else { hi.z },
-                ))
-            });
-            !outside(&corners)
-        })
-        .collect();
+    let to_view = |v: Vec3| space.to_view(v);
+    let outside = |v: &[Vec3]| volume.outside(v);
+    let objects = space.objects_in_view(scene);
     let mut view = vec![Vec3::ZERO; scene.positions().len()];
     for o in &objects {
         let range = o.vertices.start as usize..o.vertices.end as usize;
@@ -248,6 +221,71 @@ impl IntoIterator for Clipped {
     }
 }
 
+/// Rasterising pays while the objects in view hold at most this many triangles per pixel;
+/// past it, tracing every camera ray through the BVH is faster (its cost grows with the
+/// pixels and only logarithmically with the triangles). Measured on the halls of
+/// `cargo xtask bench scale` at 512², G-buffer ms rasterised / traced: 191k triangles
+/// 27.7 / 39.1, 765k 51.2 / 44.2, 3.06M 112 / 62 — the two meet near 2 per pixel.
+pub const MAX_RASTER_TRIANGLES_PER_PIXEL: f64 = 2.0;
+
+/// Whether [`visible_triangles`] is worth its cost for a `width`×`height` view from
+/// `camera`: the objects whose boxes meet the view hold at most
+/// [`MAX_RASTER_TRIANGLES_PER_PIXEL`] triangles per pixel. Either way the hits are the ray
+/// tracer's; only the time to find them differs.
+pub fn rasterising_pays(scene: &Scene, camera: &Camera, width: u32, height: u32) -> bool {
+    let objects = ViewSpace::new(scene, camera, width, height).objects_in_view(scene);
+    let triangles: usize = objects.iter().map(|o| o.triangles.len()).sum();
+    triangles as f64 <= MAX_RASTER_TRIANGLES_PER_PIXEL * (width as f64 * height as f64)
+}
+
+/// A camera's view space (x right, y up, z forward, from the eye), its scale in pixels and
+/// its view volume.
+struct ViewSpace {
+    eye: Vec3,
+    right: Vec3,
+    up: Vec3,
+    forward: Vec3,
+    /// Pixels per unit of x/z and y/z.
+    sx: f32,
+    sy: f32,
+    volume: ViewVolume,
+}
+
+impl ViewSpace {
+    fn new(scene: &Scene, camera: &Camera, width: u32, height: u32) -> ViewSpace {
+        let aspect = width as f32 / height as f32;
+        let tan_half = (0.5 * camera.yfov).tan();
+        let (sx, sy) = (0.5 * width as f32 / (tan_half * aspect), 0.5 * height as f32 / tan_half);
+        let near = (scene.bounds().extent() * 1e-6).max(f32::MIN_POSITIVE);
+        // The view frustum in view space, its sides widened by four pixels (the sample
+        // offset moves the screen by up to half of one) so that coverage stays conservative.
+        let volume =
+            ViewVolume { near, tan_x: (0.5 * width as f32 + 4.0) / sx, tan_y: (0.5 * height as f32 + 4.0) / sy };
+        ViewSpace { eye: camera.eye, right: camera.right(), up: camera.up, forward: camera.forward, sx, sy, volume }
+    }
+
+    fn to_view(&self, v: Vec3) -> Vec3 {
+        let d = v - self.eye;
+        Vec3::new(d.dot(self.right), d.dot(self.up), d.dot(self.forward))
+    }
+
+    /// The objects whose boxes do not lie wholly outside the view volume.
+    fn objects_in_view<'a>(&self, scene: &'a Scene) -> Vec<&'a crate::Object> {
+        let in_view = |o: &&crate::Object| {
+            let (lo, hi) = (o.bounds.min, o.bounds.max);
+            let corners: [Vec3; 8] = std::array::from_fn(|i| {
+                self.to_view(Vec3::new(
+                    if i & 1 == 0 { lo.x } else { hi.x },
+                    if i & 2 == 0 { lo.y } else { hi.y },
+                    if i & 4 == 0 { lo.z } else { hi.z },
+                ))
+            });
+            !self.volume.outside(&corners)
+        };
+        scene.objects().iter().filter(in_view).collect()
+    }
+}
+
 /// The view volume triangles are clipped to, in view space: in front of z = `near`, and
 /// within the side planes |x| ≤ z · `tan_x`, |y| ≤ z · `tan_y` (a guard band a few pixels
 /// wider than the image). Clipping to the sides keeps projected vertices near the screen:
@@ -261,6 +299,11 @@ struct ViewVolume {
 }
 
 impl ViewVolume {
+    /// Whether the points `v` all lie outside one of the five planes (so does their hull).
+    fn outside(&self, v: &[Vec3]) -> bool {
+        (0..5).any(|plane| v.iter().all(|&p| self.inside(p)[plane] < 0.0))
+    }
+
     /// Signed distances (≥ 0 inside) of `p` to the five planes.
     fn inside(&self, p: Vec3) -> [f32; 5] {
         [
@@ -317,6 +360,23 @@ impl ViewVolume {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Rasterising pays for the dragon's 48k triangles at 512² (0.2 per pixel), not at 64²
+    /// (12 per pixel), nor when the camera looks past the dragon at the walls only: the
+    /// count is of the objects in view.
+    #[test]
+    fn rasterising_pays_while_triangles_per_pixel_are_few() {
+        let scene = crate::builtin_scene("cornell-dragon").unwrap();
+        let camera = scene.cameras[0].clone();
+        assert!(rasterising_pays(&scene, &camera, 512, 512));
+        assert!(!rasterising_pays(&scene, &camera, 64, 64));
+        // Looking up from the floor's corner at the ceiling: the dragon is below the view.
+        let up = Camera::look_at("up", Vec3::new(0.01, 0.01, 0.01), Vec3::new(0.02, 1.0, 0.02), Vec3::X, 0.3).unwrap();
+        let in_view = ViewSpace::new(&scene, &up, 64, 64).objects_in_view(&scene);
+        let dragon = scene.find_object("dragon").unwrap();
+        assert!(in_view.iter().all(|o| !std::ptr::eq(*o, &scene.objects()[dragon])));
+        assert!(rasterising_pays(&scene, &up, 64, 64));
+    }
 
     /// The hits found through the rasteriser are the ray tracer's: same distance at every
     /// pixel (the triangle may differ only where the ray meets a shared edge or where two

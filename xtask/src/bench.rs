@@ -482,7 +482,7 @@ fn frames_bench(options: &Options) -> Result<()> {
                         "camera_indirect_ms": stage(&camera, |s| s.indirect_ms), "camera_relight_ms": stage(&camera, |s| s.relight_ms),
                         "light_photons_ms": stage(&light, |s| s.photons_ms), "light_relight_ms": stage(&light, |s| s.relight_ms),
                         "light_indirect_ms": stage(&light, |s| s.indirect_ms), "light_direct_ms": stage(&light, |s| s.direct_ms),
-                        "camera_area_direct_ms": stage(&camera, |s| s.area_direct_ms), "light_area_direct_ms": stage(&light, |s| s.area_direct_ms),
+                        "camera_area_direct_ms": stage(&camera, |s| s.area_direct_ms), "camera_carry_ms": stage(&camera, |s| s.carry_ms), "light_area_direct_ms": stage(&light, |s| s.area_direct_ms),
                         "camera_punctual_ms": stage(&camera, |s| s.punctual_ms), "light_punctual_ms": stage(&light, |s| s.punctual_ms),
                         "paper_camera_s": p_cam, "paper_light_s": p_light,
                     })

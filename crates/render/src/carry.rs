@@ -26,7 +26,7 @@
 //! [`crate::FrameStats::cache_points_used`].
 
 use crate::direct::{UNKNOWN_VISIBILITY, Visibility};
-use crate::gbuffer::{GBuffer, GPixel};
+use crate::gbuffer::GBuffer;
 use crate::shadow::Guide;
 use glam::Vec3;
 use rayon::prelude::*;
@@ -99,14 +99,17 @@ impl<'a> Reprojection<'a> {
         }
     }
 
-    /// The pixel of the previous view that saw the surface of the new pixel `px` (guide
-    /// `g`), or [`NO_MATCH`].
+    /// The pixel of the previous view that saw the surface of the new pixel whose guide is
+    /// `g` (which holds the pixel's point: the passes read the guides, a third of a G-buffer
+    /// pixel's bytes), or [`NO_MATCH`].
     #[inline]
-    fn find(&self, px: &GPixel, g: &Guide) -> u32 {
-        let Some(s) = px.surface.as_ref() else { return NO_MATCH };
+    fn find(&self, g: &Guide) -> u32 {
+        if !g.has_surface() {
+            return NO_MATCH;
+        }
         let (w, h) = (self.previous.width as usize, self.previous.height as usize);
         let camera = &self.previous.camera;
-        let d = s.position - camera.eye;
+        let d = g.position - camera.eye;
         let z = d.dot(camera.forward);
         if z.is_nan() || z <= 0.0 {
             return NO_MATCH;
@@ -123,7 +126,7 @@ impl<'a> Reprojection<'a> {
         let same = old.inv_footprint >= 0.0
             && old.material == g.material
             && old.normal.dot(g.normal) > 0.95
-            && (s.position - old.position).dot(old.normal).abs() * old.inv_footprint <= 1.0;
+            && (g.position - old.position).dot(old.normal).abs() * old.inv_footprint <= 1.0;
         if same { j as u32 } else { NO_MATCH }
     }
 }
@@ -132,8 +135,9 @@ impl<'a> Reprojection<'a> {
 /// the pixel it projects into in the previous camera, with the same material, normal within
 /// ~18° and within a pixel footprint of that pixel's tangent plane — or [`NO_MATCH`].
 pub fn matches(previous: &GBuffer, previous_guides: &[Guide], current: &GBuffer, current_guides: &[Guide]) -> Vec<u32> {
+    debug_assert_eq!(current.pixels.len(), current_guides.len());
     let reprojection = Reprojection::new(previous, previous_guides);
-    current.pixels.par_iter().zip(current_guides).map(|(px, g)| reprojection.find(px, g)).collect()
+    current_guides.par_iter().map(|g| reprojection.find(g)).collect()
 }
 
 /// What a new view can take over from the previous one.
@@ -148,12 +152,11 @@ pub struct PreviousView<'a> {
 }
 
 impl PreviousView<'_> {
-    /// What the new pixel `px` (guide `g`, seen from `eye`) takes over from the previous
+    /// What the new pixel whose guide is `g` (seen from `eye`) takes over from the previous
     /// pixel `j` ([`matches`]): see [`carried`].
     #[inline]
-    fn carry(&self, j: u32, px: &GPixel, g: &Guide, eye: Vec3) -> Shading {
-        let Some(s) = px.surface.as_ref() else { return Shading::NONE };
-        if j == NO_MATCH {
+    fn carry(&self, j: u32, g: &Guide, eye: Vec3) -> Shading {
+        if j == NO_MATCH || !g.has_surface() {
             return Shading::NONE;
         }
         let (width, shading) = (self.gbuffer.width as usize, self.shading);
@@ -161,9 +164,9 @@ impl PreviousView<'_> {
         let old = shading[j as usize];
         let mut carried = Shading::NONE;
         // A pixel's extent along the surface: the footprint over the view's cosine.
-        let to_eye = (eye - s.position).normalize_or_zero();
+        let to_eye = (eye - g.position).normalize_or_zero();
         let inv_extent = g.inv_footprint * g.normal.dot(to_eye).abs().max(MIN_VIEW_COSINE);
-        let d = old.origin - s.position;
+        let d = old.origin - g.position;
         let near = d.length() * inv_extent <= CARRY_FOOTPRINTS
             && d.dot(g.normal).abs() * g.inv_footprint <= 0.5
             && self.guides[j as usize].normal.dot(g.normal) >= CARRY_MIN_NORMAL_COSINE;
@@ -194,13 +197,9 @@ impl PreviousView<'_> {
 /// pixel's 3×3 neighbourhood agreed (while valid). A pixel that takes nothing gets
 /// [`Shading::NONE`].
 pub fn carried(previous: &PreviousView, matches: &[u32], current: &GBuffer, current_guides: &[Guide]) -> Vec<Shading> {
+    debug_assert_eq!(current.pixels.len(), current_guides.len());
     let eye = current.camera.eye;
-    matches
-        .par_iter()
-        .zip(&current.pixels)
-        .zip(current_guides)
-        .map(|((&j, px), g)| previous.carry(j, px, g, eye))
-        .collect()
+    matches.par_iter().zip(current_guides).map(|(&j, g)| previous.carry(j, g, eye)).collect()
 }
 
 #[cfg(test)]

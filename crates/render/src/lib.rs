@@ -140,6 +140,9 @@ pub struct FrameStats {
     pub photons_ms: f64,
     pub relight_ms: f64,
     pub gbuffer_ms: f64,
+    /// Of a camera move: pairing the new view's pixels with the previous view's and taking
+    /// over what they computed ([`carry::matches`], [`carry::carried`]), ms.
+    pub carry_ms: f64,
     /// Direct light: `punctual_ms` + `area_direct_ms`.
     pub direct_ms: f64,
     /// Of which the punctual and directional lights' (with their shadow rays).
@@ -869,8 +872,10 @@ impl Renderer {
                             indirect_valid: p.indirect_carriable,
                             visibility_valid: p.lights_kept,
                         };
+                        let t = Instant::now();
                         let matches = carry::matches(&p.view.gbuffer, &p.view.guides, &view.gbuffer, &view.guides);
                         let carried = carry.then(|| carry::carried(&previous, &matches, &view.gbuffer, &view.guides));
+                        stats.carry_ms = t.elapsed().as_secs_f64() * 1e3;
                         (view, Some(matches), Some(p.subframes), None, None, carried)
                     }
                     p => (view, None, p.map(|p| p.subframes), None, None, carried_after_move),
@@ -953,7 +958,7 @@ impl Renderer {
         // the ratio) are made by `add` below.
         let (shadow_sums, shadow_samples) = match previous {
             Some((matches, old_area)) if self.settings.shadow_history > 0 && old_area.shadow_sums.len() == n => {
-                shadow::reproject(&old_area.shadow_sums, matches, &view.gbuffer, self.settings.shadow_history)
+                shadow::reproject(&old_area.shadow_sums, matches, &view.guides, self.settings.shadow_history)
             }
             _ => (par_vec(n, ShadowSums::default()), 0.0),
         };

@@ -179,6 +179,13 @@ pub struct Guide {
 
 impl Guide {
     const NONE: Guide = Guide { position: Vec3::ZERO, normal: Vec3::ZERO, material: u32::MAX, inv_footprint: -1.0 };
+
+    /// Whether the pixel sees a surface (its `position` and `normal` are the surface's
+    /// point and shading normal, as the G-buffer holds them).
+    #[inline]
+    pub(crate) fn has_surface(&self) -> bool {
+        self.inv_footprint >= 0.0
+    }
 }
 
 /// The filter guide of a G-buffer.
@@ -438,8 +445,14 @@ fn ratio(s: &ShadowSums) -> Vec3 {
 /// sums, scaled down to at most `cap` samples. Visibility of a static area light is a
 /// property of the surface point, not of the view, so the carried samples stay valid; the
 /// cap bounds how long a sample borrowed from a neighbouring point stays in the estimate.
-/// Returns the sums and the mean carried sample count.
-pub fn reproject(previous_sums: &[ShadowSums], matches: &[u32], current: &GBuffer, cap: u32) -> (Vec<ShadowSums>, f32) {
+/// Returns the sums and the mean carried sample count over the pixels of the new view that
+/// see a surface (`current_guides`, its [`guides`]).
+pub fn reproject(
+    previous_sums: &[ShadowSums],
+    matches: &[u32],
+    current_guides: &[Guide],
+    cap: u32,
+) -> (Vec<ShadowSums>, f32) {
     let carried: Vec<ShadowSums> = matches
         .par_iter()
         .map(|&j| {
@@ -452,7 +465,7 @@ pub fn reproject(previous_sums: &[ShadowSums], matches: &[u32], current: &GBuffe
             }
         })
         .collect();
-    let n = current.pixels.par_iter().filter(|p| p.surface.is_some()).count().max(1);
+    let n = current_guides.par_iter().filter(|g| g.has_surface()).count().max(1);
     let mean = carried.par_iter().map(|s| s.count as u64).sum::<u64>() as f64 / n as f64;
     (carried, mean as f32)
 }
@@ -567,7 +580,7 @@ mod tests {
             })
             .collect();
         let same = crate::carry::matches(&gbuffer, &guides, &gbuffer, &guides);
-        let (carried, mean) = reproject(&sums, &same, &gbuffer, 16);
+        let (carried, mean) = reproject(&sums, &same, &guides, 16);
         let seen = gbuffer.pixels.iter().filter(|p| p.surface.is_some()).count();
         let kept = carried.iter().filter(|s| s.count == 16).count();
         assert!(kept as f64 > 0.99 * seen as f64, "{kept} of {seen} carried");

@@ -123,7 +123,7 @@ impl<'a> Reprojection<'a> {
         let old = &self.previous_guides[j];
         // The same surface: within a footprint of the old pixel's plane (the pixel
         // containing the projection is next to the point along the surface).
-        let same = old.inv_footprint >= 0.0
+        let same = old.has_surface()
             && old.material == g.material
             && old.normal.dot(g.normal) > 0.95
             && (g.position - old.position).dot(old.normal).abs() * old.inv_footprint <= 1.0;
@@ -131,11 +131,11 @@ impl<'a> Reprojection<'a> {
     }
 }
 
-/// For each pixel of `current`, the pixel of `previous` that saw the same surface point —
-/// the pixel it projects into in the previous camera, with the same material, normal within
-/// ~18° and within a pixel footprint of that pixel's tangent plane — or [`NO_MATCH`].
-pub fn matches(previous: &GBuffer, previous_guides: &[Guide], current: &GBuffer, current_guides: &[Guide]) -> Vec<u32> {
-    debug_assert_eq!(current.pixels.len(), current_guides.len());
+/// For each pixel of the current view (its guides, [`crate::shadow::guides`]), the pixel of
+/// `previous` that saw the same surface point — the pixel it projects into in the previous
+/// camera, with the same material, normal within ~18° and within a pixel footprint of that
+/// pixel's tangent plane — or [`NO_MATCH`].
+pub fn matches(previous: &GBuffer, previous_guides: &[Guide], current_guides: &[Guide]) -> Vec<u32> {
     let reprojection = Reprojection::new(previous, previous_guides);
     current_guides.par_iter().map(|g| reprojection.find(g)).collect()
 }
@@ -216,7 +216,7 @@ mod tests {
         let camera = scene.cameras[0].clone();
         let gbuffer = GBuffer::build(&scene, &bvh, &camera, 64, 64, 8);
         let g = guides(&scene, &gbuffer);
-        let same = matches(&gbuffer, &g, &gbuffer, &g);
+        let same = matches(&gbuffer, &g, &g);
         let seen = gbuffer.pixels.iter().filter(|p| p.surface.is_some()).count();
         let matched = same.iter().enumerate().filter(|&(i, &j)| j as usize == i).count();
         assert!(matched as f64 > 0.99 * seen as f64, "{matched} of {seen} matched");
@@ -231,7 +231,7 @@ mod tests {
         )
         .unwrap();
         let other = GBuffer::build(&scene, &bvh, &behind, 64, 64, 8);
-        let m = matches(&gbuffer, &g, &other, &guides(&scene, &other));
+        let m = matches(&gbuffer, &g, &guides(&scene, &other));
         let kept = m.iter().filter(|&&j| j != NO_MATCH).count();
         assert!(kept * 20 < seen, "{kept} pixels matched in an unrelated view");
     }
@@ -262,7 +262,7 @@ mod tests {
                 None => Shading::NONE,
             })
             .collect();
-        let m = matches(&gbuffer, &g, &gbuffer, &g);
+        let m = matches(&gbuffer, &g, &g);
         let previous = |indirect_valid, visibility_valid| PreviousView {
             gbuffer: &gbuffer,
             guides: &g,

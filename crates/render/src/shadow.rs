@@ -579,7 +579,7 @@ mod tests {
                 }
             })
             .collect();
-        let same = crate::carry::matches(&gbuffer, &guides, &gbuffer, &guides);
+        let same = crate::carry::matches(&gbuffer, &guides, &guides);
         let (carried, mean) = reproject(&sums, &same, &guides, 16);
         let seen = gbuffer.pixels.iter().filter(|p| p.surface.is_some()).count();
         let kept = carried.iter().filter(|s| s.count == 16).count();

@@ -435,12 +435,15 @@ fn frame_run(
     Ok(all)
 }
 
+/// Runs of each configuration of `bench frames` (each a fresh renderer on the same bake).
+const RUNS: usize = 3;
+
 fn frames_bench(options: &Options) -> Result<()> {
     let size = 512;
     let n = 9;
     if !options.json {
         println!(
-            "bench frames — {size}×{size}, {} threads, {n} camera-move and {} light-move frames, medians [p10–p90]",
+            "bench frames — {size}×{size}, {} threads, {RUNS} runs of {n} camera-move and {} light-move frames, medians over the runs [p10–p90]",
             options.threads,
             n - 1
         );
@@ -454,8 +457,16 @@ fn frames_bench(options: &Options) -> Result<()> {
         let scene = load(name);
         let bvh = Bvh::build(&scene);
         let baked = cache::Cache::bake(&scene, &bvh, &cache::BakeParams::paper(), &|_, _, _| {})?;
-        for (point_only, carry) in [(true, true), (false, true), (false, false)] {
-            let stats = frame_run(&scene, &baked, size, point_only, carry, n)?;
+        // Each configuration runs RUNS times, the runs of all three interleaved, so that a
+        // slow spell of a shared machine spreads over them instead of falling on one.
+        let configurations = [(true, true), (false, true), (false, false)];
+        let mut runs: Vec<Vec<render::FrameStats>> = vec![Vec::new(); configurations.len()];
+        for _ in 0..RUNS {
+            for (&(point_only, carry), stats) in configurations.iter().zip(&mut runs) {
+                stats.extend(frame_run(&scene, &baked, size, point_only, carry, n)?);
+            }
+        }
+        for (&(point_only, carry), stats) in configurations.iter().zip(&runs) {
             let camera: Vec<&render::FrameStats> =
                 stats.iter().filter(|s| s.change == Some(render::Change::Camera)).collect();
             let light: Vec<&render::FrameStats> =
@@ -473,7 +484,7 @@ fn frames_bench(options: &Options) -> Result<()> {
                 println!(
                     "{}",
                     serde_json::json!({
-                        "scene": label, "name": name, "size": size, "threads": options.threads, "lights": lights,
+                        "scene": label, "name": name, "size": size, "threads": options.threads, "lights": lights, "runs": RUNS,
                         "carry_shading": carry, "camera_shading_carried": shading_carried, "camera_visibility_carried": visibility_carried,
                         "cache_points": baked.n_points(),
                         "camera_gi_ms": cg.median, "camera_total_ms": ct.median, "light_gi_ms": lg.median, "light_total_ms": lt.median,

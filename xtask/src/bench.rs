@@ -516,8 +516,9 @@ fn frames_bench(options: &Options) -> Result<()> {
                     lt.p90
                 );
                 println!(
-                    "    camera frame: gbuffer {:.1}, direct {:.1} (area {:.1}), relight {:.1}, indirect {:.1} ms, pixels carried {:.0} (visibility {:.0}) | light frame: photons {:.1}, relight {:.1}, indirect {:.1}, direct {:.1} ms",
+                    "    camera frame: gbuffer {:.1}, carry {:.1}, direct {:.1} (area {:.1}), relight {:.1}, indirect {:.1} ms, pixels carried {:.0} (visibility {:.0}) | light frame: photons {:.1}, relight {:.1}, indirect {:.1}, direct {:.1} ms",
                     stage(&camera, |s| s.gbuffer_ms),
+                    stage(&camera, |s| s.carry_ms),
                     stage(&camera, |s| s.direct_ms),
                     stage(&camera, |s| s.area_direct_ms),
                     stage(&camera, |s| s.relight_ms),

@@ -873,7 +873,7 @@ impl Renderer {
                             visibility_valid: p.lights_kept,
                         };
                         let t = Instant::now();
-                        let matches = carry::matches(&p.view.gbuffer, &p.view.guides, &view.guides);
+                        let matches = carry::matches(previous.gbuffer, previous.guides, &view.guides);
                         let carried = carry.then(|| carry::carried(&previous, &matches, &view.gbuffer, &view.guides));
                         stats.carry_ms = t.elapsed().as_secs_f64() * 1e3;
                         (view, Some(matches), Some(p.subframes), None, None, carried)

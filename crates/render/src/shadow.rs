@@ -318,7 +318,7 @@ fn filter_ratio(
         |t| row_tiles[t],
         |i| {
             let g = &guides[i];
-            if g.inv_footprint < 0.0 {
+            if !g.has_surface() {
                 return ShadowSums::default();
             }
             if !needed(i, 2 * reach) {
@@ -349,7 +349,7 @@ fn filter_ratio(
     let after_rows = |j: usize| {
         if row_tiles[tile_of(j)] {
             rows[j]
-        } else if guides[j].inv_footprint < 0.0 {
+        } else if !guides[j].has_surface() {
             ShadowSums::default()
         } else {
             sums[j]
@@ -363,7 +363,7 @@ fn filter_ratio(
         |t| column_tiles[t],
         |i| {
             let g = &guides[i];
-            if g.inv_footprint < 0.0 || !needed(i, reach) {
+            if !g.has_surface() || !needed(i, reach) {
                 return Vec3::ONE;
             }
             let (y, mut sum) = (i / width, after_rows(i));

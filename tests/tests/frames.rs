@@ -470,3 +470,54 @@ fn a_camera_move_carries_what_does_not_depend_on_the_view() {
     assert_eq!(both.visibility_carried, 0);
     assert!(both.cache_points_used > 0, "indirect light is interpolated again");
 }
+
+/// Pixels of `r`'s last frame whose surface has no cache point usable at a_render.
+fn hole_pixels(r: &render::Renderer) -> Vec<usize> {
+    let (cache, a) = (r.cache(), r.cache().params().a_render);
+    let gbuffer = r.gbuffer().unwrap();
+    (0..gbuffer.pixels.len())
+        .filter(|&i| {
+            gbuffer.pixels[i].surface.is_some_and(|s| {
+                let mut usable = false;
+                cache.for_each_usable(s.position, s.shading_normal, a, |_, _| usable = true);
+                !usable
+            })
+        })
+        .collect()
+}
+
+/// A frame after a change leaves the holes its cache covers at the stand-in threshold to
+/// the refinement passes: it gathers fewer points than a frame that fills every hole, its
+/// deferred pixels are lit from the stand-in (none dark, the image's mean as the strict
+/// frame's), and the passes at rest gather where they were.
+#[test]
+fn covered_holes_wait_for_the_pass_at_rest() {
+    let scene = scene_a_with_bulb(Vec3::new(0.3, 0.4, 0.3));
+    let (_, cache) = bake(&scene);
+    let camera = camera(&scene);
+    let strict_settings = render::RenderSettings { defer_covered_holes: false, ..quick_settings() };
+    let mut strict =
+        render::Renderer::new(scene.clone(), geometry::Bvh::build(&scene), cache.clone(), strict_settings).unwrap();
+    let mut deferring = renderer(&scene, cache);
+    let filled = strict.render(&camera, scene.lights()).unwrap();
+    let deferred = deferring.render(&camera, scene.lights()).unwrap();
+    assert_eq!(filled.deferred_pixels, 0);
+    assert!(deferred.deferred_pixels > 0, "the view has covered holes");
+    assert!(deferred.holes_filled < filled.holes_filled);
+    assert_eq!(deferred.unfilled_pixels, 0);
+    let waiting = hole_pixels(&deferring);
+    assert_eq!(waiting.len(), deferred.deferred_pixels);
+    let indirect = deferring.indirect_image();
+    assert!(waiting.iter().all(|&i| indirect[i].max_element() > 0.0), "stand-ins light the deferred pixels");
+    let mean = |image: &[Vec3]| image.iter().map(|l| l.element_sum() as f64).sum::<f64>() / image.len() as f64;
+    let ratio = mean(&indirect) / mean(&strict.indirect_image());
+    assert!((ratio - 1.0).abs() < 0.01, "indirect mean ratio {ratio}");
+
+    let points = deferring.cache().n_points();
+    deferring.refine(&std::sync::atomic::AtomicBool::new(false)).unwrap();
+    assert!(deferring.cache().n_points() > points, "the pass at rest gathers at its holes");
+    // The passes gather at their own (jittered) holes; those cover most of the centres'.
+    deferring.refine_to(4);
+    let left = hole_pixels(&deferring).len();
+    assert!(left * 3 <= waiting.len(), "{left} of {} holes left after 3 passes at rest", waiting.len());
+}

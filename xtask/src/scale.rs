@@ -230,13 +230,14 @@ pub fn one(name: &str, phase: &str, dir: &Path, local_clamps: bool) -> Result<()
             println!(
                 "{}",
                 serde_json::json!({
-                    "load_ms": load_ms, "render_peak_mb": peak_mb(), "holes_first_frame": first.holes_filled,
+                    "load_ms": load_ms, "render_peak_mb": peak_mb(), "holes_first_frame": first.holes_filled, "deferred_pixels_first_frame": first.deferred_pixels,
                     "first_frame_ms": first.total_ms,
                     "camera_frame_ms": median(camera_ms[1..].to_vec()), "light_frame_ms": median(light_ms),
                     "camera_gbuffer_ms": stage(|s| s.gbuffer_ms), "camera_punctual_ms": stage(|s| s.punctual_ms),
                     "camera_area_direct_ms": stage(|s| s.area_direct_ms), "camera_relight_ms": stage(|s| s.relight_ms),
                     "camera_indirect_ms": stage(|s| s.indirect_ms), "camera_hole_filling_ms": stage(|s| s.hole_filling_ms),
                     "camera_holes_filled": median(camera[1..].iter().map(|s| s.holes_filled as f64).collect()),
+                    "camera_deferred_pixels": median(camera[1..].iter().map(|s| s.deferred_pixels as f64).collect()),
                     "light_photons_ms": light_stage(|s| s.photons_ms), "light_relight_ms": light_stage(|s| s.relight_ms),
                     "light_direct_ms": light_stage(|s| s.direct_ms), "light_indirect_ms": light_stage(|s| s.indirect_ms),
                 })

@@ -371,7 +371,14 @@ fn settings(args: &RenderArgs) -> Result<RenderSettings> {
     if args.spp == 0 {
         bail!("--spp must be at least 1");
     }
-    let mut s = RenderSettings { width, height, area_light_samples: args.area_samples, ..RenderSettings::default() };
+    // Every frame written is final: its holes are filled before it is (none stands in).
+    let mut s = RenderSettings {
+        width,
+        height,
+        area_light_samples: args.area_samples,
+        defer_covered_holes: false,
+        ..RenderSettings::default()
+    };
     s.photons.emitted = args.photons;
     Ok(s)
 }

@@ -76,6 +76,16 @@ pub struct RenderSettings {
     /// at a relaxed threshold meanwhile, and the next passes (refinement at rest, or the next
     /// frame) fill the rest.
     pub max_new_points_per_pass: Option<usize>,
+    /// A frame after a change (not a refinement pass) leaves the holes that the cache covers
+    /// at a relaxed threshold to the refinement passes: a pixel with no usable cache point
+    /// at a_render but some at [`STAND_IN_THRESHOLD`]·a_render (isolated pixels of curved
+    /// surfaces, mostly, whose normals turn away from every point near them) is lit from
+    /// those meanwhile, and is not carried to the next view; only holes without such a
+    /// stand-in are gathered before the frame is shown. The first jittered pass at rest
+    /// gathers at its own holes, and its indirect light joins the mean. Only with jittered,
+    /// per-sub-frame indirect refinement (the passes that recompute indirect light); off,
+    /// every hole is filled before the frame is shown (`relume render`).
+    pub defer_covered_holes: bool,
     /// Interpolation turns each cache point's irradiance to the pixel's normal with its
     /// rotational gradient, computed from the hit records at every relight
     /// ([`cache::Lighting::rotational_gradients`]); without, Ward's plain weighted mean.
@@ -110,6 +120,7 @@ impl Default for RenderSettings {
             photons: PhotonParams { emitted: 50_000, ..PhotonParams::default() },
             a_render: None,
             max_new_points_per_pass: None,
+            defer_covered_holes: true,
             rotational_gradients: true,
             translational_gradients: true,
             rest_photon_factor: 8,
@@ -117,6 +128,11 @@ impl Default for RenderSettings {
         }
     }
 }
+
+/// The relaxed Ward threshold, as a multiple of a_render, whose usable points stand in at
+/// holes that wait for a later pass ([`RenderSettings::defer_covered_holes`],
+/// [`RenderSettings::max_new_points_per_pass`]; the latter falls back to twice this).
+pub const STAND_IN_THRESHOLD: f32 = 2.0;
 
 /// What changed since the previous frame.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
@@ -174,8 +190,9 @@ pub struct FrameStats {
     /// After objects moved under an unchanged camera, the pixels whose camera rays were
     /// traced again ([`GBuffer::follow_moves`]; the others kept what they saw).
     pub pixels_retraced: Option<usize>,
-    /// Pixels whose holes wait for a later pass (`max_new_points_per_pass` reached), lit
-    /// from points usable at a relaxed threshold meanwhile.
+    /// Pixels whose holes wait for a later pass, lit from points usable at a relaxed
+    /// threshold meanwhile: covered holes ([`RenderSettings::defer_covered_holes`]) and
+    /// those past `max_new_points_per_pass`.
     pub deferred_pixels: usize,
     /// Pixels left without indirect light (only if hole filling failed; normally 0).
     pub unfilled_pixels: usize,
@@ -292,8 +309,8 @@ struct Previous {
 /// reflected radiances at the pixels' first diffuse surfaces, become what the camera sees of
 /// them ([`seen_in_place`]), and the view-independent light of the pixels is returned:
 /// where the irradiances were computed (`base`'s origin where the frame took them over, else
-/// the pixel's point), the frame's visibility masks and indirect irradiance, and its
-/// area-light irradiance (`None`: the view's, kept in `base`).
+/// the pixel's point), the frame's visibility masks and indirect irradiance (NaN: not to be
+/// carried), and its area-light irradiance (`None`: the view's, kept in `base`).
 fn finish_frame_pixels(
     gbuffer: &GBuffer,
     punctual: &mut [Vec3],
@@ -906,7 +923,7 @@ impl Renderer {
         // move.
         let same_view_used = same_view_used.or(used_before_move);
         let (mut indirect, last_used, indirect_irradiance) =
-            self.indirect(&lit, same_view_used.as_deref(), gbuffer, carried, &mut stats);
+            self.indirect(&lit, same_view_used.as_deref(), gbuffer, carried, self.defers_covered_holes(), &mut stats);
         if let Some(c) = carried {
             (stats.shading_carried, stats.visibility_carried) = c
                 .par_iter()
@@ -1167,7 +1184,7 @@ impl Renderer {
             frames.lit_frames += 1;
             if self.settings.indirect_per_subframe {
                 let (indirect, used, _) =
-                    self.indirect(&current.lit, Some(&current.last_used), &g, None, &mut FrameStats::default());
+                    self.indirect(&current.lit, Some(&current.last_used), &g, None, false, &mut FrameStats::default());
                 let (mut l, frames) = (indirect, &mut current.subframes);
                 seen_in_place(&g, &mut l, false);
                 if frames.indirect_outdated {
@@ -1297,6 +1314,13 @@ impl Renderer {
             .collect()
     }
 
+    /// Whether a frame after a change leaves covered holes to the refinement passes
+    /// ([`RenderSettings::defer_covered_holes`]: only where those recompute indirect light).
+    fn defers_covered_holes(&self) -> bool {
+        let s = &self.settings;
+        s.defer_covered_holes && s.jitter_refinement && s.indirect_per_subframe
+    }
+
     /// Indirect radiance per pixel, (ρ/π)·E from the cache: interpolate where every usable
     /// point is fresh; relight the stale ones used; gather new points at holes; interpolate
     /// the rest.
@@ -1304,13 +1328,16 @@ impl Renderer {
     /// (cache and caustic map, W/m²). `same_view_used`: the points the previous sub-frame of
     /// the same view used, relit before the pass, so that the pass finds them fresh and no
     /// pixel waits for a second pass. Pixels whose irradiance `carried` holds take it (and
-    /// use no point).
+    /// use no point). `defer_covered`: holes with a stand-in wait for a later pass
+    /// ([`RenderSettings::defer_covered_holes`]); their irradiance is returned as NaN, so
+    /// that no view carries it.
     fn indirect(
         &mut self,
         lit: &Lit,
         same_view_used: Option<&[u32]>,
         gbuffer: &GBuffer,
         carried: Option<&[Shading]>,
+        defer_covered: bool,
         stats: &mut FrameStats,
     ) -> (Vec<Vec3>, Vec<u32>, Vec<Vec3>) {
         let map = &lit.photon_map;
@@ -1334,6 +1361,11 @@ impl Renderer {
             Carried(Vec3),
             Stale,
             Hole,
+            /// A hole left to a later pass, lit from the points usable at the stand-in
+            /// threshold (marked used, so that they are relit).
+            StandIn,
+            /// Its stand-in's irradiance, not to be carried.
+            StoodIn(Vec3),
             Background,
         }
         let (cache, lighting) = (&self.cache, &self.lighting);
@@ -1350,7 +1382,12 @@ impl Renderer {
                     return Pass::Carried(e);
                 }
                 let g = cache.gather_usable(lighting, s.position, s.shading_normal, a, used.as_mut_slice());
+                let covered = |used: &mut Vec<u64>| {
+                    let relaxed = STAND_IN_THRESHOLD * a;
+                    cache.gather_usable(lighting, s.position, s.shading_normal, relaxed, used.as_mut_slice()).n_used > 0
+                };
                 match (g.n_used > 0, g.stale) {
+                    (false, _) if defer_covered && covered(used) => Pass::StandIn,
                     (false, _) => Pass::Hole,
                     (true, true) => Pass::Stale,
                     (true, false) => Pass::Done(g.weighted_irradiance / g.weight_sum),
@@ -1411,7 +1448,7 @@ impl Renderer {
         let waiting: Vec<usize> = first
             .par_iter()
             .enumerate()
-            .filter(|(_, p)| matches!(p, Pass::Stale | Pass::Hole))
+            .filter(|(_, p)| matches!(p, Pass::Stale | Pass::Hole | Pass::StandIn))
             .map(|(i, _)| i)
             .collect();
         let late: Vec<Option<(Vec3, bool)>> = waiting
@@ -1419,13 +1456,14 @@ impl Renderer {
             .map(|&i| {
                 let s = gbuffer.pixels[i].surface.as_ref().expect("waiting pixels see a surface");
                 let exact = cache.interpolate(lighting, s.position, s.shading_normal, a);
-                // A hole deferred by the budget: the points usable at 2a or 4a stand in.
+                // A covered hole, or one deferred by the budget: the points usable at 2a
+                // (a covered hole's, relit above), else at 4a, stand in.
                 let stand_in = || {
-                    [2.0, 4.0]
+                    [STAND_IN_THRESHOLD, 2.0 * STAND_IN_THRESHOLD]
                         .into_iter()
                         .find_map(|k| cache.interpolate(lighting, s.position, s.shading_normal, k * a))
                 };
-                match (exact, budgeted) {
+                match (exact, budgeted || first[i] == Pass::StandIn) {
                     (Some(e), _) => Some((e.irradiance, false)),
                     (None, true) => stand_in().map(|e| (e.irradiance, true)),
                     (None, false) => None,
@@ -1435,7 +1473,11 @@ impl Renderer {
         // The waiting pixels' irradiance goes into `first`, so that one pass makes both
         // outputs.
         for (&i, l) in waiting.iter().zip(&late) {
-            first[i] = Pass::Done(l.map_or(Vec3::ZERO, |(e, _)| e));
+            first[i] = match l {
+                Some((e, true)) => Pass::StoodIn(*e),
+                Some((e, false)) => Pass::Done(*e),
+                None => Pass::Done(Vec3::ZERO),
+            };
         }
         stats.deferred_pixels = late.iter().filter(|l| l.is_some_and(|(_, deferred)| deferred)).count();
         stats.unfilled_pixels = late.iter().filter(|l| l.is_none()).count();
@@ -1449,6 +1491,10 @@ impl Renderer {
                 let e = match p {
                     Pass::Done(e) => *e + map.caustic_irradiance(s.position, s.geometric_normal),
                     Pass::Carried(e) => *e,
+                    Pass::StoodIn(e) => {
+                        let e = *e + map.caustic_irradiance(s.position, s.geometric_normal);
+                        return (s.albedo / PI * e, Vec3::NAN);
+                    }
                     _ => Vec3::ZERO,
                 };
                 (s.albedo / PI * e, e)

@@ -101,7 +101,6 @@ pub(crate) fn shade_view(
     use rayon::prelude::*;
     let g = render::GBuffer::build(scene, bvh, &scene.cameras[0], size, size, 8);
     let emitters = render::direct::EmitterSampler::new(scene);
-    let shadows = render::direct::Shadows::build(scene, scene.lights());
     let pixels = g
         .pixels
         .par_iter()
@@ -112,7 +111,6 @@ pub(crate) fn shade_view(
                     scene,
                     scene.lights(),
                     bvh,
-                    &shadows,
                     &emitters,
                     &s,
                     16,

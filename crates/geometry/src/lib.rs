@@ -27,7 +27,6 @@ pub mod bvh;
 pub mod fs;
 pub mod gltf_export;
 pub mod gltf_import;
-pub mod light_grid;
 pub mod object;
 pub mod process;
 pub mod raster;

@@ -2,9 +2,8 @@
 //! stratified samples over the emissive triangles for area lights.
 
 use crate::gbuffer::Surface;
-use geometry::light_grid::LightGrid;
 use geometry::sampling::{Rng, uniform_triangle};
-use geometry::{Bvh, LightKind, Lights, Ray, Scene};
+use geometry::{Bvh, LightKind, Lights, Scene};
 use glam::Vec3;
 use std::f32::consts::PI;
 
@@ -54,52 +53,11 @@ impl EmitterSampler {
     }
 }
 
-/// How shadow rays towards the scene's punctual lights are answered: by the BVH, or for
-/// point and spot lights by a [`LightGrid`] built for the light's position — the same
-/// answers (the grid runs the same exact test on fewer triangles), several times faster,
-/// and reusable while only the camera moves.
-pub struct Shadows {
-    /// Per light of the scene (same order), its grid if it has one.
-    grids: Vec<Option<LightGrid>>,
-}
-
-/// Texels per cube face of the shadow grids.
-pub const SHADOW_GRID_RESOLUTION: u32 = 256;
-
-impl Shadows {
-    /// Every shadow ray through the BVH.
-    pub fn bvh_only() -> Shadows {
-        Shadows { grids: Vec::new() }
-    }
-
-    /// Grids for the point and spot lights of `lights` (directional lights use the BVH).
-    pub fn build(scene: &Scene, lights: &Lights) -> Shadows {
-        let grids = lights
-            .iter()
-            .map(|l| match l.kind {
-                LightKind::Point { position } | LightKind::Spot { position, .. } => {
-                    Some(LightGrid::build(scene, position, SHADOW_GRID_RESOLUTION))
-                }
-                LightKind::Directional { .. } => None,
-            })
-            .collect();
-        Shadows { grids }
-    }
-
-    #[inline]
-    fn occluded(&self, bvh: &Bvh, light: usize, ray: &Ray) -> bool {
-        match self.grids.get(light) {
-            Some(Some(grid)) => grid.occluded(ray),
-            _ => bvh.occluded(ray),
-        }
-    }
-}
-
 /// Irradiance at a diffuse point (position `p`, geometric and shading normals on the lit
 /// side) from the punctual and directional `lights`, W/m², with one shadow ray each:
 /// E = I·cos θ/d² (× the spot falloff) or E_⊥·cos θ.
-pub fn punctual_irradiance(lights: &Lights, bvh: &Bvh, shadows: &Shadows, p: Vec3, ng: Vec3, ns: Vec3) -> Vec3 {
-    punctual_irradiance_with_visibility(lights, bvh, shadows, p, ng, ns, UNKNOWN_VISIBILITY).0
+pub fn punctual_irradiance(lights: &Lights, bvh: &Bvh, p: Vec3, ng: Vec3, ns: Vec3) -> Vec3 {
+    punctual_irradiance_with_visibility(lights, bvh, p, ng, ns, UNKNOWN_VISIBILITY).0
 }
 
 /// A visibility mask of punctual lights: bit `l` set when light `l` lights the point (an
@@ -119,7 +77,6 @@ pub const MAX_MASKED_LIGHTS: usize = 31;
 pub fn punctual_irradiance_with_visibility(
     lights: &Lights,
     bvh: &Bvh,
-    shadows: &Shadows,
     p: Vec3,
     ng: Vec3,
     ns: Vec3,
@@ -151,7 +108,7 @@ pub fn punctual_irradiance_with_visibility(
         } else {
             match light.kind {
                 LightKind::Directional { .. } => !bvh.occluded(&bvh.spawn_ray(p, ng, wi)),
-                _ => bvh.spawn_ray_to(p, ng, p + towards).is_some_and(|ray| !shadows.occluded(bvh, index, &ray)),
+                _ => bvh.spawn_ray_to(p, ng, p + towards).is_some_and(|ray| !bvh.occluded(&ray)),
             }
         };
         if visible {
@@ -199,7 +156,6 @@ pub fn direct_radiance(
     scene: &Scene,
     lights: &Lights,
     bvh: &Bvh,
-    shadows: &Shadows,
     emitters: &EmitterSampler,
     surface: &Surface,
     area_samples: u32,
@@ -207,7 +163,7 @@ pub fn direct_radiance(
     pixel: u64,
 ) -> Vec3 {
     let (p, ng, ns) = (surface.position, surface.geometric_normal, surface.shading_normal);
-    let irradiance = punctual_irradiance(lights, bvh, shadows, p, ng, ns)
+    let irradiance = punctual_irradiance(lights, bvh, p, ng, ns)
         + area_irradiance(scene, bvh, emitters, surface, area_samples, seed, pixel);
     surface.albedo / PI * irradiance
 }

@@ -494,12 +494,6 @@ struct Lit {
     /// The map's photons as a multiple of `RenderSettings::photons` (refinement at rest
     /// raises it).
     photon_factor: u32,
-    /// Shadow grids: built for these lights on the first frame after the frame that made
-    /// them (a light being dragged changes every frame, and a grid would not pay for
-    /// itself; a camera moving under resting lights reuses it frame after frame); until
-    /// then every shadow ray goes through the BVH.
-    shadows: direct::Shadows,
-    shadows_ready: bool,
 }
 
 /// What the camera sees at pixel `px` of the radiance `reflected` (W/(m²·sr)) at its first
@@ -812,8 +806,7 @@ impl Renderer {
         // The lights: kept, or new ones with their photon map (an error leaves the frame on
         // screen as it was).
         let (lit, previous) = match self.current.take() {
-            Some(mut current) if !lights_changed => {
-                self.prepare_shadows(&mut current.lit);
+            Some(current) if !lights_changed => {
                 let Current { lit, view, subframes, last_used, shading, indirect_carriable } = current;
                 (lit, Some(Previous { view, subframes, last_used, shading, indirect_carriable, lights_kept: true }))
             }
@@ -824,9 +817,7 @@ impl Renderer {
                         self.lighting.invalidate();
                         stats.photons_ms = t.elapsed().as_secs_f64() * 1e3;
                         stats.photon_map_rebuilt = true;
-                        let shadows = direct::Shadows::bvh_only();
-                        let lit =
-                            Lit { lights: lights.clone(), photon_map, photon_factor: 1, shadows, shadows_ready: false };
+                        let lit = Lit { lights: lights.clone(), photon_map, photon_factor: 1 };
                         let previous = previous.map(|c| Previous {
                             view: c.view,
                             subframes: c.subframes,
@@ -1002,14 +993,6 @@ impl Renderer {
         (area, irradiance)
     }
 
-    /// Builds the shadow grids of `lit`'s lights if they are not built yet.
-    fn prepare_shadows(&self, lit: &mut Lit) {
-        if !lit.shadows_ready {
-            lit.shadows = direct::Shadows::build(&self.scene, &lit.lights);
-            lit.shadows_ready = true;
-        }
-    }
-
     /// Reflected radiance of `lit`'s punctual and directional lights per pixel of `gbuffer`,
     /// W/(m²·sr), and the pixels' visibility masks (taken from `carried` where it knows
     /// them); `None` when cancelled.
@@ -1021,7 +1004,7 @@ impl Renderer {
         cancel: Option<&AtomicBool>,
     ) -> Option<(Vec<Vec3>, Vec<direct::Visibility>)> {
         let n = gbuffer.pixels.len();
-        let Lit { lights, shadows, .. } = lit;
+        let lights = &lit.lights;
         if lights.is_empty() {
             return Some((par_vec(n, Vec3::ZERO), par_vec(n, 0)));
         }
@@ -1031,7 +1014,7 @@ impl Renderer {
             let Some(s) = gbuffer.pixels[i].surface.as_ref() else { return (Vec3::ZERO, direct::UNKNOWN_VISIBILITY) };
             let known = carried.map_or(direct::UNKNOWN_VISIBILITY, |c| c[i].visibility);
             let (p, ng, ns) = (s.position, s.geometric_normal, s.shading_normal);
-            let (e, visibility) = direct::punctual_irradiance_with_visibility(lights, bvh, shadows, p, ng, ns, known);
+            let (e, visibility) = direct::punctual_irradiance_with_visibility(lights, bvh, p, ng, ns, known);
             (s.albedo / PI * e, visibility)
         })
         .then(|| punctual.into_par_iter().unzip())
@@ -1133,7 +1116,6 @@ impl Renderer {
         shadows: bool,
         cancel: &AtomicBool,
     ) -> Option<()> {
-        self.prepare_shadows(&mut current.lit);
         if jitter && self.settings.indirect_per_subframe {
             self.refine_photons(current, cancel);
         }

@@ -173,6 +173,6 @@ fn direct_irradiance(
     rng: &mut Rng,
 ) -> Vec3 {
     let (u_pick, u_point) = (rng.next_f32(), rng.next_vec2());
-    direct::punctual_irradiance(lights, bvh, &direct::Shadows::bvh_only(), p, ng, ns)
+    direct::punctual_irradiance(lights, bvh, p, ng, ns)
         + direct::area_irradiance_sample(scene, bvh, emitters, p, ng, ns, u_pick, u_point)
 }

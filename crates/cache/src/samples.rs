@@ -59,13 +59,14 @@ fn hit_key(
         return None;
     }
     let (b1, b2) = hit.barycentrics();
-    let at = scene.surface_point(hit.triangle, b1, b2);
+    // The point and the face: `Scene::surface_point`'s, without the normals it interpolates.
+    let (position, geometric_normal) = (scene.position_at(hit.triangle, b1, b2), scene.geometric_normal(hit.triangle));
     let front = match chains.binary_search_by_key(&index, |c| c.hit) {
         Ok(c) => chains[c].front != 0,
-        Err(_) => at.geometric_normal.dot(point.position() - at.position) >= 0.0,
+        Err(_) => geometric_normal.dot(point.position() - position) >= 0.0,
     };
-    let normal = if front { at.geometric_normal } else { -at.geometric_normal };
-    Some((key(at.position, normal, spacing), at.position, normal))
+    let normal = if front { geometric_normal } else { -geometric_normal };
+    Some((key(position, normal, spacing), position, normal))
 }
 
 /// [`assign_samples`]' result, found from the samples as they are when only the hit records

@@ -8,6 +8,7 @@
 //! on surfaces, so empty space costs nothing.
 
 use glam::{IVec3, UVec3, Vec3};
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 /// The voxel grid's geometry.
@@ -67,9 +68,10 @@ impl VoxelGrid {
 /// The surface voxels of a scene: those a triangle passes through (conservatively: the
 /// triangle's plane crosses the voxel, grown by 1%, within the triangle's bounding box).
 pub fn surface_voxels(scene: &geometry::Scene, grid: &VoxelGrid) -> Vec<u32> {
-    let mut marked = vec![false; grid.n_voxels()];
+    use std::sync::atomic::{AtomicBool, Ordering};
+    let marked: Vec<AtomicBool> = (0..grid.n_voxels()).map(|_| AtomicBool::new(false)).collect();
     let half = 0.5 * grid.voxel_size * 1.01;
-    for t in 0..scene.n_triangles() as u32 {
+    (0..scene.n_triangles() as u32).into_par_iter().for_each(|t| {
         let [a, b, c] = scene.vertices(t);
         let n = (b - a).cross(c - a).normalize_or_zero();
         let lo = grid.coords(a.min(b).min(c) - Vec3::splat(half * 0.02));
@@ -82,13 +84,13 @@ pub fn surface_voxels(scene: &geometry::Scene, grid: &VoxelGrid) -> Vec<u32> {
                     let v = IVec3::new(x, y, z);
                     let centre = grid.voxel_min(v) + Vec3::splat(0.5 * grid.voxel_size);
                     if n.dot(centre - a).abs() <= reach {
-                        marked[grid.linear(v) as usize] = true;
+                        marked[grid.linear(v) as usize].store(true, Ordering::Relaxed);
                     }
                 }
             }
         }
-    }
-    marked.iter().enumerate().filter(|(_, m)| **m).map(|(i, _)| i as u32).collect()
+    });
+    marked.iter().enumerate().filter(|(_, m)| m.load(Ordering::Relaxed)).map(|(i, _)| i as u32).collect()
 }
 
 /// Calls `visit(slot)` for every surface voxel within `radius` of `p`.
@@ -139,6 +141,38 @@ impl GrowingIndex {
     pub fn insert(&mut self, id: u32, p: Vec3, radius: f32) {
         let lists = &mut self.lists;
         for_each_slot_within(&self.grid, &self.slot_of, p, radius, |slot| lists[slot].push(id));
+    }
+
+    /// This index, empty, with every `(id, p, radius)` [`GrowingIndex::insert`]ed in order,
+    /// frozen: the same lists, the slots each sphere reaches found in parallel and the
+    /// lists laid out at once (a move rebuilds the index of every point).
+    pub fn freeze_with(self, spheres: &[(u32, Vec3, f32)]) -> CandidateIndex {
+        assert!(self.lists.iter().all(Vec::is_empty), "freeze_with starts from an empty index");
+        let (grid, slot_of) = (&self.grid, &self.slot_of);
+        let reached: Vec<Vec<u32>> = spheres
+            .par_iter()
+            .map(|&(_, p, radius)| {
+                let mut slots = Vec::new();
+                for_each_slot_within(grid, slot_of, p, radius, |slot| slots.push(slot as u32));
+                slots
+            })
+            .collect();
+        let mut offsets = vec![0u32; self.lists.len() + 1];
+        for &slot in reached.iter().flatten() {
+            offsets[slot as usize + 1] += 1;
+        }
+        for s in 0..self.lists.len() {
+            offsets[s + 1] += offsets[s];
+        }
+        let mut next = offsets[..self.lists.len()].to_vec();
+        let mut entries = vec![0u32; *offsets.last().expect("one offset at least") as usize];
+        for (&(id, ..), slots) in spheres.iter().zip(&reached) {
+            for &slot in slots {
+                entries[next[slot as usize] as usize] = id;
+                next[slot as usize] += 1;
+            }
+        }
+        CandidateIndex { grid: self.grid, surface: self.surface, slot_of: self.slot_of, offsets, entries }
     }
 
     /// The candidates for a point `p` (empty off the surface voxels).
@@ -260,5 +294,37 @@ impl CandidateIndex {
     /// Calls `visit(slot)` for every surface voxel within `radius` of `p`.
     pub fn for_each_slot_within(&self, p: Vec3, radius: f32, visit: impl FnMut(usize)) {
         for_each_slot_within(&self.grid, &self.slot_of, p, radius, visit);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(16))]
+        /// Freezing with all spheres at once lays out the lists that inserting them one by
+        /// one and freezing does.
+        #[test]
+        fn freezing_with_spheres_equals_inserting_them(
+            spheres in prop::collection::vec((0.0f32..1.0, 0.0f32..1.0, 0.0f32..1.0, 0.001f32..0.3), 0..60),
+        ) {
+            let scene = geometry::builtin_scene("cornell-spheres").unwrap();
+            let b = scene.bounds();
+            let grid = VoxelGrid::new(b.min, b.max, 0.02 * b.extent());
+            let surface = surface_voxels(&scene, &grid);
+            let spheres: Vec<(u32, Vec3, f32)> = spheres
+                .iter()
+                .enumerate()
+                .map(|(id, &(x, y, z, r))| (id as u32, b.min + (b.max - b.min) * Vec3::new(x, y, z), r * b.extent()))
+                .collect();
+            let mut one_by_one = GrowingIndex::new(grid, surface.clone());
+            for &(id, p, r) in &spheres {
+                one_by_one.insert(id, p, r);
+            }
+            let at_once = GrowingIndex::new(grid, surface).freeze_with(&spheres);
+            prop_assert_eq!(one_by_one.freeze(), at_once);
+        }
     }
 }

@@ -337,11 +337,10 @@ impl Cache {
     fn rebuild_index(&mut self, scene: &Scene) -> f64 {
         let start = std::time::Instant::now();
         let params = self.placement_params();
-        let mut index = crate::empty_index(scene, &params);
-        for (id, p) in self.points.iter().enumerate() {
-            index.insert(id as u32, p.position(), params.a_render * p.r0);
-        }
-        let index = index.freeze();
+        let index = crate::empty_index(scene, &params);
+        let spheres: Vec<_> =
+            self.points.iter().enumerate().map(|(id, p)| (id as u32, p.position(), params.a_render * p.r0)).collect();
+        let index = index.freeze_with(&spheres);
         let (blocks, block_offsets) = crate::pack(&self.points, &index);
         (self.index, self.blocks, self.block_offsets) = (index, blocks, block_offsets);
         self.extra = Vec::new();

@@ -521,3 +521,40 @@ fn covered_holes_wait_for_the_pass_at_rest() {
     let left = hole_pixels(&deferring).len();
     assert!(left * 3 <= waiting.len(), "{left} of {} holes left after 3 passes at rest", waiting.len());
 }
+
+/// A view with more holes than a pass may fill: every hole left waiting that some cache
+/// point covers at the widest stand-in threshold is lit from it — also right after the
+/// lights changed, when every point must be relit first.
+#[test]
+fn holes_past_the_budget_are_lit_from_relit_stand_ins() {
+    let scene = scene_a_with_bulb(Vec3::new(0.3, 0.4, 0.3));
+    let (_, cache) = bake(&scene);
+    let settings = render::RenderSettings { max_new_points_per_pass: Some(1), ..quick_settings() };
+    let mut r = render::Renderer::new(scene.clone(), geometry::Bvh::build(&scene), cache, settings).unwrap();
+    let camera = camera(&scene);
+    let moved = scene
+        .lights()
+        .with_changed(0, |l| l.kind = geometry::LightKind::Point { position: Vec3::new(0.1, 0.3, 0.45) })
+        .unwrap();
+    let mut near = camera.clone();
+    near.eye += 0.3 * camera.forward;
+    for (view, lights) in [(&camera, scene.lights()), (&near, &moved)] {
+        let stats = r.render(view, lights).unwrap();
+        assert!(stats.deferred_pixels > 0, "the budget leaves holes waiting");
+        let widest = 2.0 * render::STAND_IN_THRESHOLD * r.cache().params().a_render;
+        let (indirect, gbuffer) = (r.indirect_image(), r.gbuffer().unwrap());
+        let dark_but_covered = gbuffer
+            .pixels
+            .iter()
+            .zip(&indirect)
+            .filter(|(px, l)| {
+                px.surface.is_some_and(|s| {
+                    let mut covered = false;
+                    r.cache().for_each_usable(s.position, s.shading_normal, widest, |_, _| covered = true);
+                    covered && l.max_element() <= 0.0
+                })
+            })
+            .count();
+        assert_eq!(dark_but_covered, 0, "pixels with a stand-in left dark");
+    }
+}

@@ -1351,6 +1351,7 @@ impl Renderer {
             Background,
         }
         let (cache, lighting) = (&self.cache, &self.lighting);
+        let budgeted_pass = self.settings.max_new_points_per_pass.is_some();
         let mut first = par_vec(gbuffer.pixels.len(), Pass::Background);
         // Each band marks the cache points its pixels use in a bitset of its own.
         let marks = fill_tiled_with(
@@ -1364,13 +1365,20 @@ impl Renderer {
                     return Pass::Carried(e);
                 }
                 let g = cache.gather_usable(lighting, s.position, s.shading_normal, a, used.as_mut_slice());
-                let covered = |used: &mut Vec<u64>| {
-                    let relaxed = STAND_IN_THRESHOLD * a;
-                    cache.gather_usable(lighting, s.position, s.shading_normal, relaxed, used.as_mut_slice()).n_used > 0
+                // The points usable at a relaxed threshold `k`·a, marked used (so that they are
+                // relit): whether there are any.
+                let usable_at = |k: f32, used: &mut Vec<u64>| {
+                    cache.gather_usable(lighting, s.position, s.shading_normal, k * a, used.as_mut_slice()).n_used > 0
                 };
                 match (g.n_used > 0, g.stale) {
-                    (false, _) if defer_covered && covered(used) => Pass::StandIn,
-                    (false, _) => Pass::Hole,
+                    (false, _) if defer_covered && usable_at(STAND_IN_THRESHOLD, used) => Pass::StandIn,
+                    (false, _) => {
+                        // A hole the budget may leave waiting: its stand-ins are relit too.
+                        if budgeted_pass {
+                            usable_at(2.0 * STAND_IN_THRESHOLD, used);
+                        }
+                        Pass::Hole
+                    }
                     (true, true) => Pass::Stale,
                     (true, false) => Pass::Done(g.weighted_irradiance / g.weight_sum),
                 }

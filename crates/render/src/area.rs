@@ -172,6 +172,11 @@ impl AreaLights {
         let mut crossings: Vec<(DVec3, bool)> = Vec::new();
         for &(first, len, closed) in &g.chains {
             let chain = &self.vertices[first as usize..(first + len) as usize];
+            if closed && chain.iter().all(|v| (*v - p).dot(n) > 0.0) {
+                // All of it above the horizon (the common case): its edges four at a time.
+                sum += closed_chain_sum(chain, p, n);
+                continue;
+            }
             // The previous vertex relative to the receiver and its height over the tangent
             // plane. Edge terms are invariant to the lengths of the two vectors, so no
             // vertex is normalised.
@@ -282,6 +287,49 @@ fn edge_term(a: DVec3, b: DVec3, n: DVec3) -> f64 {
     }
     let s = s2.sqrt();
     atan2_nonnegative(s, d) / s * n.dot(c)
+}
+
+/// [`edge_term`] summed over the edges of the closed chain `chain` (receiver at `p`), four
+/// edges at a time in straight-line code the compiler turns into vector instructions: the
+/// same terms, each as Θ/|c| · (n · c) with Θ = atan2(|c|, a · b) from [`atan_over_q`] and
+/// the octant reductions (one square root per edge instead of the scalar path's shortcut
+/// for small angles; the two agree to rounding). A chain's last lanes are padded with empty
+/// edges (a = b: c = 0 adds nothing).
+fn closed_chain_sum(chain: &[DVec3], p: DVec3, n: DVec3) -> f64 {
+    const LANES: usize = 4;
+    let mut sum = [0.0f64; LANES];
+    for start in (0..chain.len()).step_by(LANES) {
+        let edge = |l: usize| {
+            let i = start + l;
+            if i < chain.len() { (chain[i] - p, chain[(i + 1) % chain.len()] - p) } else { (DVec3::X, DVec3::X) }
+        };
+        let edges: [(DVec3, DVec3); LANES] = std::array::from_fn(edge);
+        let (ax, ay, az): ([f64; LANES], [f64; LANES], [f64; LANES]) = (
+            std::array::from_fn(|l| edges[l].0.x),
+            std::array::from_fn(|l| edges[l].0.y),
+            std::array::from_fn(|l| edges[l].0.z),
+        );
+        let (bx, by, bz): ([f64; LANES], [f64; LANES], [f64; LANES]) = (
+            std::array::from_fn(|l| edges[l].1.x),
+            std::array::from_fn(|l| edges[l].1.y),
+            std::array::from_fn(|l| edges[l].1.z),
+        );
+        for l in 0..LANES {
+            let (cx, cy, cz) =
+                (ay[l] * bz[l] - az[l] * by[l], az[l] * bx[l] - ax[l] * bz[l], ax[l] * by[l] - ay[l] * bx[l]);
+            let s2 = cx * cx + cy * cy + cz * cz;
+            let d = ax[l] * bx[l] + ay[l] * by[l] + az[l] * bz[l];
+            let s = s2.sqrt();
+            let (num, den) = (s.min(d.abs()), s.max(d.abs()));
+            let q = if den > 0.0 { num / den } else { 0.0 };
+            let base = q * atan_over_q(q * q);
+            let theta = if s > d.abs() { std::f64::consts::FRAC_PI_2 - base } else { base };
+            let theta = if d < 0.0 { std::f64::consts::PI - theta } else { theta };
+            let term = theta / s * (n.x * cx + n.y * cy + n.z * cz);
+            sum[l] += if s2 > 0.0 { term } else { 0.0 };
+        }
+    }
+    sum.iter().sum()
 }
 
 /// atan(q)/q for q = √t ∈ [0, 1], to ~1e-11 relative: a least-squares fit in t of degree
@@ -693,6 +741,26 @@ mod tests {
             }
         }
         assert!(worst < 1e-9, "relative error {worst}");
+    }
+
+    /// The vectorised sum over a closed chain equals the scalar edge terms' sum: chains of 3
+    /// to 9 vertices (padded lanes), edges under small and large angles, at any lengths.
+    #[test]
+    fn closed_chains_sum_as_their_edge_terms() {
+        let mut worst = 0.0f64;
+        for i in 0..500 {
+            let mut rng = geometry::sampling::Rng::for_index(0xc4a1, i);
+            let mut unit = || rng.next_f32() as f64 - 0.5;
+            let (p, n) = (DVec3::new(unit(), unit(), unit()), DVec3::new(unit(), 1.0, unit()).normalize());
+            let len = 3 + i as usize % 7;
+            let scale = [1e-3, 1.0, 1e4][i as usize % 3];
+            let chain: Vec<DVec3> = (0..len).map(|_| p + DVec3::new(unit(), unit(), unit()) * scale).collect();
+            let want: f64 = (0..len).map(|k| edge_term(chain[k] - p, chain[(k + 1) % len] - p, n)).sum();
+            let got = closed_chain_sum(&chain, p, n);
+            let magnitude: f64 = (0..len).map(|k| edge_term(chain[k] - p, chain[(k + 1) % len] - p, n).abs()).sum();
+            worst = worst.max((got - want).abs() / magnitude.max(1e-300));
+        }
+        assert!(worst < 1e-12, "relative error {worst}");
     }
 
     #[test]

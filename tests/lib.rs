@@ -31,7 +31,12 @@ pub fn bake(scene: &Scene) -> (Bvh, Cache) {
 }
 
 pub fn renderer(scene: &Scene, cache: Cache) -> Renderer {
-    Renderer::new(scene.clone(), Bvh::build(scene), cache, quick_settings()).unwrap()
+    renderer_with(scene, cache, quick_settings())
+}
+
+/// A renderer of `scene` with `settings`.
+pub fn renderer_with(scene: &Scene, cache: Cache, settings: RenderSettings) -> Renderer {
+    Renderer::new(scene.clone(), Bvh::build(scene), cache, settings).unwrap()
 }
 
 pub fn camera(scene: &Scene) -> Camera {

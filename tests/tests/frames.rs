@@ -120,7 +120,7 @@ fn refinement_at_rest_lights_the_frame_with_more_photons() {
     let mut settings = r.settings().clone();
     settings.photons.emitted = base * factor as usize;
     settings.rest_photon_factor = 1;
-    let mut big = render::Renderer::new(scene.clone(), geometry::Bvh::build(&scene), cache, settings).unwrap();
+    let mut big = renderer_with(&scene, cache, settings);
     big.render(&a, scene.lights()).unwrap();
     let centre = big.indirect_image();
     big.refine_to(4);
@@ -178,9 +178,7 @@ fn shadow_refinement_converges_and_is_cancellable() {
     let (_, cache) = bake(&scene);
     let camera = camera(&scene);
     let settings = render::RenderSettings { jitter_refinement: false, ..quick_settings() };
-    let with = |s: render::RenderSettings| {
-        render::Renderer::new(scene.clone(), geometry::Bvh::build(&scene), cache.clone(), s).unwrap()
-    };
+    let with = |s: render::RenderSettings| renderer_with(&scene, cache.clone(), s);
     let mut renderer = with(settings.clone());
     renderer.render(&camera, scene.lights()).unwrap();
     let samples = settings.area_light_samples;
@@ -314,7 +312,7 @@ fn jittered_edges_agree_with_the_reference_box_filter() {
     let camera = camera(&scene);
     let size = 128;
     let settings = render::RenderSettings { width: size, height: size, ..quick_settings() };
-    let mut renderer = render::Renderer::new(scene.clone(), geometry::Bvh::build(&scene), cache, settings).unwrap();
+    let mut renderer = renderer_with(&scene, cache, settings);
     renderer.render(&camera, scene.lights()).unwrap();
     let centre = renderer.image().clone();
     renderer.refine_to(64);
@@ -429,7 +427,7 @@ fn a_camera_move_carries_what_does_not_depend_on_the_view() {
     let settings = render::RenderSettings { width: 128, height: 128, ..quick_settings() };
     let new = |cache, carry_shading| {
         let settings = render::RenderSettings { carry_shading, ..settings.clone() };
-        render::Renderer::new(scene.clone(), geometry::Bvh::build(&scene), cache, settings).unwrap()
+        renderer_with(&scene, cache, settings)
     };
     let (mut carrying, mut fresh) = (new(cache.clone(), true), new(cache, false));
     let orbit = render::Shots::orbit_camera(&scene, &camera(&scene), 9);
@@ -496,8 +494,7 @@ fn covered_holes_wait_for_the_pass_at_rest() {
     let (_, cache) = bake(&scene);
     let camera = camera(&scene);
     let strict_settings = render::RenderSettings { defer_covered_holes: false, ..quick_settings() };
-    let mut strict =
-        render::Renderer::new(scene.clone(), geometry::Bvh::build(&scene), cache.clone(), strict_settings).unwrap();
+    let mut strict = renderer_with(&scene, cache.clone(), strict_settings);
     let mut deferring = renderer(&scene, cache);
     let filled = strict.render(&camera, scene.lights()).unwrap();
     let deferred = deferring.render(&camera, scene.lights()).unwrap();
@@ -530,7 +527,7 @@ fn holes_past_the_budget_are_lit_from_relit_stand_ins() {
     let scene = scene_a_with_bulb(Vec3::new(0.3, 0.4, 0.3));
     let (_, cache) = bake(&scene);
     let settings = render::RenderSettings { max_new_points_per_pass: Some(1), ..quick_settings() };
-    let mut r = render::Renderer::new(scene.clone(), geometry::Bvh::build(&scene), cache, settings).unwrap();
+    let mut r = renderer_with(&scene, cache, settings);
     let camera = camera(&scene);
     let moved = scene
         .lights()

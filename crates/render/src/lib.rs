@@ -1351,7 +1351,7 @@ impl Renderer {
             Background,
         }
         let (cache, lighting) = (&self.cache, &self.lighting);
-        let budgeted_pass = self.settings.max_new_points_per_pass.is_some();
+        let has_budget = self.settings.max_new_points_per_pass.is_some();
         let mut first = par_vec(gbuffer.pixels.len(), Pass::Background);
         // Each band marks the cache points its pixels use in a bitset of its own.
         let marks = fill_tiled_with(
@@ -1374,7 +1374,7 @@ impl Renderer {
                     (false, _) if defer_covered && usable_at(STAND_IN_THRESHOLD, used) => Pass::StandIn,
                     (false, _) => {
                         // A hole the budget may leave waiting: its stand-ins are relit too.
-                        if budgeted_pass {
+                        if has_budget {
                             usable_at(2.0 * STAND_IN_THRESHOLD, used);
                         }
                         Pass::Hole

@@ -239,6 +239,15 @@ fn camera_ray(camera: &Camera, plane: &geometry::ImagePlane, width: u32, height:
 /// either way, so the sub-frames average both branches; without (the frame right after a
 /// move: one path per pixel, deterministic) it refracts, weighted by 1 − F, and the reflected
 /// branch is left out. `first` is the camera ray's closest hit, already found.
+///
+/// The emission each branch meets first is not left to the choice: in a scene with
+/// emitters, the branch not taken is traced one segment and its emission added with its
+/// Fresnel weight, and the taken branch's with its own (F or 1 − F, not the choice's weight
+/// 1). So an area light reflected in glass — a small, bright highlight — is in every sub-frame
+/// with weight F instead of at full brightness in a fraction F of them (at 16 sub-frames and
+/// F ≈ 0.05, in none or one), and in the frame right after a move too. The estimate's mean
+/// is unchanged: the sum of each branch's emission times its weight is what the choice
+/// averages to.
 fn trace_primary(
     scene: &Scene,
     bvh: &Bvh,
@@ -248,7 +257,11 @@ fn trace_primary(
     mut choices: Option<Rng>,
 ) -> GPixel {
     let mut throughput = Vec3::ONE;
+    // What the emission at the next hit is weighted by: `throughput`, but after a glass
+    // split the taken branch's Fresnel weight in place of the choice's.
+    let mut emission_weight = Vec3::ONE;
     let mut emitted = Vec3::ZERO;
+    let split_emission = !scene.emitters().is_empty();
     let mut next = first;
     for bounce in 0..=max_specular_depth {
         if bounce > 0 {
@@ -257,7 +270,7 @@ fn trace_primary(
         let Some(hit) = next else { break };
         let point = scene.surface_point(hit.triangle, hit.b1, hit.b2);
         let wo = -ray.direction;
-        emitted += throughput * scene.emitted_radiance(hit.triangle, wo);
+        emitted += emission_weight * scene.emitted_radiance(hit.triangle, wo);
         let front = point.geometric_normal.dot(wo) >= 0.0;
         let (ng, ns) = if front {
             (point.geometric_normal, point.shading_normal)
@@ -279,31 +292,155 @@ fn trace_primary(
             }
             Specular::Mirror => {
                 throughput *= albedo;
+                emission_weight = throughput;
                 reflect(ray.direction, ns)
             }
             Specular::Dielectric { ior } => {
                 let eta = if front { 1.0 / ior } else { ior };
                 let fresnel = fresnel_dielectric(wo.dot(ns).clamp(0.0, 1.0), eta);
+                let reflected = reflect(ray.direction, ns);
+                let Some(refracted) = refract(ray.direction, ns, eta) else {
+                    // Total internal reflection.
+                    throughput *= albedo;
+                    emission_weight = throughput;
+                    let Some(direction) = reflected.try_normalize() else { break };
+                    ray = bvh.spawn_ray(point.position, point.geometric_normal, direction);
+                    continue;
+                };
                 let u = choices.as_mut().map(Rng::next_f32);
-                match (refract(ray.direction, ns, eta), u) {
-                    (Some(t), Some(u)) if u >= fresnel => {
-                        throughput *= albedo;
-                        t
-                    }
-                    (Some(t), None) => {
-                        throughput *= albedo * (1.0 - fresnel);
-                        t
-                    }
-                    _ => {
-                        // Reflected: chosen, or total internal reflection.
-                        throughput *= albedo;
-                        reflect(ray.direction, ns)
+                // (direction taken, its Fresnel weight, the other direction, its weight)
+                let (taken, taken_weight, other, other_weight) = match u {
+                    Some(u) if u < fresnel => (reflected, fresnel, refracted, 1.0 - fresnel),
+                    _ => (refracted, 1.0 - fresnel, reflected, fresnel),
+                };
+                let before = throughput * albedo;
+                if split_emission && let Some(other) = other.try_normalize() {
+                    let other_ray = bvh.spawn_ray(point.position, point.geometric_normal, other);
+                    if let Some(h) = bvh.closest_hit(&other_ray) {
+                        emitted += before * other_weight * scene.emitted_radiance(h.triangle, -other);
                     }
                 }
+                // The choice's weight (F / F, or (1 − F) / (1 − F)) or, without choices, 1 − F.
+                throughput = if u.is_some() { before } else { before * taken_weight };
+                emission_weight = if split_emission { before * taken_weight } else { throughput };
+                taken
             }
         };
         let Some(direction) = direction.try_normalize() else { break };
         ray = bvh.spawn_ray(point.position, point.geometric_normal, direction);
     }
     GPixel { surface: None, emitted, throughput }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The expected emission along a camera ray, every glass split followed both ways with
+    /// its Fresnel weight (what the sub-frames' choices average to).
+    fn expected_emitted(scene: &Scene, bvh: &Bvh, ray: Ray, depth: u32) -> Vec3 {
+        let Some(hit) = bvh.closest_hit(&ray) else { return Vec3::ZERO };
+        let point = scene.surface_point(hit.triangle, hit.b1, hit.b2);
+        let wo = -ray.direction;
+        let emitted = scene.emitted_radiance(hit.triangle, wo);
+        if depth == 0 {
+            return emitted;
+        }
+        let front = point.geometric_normal.dot(wo) >= 0.0;
+        let ns = if front { point.shading_normal } else { -point.shading_normal };
+        let albedo = scene.albedo(&point);
+        let follow = |d: Vec3| {
+            d.try_normalize().map_or(Vec3::ZERO, |d| {
+                expected_emitted(scene, bvh, bvh.spawn_ray(point.position, point.geometric_normal, d), depth - 1)
+            })
+        };
+        emitted
+            + match scene.material(hit.triangle).specular {
+                Specular::None => Vec3::ZERO,
+                Specular::Mirror => albedo * follow(reflect(ray.direction, ns)),
+                Specular::Dielectric { ior } => {
+                    let eta = if front { 1.0 / ior } else { ior };
+                    let f = fresnel_dielectric(wo.dot(ns).clamp(0.0, 1.0), eta);
+                    let r = follow(reflect(ray.direction, ns));
+                    match refract(ray.direction, ns, eta) {
+                        Some(t) => albedo * (f * r + (1.0 - f) * follow(t)),
+                        None => albedo * r,
+                    }
+                }
+            }
+    }
+
+    /// Camera rays of scene c (64², pixel centres) whose first hit is glass and whose
+    /// reflection there goes straight to the emitter: the panel's highlight on the sphere.
+    fn highlight_rays(scene: &Scene, bvh: &Bvh) -> Vec<Ray> {
+        let camera = &scene.cameras[0];
+        let plane = camera.image_plane(1.0);
+        (0..64 * 64)
+            .map(|i| camera_ray(camera, &plane, 64, 64, Vec2::splat(0.5), i))
+            .filter(|ray| {
+                let Some(hit) = bvh.closest_hit(ray) else { return false };
+                if !matches!(scene.material(hit.triangle).specular, Specular::Dielectric { .. }) {
+                    return false;
+                }
+                let point = scene.surface_point(hit.triangle, hit.b1, hit.b2);
+                let r = reflect(ray.direction, point.shading_normal).normalize();
+                let out = bvh.spawn_ray(point.position, point.geometric_normal, r);
+                bvh.closest_hit(&out).is_some_and(|h| scene.emitted_radiance(h.triangle, -r) != Vec3::ZERO)
+            })
+            .collect()
+    }
+
+    #[test]
+    fn an_emitter_reflected_in_glass_is_in_every_subframe() {
+        let scene = geometry::builtin_scene("cornell-specular").unwrap();
+        let bvh = Bvh::build(&scene);
+        let rays = highlight_rays(&scene, &bvh);
+        assert!(!rays.is_empty(), "scene c shows the panel's highlight on the glass sphere");
+        for ray in rays {
+            let hit = bvh.closest_hit(&ray).unwrap();
+            let point = scene.surface_point(hit.triangle, hit.b1, hit.b2);
+            let Specular::Dielectric { ior } = scene.material(hit.triangle).specular else { unreachable!() };
+            let f = fresnel_dielectric((-ray.direction).dot(point.shading_normal).clamp(0.0, 1.0), 1.0 / ior);
+            let r = reflect(ray.direction, point.shading_normal).normalize();
+            let out = bvh.closest_hit(&bvh.spawn_ray(point.position, point.geometric_normal, r)).unwrap();
+            let highlight = scene.albedo(&point) * f * scene.emitted_radiance(out.triangle, -r);
+            // The frame right after a move, and 64 sub-frames whichever way they turn.
+            let centre = trace_primary(&scene, &bvh, ray, Some(hit), 8, None);
+            assert!(centre.emitted.cmpge(highlight * 0.999).all(), "{} < {highlight}", centre.emitted);
+            for j in 1..=64u32 {
+                let px = trace_primary(&scene, &bvh, ray, Some(hit), 8, Jitter::Subframe(j).glass_choices(7));
+                assert!(px.emitted.cmpge(highlight * 0.999).all(), "sub-frame {j}: {} < {highlight}", px.emitted);
+            }
+        }
+    }
+
+    #[test]
+    fn glass_choices_average_to_both_branches_emission() {
+        let scene = geometry::builtin_scene("cornell-specular").unwrap();
+        let bvh = Bvh::build(&scene);
+        let camera = &scene.cameras[0];
+        let plane = camera.image_plane(1.0);
+        // Camera rays that meet glass first (a 32² grid over the image).
+        let glass: Vec<Ray> = (0..32 * 32)
+            .map(|i| camera_ray(camera, &plane, 32, 32, Vec2::splat(0.5), i))
+            .filter(|ray| {
+                bvh.closest_hit(ray)
+                    .is_some_and(|h| matches!(scene.material(h.triangle).specular, Specular::Dielectric { .. }))
+            })
+            .collect();
+        assert!(glass.len() > 10);
+        let n = 40_000u32;
+        let (mut sum, mut expected) = (Vec3::ZERO, Vec3::ZERO);
+        for (k, ray) in glass.iter().enumerate() {
+            let hit = bvh.closest_hit(ray);
+            for j in 1..=n {
+                sum += trace_primary(&scene, &bvh, *ray, hit, 8, Jitter::Subframe(j).glass_choices(k)).emitted;
+            }
+            expected += expected_emitted(&scene, &bvh, *ray, 8);
+        }
+        let mean = sum / n as f32;
+        assert!(expected.x > 0.0, "some glass pixel sees the emitter");
+        let relative = ((mean - expected).abs() / expected).max_element();
+        assert!(relative < 0.02, "choices average {mean}, both branches {expected}");
+    }
 }

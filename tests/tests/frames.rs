@@ -370,12 +370,13 @@ fn moved_frame_equals_a_frame_of_the_regathered_cache() {
     for (m, poses) in moves.iter().enumerate() {
         let report = r.move_objects(poses).unwrap();
         assert!(report.rays_retraced > 0 && report.rays_retraced < report.rays_total, "{report:?}");
+        // The cache the moves left, before the frame fills holes in it.
+        let moved_scene = r.scene().clone();
+        let fresh_cache = r.cache().regathered(&moved_scene, r.bvh());
         let stats = r.render(&camera, scene.lights()).unwrap();
         assert_eq!(stats.change, Some(Change::Objects));
         assert_eq!(stats.moved, Some(report));
 
-        let moved_scene = r.scene().clone();
-        let fresh_cache = r.cache().regathered(&moved_scene, r.bvh());
         let mut fresh = renderer(&moved_scene, fresh_cache);
         fresh.render(&camera, scene.lights()).unwrap();
         // The camera stayed: only the pixels whose rays the moves reach were traced again,

@@ -541,6 +541,18 @@ impl Cache {
         })
     }
 
+    /// Whether a point added at render time with id `since` or later (still in the extra
+    /// lists) is usable at (p, n) with threshold `a`: whether an interpolation there made
+    /// before those points were added is out of date.
+    pub fn added_point_usable(&self, p: Vec3, n: Vec3, a: f32, since: u32) -> bool {
+        let Some(slot) = self.index.slot(p) else { return false };
+        self.extra.get(slot).is_some_and(|extra| {
+            extra
+                .iter()
+                .any(|c| c.id >= since && ward::usable_weight_inv(p, n, c.position, c.normal, c.inv_r0, a).is_some())
+        })
+    }
+
     /// Σ w_k E_k and Σ w_k over the cache points usable at (p, n) with threshold `a`, marking
     /// each in `used` (see [`UsedPoints`]). The inner loop over a block's four lanes has no
     /// data-dependent branch: unusable lanes weigh 0.

@@ -1415,9 +1415,9 @@ impl Renderer {
             })
             .collect();
         let mut budgeted = false;
+        let before = self.cache.n_points();
         if !holes.is_empty() {
             let filling = Instant::now();
-            let before = self.cache.n_points();
             let budget = self.settings.max_new_points_per_pass.unwrap_or(usize::MAX);
             stats.holes_filled = self.cache.add_points(&self.scene, &self.bvh, &holes, budget).added;
             budgeted = stats.holes_filled >= budget;
@@ -1432,15 +1432,28 @@ impl Renderer {
         }
         stats.relight_ms = early_relight_ms + t.elapsed().as_secs_f64() * 1e3;
 
-        // Second pass, over the pixels that had to wait only.
+        // Second pass, over the pixels that had to wait, and those the points just added
+        // reach (the first pass interpolated them without: as if they had waited, so the
+        // frame does not depend on which points happened to be fresh).
         let t = Instant::now();
+        let added = self.cache.n_points() > before;
+        let waiting: Vec<usize> = {
+            let cache = &self.cache;
+            first
+                .par_iter()
+                .enumerate()
+                .filter(|&(i, p)| match p {
+                    Pass::Stale | Pass::Hole | Pass::StandIn => true,
+                    Pass::Done(_) if added => gbuffer.pixels[i]
+                        .surface
+                        .as_ref()
+                        .is_some_and(|s| cache.added_point_usable(s.position, s.shading_normal, a, before as u32)),
+                    _ => false,
+                })
+                .map(|(i, _)| i)
+                .collect()
+        };
         let (cache, lighting) = (&self.cache, &self.lighting);
-        let waiting: Vec<usize> = first
-            .par_iter()
-            .enumerate()
-            .filter(|(_, p)| matches!(p, Pass::Stale | Pass::Hole | Pass::StandIn))
-            .map(|(i, _)| i)
-            .collect();
         let late: Vec<Option<(Vec3, bool)>> = waiting
             .par_iter()
             .map(|&i| {

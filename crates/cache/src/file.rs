@@ -24,11 +24,13 @@ use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
 pub const MAGIC: [u8; 8] = *b"RELUMEC\0";
-/// The format this build writes and reads. 3: the bake parameters say whether R_k's lower
+/// The format this build writes and reads. 4: cache points keep R_k before neighbour
+/// clamping (`r_gathered`) and the bake parameters say whether it was on
+/// (`neighbour_clamping`); 3: the bake parameters say whether R_k's lower
 /// clamp was local (`local_clamps`) and whether coverage had a site on every triangle
 /// (`coverage_per_triangle`); 2: hit records keep their specular chains
 /// (`ChainRecord`s); version 1 files stopped gather rays at mirrors and glass.
-pub const FORMAT_VERSION: u32 = 3;
+pub const FORMAT_VERSION: u32 = 4;
 const PREFIX: usize = 20;
 
 #[derive(Serialize, Deserialize)]
@@ -49,6 +51,7 @@ struct ParamsRecord {
     coverage_samples: u32,
     coverage_per_triangle: bool,
     fill_holes: bool,
+    neighbour_clamping: bool,
 }
 
 #[derive(Serialize, Deserialize)]
@@ -78,6 +81,8 @@ struct Body<'a> {
     n_surface_voxels: u64,
     n_index_entries: u64,
     n_chains: u64,
+    /// Points `0..n_clamped_points` have R_k clamped to one another's.
+    n_clamped_points: u64,
     #[serde(with = "serde_bytes", borrow)]
     points: std::borrow::Cow<'a, [u8]>,
     #[serde(with = "serde_bytes", borrow)]
@@ -168,6 +173,7 @@ fn params_record(p: &BakeParams) -> ParamsRecord {
         coverage_samples: p.coverage_samples,
         coverage_per_triangle: p.coverage_per_triangle,
         fill_holes: p.fill_holes,
+        neighbour_clamping: p.neighbour_clamping,
     }
 }
 
@@ -193,6 +199,7 @@ fn params_from(r: &ParamsRecord) -> Result<BakeParams, FileErrorKind> {
         coverage_samples: r.coverage_samples,
         coverage_per_triangle: r.coverage_per_triangle,
         fill_holes: r.fill_holes,
+        neighbour_clamping: r.neighbour_clamping,
     };
     let ok = |x: f32| x.is_finite() && x > 0.0;
     if p.gather_rays == 0
@@ -253,6 +260,7 @@ pub fn to_bytes(cache: &Cache, n_triangles: usize) -> Vec<u8> {
         n_surface_voxels: index.surface().len() as u64,
         n_index_entries: index.entries().len() as u64,
         n_chains: cache.chains().len() as u64,
+        n_clamped_points: cache.clamped_points() as u64,
         points: bytemuck::cast_slice(cache.points()).into(),
         hits: bytemuck::cast_slice(cache.hits()).into(),
         samples: bytemuck::cast_slice(cache.samples()).into(),
@@ -350,7 +358,13 @@ fn cache_from_bytes(bytes: &[u8], scene: &Scene) -> Result<Cache, FileErrorKind>
     let n_triangles = scene.n_triangles() as u32;
     let finite = |v: [f32; 3]| v.iter().all(|x| x.is_finite());
     if let Some(k) = points.iter().position(|p| {
-        !(finite(p.position) && finite(p.normal) && p.r0.is_finite() && p.r0 > 0.0 && p.triangle < n_triangles)
+        !(finite(p.position)
+            && finite(p.normal)
+            && p.r0.is_finite()
+            && p.r0 > 0.0
+            && p.r_gathered.is_finite()
+            && p.r_gathered >= p.r0
+            && p.triangle < n_triangles)
     }) {
         return Err(FileErrorKind::Corrupt(format!("cache point {k} is invalid")));
     }
@@ -381,9 +395,15 @@ fn cache_from_bytes(bytes: &[u8], scene: &Scene) -> Result<Cache, FileErrorKind>
     if !(body.extent.is_finite() && body.extent > 0.0) {
         return Err(FileErrorKind::Corrupt("scene extent is not finite".into()));
     }
+    if body.n_clamped_points > body.n_points {
+        return Err(FileErrorKind::Corrupt(format!(
+            "{} clamped cache points of {}",
+            body.n_clamped_points, body.n_points
+        )));
+    }
     let index = CandidateIndex::from_parts(body.grid, surface, offsets, entries, points.len())
         .map_err(|e| FileErrorKind::Corrupt(e.0))?;
-    Ok(Cache::from_parts(
+    let mut cache = Cache::from_parts(
         params,
         body.fingerprint,
         body.extent,
@@ -393,7 +413,9 @@ fn cache_from_bytes(bytes: &[u8], scene: &Scene) -> Result<Cache, FileErrorKind>
         samples,
         index,
         report_from(&body.report),
-    ))
+    );
+    cache.set_clamped_points(body.n_clamped_points as usize);
+    Ok(cache)
 }
 
 /// Loads a cache for `scene`, checking everything: magic, version, checksum, that it was

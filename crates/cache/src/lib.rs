@@ -30,6 +30,7 @@ pub mod file;
 pub mod gather;
 pub mod index;
 pub mod moves;
+pub mod neighbours;
 pub mod placement;
 pub mod point;
 pub mod relight;
@@ -92,6 +93,10 @@ pub struct BakeParams {
     pub coverage_per_triangle: bool,
     /// Gather new cache points at the holes the coverage measure finds.
     pub fill_holes: bool,
+    /// Lower each R_k to no more than its neighbours' plus their distance (Křivánek et al.
+    /// 2006, [`neighbours`]), so that points grow denser towards contacts and creases
+    /// instead of reaching across them. Not in the paper; on by default (docs/CHOICES.md).
+    pub neighbour_clamping: bool,
 }
 
 impl BakeParams {
@@ -113,6 +118,7 @@ impl BakeParams {
             coverage_samples: 100_000,
             coverage_per_triangle: true,
             fill_holes: true,
+            neighbour_clamping: true,
         }
     }
 
@@ -190,6 +196,11 @@ pub struct Cache {
     /// since it depends on the object's own shape alone); empty while none is known. A
     /// memo for moves, not part of what the cache says.
     own_hits: Vec<u32>,
+    /// Points `0..clamped_points` have their R_k clamped to one another's
+    /// ([`neighbours`]); those after, added at render time since, keep their gathered
+    /// radius (clamping them would change radii frames have interpolated with) until the
+    /// next move clamps all.
+    clamped_points: usize,
     pub report: BakeReport,
 }
 
@@ -390,6 +401,7 @@ impl Cache {
         }
         let candidates = placement::placement_candidates(scene, bvh, &seeds, params.seed_rays);
         placement.run(&candidates, &|done, total| progress("placing", done, total));
+        placement.clamp_to_neighbours();
 
         // Coverage, and filling the holes it finds. The holes' fraction is measured on the
         // sites sampled by area (a fraction of the surface); the sites of the triangles
@@ -413,10 +425,16 @@ impl Cache {
         };
         let mut hole_ids = holes(&placement);
         let holes_before_fill = fraction(&hole_ids);
-        if params.fill_holes && !hole_ids.is_empty() {
+        // Neighbour clamping lowers radii, which opens holes again: a few rounds.
+        let rounds = if params.neighbour_clamping { FILL_ROUNDS } else { 1 };
+        for _ in 0..rounds {
+            if !params.fill_holes || hole_ids.is_empty() {
+                break;
+            }
             // The area's holes as placement places points (a_pre), then the triangles' as a
             // frame would fill them (a_render): fine detail gets the points the first frame
-            // to see it would add, not the preprocess's density.
+            // to see it would add, not the preprocess's density. A site gathered at once is
+            // covered by its own point for good, so no seed is gathered twice.
             let first_seed = candidates.len() as u32;
             let fill = |ids: &mut dyn Iterator<Item = usize>| -> Vec<Candidate> {
                 ids.map(|i| Candidate { site: coverage_sites[i], seed: first_seed + i as u32 }).collect()
@@ -426,6 +444,7 @@ impl Cache {
             let triangle_holes = fill(&mut hole_ids.iter().copied().filter(|&i| i >= by_area));
             let a_render = placement.params.a_render;
             placement.run_at(&triangle_holes, a_render, &|done, total| progress("covering detail", done, total));
+            placement.clamp_to_neighbours();
             hole_ids = holes(&placement);
         }
         let holes_fraction = fraction(&hole_ids);
@@ -444,7 +463,20 @@ impl Cache {
         report: BakeReport,
         start: Instant,
     ) -> Cache {
+        let placement_params = placement.params;
         let Placement { points, rest_sites, mut hits, chains, index, counts, .. } = placement;
+        // The candidate lists of the radii the points ended with (placement's spheres were
+        // those they came with, before their neighbours clamped them).
+        let index = if placement_params.neighbour_clamping {
+            let spheres: Vec<_> = points
+                .iter()
+                .enumerate()
+                .map(|(id, p)| (id as u32, p.position(), placement_params.a_render * p.r0))
+                .collect();
+            empty_index(scene, &placement_params).freeze_with(&spheres)
+        } else {
+            index.freeze()
+        };
         let samples = samples::assign_samples(
             scene,
             &points,
@@ -455,14 +487,24 @@ impl Cache {
         );
         let report = BakeReport { placement: counts, bake_seconds: start.elapsed().as_secs_f64(), ..report };
         let fingerprint = scene.fingerprint();
-        let mut cache =
-            Cache::from_parts(params, fingerprint, extent, points, hits, chains, samples, index.freeze(), report);
+        let mut cache = Cache::from_parts(params, fingerprint, extent, points, hits, chains, samples, index, report);
         cache.rest_sites = rest_sites;
         cache
     }
 
     pub fn n_points(&self) -> usize {
         self.points.len()
+    }
+
+    /// How many points, from the first, have R_k clamped to one another's (the rest were
+    /// added at render time since the bake or the last move).
+    pub fn clamped_points(&self) -> usize {
+        self.clamped_points
+    }
+
+    /// Sets how many points have clamped radii (a loaded file's, checked by the loader).
+    pub(crate) fn set_clamped_points(&mut self, n: usize) {
+        self.clamped_points = n.min(self.points.len());
     }
     pub fn gather_rays(&self) -> u32 {
         self.params.gather_rays
@@ -728,6 +770,8 @@ impl Cache {
                 if self.covered(&sites[i], a) {
                     continue;
                 }
+                // Not clamped to its neighbours: that would change theirs, which frames
+                // have interpolated with (the next move or bake clamps it).
                 let r0 = params.clamp.radius_of(&g);
                 let id = self.points.len() as u32;
                 // Where the point is: its rest-space site carried into the world (the site
@@ -737,6 +781,7 @@ impl Cache {
                     position: site.position.to_array(),
                     normal: site.shading_normal.to_array(),
                     r0,
+                    r_gathered: r0,
                     gather_seed: first_seed.wrapping_add(i as u32),
                     triangle: site.triangle,
                 };
@@ -835,6 +880,7 @@ impl Cache {
     ) -> Cache {
         let (blocks, block_offsets) = pack(&points, &index);
         let rest_sites = points.iter().map(|p| RestSite { position: p.position(), normal: p.normal() }).collect();
+        let n_points = points.len();
         Cache {
             params,
             fingerprint,
@@ -850,6 +896,7 @@ impl Cache {
             sample_keys: None,
             rest_sites,
             own_hits: Vec::new(),
+            clamped_points: n_points,
             report,
         }
     }
@@ -909,8 +956,12 @@ fn placement_params(params: &BakeParams, extent: f32) -> PlacementParams {
             local_fraction: params.local_clamps.then_some(params.r_min_fraction),
             r_max: params.r_max_fraction * extent,
         },
+        neighbour_clamping: params.neighbour_clamping,
     }
 }
+
+/// Rounds of hole filling at the bake when neighbour clamping re-opens holes.
+const FILL_ROUNDS: usize = 4;
 
 /// Edge of the index's voxels in units of the smallest sphere of influence.
 const VOXEL_PER_MIN_INFLUENCE: f32 = 2.0;

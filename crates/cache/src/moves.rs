@@ -216,6 +216,7 @@ impl Cache {
                     self.hits[k * n..(k + 1) * n].copy_from_slice(&new.hits);
                     self.remember_own(k * n, &new.own);
                     chains.extend(new.chains);
+                    self.points[k].r_gathered = new.r0;
                     self.points[k].r0 = new.r0;
                     stats.rays_retraced += new.retraced_rays.len();
                     changed.extend(&new.retraced_rays);
@@ -254,6 +255,8 @@ impl Cache {
         // The index and its packed blocks are still the ones from before the move.
         let covered_before: Vec<bool> = sites.par_iter().map(|site| self.covered(site, a_pre)).collect();
         let densify_ms = t.elapsed().as_secs_f64() * 1e3;
+        // All points, those added at render time too: the move changes radii anyway.
+        self.clamp_to_neighbours(self.points.len());
         stats.index_ms = self.rebuild_index(scene);
         let t = std::time::Instant::now();
         let lost: Vec<_> = sites
@@ -265,6 +268,7 @@ impl Cache {
         stats.points_added = self.add_points_at(scene, bvh, &lost, usize::MAX, a_pre).added;
         stats.densify_ms = densify_ms + t.elapsed().as_secs_f64() * 1e3;
         if stats.points_added > 0 {
+            self.clamp_to_neighbours(self.points.len());
             stats.index_ms += self.rebuild_index(scene);
         }
         // The samples: found again from the records kept where few changed, else assigned
@@ -308,16 +312,31 @@ impl Cache {
         cache.chains.clear();
         let mut own = Vec::with_capacity(self.hits.len());
         for (point, g) in cache.points.iter_mut().zip(gathered) {
-            point.r0 = params.clamp.radius_of(&g);
+            point.r_gathered = params.clamp.radius_of(&g);
             crate::placement::push_chains(&mut cache.chains, cache.hits.len() as u32, &g.chains);
             cache.hits.extend(g.hits);
             own.extend(g.own);
         }
         cache.own_hits = Vec::new();
         cache.remember_own(0, &own);
+        // Clamped as far as this cache is (points added at render time since the last move
+        // keep their gathered radius here too).
+        cache.clamp_to_neighbours(self.clamped_points);
         cache.rebuild_samples(scene);
         cache.rebuild_index(scene);
         cache
+    }
+
+    /// R_k from the gathered radii: the first `upto` points clamped to one another's if the
+    /// bake's parameters say so, the rest their gathered radius. The index must then be
+    /// rebuilt.
+    fn clamp_to_neighbours(&mut self, upto: usize) {
+        let (clamped, rest) = self.points.split_at_mut(upto);
+        crate::neighbours::clamp_points(clamped, self.params.neighbour_clamping);
+        for p in rest {
+            p.r0 = p.r_gathered;
+        }
+        self.clamped_points = upto;
     }
 
     /// The irradiance samples of all hits, assigned as a bake assigns them. Returns the ms

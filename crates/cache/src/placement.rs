@@ -132,6 +132,8 @@ pub struct PlacementParams {
     /// The render threshold: sets the candidate lists' reach (a_render · R_k).
     pub a_render: f32,
     pub clamp: RadiusClamp,
+    /// R_k clamped to the neighbours' ([`crate::neighbours`]).
+    pub neighbour_clamping: bool,
 }
 
 /// How R_k follows from a point's gather: its harmonic mean distance clamped to
@@ -303,6 +305,7 @@ impl<'a> Placement<'a> {
             position: site.position.to_array(),
             normal: site.shading_normal.to_array(),
             r0,
+            r_gathered: r0,
             gather_seed: candidate.seed,
             triangle: site.triangle,
         };
@@ -311,6 +314,13 @@ impl<'a> Placement<'a> {
         push_chains(&mut self.chains, self.hits.len() as u32, &gathered.chains);
         self.hits.extend(gathered.hits);
         self.index.insert(id, site.position, self.params.a_render * r0);
+    }
+
+    /// Every point's R_k from its gathered radius, clamped to its neighbours' if the
+    /// parameters say so (the index keeps the spheres the points came with: as large or
+    /// larger, so its candidate lists still hold every usable point).
+    pub fn clamp_to_neighbours(&mut self) {
+        crate::neighbours::clamp_points(&mut self.points, self.params.neighbour_clamping);
     }
 
     /// The scene this placement runs in.

@@ -79,8 +79,9 @@ impl ChainRecord {
 
 /// A cache point: the paper's struct without the lighting-dependent fields. Irradiance and
 /// the "relit for the current lights" flag live in [`crate::Lighting`], so a point never
-/// changes once made (render-time hole filling only appends points) and one cache can be lit
-/// by several light configurations.
+/// changes once made (render-time hole filling only appends points; only the bake and a
+/// move clamp R_k to the neighbours') and one cache can be lit by several light
+/// configurations.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
 pub struct CachePoint {
@@ -88,9 +89,14 @@ pub struct CachePoint {
     pub position: [f32; 3],
     /// Unit shading normal, turned to the side the point was placed from.
     pub normal: [f32; 3],
-    /// R_k: the harmonic mean distance of its gather rays, clamped to the bake's
-    /// [r_min, r_max], m.
+    /// R_k, m: `r_gathered`, lowered to no more than any other point's `r_gathered` plus
+    /// their distance ([`crate::neighbours`]) where the bake's `neighbour_clamping` is on —
+    /// by the bake and by moves, over all points; a point added at render time keeps its
+    /// `r_gathered` (its neighbours theirs) until the next move.
     pub r0: f32,
+    /// The harmonic mean distance of its gather rays, clamped to the bake's
+    /// [r_min, r_max], m: R_k before neighbour clamping.
+    pub r_gathered: f32,
     /// Seed of the per-point rotation of the gather pattern (the placement candidate's
     /// index), so a re-gather traces the same rays.
     pub gather_seed: u32,
@@ -98,7 +104,7 @@ pub struct CachePoint {
     pub triangle: u32,
 }
 
-const _: () = assert!(std::mem::size_of::<CachePoint>() == 36);
+const _: () = assert!(std::mem::size_of::<CachePoint>() == 40);
 
 impl CachePoint {
     pub fn position(&self) -> Vec3 {

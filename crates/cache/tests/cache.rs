@@ -56,6 +56,52 @@ fn bake_is_sane() {
     assert!(misses < c.hits().len() / 4, "{misses} misses");
 }
 
+/// Neighbour clamping: every baked R_k is exactly the smallest of the points' gathered radii
+/// plus their distance (brute force over all pairs), no radius grows, and the points are
+/// denser than the same bake without it — most of all where R_k is small (contacts,
+/// corners). Points added at render time keep their gathered radius and their neighbours
+/// theirs.
+#[test]
+fn baked_radii_are_clamped_to_the_neighbours() {
+    let f = fixture();
+    let c = &f.cache;
+    assert!(c.params().neighbour_clamping);
+    assert_eq!(c.clamped_points(), c.n_points());
+    let points = c.points();
+    let mut lowered = 0;
+    for p in points {
+        let expected = points
+            .iter()
+            .map(|q| q.r_gathered + (p.position() - q.position()).length())
+            .fold(p.r_gathered, f32::min);
+        assert_eq!(p.r0, expected);
+        lowered += (p.r0 < p.r_gathered) as usize;
+    }
+    assert!(lowered * 5 > points.len(), "{lowered} of {} radii lowered", points.len());
+    let plain = Cache::bake(
+        &f.scene,
+        &f.bvh,
+        &BakeParams { neighbour_clamping: false, ..BakeParams::preview() },
+        &|_, _, _| {},
+    )
+    .unwrap();
+    assert!(plain.points().iter().all(|p| p.r0 == p.r_gathered));
+    assert!(c.n_points() as f64 > 1.2 * plain.n_points() as f64, "{} against {}", c.n_points(), plain.n_points());
+
+    let mut grown = c.clone();
+    let site = cache::GatherSite {
+        position: Vec3::new(0.001, 0.001, 0.3),
+        geometric_normal: Vec3::Y,
+        shading_normal: Vec3::Y,
+        triangle: 0,
+    };
+    grown.add_points(&f.scene, &f.bvh, &[site], usize::MAX);
+    assert!(grown.n_points() > c.n_points());
+    assert_eq!(&grown.points()[..c.n_points()], points, "no radius changes at render time");
+    assert!(grown.points()[c.n_points()..].iter().all(|p| p.r0 == p.r_gathered));
+    assert_eq!(grown.clamped_points(), c.n_points());
+}
+
 /// The relight identity: the cache relit from its hit records under moved lights equals a
 /// cache whose gather rays were traced again, lit by the same photon map — bit for bit.
 #[test]
@@ -204,6 +250,18 @@ fn file_round_trip() {
     // Lights are not part of the bake: the same file loads for moved lights.
     let moved = f.scene.clone().with_lights(geometry::Lights::none());
     assert!(file::load(&path, &moved).is_ok());
+    // A cache grown at render time keeps how many of its points are clamped.
+    let mut grown = f.cache.clone();
+    let site = cache::GatherSite {
+        position: Vec3::new(0.001, 0.001, 0.3),
+        geometric_normal: Vec3::Y,
+        shading_normal: Vec3::Y,
+        triangle: 0,
+    };
+    grown.add_points(&f.scene, &f.bvh, &[site], usize::MAX);
+    file::save(&grown, &f.scene, &path).unwrap();
+    let loaded = file::load(&path, &f.scene).unwrap();
+    assert_eq!((loaded.points(), loaded.clamped_points()), (grown.points(), f.cache.n_points()));
     std::fs::remove_dir_all(&dir).unwrap();
 }
 

@@ -106,6 +106,10 @@ struct BakeArgs {
     /// Coverage sites sampled by area only, without one on every triangle.
     #[arg(long)]
     no_triangle_coverage: bool,
+    /// Keep each point's gathered R_k instead of clamping it to its neighbours' plus their
+    /// distance (docs/CHOICES.md: "Neighbour clamping").
+    #[arg(long)]
+    no_neighbour_clamping: bool,
 }
 
 impl BakeArgs {
@@ -129,6 +133,7 @@ impl BakeArgs {
         p.fill_holes = !self.no_fill_holes;
         p.local_clamps = self.local_clamps;
         p.coverage_per_triangle = !self.no_triangle_coverage;
+        p.neighbour_clamping = !self.no_neighbour_clamping;
         if !(p.gather_rays >= 1 && p.gather_rays <= 1 << 16) {
             bail!("--gather-rays must be between 1 and 65536");
         }
@@ -315,7 +320,7 @@ fn info_command(file: &Path) -> Result<()> {
         info.n_points, info.n_hits, p.gather_rays, info.n_samples, info.n_index_entries
     );
     println!(
-        "  parameters: a_pre {}, a_render {}, gather offset {:?}, rotated pattern {}, seed points {} × {} rays, R in [{}, {}] × extent (lower clamp local: {}), sample spacing {} × extent, coverage {} by area (and one per triangle: {}), fill holes {}",
+        "  parameters: a_pre {}, a_render {}, gather offset {:?}, rotated pattern {}, seed points {} × {} rays, R in [{}, {}] × extent (lower clamp local: {}), sample spacing {} × extent, coverage {} by area (and one per triangle: {}), fill holes {}, neighbour clamping {}",
         p.a_pre,
         p.a_render,
         p.gather_offset,
@@ -328,7 +333,8 @@ fn info_command(file: &Path) -> Result<()> {
         p.sample_spacing_fraction,
         p.coverage_samples,
         p.coverage_per_triangle,
-        p.fill_holes
+        p.fill_holes,
+        p.neighbour_clamping
     );
     let r = &info.report;
     println!(

@@ -125,6 +125,22 @@ pub(crate) fn shade_view(
     Image { width: size, height: size, pixels }
 }
 
+/// The indirect light of a G-buffer's pixels as the camera sees it, W/(m²·sr): (ρ/π)·E
+/// through the specular throughput, E from `irradiance(pixel, surface)`.
+pub(crate) fn shade_indirect(
+    g: &render::GBuffer,
+    irradiance: impl Fn(usize, &render::Surface) -> Vec3 + Sync,
+) -> Vec<Vec3> {
+    use rayon::prelude::*;
+    g.pixels
+        .par_iter()
+        .enumerate()
+        .map(|(i, px)| {
+            px.surface.map_or(Vec3::ZERO, |s| px.throughput * s.albedo / std::f32::consts::PI * irradiance(i, &s))
+        })
+        .collect()
+}
+
 /// An image from a given cache and lighting.
 pub(crate) fn image_from_cache(scene: &Scene, bvh: &Bvh, cache: &Cache, lighting: &Lighting, size: u32) -> Image {
     let a = cache.params().a_render;
@@ -133,22 +149,36 @@ pub(crate) fn image_from_cache(scene: &Scene, bvh: &Bvh, cache: &Cache, lighting
     })
 }
 
-/// Final gathering at every pixel, no cache: N gather rays per pixel, radiance at the hits
-/// from the photon map (direct density estimates).
-pub(crate) fn final_gather_image(scene: &Scene, bvh: &Bvh, map: &photons::PhotonMap, n: u32, size: u32) -> Image {
+/// The irradiance of final gathering at a pixel's surface, no cache: N gather rays, radiance
+/// at the hits from the photon map (direct density estimates), W/m².
+fn final_gather(scene: &Scene, bvh: &Bvh, map: &photons::PhotonMap, n: u32, i: usize, s: &render::Surface) -> Vec3 {
     let pattern = cache::GatherPattern { n, offset: geometry::sampling::GatherOffset::Midpoint, rotate: true };
-    shade_view(scene, bvh, size, |i, s| {
-        let site = GatherSite {
-            position: s.position,
-            geometric_normal: s.geometric_normal,
-            shading_normal: s.shading_normal,
-            triangle: s.triangle,
-        };
-        let g = cache::gather::gather(scene, bvh, &site, &pattern, i as u32);
-        cache::relight::chained_mean(&g.hits, &g.chains, 0, |h, chain| {
-            cache::relight::hit_albedo_irradiance(scene, map, s.position, h, chain)
-        })
+    let site = GatherSite {
+        position: s.position,
+        geometric_normal: s.geometric_normal,
+        shading_normal: s.shading_normal,
+        triangle: s.triangle,
+    };
+    let g = cache::gather::gather(scene, bvh, &site, &pattern, i as u32);
+    cache::relight::chained_mean(&g.hits, &g.chains, 0, |h, chain| {
+        cache::relight::hit_albedo_irradiance(scene, map, s.position, h, chain)
     })
+}
+
+/// Final gathering at every pixel, no cache (see [`final_gather`]), shaded like the baselines.
+pub(crate) fn final_gather_image(scene: &Scene, bvh: &Bvh, map: &photons::PhotonMap, n: u32, size: u32) -> Image {
+    shade_view(scene, bvh, size, |i, s| final_gather(scene, bvh, map, n, i, s))
+}
+
+/// The indirect light of final gathering at every pixel of `g` (see [`final_gather`]).
+pub(crate) fn final_gather_image_with(
+    g: &render::GBuffer,
+    scene: &Scene,
+    bvh: &Bvh,
+    map: &photons::PhotonMap,
+    n: u32,
+) -> Vec<Vec3> {
+    shade_indirect(g, |i, s| final_gather(scene, bvh, map, n, i, s))
 }
 
 /// Cache points visible from the camera drawn as dots on the image (the paper's figs. 5/6).

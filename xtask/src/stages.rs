@@ -5,31 +5,38 @@
 //! (Christensen's precomputation), not estimated at the hit; the cache point's irradiance
 //! is *interpolated* (Ward) at the pixel instead of gathered there; and the photon map's
 //! *density estimate* stands for the true radiance. Each variant below replaces one more
-//! stage by its exact version, everything else equal (the same bake, photon map, view and
-//! direct light), and is compared with the path-traced reference by the regression metrics:
+//! stage by its exact version, everything else equal (the same bake, photon map and view).
 //!
-//! 1. the frame itself (16 jittered sub-frames at rest, area shadows filtered);
-//! 2. shaded like the baselines (direct light from 16 area samples per pixel, unfiltered),
-//!    indirect from the cache as the frame has it — the difference to 1 is the frame's
-//!    direct-light estimator;
+//! Only the indirect light is compared: every row's image is a direct-light reference
+//! (path traced, two segments, [`DIRECT_SPP`] samples per pixel: its block noise is far
+//! below the effects measured) plus the variant's indirect light, against the full
+//! path-traced reference — so a block's bias is (indirect − the reference's indirect) / the
+//! reference, in the frame's own units, and no row carries direct-light noise. The rows:
+//!
+//! 1. the frame's indirect light (16 jittered sub-frames at rest);
+//! 2. the frame's cache and photon map interpolated at the pixel centres — the difference
+//!    to 1 is the sub-frames' averaging;
 //! 3. the same with each cache point's irradiance from density estimates at its hits
 //!    themselves — the difference to 2 is the sample points';
 //! 4. final gathering at every pixel (the cache's N rays, density estimates at the hits) —
 //!    the difference to 3 is interpolation's; what is left against the reference is the
 //!    photon map's (and the one-bounce gather's noise, which blocks average out);
-//! 5. rows 2–4 again with 8× the photons of the frame's map (which is the rested frame's:
-//!    `RenderSettings::rest_photon_factor` × the moving frames' photons), and row 4 with
-//!    k = 32 photons per estimate: how the photon map's share falls with its density
-//!    estimate's radius.
+//! 5. rows 2 and 4 again with 8× the photons of the frame's map (which is the rested
+//!    frame's: `RenderSettings::rest_photon_factor` × the moving frames' photons): the
+//!    photon map's share;
+//! 6. the frame without neighbour clamping (`BakeParams::neighbour_clamping`), and from a
+//!    denser cache (Ward's thresholds a_pre and a_render × 2/3): how much of
+//!    interpolation's share the cache's density decides, and where.
 //!
 //! Writes `docs/STAGES.md` and the false-colour block-bias maps `docs/report/stages-*.png`.
 
-use crate::report::{final_gather_image, image_from_cache, shade_view};
+use crate::report::final_gather_image_with;
 use anyhow::{Context, Result};
 use cache::relight::HitLookup;
 use cache::{BakeParams, Cache, Lighting};
 use geometry::Bvh;
 use glam::Vec3;
+use render::pathtracer::{PathSettings, Progressive};
 use render::{Image, RenderSettings, Renderer};
 use std::fmt::Write as _;
 use std::time::Instant;
@@ -38,16 +45,39 @@ use tests::regress::{self, BIAS_BLOCK};
 /// Full scale of the block-bias maps: ±10% is full red / full blue.
 const MAP_SCALE: f64 = 0.10;
 
+/// Samples per pixel of the direct-light reference.
+const DIRECT_SPP: u32 = 256;
+
+/// The image `direct + indirect`, pixel by pixel.
+fn with_direct(direct: &Image, indirect: &[Vec3]) -> Image {
+    Image { pixels: direct.pixels.iter().zip(indirect).map(|(d, i)| *d + *i).collect(), ..direct.clone() }
+}
+
+/// The frame of `scene` at `size`² (its first view, lights, bake `params`), refined to 16
+/// sub-frames, and how long it took, s.
+fn rested_frame(scene: &geometry::Scene, params: &BakeParams, size: u32) -> Result<(Renderer, f64)> {
+    let bvh = Bvh::build(scene);
+    let baked = Cache::bake(scene, &bvh, params, &|_, _, _| {})?;
+    let settings = RenderSettings { width: size, height: size, ..Default::default() };
+    let mut renderer = Renderer::new(scene.clone(), bvh, baked, settings)?;
+    let t = Instant::now();
+    renderer.render(&scene.cameras[0], scene.lights())?;
+    renderer.refine_to(16);
+    Ok((renderer, t.elapsed().as_secs_f64()))
+}
+
 pub fn run(size: u32) -> Result<()> {
     let root = crate::workspace_root();
     let dir = root.join("docs/report");
     std::fs::create_dir_all(&dir)?;
     let mut md = format!(
         "# Where the structured error comes from\n\nMade by `cargo xtask stages --size {size}` (2 threads): scenes a and b at rest with the bulb, \
-         against the 1024-spp path-traced references of `cargo xtask refs --full`. Each row replaces one more stage of the \
-         method by its exact version, all else equal (the module doc of `xtask/src/stages.rs` says how). Block bias: the \
-         relative difference of 16×16-pixel mean luminance (blocks touching an emitter left out); the maps show it per \
-         block, red too bright, blue too dark, full colour at ±{:.0}%.\n",
+         against the 1024-spp path-traced references of `cargo xtask refs --full`. Only indirect light is compared: each \
+         row is a path-traced direct-light image ({DIRECT_SPP} spp) plus the row's indirect light, so no row carries \
+         direct-light noise. Each row replaces one more stage of the method by its exact version, all else equal (the \
+         module doc of `xtask/src/stages.rs` says how). Block bias: the relative difference of 16×16-pixel mean luminance \
+         (blocks touching an emitter left out); the maps show it per block, red too bright, blue too dark, full colour at \
+         ±{:.0}%.\n",
         100.0 * MAP_SCALE
     );
     for name in ["a-rest", "b-rest"] {
@@ -55,13 +85,13 @@ pub fn run(size: u32) -> Result<()> {
         let reference = regress::load_reference(&case, size).map_err(anyhow::Error::msg)?;
         let scene = regress::case_scene(&case, case.bulb);
         let bvh = Bvh::build(&scene);
-        let baked = Cache::bake(&scene, &bvh, &BakeParams::paper(), &|_, _, _| {})?;
-        let settings = RenderSettings { width: size, height: size, ..Default::default() };
-        let mut renderer = Renderer::new(scene.clone(), Bvh::build(&scene), baked, settings)?;
-        let t = Instant::now();
-        renderer.render(&scene.cameras[0], scene.lights())?;
-        renderer.refine_to(16);
-        let frame_s = t.elapsed().as_secs_f64();
+        let direct = {
+            let mut estimate = Progressive::new(size, size);
+            let two_segments = PathSettings { max_depth: 2, ..Default::default() };
+            estimate.refine(&scene, scene.lights(), &bvh, &scene.cameras[0], &two_segments, DIRECT_SPP);
+            estimate.image()
+        };
+        let (renderer, frame_s) = rested_frame(&scene, &BakeParams::paper(), size)?;
         let mask = regress::emitter_mask(renderer.gbuffer().context("rendered")?);
         // The cache with the frame's holes filled, and the frame's photon map.
         let cache = renderer.cache().clone();
@@ -73,50 +103,66 @@ pub fn run(size: u32) -> Result<()> {
             lighting.relight(&cache, &scene, map, &all);
             lighting
         };
-        let mut rows: Vec<(&str, Image, f64)> = vec![(
-            "the frame (16 sub-frames at rest; its photon map lights rows 2–4)",
-            renderer.image().clone(),
+        let g = render::GBuffer::build(&scene, &bvh, &scene.cameras[0], size, size, 8);
+        let a = cache.params().a_render;
+        let interpolated = |lighting: &Lighting| {
+            crate::report::shade_indirect(&g, |_, s| {
+                cache.interpolate(lighting, s.position, s.shading_normal, a).map_or(Vec3::ZERO, |e| e.irradiance)
+            })
+        };
+        let timed = |f: &dyn Fn() -> Vec<Vec3>| {
+            let t = Instant::now();
+            let indirect = f();
+            (with_direct(&direct, &indirect), t.elapsed().as_secs_f64())
+        };
+        let mut rows: Vec<(String, Image, f64)> = vec![(
+            "the frame (16 sub-frames at rest; its photon map lights rows 2–4)".into(),
+            with_direct(&direct, &renderer.indirect_image()),
             frame_s,
         )];
-        let timed = |f: &dyn Fn() -> Image| {
-            let t = Instant::now();
-            let image = f();
-            (image, t.elapsed().as_secs_f64())
-        };
-        let (image, s) = timed(&|| image_from_cache(&scene, &bvh, &cache, &lit_by(map, HitLookup::Samples), size));
-        rows.push(("direct light from 16 samples per pixel, unfiltered", image, s));
-        let (image, s) = timed(&|| image_from_cache(&scene, &bvh, &cache, &lit_by(map, HitLookup::Direct), size));
-        rows.push(("… and cache points lit by density estimates at their hits", image, s));
+        let (image, s) = timed(&|| interpolated(&lit_by(map, HitLookup::Samples)));
+        rows.push(("interpolated at pixel centres".into(), image, s));
+        let (image, s) = timed(&|| interpolated(&lit_by(map, HitLookup::Direct)));
+        rows.push(("… and cache points lit by density estimates at their hits".into(), image, s));
         let n = cache.params().gather_rays;
-        let (image, s) = timed(&|| final_gather_image(&scene, &bvh, map, n, size));
-        rows.push(("… and final gathering at every pixel (no interpolation)", image, s));
+        let (image, s) = timed(&|| final_gather_image_with(&g, &scene, &bvh, map, n));
+        rows.push(("… and final gathering at every pixel (no interpolation)".into(), image, s));
         // The photon map's share: 8× the photons of the frame's map (itself the rested
         // frame's, `rest_photon_factor` × the moving frames'; the estimate's radius shrinks by
-        // √8), or k = 32 photons per estimate.
+        // √8).
         let more = {
             let mut params = renderer.settings().photons.clone();
             params.emitted = renderer.photons_emitted() * 8;
             params.caustic_candidates *= 8 * renderer.settings().rest_photon_factor as usize;
             photons::PhotonMap::build(&scene, scene.lights(), &bvh, &params)?
         };
-        let (image, s) = timed(&|| image_from_cache(&scene, &bvh, &cache, &lit_by(&more, HitLookup::Samples), size));
-        rows.push(("row 2 with 8× the photons", image, s));
-        let (image, s) = timed(&|| image_from_cache(&scene, &bvh, &cache, &lit_by(&more, HitLookup::Direct), size));
-        rows.push(("row 3 with 8× the photons", image, s));
-        let (image, s) = timed(&|| final_gather_image(&scene, &bvh, &more, n, size));
-        rows.push(("row 4 with 8× the photons", image, s));
-        let k32 = {
-            let mut params = renderer.settings().photons.clone();
-            params.emitted = renderer.photons_emitted();
-            params.caustic_candidates *= renderer.settings().rest_photon_factor as usize;
-            let stored = map.report.stored_global;
-            params.estimate = Some(photons::EstimateParams::for_scene_k(scene.surface_area(), stored, 32));
-            photons::PhotonMap::build(&scene, scene.lights(), &bvh, &params)?
-        };
-        let (image, s) = timed(&|| final_gather_image(&scene, &bvh, &k32, n, size));
-        rows.push(("row 4 with k = 32 photons per estimate", image, s));
-        let (image, s) = timed(&|| shade_view(&scene, &bvh, size, |_, _| Vec3::ZERO));
-        rows.push(("(direct light alone, 16 samples per pixel)", image, s));
+        let (image, s) = timed(&|| interpolated(&lit_by(&more, HitLookup::Samples)));
+        rows.push(("row 2 with 8× the photons".into(), image, s));
+        let (image, s) = timed(&|| final_gather_image_with(&g, &scene, &bvh, &more, n));
+        rows.push(("row 4 with 8× the photons".into(), image, s));
+        // What neighbour clamping does, and interpolation's share that the cache's density
+        // decides.
+        let paper = BakeParams::paper();
+        let unclamped = BakeParams { neighbour_clamping: false, ..paper.clone() };
+        let (plain, s) = rested_frame(&scene, &unclamped, size)?;
+        rows.push((
+            format!("the frame without neighbour clamping ({} cache points)", plain.cache().n_points()),
+            with_direct(&direct, &plain.indirect_image()),
+            s,
+        ));
+        let denser = BakeParams { a_pre: paper.a_pre * 2.0 / 3.0, a_render: paper.a_render * 2.0 / 3.0, ..paper };
+        let (dense, s) = rested_frame(&scene, &denser, size)?;
+        rows.push((
+            format!(
+                "the frame, a_pre {:.2} and a_render {:.2} ({} cache points, the frame's {})",
+                denser.a_pre,
+                denser.a_render,
+                dense.cache().n_points(),
+                cache.n_points()
+            ),
+            with_direct(&direct, &dense.indirect_image()),
+            s,
+        ));
 
         writeln!(
             md,
@@ -143,14 +189,17 @@ pub fn run(size: u32) -> Result<()> {
                 m.mean_ratio,
                 m.rrmse_masked
             );
-            if k < 4 || k == 6 {
+            if [0, 3, 5, 6, 7].contains(&k) {
                 let file = format!("stages-{}-{k}.png", &name[..1]);
                 let (w, h, rgb) = block_bias_map(image, &reference, &mask);
                 crate::save_png(&dir.join(&file), w, h, &rgb)?;
                 write!(maps, "![{label}](report/{file}) ")?;
             }
         }
-        writeln!(md, "\nBlock bias per block, left to right rows 1–4 and row 4 with 8× the photons:\n\n{maps}")?;
+        writeln!(
+            md,
+            "\nBlock bias per block, left to right: the frame, final gathering at every pixel, the same with 8× the photons, the frame without neighbour clamping, the denser cache's frame:\n\n{maps}"
+        )?;
     }
     geometry::fs::write_atomic(&root.join("docs/STAGES.md"), md.as_bytes())?;
     println!("wrote docs/STAGES.md");

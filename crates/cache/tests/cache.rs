@@ -70,10 +70,8 @@ fn baked_radii_are_clamped_to_the_neighbours() {
     let points = c.points();
     let mut lowered = 0;
     for p in points {
-        let expected = points
-            .iter()
-            .map(|q| q.r_gathered + (p.position() - q.position()).length())
-            .fold(p.r_gathered, f32::min);
+        let expected =
+            points.iter().map(|q| q.r_gathered + (p.position() - q.position()).length()).fold(p.r_gathered, f32::min);
         assert_eq!(p.r0, expected);
         lowered += (p.r0 < p.r_gathered) as usize;
     }

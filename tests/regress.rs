@@ -97,16 +97,48 @@ pub fn reference_path(case: &RegressCase, size: u32) -> PathBuf {
     refs_dir().join(format!("{}-{size}.exr", case.name.trim_end_matches("-fresh")))
 }
 
+/// Where the second, independent reference of a case goes (`cargo xtask refs --second`; not
+/// committed): what the committed one's own noise is measured against.
+pub fn second_reference_path(case: &RegressCase, size: u32) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../target/refs-second")
+        .join(format!("{}-{size}.exr", case.name.trim_end_matches("-fresh")))
+}
+
+/// The seed of the second references' paths (xor the reference path tracer's).
+pub const SECOND_REFERENCE_SEED: u64 = 0x5ec0_2d00_0000;
+
 /// The path-traced reference of a case (of the scene after its moves).
 pub fn render_reference(case: &RegressCase, size: u32, spp: u32) -> Image {
+    render_reference_seeded(case, size, spp, PathSettings::default().seed)
+}
+
+/// [`render_reference`] from another seed: an independent estimate of the same image.
+pub fn render_reference_seeded(case: &RegressCase, size: u32, spp: u32, seed: u64) -> Image {
     let mut scene = case_scene(case, case.bulb);
     if let Some((o, pose)) = moved_pose(case, &scene) {
         scene.set_pose(o, pose).expect("a valid pose");
     }
     let bvh = Bvh::build(&scene);
     let mut estimate = Progressive::new(size, size);
-    estimate.refine(&scene, scene.lights(), &bvh, &scene.cameras[0], &PathSettings::default(), spp);
+    estimate.refine(&scene, scene.lights(), &bvh, &scene.cameras[0], &PathSettings { seed, ..Default::default() }, spp);
     estimate.image()
+}
+
+/// The committed reference's own noise as the metrics count it, from its difference to the
+/// second reference (same samples per pixel, independent paths): `rrmse_masked` and
+/// `block_bias_rms` of that difference over √2 (one reference's share) — `None` without a
+/// second reference. Our frame's `rrmse_masked`² is its error against the true image² plus
+/// the noise's² (the two are independent), so no frame measures below it; likewise for the
+/// block bias.
+pub fn reference_noise(case: &RegressCase, size: u32, emitter_mask: &[bool]) -> Option<(f64, f64)> {
+    let reference = load_reference(case, size).ok()?;
+    let second = Image::load_exr(&second_reference_path(case, size)).ok()?;
+    if (second.width, second.height) != (reference.width, reference.height) {
+        return None;
+    }
+    let (m, _) = compare(&second, &reference, emitter_mask);
+    Some((m.rrmse_masked / std::f64::consts::SQRT_2, m.block_bias_rms / std::f64::consts::SQRT_2))
 }
 
 /// Which frame of a case is compared.

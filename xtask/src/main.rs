@@ -4,7 +4,7 @@
 //!   the source data in `assets/source/`;
 //! - `bench rays|photons|cache|frames|lookups|area|move|view [--json]` — measured figures on the paper's
 //!   scenes (see `bench.rs`; `view` in `viewer.rs`);
-//! - `refs [--full] [--spp N] [--case PREFIX]`, `regress [--full] [--json]` — the regression suite (`tests/regress.rs`);
+//! - `refs [--full] [--spp N] [--case PREFIX] [--second]`, `regress [--full] [--json]` — the regression suite (`tests/regress.rs`);
 //! - `report [--size N] [--ref-spp N]` — error against run time (`report.rs`), docs/REPORT.md;
 //! - `screenshot` — runs `relume view` on a virtual display (Xvfb) and writes the
 //!   screenshots in docs/ (`viewer.rs`);
@@ -76,7 +76,7 @@ fn run() -> Result<()> {
                 .map_or(Ok(1024), |s| s.parse())
                 .map_err(|_| anyhow::anyhow!("--spp needs a number"))?;
             let only = rest.iter().position(|a| *a == "--case").and_then(|i| rest.get(i + 1)).copied();
-            regress::refs(full, spp, only)
+            regress::refs(full, spp, only, rest.contains(&"--second"))
         }
         ["regress", rest @ ..] => regress::regress(rest.contains(&"--full"), rest.contains(&"--json")),
         ["report", "--replot"] => report::replot(512),
@@ -134,7 +134,7 @@ fn run() -> Result<()> {
              bench scale [--json] [--max-k K] [--local-clamps] [--no-accuracy] | --replot   halls of K = 1, 4, 16, 64 dragons (48k to 3M triangles): every cost, and the error against a path-traced view, against size\n  \
              fuzz [--cases N] [--seed S]   mutated cache and .glb files (default 20000 cases per reader)\n  \
              stiff                  the stiff and extreme cases, pass/fail with what was measured\n  \
-             refs [--full] [--spp N] [--case PREFIX]   path-traced references for the regression suite (assets/refs)\n  \
+             refs [--full] [--spp N] [--case PREFIX] [--second]   path-traced references for the regression suite (assets/refs; --second: independent ones in target/refs-second, to measure the references' noise)\n  \
              regress [--full] [--json]  the regression suite against the references; report in target/regress\n  \
              report [--size N] [--ref-spp N]   error against run time, docs/REPORT.md\n  \
              screenshot             the viewer under Xvfb: docs/viewer*.png"

@@ -10,18 +10,25 @@ fn size(full: bool) -> u32 {
 }
 
 /// Renders the path-traced references (EXR) for every case, or the cases whose name starts
-/// with `only`.
-pub fn refs(full: bool, spp: u32, only: Option<&str>) -> Result<()> {
+/// with `only`; with `second`, the independent second references instead (another seed,
+/// into `target/refs-second`), which `regress` measures the references' own noise against.
+pub fn refs(full: bool, spp: u32, only: Option<&str>, second: bool) -> Result<()> {
     let size = size(full);
-    std::fs::create_dir_all(regress::refs_dir())?;
     // A fresh twin shares its case's reference.
     for case in regress::cases().into_iter().filter(|c| !c.fresh && only.is_none_or(|o| c.name.starts_with(o))) {
         let start = std::time::Instant::now();
-        let image = regress::render_reference(&case, size, spp);
+        let (image, path) = if second {
+            let seed = render::pathtracer::PathSettings::default().seed ^ regress::SECOND_REFERENCE_SEED;
+            (regress::render_reference_seeded(&case, size, spp, seed), regress::second_reference_path(&case, size))
+        } else {
+            (regress::render_reference(&case, size, spp), regress::reference_path(&case, size))
+        };
         if !image.is_finite() {
             bail!("{}: the reference has a non-finite pixel", case.name);
         }
-        let path = regress::reference_path(&case, size);
+        if let Some(dir) = path.parent() {
+            std::fs::create_dir_all(dir)?;
+        }
         image.save_exr(&path)?;
         println!("{}: {} ({size}², {spp} spp) in {:.1} s", case.name, path.display(), start.elapsed().as_secs_f64());
     }
@@ -61,6 +68,9 @@ pub fn regress(full: bool, json: bool) -> Result<()> {
             let label = rest.label();
             match regress::measure(&case, size, &ours) {
                 Ok((m, map)) => {
+                    // The reference's own noise, where a second reference was made.
+                    let noise = regress::reference_noise(&case, size, &ours.emitter_mask);
+                    let beyond = |x: f64, n: f64| (x * x - n * n).max(0.0).sqrt();
                     let result = match rest {
                         Rest::Seconds(_) => "reported".to_owned(),
                         _ => match regress::within_thresholds(&case, size, rest, &m) {
@@ -79,6 +89,10 @@ pub fn regress(full: bool, json: bool) -> Result<()> {
                                 "samples_per_pixel": ours.samples_per_pixel, "shadow_samples_per_pixel": ours.shadow_samples_per_pixel, "ms": ours.ms,
                                 "rel_mse": m.rel_mse, "rrmse_masked": m.rrmse_masked, "block_bias_rms": m.block_bias_rms,
                                 "block_bias_p99": m.block_bias_p99, "mean_ratio": m.mean_ratio, "flip": m.flip, "result": result,
+                                "rrmse_reference_noise": noise.map(|n| n.0),
+                                "rrmse_beyond_reference_noise": noise.map(|n| beyond(m.rrmse_masked, n.0)),
+                                "block_bias_rms_reference_noise": noise.map(|n| n.1),
+                                "block_bias_rms_beyond_reference_noise": noise.map(|n| beyond(m.block_bias_rms, n.1)),
                             })
                         );
                     } else {

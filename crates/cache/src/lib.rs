@@ -468,12 +468,7 @@ impl Cache {
         // The candidate lists of the radii the points ended with (placement's spheres were
         // those they came with, before their neighbours clamped them).
         let index = if placement_params.neighbour_clamping {
-            let spheres: Vec<_> = points
-                .iter()
-                .enumerate()
-                .map(|(id, p)| (id as u32, p.position(), placement_params.a_render * p.r0))
-                .collect();
-            empty_index(scene, &placement_params).freeze_with(&spheres)
+            frozen_index(scene, &placement_params, &points)
         } else {
             index.freeze()
         };
@@ -970,6 +965,14 @@ const VOXEL_PER_MIN_INFLUENCE: f32 = 2.0;
 fn empty_placement<'a>(scene: &'a Scene, bvh: &'a Bvh, params: PlacementParams) -> Placement<'a> {
     let index = empty_index(scene, &params);
     Placement::new(scene, bvh, params, index)
+}
+
+/// The candidate index of `points` over the scene's surfaces, as inserting them one by one
+/// makes it (built at once, [`index::GrowingIndex::freeze_with`]).
+fn frozen_index(scene: &Scene, params: &PlacementParams, points: &[CachePoint]) -> CandidateIndex {
+    let spheres: Vec<_> =
+        points.iter().enumerate().map(|(id, p)| (id as u32, p.position(), params.a_render * p.r0)).collect();
+    empty_index(scene, params).freeze_with(&spheres)
 }
 
 /// An empty candidate index over the scene's surfaces.

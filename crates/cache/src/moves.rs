@@ -355,11 +355,7 @@ impl Cache {
     /// it took.
     fn rebuild_index(&mut self, scene: &Scene) -> f64 {
         let start = std::time::Instant::now();
-        let params = self.placement_params();
-        let index = crate::empty_index(scene, &params);
-        let spheres: Vec<_> =
-            self.points.iter().enumerate().map(|(id, p)| (id as u32, p.position(), params.a_render * p.r0)).collect();
-        let index = index.freeze_with(&spheres);
+        let index = crate::frozen_index(scene, &self.placement_params(), &self.points);
         let (blocks, block_offsets) = crate::pack(&self.points, &index);
         (self.index, self.blocks, self.block_offsets) = (index, blocks, block_offsets);
         self.extra = Vec::new();

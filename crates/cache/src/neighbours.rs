@@ -134,8 +134,8 @@ impl Grid {
             for y in lo.y..=hi.y {
                 for x in lo.x..=hi.x {
                     let c = IVec3::new(x, y, z);
-                    let members = &self.order
-                        [self.start[self.cell_index(c)] as usize..self.start[self.cell_index(c) + 1] as usize];
+                    let cell = self.cell_index(c);
+                    let members = &self.order[self.start[cell] as usize..self.start[cell + 1] as usize];
                     let Some(&first) = members.first() else { continue };
                     // The distance from p to the cell's box: no member is nearer.
                     let box_lo = self.origin + c.as_vec3() * self.cell;

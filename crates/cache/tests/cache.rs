@@ -33,6 +33,16 @@ fn fixture() -> &'static Fixture {
     })
 }
 
+/// A site in a corner of scene a's floor, which a sparse cache typically leaves uncovered.
+fn corner_site() -> cache::GatherSite {
+    cache::GatherSite {
+        position: Vec3::new(0.001, 0.001, 0.3),
+        geometric_normal: Vec3::Y,
+        shading_normal: Vec3::Y,
+        triangle: 0,
+    }
+}
+
 fn photon_map(scene: &Scene, bvh: &Bvh) -> PhotonMap {
     PhotonMap::build(scene, scene.lights(), bvh, &PhotonParams { emitted: 20_000, ..Default::default() }).unwrap()
 }
@@ -87,12 +97,7 @@ fn baked_radii_are_clamped_to_the_neighbours() {
     assert!(c.n_points() as f64 > 1.2 * plain.n_points() as f64, "{} against {}", c.n_points(), plain.n_points());
 
     let mut grown = c.clone();
-    let site = cache::GatherSite {
-        position: Vec3::new(0.001, 0.001, 0.3),
-        geometric_normal: Vec3::Y,
-        shading_normal: Vec3::Y,
-        triangle: 0,
-    };
+    let site = corner_site();
     grown.add_points(&f.scene, &f.bvh, &[site], usize::MAX);
     assert!(grown.n_points() > c.n_points());
     assert_eq!(&grown.points()[..c.n_points()], points, "no radius changes at render time");
@@ -250,12 +255,7 @@ fn file_round_trip() {
     assert!(file::load(&path, &moved).is_ok());
     // A cache grown at render time keeps how many of its points are clamped.
     let mut grown = f.cache.clone();
-    let site = cache::GatherSite {
-        position: Vec3::new(0.001, 0.001, 0.3),
-        geometric_normal: Vec3::Y,
-        shading_normal: Vec3::Y,
-        triangle: 0,
-    };
+    let site = corner_site();
     grown.add_points(&f.scene, &f.bvh, &[site], usize::MAX);
     file::save(&grown, &f.scene, &path).unwrap();
     let loaded = file::load(&path, &f.scene).unwrap();
@@ -333,13 +333,8 @@ fn ward_baseline_covers_its_view() {
 fn render_time_hole_filling_adds_usable_points() {
     let f = fixture();
     let mut cache = f.cache.clone();
-    // A site in a corner, typically under-covered: after adding, usable.
-    let site = cache::GatherSite {
-        position: Vec3::new(0.001, 0.001, 0.3),
-        geometric_normal: Vec3::Y,
-        shading_normal: Vec3::Y,
-        triangle: 0,
-    };
+    // After adding points at the corner site, it is usable.
+    let site = corner_site();
     let before = cache.n_points();
     let added = cache.add_points(&f.scene, &f.bvh, &[site], usize::MAX).added;
     let mut found = false;

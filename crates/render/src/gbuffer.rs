@@ -299,31 +299,34 @@ fn trace_primary(
                 let eta = if front { 1.0 / ior } else { ior };
                 let fresnel = fresnel_dielectric(wo.dot(ns).clamp(0.0, 1.0), eta);
                 let reflected = reflect(ray.direction, ns);
-                let Some(refracted) = refract(ray.direction, ns, eta) else {
-                    // Total internal reflection.
-                    throughput *= albedo;
-                    emission_weight = throughput;
-                    let Some(direction) = reflected.try_normalize() else { break };
-                    ray = bvh.spawn_ray(point.position, point.geometric_normal, direction);
-                    continue;
-                };
-                let u = choices.as_mut().map(Rng::next_f32);
-                // (direction taken, its Fresnel weight, the other direction, its weight)
-                let (taken, taken_weight, other, other_weight) = match u {
-                    Some(u) if u < fresnel => (reflected, fresnel, refracted, 1.0 - fresnel),
-                    _ => (refracted, 1.0 - fresnel, reflected, fresnel),
-                };
-                let before = throughput * albedo;
-                if split_emission && let Some(other) = other.try_normalize() {
-                    let other_ray = bvh.spawn_ray(point.position, point.geometric_normal, other);
-                    if let Some(h) = bvh.closest_hit(&other_ray) {
-                        emitted += before * other_weight * scene.emitted_radiance(h.triangle, -other);
+                match refract(ray.direction, ns, eta) {
+                    None => {
+                        // Total internal reflection.
+                        throughput *= albedo;
+                        emission_weight = throughput;
+                        reflected
+                    }
+                    Some(refracted) => {
+                        let u = choices.as_mut().map(Rng::next_f32);
+                        // (direction taken, its Fresnel weight, the other direction, its weight)
+                        let (taken, taken_weight, other, other_weight) = match u {
+                            Some(u) if u < fresnel => (reflected, fresnel, refracted, 1.0 - fresnel),
+                            _ => (refracted, 1.0 - fresnel, reflected, fresnel),
+                        };
+                        let before = throughput * albedo;
+                        if split_emission && let Some(other) = other.try_normalize() {
+                            let other_ray = bvh.spawn_ray(point.position, point.geometric_normal, other);
+                            if let Some(h) = bvh.closest_hit(&other_ray) {
+                                emitted += before * other_weight * scene.emitted_radiance(h.triangle, -other);
+                            }
+                        }
+                        // The choice's weight (F / F, or (1 − F) / (1 − F)) or, without choices,
+                        // 1 − F.
+                        throughput = if u.is_some() { before } else { before * taken_weight };
+                        emission_weight = if split_emission { before * taken_weight } else { throughput };
+                        taken
                     }
                 }
-                // The choice's weight (F / F, or (1 − F) / (1 − F)) or, without choices, 1 − F.
-                throughput = if u.is_some() { before } else { before * taken_weight };
-                emission_weight = if split_emission { before * taken_weight } else { throughput };
-                taken
             }
         };
         let Some(direction) = direction.try_normalize() else { break };

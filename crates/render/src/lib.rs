@@ -1436,24 +1436,21 @@ impl Renderer {
         // reach (the first pass interpolated them without: as if they had waited, so the
         // frame does not depend on which points happened to be fresh).
         let t = Instant::now();
-        let added = self.cache.n_points() > before;
-        let waiting: Vec<usize> = {
-            let cache = &self.cache;
-            first
-                .par_iter()
-                .enumerate()
-                .filter(|&(i, p)| match p {
-                    Pass::Stale | Pass::Hole | Pass::StandIn => true,
-                    Pass::Done(_) if added => gbuffer.pixels[i]
-                        .surface
-                        .as_ref()
-                        .is_some_and(|s| cache.added_point_usable(s.position, s.shading_normal, a, before as u32)),
-                    _ => false,
-                })
-                .map(|(i, _)| i)
-                .collect()
-        };
         let (cache, lighting) = (&self.cache, &self.lighting);
+        let added = cache.n_points() > before;
+        let waiting: Vec<usize> = first
+            .par_iter()
+            .enumerate()
+            .filter(|&(i, p)| match p {
+                Pass::Stale | Pass::Hole | Pass::StandIn => true,
+                Pass::Done(_) if added => gbuffer.pixels[i]
+                    .surface
+                    .as_ref()
+                    .is_some_and(|s| cache.added_point_usable(s.position, s.shading_normal, a, before as u32)),
+                _ => false,
+            })
+            .map(|(i, _)| i)
+            .collect();
         let late: Vec<Option<(Vec3, bool)>> = waiting
             .par_iter()
             .map(|&i| {

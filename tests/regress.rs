@@ -15,6 +15,9 @@ pub const CI_SIZE: u32 = 128;
 /// The paper's size (`--full`; references made on demand).
 pub const FULL_SIZE: u32 = 512;
 
+/// Samples per pixel of the committed references (`cargo xtask refs`' default).
+pub const REFERENCE_SPP: u32 = 1024;
+
 /// One regression case: a scene, the bulb where the frame is rendered (if any), and whether
 /// the frame comes from a light move (relit from the bulb's rest position).
 ///

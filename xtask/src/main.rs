@@ -73,7 +73,7 @@ fn run() -> Result<()> {
                 .iter()
                 .position(|a| *a == "--spp")
                 .and_then(|i| rest.get(i + 1))
-                .map_or(Ok(1024), |s| s.parse())
+                .map_or(Ok(tests::regress::REFERENCE_SPP), |s| s.parse())
                 .map_err(|_| anyhow::anyhow!("--spp needs a number"))?;
             let only = rest.iter().position(|a| *a == "--case").and_then(|i| rest.get(i + 1)).copied();
             regress::refs(full, spp, only, rest.contains(&"--second"))
@@ -91,7 +91,7 @@ fn run() -> Result<()> {
                 }
             };
             let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build()?;
-            pool.install(|| report::report(number("--size", 512)?, number("--ref-spp", 1024)?))
+            pool.install(|| report::report(number("--size", 512)?, number("--ref-spp", tests::regress::REFERENCE_SPP)?))
         }
         ["stages", rest @ ..] => {
             let size = match rest {

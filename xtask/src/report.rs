@@ -1,11 +1,14 @@
-//! `cargo xtask report [--size N] [--ref-spp N]`: error against run time for scenes a and b.
+//! `cargo xtask report [--size N] [--ref-spp N]`: error against run time for scenes a, b, c.
 //!
 //! Each point is a measured (time, relMSE) pair against a path-traced reference of the same
 //! view: this method (sweeping N, the thresholds and the photon count; camera-move and
 //! light-move frames), Ward's screen-space irradiance caching (re-gathered after a light
 //! move), final gathering at every pixel without a cache, and the path tracer at increasing
-//! samples per pixel. Writes `docs/REPORT.md`, `docs/report/*.svg` (log–log plots),
-//! `docs/report/points.csv` and the figs. 5/6 analog `docs/report/*-points.png`.
+//! samples per pixel. At 512² and 1024 spp the references are the regression suite's
+//! (`assets/refs`, the same scenes, lights and views), else they are rendered. Scene c has
+//! no bulb (see [`tests::regress::RegressCase`]), so no light-move frame. Writes
+//! `docs/REPORT.md`, `docs/report/*.svg` (log–log plots), `docs/report/points.csv` and the
+//! figs. 5/6 analog `docs/report/*-points.png`.
 
 use anyhow::Result;
 use cache::{BakeParams, Cache, GatherSite, Lighting};
@@ -16,8 +19,11 @@ use render::{Exposure, Image, RenderSettings, Renderer};
 use std::fmt::Write as _;
 use std::time::Instant;
 
-const REST: Vec3 = Vec3::new(0.278, 0.40, 0.28);
 const AWAY: Vec3 = Vec3::new(0.15, 0.35, 0.40);
+
+/// The report's scenes: label, built-in scene, the regression case of its reference view.
+const SCENES: [(&str, &str, &str); 3] =
+    [("a", "cornell-spheres", "a-rest"), ("b", "cornell-dragon", "b-rest"), ("c", "cornell-specular", "c-rest")];
 
 struct Point {
     scene: &'static str,
@@ -27,19 +33,14 @@ struct Point {
     rel_mse: f64,
 }
 
-fn with_bulb(name: &str, position: Vec3) -> Scene {
-    let mut scene = geometry::builtin_scene(name).expect("built-in scene");
-    scene.add_light(render::shots::bulb(position)).expect("a valid light");
-    scene
-}
-
 fn median3(mut f: impl FnMut() -> f64) -> f64 {
     crate::measure::median(vec![f(), f(), f()])
 }
 
-/// Our method at one setting: (bake s, camera-move frame s, light-move frame s, error of
-/// each frame). The camera frame returns to the reference view from another; the light
-/// frame moves the bulb back to its reference position.
+/// Our method at one setting: (bake s, camera-move frame s, the light-move frame's s and
+/// error if the scene has a bulb, the camera frame's error). The camera frame returns to the
+/// reference view from another; the light frame moves the bulb (the last light) back to its
+/// reference position.
 fn ours(
     scene: &Scene,
     bvh: &Bvh,
@@ -47,7 +48,7 @@ fn ours(
     photons: usize,
     size: u32,
     reference: &Image,
-) -> (f64, f64, f64, f64, f64, Cache) {
+) -> (f64, f64, Option<(f64, f64)>, f64, Cache) {
     let start = Instant::now();
     let cache = Cache::bake(scene, bvh, params, &|_, _, _| {}).expect("bake");
     let bake = start.elapsed().as_secs_f64();
@@ -65,13 +66,15 @@ fn ours(
         renderer.render(&camera, &lights).unwrap().total_ms / 1e3
     });
     let camera_error = renderer.image().rel_mse(reference);
-    let away = lights.with_changed(lights.len() - 1, |l| l.kind = LightKind::Point { position: AWAY }).unwrap();
-    let light_s = median3(|| {
-        renderer.render(&camera, &away).unwrap();
-        renderer.render(&camera, &lights).unwrap().total_ms / 1e3
+    let light = (!lights.is_empty()).then(|| {
+        let away = lights.with_changed(lights.len() - 1, |l| l.kind = LightKind::Point { position: AWAY }).unwrap();
+        let light_s = median3(|| {
+            renderer.render(&camera, &away).unwrap();
+            renderer.render(&camera, &lights).unwrap().total_ms / 1e3
+        });
+        (light_s, renderer.image().rel_mse(reference))
     });
-    let light_error = renderer.image().rel_mse(reference);
-    (bake, camera_s, light_s, camera_error, light_error, renderer.cache().clone())
+    (bake, camera_s, light, camera_error, renderer.cache().clone())
 }
 
 /// The camera's visible surface points in pixel order.
@@ -141,16 +144,24 @@ pub(crate) fn shade_indirect(
         .collect()
 }
 
-/// An image from a given cache and lighting.
-pub(crate) fn image_from_cache(scene: &Scene, bvh: &Bvh, cache: &Cache, lighting: &Lighting, size: u32) -> Image {
+/// An image from a given cache and lighting, and the caustic map of `map`.
+pub(crate) fn image_from_cache(
+    scene: &Scene,
+    bvh: &Bvh,
+    cache: &Cache,
+    lighting: &Lighting,
+    map: &photons::PhotonMap,
+    size: u32,
+) -> Image {
     let a = cache.params().a_render;
     shade_view(scene, bvh, size, |_, s| {
         cache.interpolate(lighting, s.position, s.shading_normal, a).map_or(Vec3::ZERO, |e| e.irradiance)
+            + map.caustic_irradiance(s.position, s.geometric_normal)
     })
 }
 
 /// The irradiance of final gathering at a pixel's surface, no cache: N gather rays, radiance
-/// at the hits from the photon map (direct density estimates), W/m².
+/// at the hits from the photon map (direct density estimates), plus its caustic map's, W/m².
 fn final_gather(scene: &Scene, bvh: &Bvh, map: &photons::PhotonMap, n: u32, i: usize, s: &render::Surface) -> Vec3 {
     let pattern = cache::GatherPattern { n, offset: geometry::sampling::GatherOffset::Midpoint, rotate: true };
     let site = GatherSite {
@@ -162,7 +173,7 @@ fn final_gather(scene: &Scene, bvh: &Bvh, map: &photons::PhotonMap, n: u32, i: u
     let g = cache::gather::gather(scene, bvh, &site, &pattern, i as u32);
     cache::relight::chained_mean(&g.hits, &g.chains, 0, |h, chain| {
         cache::relight::hit_albedo_irradiance(scene, map, s.position, h, chain)
-    })
+    }) + map.caustic_irradiance(s.position, s.geometric_normal)
 }
 
 /// Final gathering at every pixel, no cache (see [`final_gather`]), shaded like the baselines.
@@ -313,7 +324,7 @@ pub fn svg_to_png(svg: &str) -> Result<Vec<u8>> {
 
 /// Writes `docs/report/{scene}-error-vs-time.svg` and `.png` from the points.
 fn write_plots(dir: &std::path::Path, points: &[Point], size: u32) -> Result<()> {
-    for (label, name) in crate::PAPER_SCENES {
+    for (label, name, _) in &SCENES {
         let scene_points: Vec<&Point> =
             points.iter().filter(|p| p.scene == *label && p.method != "ours, bake").collect();
         if scene_points.is_empty() {
@@ -337,7 +348,11 @@ pub fn replot(size: u32) -> Result<()> {
         let (setting, tail) = rest.split_once("\",").ok_or_else(|| anyhow::anyhow!("bad CSV line {line}"))?;
         let (scene, method) = head.split_once(',').ok_or_else(|| anyhow::anyhow!("bad CSV line {line}"))?;
         let (seconds, rel_mse) = tail.split_once(',').ok_or_else(|| anyhow::anyhow!("bad CSV line {line}"))?;
-        let scene: &'static str = if scene == "a" { "a" } else { "b" };
+        let scene: &'static str = SCENES
+            .iter()
+            .find(|(label, ..)| *label == scene)
+            .map(|(label, ..)| *label)
+            .ok_or_else(|| anyhow::anyhow!("unknown scene in CSV line {line}"))?;
         let method: &'static str = Box::leak(method.to_owned().into_boxed_str());
         points.push(Point {
             scene,
@@ -363,22 +378,25 @@ pub fn report(size: u32, ref_spp: u32) -> Result<()> {
         })
         .unwrap_or_default();
     let threads = rayon::current_num_threads();
+    let committed_references = size == tests::regress::FULL_SIZE && ref_spp == tests::regress::REFERENCE_SPP;
     let _ = writeln!(
         md,
-        "# Error against run time\n\nMeasured by `cargo xtask report --size {size} --ref-spp {ref_spp}` on {cpu}, {threads} threads. Times are wall-clock: this method's frames are medians of 3 runs; Ward's, per-pixel final gathering and the path tracer are single runs (seconds long); errors are relMSE (ε = 1e-2) against a path-traced reference of the same view ({ref_spp} spp). Scenes: the paper's a and b with the Cornell area light and a point light (`bulb`, 0.05 W/sr); the light-move frame moves the bulb back to its reference position.\n"
+        "# Error against run time\n\nMeasured by `cargo xtask report --size {size} --ref-spp {ref_spp}` on {cpu}, {threads} threads. Times are wall-clock: this method's frames are medians of 3 runs; Ward's, per-pixel final gathering and the path tracer are single runs (seconds long); errors are relMSE (ε = 1e-2) against a path-traced reference of the same view ({ref_spp} spp{}). Scenes: the paper's a and b with the Cornell area light and a point light (`bulb`, 0.05 W/sr), the light-move frame moving the bulb back to its reference position; and c, the Cornell box with a mirror and a glass sphere, lit by its area light alone (a path tracer cannot find a bulb's caustics, so c has no bulb and no light-move frame).\n",
+        if committed_references { ", the regression suite's `assets/refs`" } else { "" }
     );
     let mut table1 = String::new();
     let mut table2 = String::new();
     let mut left_out = String::new();
     let mut rest_table = String::new();
-    for (label, name) in crate::PAPER_SCENES {
-        let scene = with_bulb(name, REST);
+    for (label, _, case_name) in &SCENES {
+        let case = tests::regress::cases().into_iter().find(|c| c.name == *case_name).expect("a regression case");
+        let scene = tests::regress::case_scene(&case, case.bulb);
         let bvh = Bvh::build(&scene);
         let start = Instant::now();
-        let reference = {
-            let mut p = Progressive::new(size, size);
-            p.refine(&scene, scene.lights(), &bvh, &scene.cameras[0], &PathSettings::default(), ref_spp);
-            p.image()
+        let reference = if committed_references {
+            tests::regress::load_reference(&case, size).map_err(anyhow::Error::msg)?
+        } else {
+            tests::regress::render_reference(&case, size, ref_spp)
         };
         println!("scene {label}: reference {ref_spp} spp in {:.1} s", start.elapsed().as_secs_f64());
         reference.save_exr(&root.join(format!("target/report-{label}-reference.exr")))?;
@@ -397,10 +415,10 @@ pub fn report(size: u32, ref_spp: u32) -> Result<()> {
             (200, 0.15, 0.3, 100_000),
         ] {
             let params = BakeParams { gather_rays: n, a_pre, a_render, ..BakeParams::paper() };
-            let (bake, cam_s, light_s, cam_e, light_e, cache) = ours(&scene, &bvh, &params, photons, size, &reference);
+            let (bake, cam_s, light, cam_e, cache) = ours(&scene, &bvh, &params, photons, size, &reference);
             let setting = format!("N={n} a={a_pre}/{a_render} photons={photons}");
             println!(
-                "scene {label} ours {setting}: bake {bake:.2} s, camera {cam_s:.3} s ({cam_e:.2e}), light {light_s:.3} s ({light_e:.2e})"
+                "scene {label} ours {setting}: bake {bake:.2} s, camera {cam_s:.3} s ({cam_e:.2e}), light {light:?}"
             );
             points.push(Point {
                 scene: label,
@@ -409,23 +427,37 @@ pub fn report(size: u32, ref_spp: u32) -> Result<()> {
                 seconds: cam_s,
                 rel_mse: cam_e,
             });
-            points.push(Point {
-                scene: label,
-                method: "ours, light move",
-                setting: setting.clone(),
-                seconds: light_s,
-                rel_mse: light_e,
-            });
+            if let Some((light_s, light_e)) = light {
+                points.push(Point {
+                    scene: label,
+                    method: "ours, light move",
+                    setting: setting.clone(),
+                    seconds: light_s,
+                    rel_mse: light_e,
+                });
+            }
             points.push(Point { scene: label, method: "ours, bake", setting, seconds: bake, rel_mse: cam_e });
             if n == 200 && a_pre == 0.15 && photons == 50_000 {
-                paper_run = Some((bake, cam_s, light_s, cam_e, cache));
+                paper_run = Some((bake, cam_s, light, cam_e, cache));
             }
         }
-        let (bake, cam_s, light_s, cam_e, cache) = paper_run.expect("the paper's setting ran");
+        let (bake, cam_s, light, cam_e, cache) = paper_run.expect("the paper's setting ran");
 
-        // The frame right after a move, then at rest: jittered sub-frames accumulate.
-        {
-            let settings = RenderSettings { width: size, height: size, ..Default::default() };
+        // The frame right after a move, then at rest: jittered sub-frames accumulate; and
+        // the same without the irradiance gradients (Ward's weighted mean).
+        for gradients in [true, false] {
+            let settings = RenderSettings {
+                width: size,
+                height: size,
+                rotational_gradients: gradients,
+                translational_gradients: gradients,
+                ..Default::default()
+            };
+            let (method, state) = if gradients {
+                ("ours, at rest (sub-frames)", "")
+            } else {
+                ("ours, at rest, no gradients", ", no gradients")
+            };
             let mut renderer =
                 Renderer::new(scene.clone(), Bvh::build(&scene), cache.clone(), settings).expect("renderer");
             let camera = scene.cameras[0].clone();
@@ -434,30 +466,22 @@ pub fn report(size: u32, ref_spp: u32) -> Result<()> {
             renderer.render(&other, scene.lights()).unwrap();
             let start = Instant::now();
             renderer.render(&camera, scene.lights()).unwrap();
-            let sees_emitter: Vec<bool> =
-                renderer.gbuffer().expect("rendered").pixels.iter().map(|p| p.emitted != Vec3::ZERO).collect();
-            let mask = tests::regress::grow(&sees_emitter, size as usize, tests::regress::EMITTER_MARGIN);
+            let mask = tests::regress::emitter_mask(renderer.gbuffer().expect("rendered"));
             let mut at_one_second = None;
             for spp in [1u32, 2, 4, 8, 16, 32, 64] {
                 renderer.refine_to(spp);
                 let seconds = start.elapsed().as_secs_f64();
                 let (m, _) = tests::regress::compare(renderer.image(), &reference, &mask);
                 println!(
-                    "scene {label} ours at rest, {spp} spp: {seconds:.3} s, relMSE {:.2e}, rRMSE masked {:.4}, block bias {:.2}%",
+                    "scene {label} {method}, {spp} spp: {seconds:.3} s, relMSE {:.2e}, rRMSE masked {:.4}, block bias {:.2}%",
                     m.rel_mse,
                     m.rrmse_masked,
                     100.0 * m.block_bias_rms
                 );
-                points.push(Point {
-                    scene: label,
-                    method: "ours, at rest (sub-frames)",
-                    setting: format!("{spp} spp"),
-                    seconds,
-                    rel_mse: m.rel_mse,
-                });
+                points.push(Point { scene: label, method, setting: format!("{spp} spp"), seconds, rel_mse: m.rel_mse });
                 let row = format!(
                     "| {label} | {} | {spp} | {:.2} | {:.0} ms | {:.2e} | {:.4} | {:.2}% | {:.2}% | {:.4} |",
-                    if spp == 1 { "right after a move" } else { "at rest" },
+                    if spp == 1 { format!("right after a move{state}") } else { format!("at rest{state}") },
                     renderer.area_samples_per_pixel(),
                     seconds * 1e3,
                     m.rel_mse,
@@ -469,10 +493,10 @@ pub fn report(size: u32, ref_spp: u32) -> Result<()> {
                 if spp == 1 || seconds <= 1.0 {
                     at_one_second = Some(row.clone());
                 }
-                if spp == 1 || spp == 64 {
+                if gradients && (spp == 1 || spp == 64) {
                     let _ = writeln!(rest_table, "{row}");
                 }
-                if spp == 1 {
+                if gradients && spp == 1 {
                     crate::save_png(
                         &dir.join(format!("{label}-moving.png")),
                         size,
@@ -482,14 +506,17 @@ pub fn report(size: u32, ref_spp: u32) -> Result<()> {
                 }
             }
             if let Some(row) = at_one_second {
-                let _ = writeln!(rest_table, "{}", row.replace("| at rest |", "| at rest, last within 1 s |"));
+                let within = format!("| at rest{state}, last within 1 s |");
+                let _ = writeln!(rest_table, "{}", row.replace(&format!("| at rest{state} |"), &within));
             }
-            crate::save_png(
-                &dir.join(format!("{label}-rested.png")),
-                size,
-                size,
-                &renderer.image().to_srgb8(exposure),
-            )?;
+            if gradients {
+                crate::save_png(
+                    &dir.join(format!("{label}-rested.png")),
+                    size,
+                    size,
+                    &renderer.image().to_srgb8(exposure),
+                )?;
+            }
         }
 
         // Ward's screen-space cache; after a light move every gather ray is traced again.
@@ -509,14 +536,14 @@ pub fn report(size: u32, ref_spp: u32) -> Result<()> {
             let mut lighting = Lighting::new(&ward);
             lighting.lookup = cache::HitLookup::Direct;
             lighting.relight_all(&ward, &scene, &map);
-            let image = image_from_cache(&scene, &bvh, &ward, &lighting, size);
+            let image = image_from_cache(&scene, &bvh, &ward, &lighting, &map, size);
             let first = start.elapsed().as_secs_f64();
             let start = Instant::now();
             let again = ward.regather(&scene, &bvh);
             let mut lighting = Lighting::new(&again);
             lighting.lookup = cache::HitLookup::Direct;
             lighting.relight_all(&again, &scene, &map);
-            let _ = image_from_cache(&scene, &bvh, &again, &lighting, size);
+            let _ = image_from_cache(&scene, &bvh, &again, &lighting, &map, size);
             let light_s = start.elapsed().as_secs_f64() + map.report.trace_ms / 1e3 + map.report.build_ms / 1e3;
             let e = image.rel_mse(&reference);
             println!(
@@ -604,15 +631,13 @@ pub fn report(size: u32, ref_spp: u32) -> Result<()> {
             &overlay_points(&scene, &bvh, &ward, &ward_image, exposure),
         )?;
 
-        let paper = if *label == "a" { ("1.3 s", "2.7 s", "7,382") } else { ("1.7 s", "7.4 s", "13,092") };
-        let _ = writeln!(
-            table1,
-            "| {label} | {:.1} ms | {:.1} ms | {} | {} |",
-            cam_s * 1e3,
-            light_s * 1e3,
-            paper.0,
-            paper.1
-        );
+        let paper = match *label {
+            "a" => ("1.3 s", "2.7 s", "7,382"),
+            "b" => ("1.7 s", "7.4 s", "13,092"),
+            _ => ("—", "—", "—"),
+        };
+        let light_ms = light.map_or("— (no bulb)".to_owned(), |(s, _)| format!("{:.1} ms", s * 1e3));
+        let _ = writeln!(table1, "| {label} | {:.1} ms | {light_ms} | {} | {} |", cam_s * 1e3, paper.0, paper.1);
         let _ = writeln!(
             table2,
             "| {label} | {} | {} | {} | {:.2} s | {:.2}% |",
@@ -624,8 +649,8 @@ pub fn report(size: u32, ref_spp: u32) -> Result<()> {
         );
         let _ = writeln!(
             left_out,
-            "- scene {label}: caustic map {} (no specular material); camera-move frames trace no photon and relight only newly seen cache points; light-move frames reuse the G-buffer and relight only the visible cache points the view uses (of {}).",
-            if scene.has_specular() { "built" } else { "left out" },
+            "- scene {label}: caustic map {}; camera-move frames trace no photon and relight only newly seen cache points; light-move frames reuse the G-buffer and relight only the visible cache points the view uses (of {}).",
+            if scene.has_specular() { "built (mirror and glass)" } else { "left out (no specular material)" },
             cache.n_points()
         );
         if let Some((spp, s, e)) = pt_at_15s {
@@ -646,7 +671,7 @@ pub fn report(size: u32, ref_spp: u32) -> Result<()> {
 
     let _ = writeln!(
         md,
-        "## Error against time\n\n![scene a](report/a-error-vs-time.png)\n\n![scene b](report/b-error-vs-time.png)\n\n(Also as SVG, with each point's setting as a tooltip: `report/a-error-vs-time.svg`, `report/b-error-vs-time.svg`.)\n\nEvery point is in `report/points.csv`.\n"
+        "## Error against time\n\n![scene a](report/a-error-vs-time.png)\n\n![scene b](report/b-error-vs-time.png)\n\n![scene c](report/c-error-vs-time.png)\n\n(Also as SVG, with each point's setting as a tooltip: `report/a-error-vs-time.svg`, `report/b-error-vs-time.svg`, `report/c-error-vs-time.svg`.) \"ours, at rest, no gradients\" is the same frame interpolating Ward's weighted mean of the cache points' irradiance instead of carrying each with its rotational and translational gradients.\n\nEvery point is in `report/points.csv`.\n"
     );
     let _ = writeln!(
         md,
@@ -654,7 +679,7 @@ pub fn report(size: u32, ref_spp: u32) -> Result<()> {
     );
     let _ = writeln!(
         md,
-        "## The frame right after a move, and at rest\n\nThe frame the camera arrives at (pixel centres; area-light shadows from one sample per 2×2 pixels, visibility ratio filtered over 8 px), then refined at rest: each pass a jittered sub-frame (box-filtered pixels) adding a shadow sample per pixel as the shadow filter narrows. Time from the start of the frame; errors against the reference: relMSE, `rrmse_masked` (pixels seeing the emitter, grown by 4 px, left out), block bias (relative difference of 16×16-pixel mean luminance, rms and 99th percentile), mean ratio. The curve is the series \"ours, at rest\" on the plots above.\n\n| scene | frame | spp | shadow spp | time | relMSE | rRMSE masked | block bias rms | p99 | mean ratio |\n| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |\n{rest_table}\n![scene a right after a move](report/a-moving.png) ![scene a at rest](report/a-rested.png)\n\n![scene b right after a move](report/b-moving.png) ![scene b at rest](report/b-rested.png)\n"
+        "## The frame right after a move, and at rest\n\nThe frame the camera arrives at (pixel centres; area-light shadows from one sample per 2×2 pixels, visibility ratio filtered over 8 px), then refined at rest: each pass a jittered sub-frame (box-filtered pixels) adding a shadow sample per pixel as the shadow filter narrows. Time from the start of the frame; errors against the reference: relMSE, `rrmse_masked` (pixels seeing the emitter, grown by 4 px, left out), block bias (relative difference of 16×16-pixel mean luminance, rms and 99th percentile), mean ratio. The curve is the series \"ours, at rest\" on the plots above.\n\n| scene | frame | spp | shadow spp | time | relMSE | rRMSE masked | block bias rms | p99 | mean ratio |\n| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |\n{rest_table}\n![scene a right after a move](report/a-moving.png) ![scene a at rest](report/a-rested.png)\n\n![scene b right after a move](report/b-moving.png) ![scene b at rest](report/b-rested.png)\n\n![scene c right after a move](report/c-moving.png) ![scene c at rest](report/c-rested.png)\n"
     );
     let _ = writeln!(
         md,
@@ -662,7 +687,11 @@ pub fn report(size: u32, ref_spp: u32) -> Result<()> {
     );
     let _ = writeln!(
         md,
-        "## Figs. 5 and 6: cache points on the image\n\n| scene | this method | Ward's (screen space) | reference |\n| --- | --- | --- | --- |\n| a | ![](report/a-ours-points.png) | ![](report/a-ward-points.png) | ![](report/a-reference.png) |\n| b | ![](report/b-ours-points.png) | ![](report/b-ward-points.png) | ![](report/b-reference.png) |\n\nBlue dots: cache points visible from the camera. Coverage (holes: surface points with no usable cache point at a_render, after filling) is in table 2.\n"
+        "## Figs. 5 and 6: cache points on the image\n\n| scene | this method | Ward's (screen space) | reference |\n| --- | --- | --- | --- |\n| a | ![](report/a-ours-points.png) | ![](report/a-ward-points.png) | ![](report/a-reference.png) |\n| b | ![](report/b-ours-points.png) | ![](report/b-ward-points.png) | ![](report/b-reference.png) |\n| c | ![](report/c-ours-points.png) | ![](report/c-ward-points.png) | ![](report/c-reference.png) |\n\nBlue dots: cache points visible from the camera. Coverage (holes: surface points with no usable cache point at a_render, after filling) is in table 2.\n"
+    );
+    let _ = writeln!(
+        md,
+        "## Block bias, before and after\n\nThe relative difference of each 16×16-pixel block's mean luminance to the reference, indirect light alone (a path-traced direct-light image under every variant), red too bright, blue too dark, full colour at ±10%: left, the interpolation before the indirect-accuracy work (Ward's weighted mean, no neighbour clamping); right, the frame (gradients from the hit records, neighbour clamping). Made by `cargo xtask stages`; `docs/STAGES.md` has the figures and every stage between.\n\n| scene | before | after |\n| --- | --- | --- |\n| a | ![](report/stages-a-9.png) | ![](report/stages-a-0.png) |\n| b | ![](report/stages-b-9.png) | ![](report/stages-b-0.png) |\n| c | ![](report/stages-c-9.png) | ![](report/stages-c-0.png) |\n"
     );
     let _ = writeln!(md, "## What each scene left out\n\n{left_out}");
     let _ = writeln!(

@@ -26,7 +26,15 @@
 //!    photon map's share;
 //! 6. the frame without neighbour clamping (`BakeParams::neighbour_clamping`), and from a
 //!    denser cache (Ward's thresholds a_pre and a_render × 2/3): how much of
-//!    interpolation's share the cache's density decides, and where.
+//!    interpolation's share the cache's density decides, and where;
+//! 7. the frame without the irradiance gradients (Ward's weighted mean of the points'
+//!    irradiance), and without gradients or neighbour clamping — the interpolation as it was
+//!    before the indirect-accuracy work: the "before" of the maps.
+//!
+//! Direct light is what the frame calls direct: the lights' light at the first diffuse
+//! surface the camera sees, through mirrors and glass (paths with one diffuse vertex,
+//! [`PathSettings::max_diffuse_vertices`]); light reaching a diffuse surface through them
+//! (caustics) is indirect, and the rows that read the photon map add its caustic map.
 //!
 //! Writes `docs/STAGES.md` and the false-colour block-bias maps `docs/report/stages-*.png`.
 
@@ -55,10 +63,17 @@ fn with_direct(direct: &Image, indirect: &[Vec3]) -> Image {
 
 /// The frame of `scene` at `size`² (its first view, lights, bake `params`), refined to 16
 /// sub-frames, and how long it took, s.
-fn rested_frame(scene: &geometry::Scene, params: &BakeParams, size: u32) -> Result<(Renderer, f64)> {
+/// `gradients` off interpolates Ward's weighted mean of the points' irradiance.
+fn rested_frame(scene: &geometry::Scene, params: &BakeParams, gradients: bool, size: u32) -> Result<(Renderer, f64)> {
     let bvh = Bvh::build(scene);
     let baked = Cache::bake(scene, &bvh, params, &|_, _, _| {})?;
-    let settings = RenderSettings { width: size, height: size, ..Default::default() };
+    let settings = RenderSettings {
+        width: size,
+        height: size,
+        rotational_gradients: gradients,
+        translational_gradients: gradients,
+        ..Default::default()
+    };
     let mut renderer = Renderer::new(scene.clone(), bvh, baked, settings)?;
     let t = Instant::now();
     renderer.render(&scene.cameras[0], scene.lights())?;
@@ -71,27 +86,30 @@ pub fn run(size: u32) -> Result<()> {
     let dir = root.join("docs/report");
     std::fs::create_dir_all(&dir)?;
     let mut md = format!(
-        "# Where the structured error comes from\n\nMade by `cargo xtask stages --size {size}` (2 threads): scenes a and b at rest with the bulb, \
+        "# Where the structured error comes from\n\nMade by `cargo xtask stages --size {size}` (2 threads): scenes a and b at rest with the bulb, c with its area light alone, \
          against the 1024-spp path-traced references of `cargo xtask refs --full`. Only indirect light is compared: each \
-         row is a path-traced direct-light image ({DIRECT_SPP} spp) plus the row's indirect light, so no row carries \
+         row is a path-traced direct-light image ({DIRECT_SPP} spp; the lights' light at the first diffuse surface \
+         seen, through mirrors and glass) plus the row's indirect light (caustics included), so no row carries \
          direct-light noise. Each row replaces one more stage of the method by its exact version, all else equal (the \
          module doc of `xtask/src/stages.rs` says how). Block bias: the relative difference of 16×16-pixel mean luminance \
          (blocks touching an emitter left out); the maps show it per block, red too bright, blue too dark, full colour at \
-         ±{:.0}%.\n",
+         ±{:.0}%. Scene c has no bulb (see `tests::regress::RegressCase`); its rows 2–5 look light up at the pixel \
+         centres' surfaces, one Fresnel branch per pixel where the frame averages both over its sub-frames, so their \
+         glass sphere carries that choice (the ring in its final-gathering map): compare them with each other.\n",
         100.0 * MAP_SCALE
     );
-    for name in ["a-rest", "b-rest"] {
+    for name in ["a-rest", "b-rest", "c-rest"] {
         let case = regress::cases().into_iter().find(|c| c.name == name).context("regression case")?;
         let reference = regress::load_reference(&case, size).map_err(anyhow::Error::msg)?;
         let scene = regress::case_scene(&case, case.bulb);
         let bvh = Bvh::build(&scene);
         let direct = {
             let mut estimate = Progressive::new(size, size);
-            let two_segments = PathSettings { max_depth: 2, ..Default::default() };
-            estimate.refine(&scene, scene.lights(), &bvh, &scene.cameras[0], &two_segments, DIRECT_SPP);
+            let direct_only = PathSettings { max_diffuse_vertices: 1, ..Default::default() };
+            estimate.refine(&scene, scene.lights(), &bvh, &scene.cameras[0], &direct_only, DIRECT_SPP);
             estimate.image()
         };
-        let (renderer, frame_s) = rested_frame(&scene, &BakeParams::paper(), size)?;
+        let (renderer, frame_s) = rested_frame(&scene, &BakeParams::paper(), true, size)?;
         let mask = regress::emitter_mask(renderer.gbuffer().context("rendered")?);
         // The cache with the frame's holes filled, and the frame's photon map.
         let cache = renderer.cache().clone();
@@ -105,9 +123,10 @@ pub fn run(size: u32) -> Result<()> {
         };
         let g = render::GBuffer::build(&scene, &bvh, &scene.cameras[0], size, size, 8);
         let a = cache.params().a_render;
-        let interpolated = |lighting: &Lighting| {
+        let interpolated = |lighting: &Lighting, map: &photons::PhotonMap| {
             crate::report::shade_indirect(&g, |_, s| {
                 cache.interpolate(lighting, s.position, s.shading_normal, a).map_or(Vec3::ZERO, |e| e.irradiance)
+                    + map.caustic_irradiance(s.position, s.geometric_normal)
             })
         };
         let timed = |f: &dyn Fn() -> Vec<Vec3>| {
@@ -120,9 +139,9 @@ pub fn run(size: u32) -> Result<()> {
             with_direct(&direct, &renderer.indirect_image()),
             frame_s,
         )];
-        let (image, s) = timed(&|| interpolated(&lit_by(map, HitLookup::Samples)));
+        let (image, s) = timed(&|| interpolated(&lit_by(map, HitLookup::Samples), map));
         rows.push(("interpolated at pixel centres".into(), image, s));
-        let (image, s) = timed(&|| interpolated(&lit_by(map, HitLookup::Direct)));
+        let (image, s) = timed(&|| interpolated(&lit_by(map, HitLookup::Direct), map));
         rows.push(("… and cache points lit by density estimates at their hits".into(), image, s));
         let n = cache.params().gather_rays;
         let (image, s) = timed(&|| final_gather_image_with(&g, &scene, &bvh, map, n));
@@ -136,7 +155,7 @@ pub fn run(size: u32) -> Result<()> {
             params.caustic_candidates *= 8 * renderer.settings().rest_photon_factor as usize;
             photons::PhotonMap::build(&scene, scene.lights(), &bvh, &params)?
         };
-        let (image, s) = timed(&|| interpolated(&lit_by(&more, HitLookup::Samples)));
+        let (image, s) = timed(&|| interpolated(&lit_by(&more, HitLookup::Samples), &more));
         rows.push(("row 2 with 8× the photons".into(), image, s));
         let (image, s) = timed(&|| final_gather_image_with(&g, &scene, &bvh, &more, n));
         rows.push(("row 4 with 8× the photons".into(), image, s));
@@ -144,14 +163,14 @@ pub fn run(size: u32) -> Result<()> {
         // decides.
         let paper = BakeParams::paper();
         let unclamped = BakeParams { neighbour_clamping: false, ..paper.clone() };
-        let (plain, s) = rested_frame(&scene, &unclamped, size)?;
+        let (plain, s) = rested_frame(&scene, &unclamped, true, size)?;
         rows.push((
             format!("the frame without neighbour clamping ({} cache points)", plain.cache().n_points()),
             with_direct(&direct, &plain.indirect_image()),
             s,
         ));
         let denser = BakeParams { a_pre: paper.a_pre * 2.0 / 3.0, a_render: paper.a_render * 2.0 / 3.0, ..paper };
-        let (dense, s) = rested_frame(&scene, &denser, size)?;
+        let (dense, s) = rested_frame(&scene, &denser, true, size)?;
         rows.push((
             format!(
                 "the frame, a_pre {:.2} and a_render {:.2} ({} cache points, the frame's {})",
@@ -163,6 +182,19 @@ pub fn run(size: u32) -> Result<()> {
             with_direct(&direct, &dense.indirect_image()),
             s,
         ));
+        // Without the gradients; and without gradients or clamping: the interpolation before.
+        let (flat, s) = rested_frame(&scene, &BakeParams::paper(), false, size)?;
+        rows.push((
+            "the frame without gradients (Ward's weighted mean)".into(),
+            with_direct(&direct, &flat.indirect_image()),
+            s,
+        ));
+        let (before, s) = rested_frame(&scene, &unclamped, false, size)?;
+        rows.push((
+            format!("before: without gradients or neighbour clamping ({} cache points)", before.cache().n_points()),
+            with_direct(&direct, &before.indirect_image()),
+            s,
+        ));
 
         writeln!(
             md,
@@ -171,7 +203,9 @@ pub fn run(size: u32) -> Result<()> {
             renderer.photons_emitted() / 1000,
             renderer.photons_emitted() * 8 / 1000
         )?;
-        let mut maps = String::new();
+        // The maps drawn, in this order: before, the frame, then the variants.
+        const MAPS: [usize; 7] = [9, 0, 3, 5, 6, 7, 8];
+        let mut maps = vec![String::new(); MAPS.len()];
         for (k, (label, image, seconds)) in rows.iter().enumerate() {
             let (m, _) = regress::compare(image, &reference, &mask);
             writeln!(
@@ -189,16 +223,17 @@ pub fn run(size: u32) -> Result<()> {
                 m.mean_ratio,
                 m.rrmse_masked
             );
-            if [0, 3, 5, 6, 7].contains(&k) {
+            if let Some(place) = MAPS.iter().position(|&m| m == k) {
                 let file = format!("stages-{}-{k}.png", &name[..1]);
                 let (w, h, rgb) = block_bias_map(image, &reference, &mask);
                 crate::save_png(&dir.join(&file), w, h, &rgb)?;
-                write!(maps, "![{label}](report/{file}) ")?;
+                maps[place] = format!("![{label}](report/{file})");
             }
         }
         writeln!(
             md,
-            "\nBlock bias per block, left to right: the frame, final gathering at every pixel, the same with 8× the photons, the frame without neighbour clamping, the denser cache's frame:\n\n{maps}"
+            "\nBlock bias per block, left to right: before (no gradients, no neighbour clamping), the frame, final gathering at every pixel, the same with 8× the photons, the frame without neighbour clamping, the denser cache's frame, the frame without gradients:\n\n{}",
+            maps.join(" ")
         )?;
     }
     geometry::fs::write_atomic(&root.join("docs/STAGES.md"), md.as_bytes())?;

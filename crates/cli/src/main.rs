@@ -22,7 +22,7 @@ struct Cli {
 enum Command {
     /// Bakes the cache of a scene (placement + gathering; no lights needed) into a file.
     Bake {
-        /// A .gltf/.glb path, or builtin:cornell-spheres / builtin:cornell-dragon.
+        /// A .gltf/.glb path, or builtin:cornell-spheres, builtin:cornell-dragon or builtin:cornell-specular.
         scene: String,
         #[arg(short, long)]
         out: PathBuf,

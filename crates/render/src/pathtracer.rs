@@ -21,6 +21,11 @@ use std::f32::consts::PI;
 pub struct PathSettings {
     /// Path segments from the camera at most (docs/CONVENTIONS.md: 2 = direct light only).
     pub max_depth: u32,
+    /// Diffuse vertices a path may have at most: at the last one it takes the lights'
+    /// direct light (next-event estimation) and ends. 1 gives the frame's direct light as it
+    /// sees it — emitters and what the first diffuse surface after mirrors and glass receives
+    /// straight from the lights (paths L D S* E) — whatever the specular chain's length.
+    pub max_diffuse_vertices: u32,
     /// Segments after which Russian roulette starts.
     pub roulette_depth: u32,
     pub seed: u64,
@@ -29,7 +34,7 @@ pub struct PathSettings {
 impl Default for PathSettings {
     fn default() -> Self {
         // 4096 segments: even at albedo 0.99 the energy past the cap is 0.99^4096 ≈ 1e-18.
-        PathSettings { max_depth: 4096, roulette_depth: 4, seed: 0x7a7e }
+        PathSettings { max_depth: 4096, max_diffuse_vertices: u32::MAX, roulette_depth: 4, seed: 0x7a7e }
     }
 }
 
@@ -98,6 +103,7 @@ pub fn radiance(
     let mut l = Vec3::ZERO;
     let mut throughput = Vec3::ONE;
     let mut count_emission = true;
+    let mut diffuse_vertices = 0u32;
     for depth in 1..=settings.max_depth {
         let Some(hit) = bvh.closest_hit(&ray) else { break };
         let point = scene.surface_point(hit.triangle, hit.b1, hit.b2);
@@ -121,6 +127,10 @@ pub fn radiance(
                 // Next-event estimation: every punctual light, one area-light sample.
                 l += throughput * albedo / PI
                     * direct_irradiance(scene, lights, bvh, emitters, point.position, ng, ns, rng);
+                diffuse_vertices += 1;
+                if diffuse_vertices >= settings.max_diffuse_vertices {
+                    break;
+                }
                 count_emission = false;
                 throughput *= albedo;
                 Frame::from_normal(ns).to_world(cosine_hemisphere(rng.next_vec2()))
@@ -175,4 +185,39 @@ fn direct_irradiance(
     let (u_pick, u_point) = (rng.next_f32(), rng.next_vec2());
     direct::punctual_irradiance(lights, bvh, p, ng, ns)
         + direct::area_irradiance_sample(scene, bvh, emitters, p, ng, ns, u_pick, u_point)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn image(name: &str, settings: &PathSettings) -> Image {
+        let scene = geometry::builtin_scene(name).unwrap();
+        let bvh = Bvh::build(&scene);
+        let mut estimate = Progressive::new(24, 24);
+        estimate.refine(&scene, scene.lights(), &bvh, &scene.cameras[0], settings, 4);
+        estimate.image()
+    }
+
+    /// Without mirrors or glass, one diffuse vertex is two segments: the same paths, the same
+    /// random numbers up to where they stop, the same image bit for bit.
+    #[test]
+    fn one_diffuse_vertex_is_two_segments_without_specular_surfaces() {
+        let two_segments = image("cornell-spheres", &PathSettings { max_depth: 2, ..Default::default() });
+        let one_vertex = image("cornell-spheres", &PathSettings { max_diffuse_vertices: 1, ..Default::default() });
+        assert_eq!(two_segments.pixels, one_vertex.pixels);
+    }
+
+    /// Through a mirror the direct light needs three segments: one diffuse vertex keeps it,
+    /// two segments lose it; and it is less than the full path tracer's light.
+    #[test]
+    fn one_diffuse_vertex_follows_mirrors_and_glass() {
+        let luminance = |i: &Image| i.pixels.iter().map(|p| p.dot(Vec3::splat(1.0 / 3.0)) as f64).sum::<f64>();
+        let two_segments = luminance(&image("cornell-specular", &PathSettings { max_depth: 2, ..Default::default() }));
+        let one_vertex =
+            luminance(&image("cornell-specular", &PathSettings { max_diffuse_vertices: 1, ..Default::default() }));
+        let full = luminance(&image("cornell-specular", &PathSettings::default()));
+        assert!(one_vertex > 1.02 * two_segments, "one diffuse vertex {one_vertex}, two segments {two_segments}");
+        assert!(one_vertex < full, "one diffuse vertex {one_vertex}, full {full}");
+    }
 }

@@ -417,8 +417,9 @@ pub fn report(size: u32, ref_spp: u32) -> Result<()> {
             let params = BakeParams { gather_rays: n, a_pre, a_render, ..BakeParams::paper() };
             let (bake, cam_s, light, cam_e, cache) = ours(&scene, &bvh, &params, photons, size, &reference);
             let setting = format!("N={n} a={a_pre}/{a_render} photons={photons}");
+            let light_text = light.map_or("no bulb".to_owned(), |(s, e)| format!("{s:.3} s ({e:.2e})"));
             println!(
-                "scene {label} ours {setting}: bake {bake:.2} s, camera {cam_s:.3} s ({cam_e:.2e}), light {light:?}"
+                "scene {label} ours {setting}: bake {bake:.2} s, camera {cam_s:.3} s ({cam_e:.2e}), light {light_text}"
             );
             points.push(Point {
                 scene: label,
@@ -479,22 +480,26 @@ pub fn report(size: u32, ref_spp: u32) -> Result<()> {
                     100.0 * m.block_bias_rms
                 );
                 points.push(Point { scene: label, method, setting: format!("{spp} spp"), seconds, rel_mse: m.rel_mse });
-                let row = format!(
-                    "| {label} | {} | {spp} | {:.2} | {:.0} ms | {:.2e} | {:.4} | {:.2}% | {:.2}% | {:.4} |",
-                    if spp == 1 { format!("right after a move{state}") } else { format!("at rest{state}") },
-                    renderer.area_samples_per_pixel(),
-                    seconds * 1e3,
-                    m.rel_mse,
-                    m.rrmse_masked,
-                    100.0 * m.block_bias_rms,
-                    100.0 * m.block_bias_p99,
-                    m.mean_ratio
-                );
+                let row = |frame: &str| {
+                    format!(
+                        "| {label} | {frame} | {spp} | {:.2} | {:.0} ms | {:.2e} | {:.4} | {:.2}% | {:.2}% | {:.4} |",
+                        renderer.area_samples_per_pixel(),
+                        seconds * 1e3,
+                        m.rel_mse,
+                        m.rrmse_masked,
+                        100.0 * m.block_bias_rms,
+                        100.0 * m.block_bias_p99,
+                        m.mean_ratio
+                    )
+                };
+                // The last picture shown within 1 s of the move (the moving frame itself when
+                // the first pass at rest takes longer).
                 if spp == 1 || seconds <= 1.0 {
-                    at_one_second = Some(row.clone());
+                    at_one_second = Some(row(&format!("at rest{state}, last within 1 s")));
                 }
                 if gradients && (spp == 1 || spp == 64) {
-                    let _ = writeln!(rest_table, "{row}");
+                    let frame = if spp == 1 { "right after a move" } else { "at rest" };
+                    let _ = writeln!(rest_table, "{}", row(frame));
                 }
                 if gradients && spp == 1 {
                     crate::save_png(
@@ -506,8 +511,7 @@ pub fn report(size: u32, ref_spp: u32) -> Result<()> {
                 }
             }
             if let Some(row) = at_one_second {
-                let within = format!("| at rest{state}, last within 1 s |");
-                let _ = writeln!(rest_table, "{}", row.replace(&format!("| at rest{state} |"), &within));
+                let _ = writeln!(rest_table, "{row}");
             }
             if gradients {
                 crate::save_png(

@@ -28,8 +28,9 @@ fn normal_bucket(n: Vec3) -> u8 {
 /// A sample's key: the cube of side `spacing` a hit lies in, and its normal's direction.
 pub type SampleKey = (IVec3, u8);
 
-/// A chunk's hits' keys, and its first hit of each key (key, position, normal) in order.
-type ChunkKeys = (Vec<Option<SampleKey>>, Vec<(SampleKey, Vec3, Vec3)>);
+/// A chunk's first hit of each key (key, position, normal) in order, and for each of its
+/// hits the index of its key's first among them ([`HitRecord::MISS`] for a miss).
+type ChunkKeys = (Vec<(SampleKey, Vec3, Vec3)>, Vec<u32>);
 
 /// Which sample serves each key.
 pub type SampleKeys = ahash::AHashMap<SampleKey, u32>;
@@ -171,9 +172,10 @@ pub fn assign_samples_to(
     let (first_hit, chains) = chains;
     // The sample of a key is its first hit in (point, ray) order. In waves of chunks: each
     // chunk, in parallel, finds its hits' keys and surfaces (the bulk of the work) and its own
-    // first hit of each key; the chunks' firsts are merged in chunk order (the only
-    // sequential part: one entry per key and chunk, not per hit), which is the global first
-    // occurrence order; then each hit looks its sample up, in parallel.
+    // first hit of each key, each hit noting which of those is its key's; the chunks' firsts
+    // are merged in chunk order (the only sequential part: one entry per key and chunk, not
+    // per hit), which is the global first occurrence order, giving each chunk's firsts their
+    // samples; then each hit takes its first's sample, in parallel.
     const CHUNK: usize = 1 << 15;
     const WAVE: usize = 16;
     let key_of = |j: usize, hit: &HitRecord| {
@@ -186,35 +188,40 @@ pub fn assign_samples_to(
             .map(|(c, chunk)| {
                 let base = (w * WAVE + c) * CHUNK;
                 let mut firsts = Vec::new();
-                let mut seen = ahash::AHashSet::new();
-                let keys: Vec<Option<SampleKey>> = chunk
+                let mut seen = SampleKeys::new();
+                let of_hit: Vec<u32> = chunk
                     .iter()
                     .enumerate()
-                    .map(|(j, hit)| {
-                        let (k, position, normal) = key_of(base + j, hit)?;
-                        if seen.insert(k) {
+                    .map(|(j, hit)| match key_of(base + j, hit) {
+                        None => HitRecord::MISS,
+                        Some((k, position, normal)) => *seen.entry(k).or_insert_with(|| {
                             firsts.push((k, position, normal));
-                        }
-                        Some(k)
+                            firsts.len() as u32 - 1
+                        }),
                     })
                     .collect();
-                (keys, firsts)
+                (firsts, of_hit)
             })
             .collect();
-        for (_, firsts) in &chunks {
-            for &(k, position, normal) in firsts {
-                keys.entry(k).or_insert_with(|| {
-                    samples.push(SamplePoint { position: position.to_array(), normal: normal.to_array() });
-                    samples.len() as u32 - 1
-                });
-            }
-        }
-        let keys = &*keys;
-        wave.par_chunks_mut(CHUNK).zip(&chunks).for_each(|(chunk, (chunk_keys, _))| {
-            for (hit, k) in chunk.iter_mut().zip(chunk_keys) {
-                hit.sample = k.map_or(HitRecord::MISS, |k| keys[&k]);
-            }
-        });
+        let first_samples: Vec<Vec<u32>> = chunks
+            .iter()
+            .map(|(firsts, _)| {
+                let sample_of = |&(k, position, normal): &(SampleKey, Vec3, Vec3)| {
+                    *keys.entry(k).or_insert_with(|| {
+                        samples.push(SamplePoint { position: position.to_array(), normal: normal.to_array() });
+                        samples.len() as u32 - 1
+                    })
+                };
+                firsts.iter().map(sample_of).collect()
+            })
+            .collect();
+        wave.par_chunks_mut(CHUNK).zip(chunks.par_iter().zip(&first_samples)).for_each(
+            |(chunk, ((_, of_hit), first_samples))| {
+                for (hit, &first) in chunk.iter_mut().zip(of_hit) {
+                    hit.sample = if first == HitRecord::MISS { HitRecord::MISS } else { first_samples[first as usize] };
+                }
+            },
+        );
     }
 }
 

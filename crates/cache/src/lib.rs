@@ -187,6 +187,9 @@ pub struct Cache {
     extra: Vec<Vec<PackedCandidate>>,
     /// The samples' keys, built on the first [`Cache::add_points`].
     sample_keys: Option<samples::SampleKeys>,
+    /// Where a move tests whether the surfaces near the moved object lost their cover
+    /// ([`Cache::follow_move`]): the same spots at every move, drawn at the first.
+    densify_spots: Option<Vec<placement::SurfaceSpot>>,
     /// Per point, its gather site in its object's rest space: where its rays leave from,
     /// wherever the object is ([`geometry::Object::to_rest`]; the point itself while the
     /// object is at rest, as in every cache file).
@@ -889,6 +892,7 @@ impl Cache {
             block_offsets,
             extra: Vec::new(),
             sample_keys: None,
+            densify_spots: None,
             rest_sites,
             own_hits: Vec::new(),
             clamped_points: n_points,
@@ -956,7 +960,7 @@ fn placement_params(params: &BakeParams, extent: f32) -> PlacementParams {
 }
 
 /// Rounds of hole filling at the bake when neighbour clamping re-opens holes.
-const FILL_ROUNDS: usize = 4;
+pub(crate) const FILL_ROUNDS: usize = 4;
 
 /// Edge of the index's voxels in units of the smallest sphere of influence.
 const VOXEL_PER_MIN_INFLUENCE: f32 = 2.0;

@@ -25,7 +25,8 @@
 //! not tell (the rays that left it). Then R_k of every point that re-traced a ray, and
 //! the candidate index follow; where the object came near, points around it now cover less
 //! (smaller R_k), so where a surface near its old or new place was covered at the bake's
-//! `a_pre` and is not any more, points are placed as the bake places them; then the
+//! `a_pre` (when the first move began, at spots fixed for the cache's life) and is not any
+//! more, points are placed as the bake places them; then the
 //! irradiance samples follow. **Identity:** the result equals
 //! [`Cache::regathered`] (all rays of all points traced again in the moved scene), bit for
 //! bit, which the tests check after sequences of moves.
@@ -34,7 +35,7 @@
 //! point skipped when the moved boxes lie below its tangent plane (docs/CHOICES.md has the
 //! measurements).
 
-use crate::gather::{GatherRays, feature_length, own_code, own_hint};
+use crate::gather::{GatherRays, GatherSite, feature_length, own_code, own_hint};
 use crate::{Cache, ChainRecord, HitRecord, harmonic_mean_distance, samples};
 use geometry::bvh::{WatertightRay, intersect_triangle};
 use geometry::{Bounds, Bvh, Pose, Ray, Scene};
@@ -233,44 +234,63 @@ impl Cache {
 
         // Where the object came near, the points around it now have smaller R_k and cover
         // less: where a surface near its old or new place was covered at the bake's a_pre
-        // before the move and is not now, points are placed as the bake places them (Ward's
-        // criterion at a_pre), so the cache keeps the bake's density.
+        // and is not now, points are placed as the bake places them (Ward's criterion at
+        // a_pre), so the cache keeps the bake's density. "Covered" is tested at spots fixed
+        // for the cache's life, at the bake's density of coverage samples, and "at the bake"
+        // means when the first move began: every later move compares with that, not with the
+        // pose before it, so a pose the object comes back to adds nothing — comparing with the
+        // previous pose, a spot left uncovered on the way out (it was a hole before) gained a
+        // point on the way back, and a to-and-fro drag kept adding points (the dragon in
+        // scene b moved 15 × 1 cm and back: +2,941, of which 51–81 a move on the last moves
+        // back to the bake's pose). Spots on objects away from their rest pose are left out:
+        // the points there move with them.
         let t = std::time::Instant::now();
         let reach = params.clamp.r_max;
         let regions: Vec<Bounds> =
             moves.iter().flat_map(|m| [m.old_bounds.grown(reach), m.new_bounds.grown(reach)]).collect();
         let near = |t: u32| regions.iter().any(|r| r.overlaps(&Bounds::from_points(scene.vertices(t))));
-        let (mut near_area, mut total_area) = (0.0f64, 0.0f64);
-        for t in 0..scene.n_triangles() as u32 {
-            let area = scene.triangle_area(t) as f64;
-            total_area += area;
-            if near(t) {
-                near_area += area;
-            }
-        }
-        // The bake's density of coverage samples.
-        let n_sites = (self.params.coverage_samples as f64 * near_area / total_area.max(f64::MIN_POSITIVE)).ceil();
-        let sites = crate::placement::area_samples_where(scene, n_sites as usize, DENSIFY_STREAM, near);
         let a_pre = self.params.a_pre;
-        // The index and its packed blocks are still the ones from before the move.
-        let covered_before: Vec<bool> = sites.par_iter().map(|site| self.covered(site, a_pre)).collect();
+        let eligible = |t: u32| scene.objects()[scene.object_of(t)].at_rest();
+        if self.densify_spots.is_none() {
+            // The index and its packed blocks are still the ones from before the move, and
+            // the spots kept lie on objects that did not move in it.
+            let spots = crate::placement::area_spots_where(
+                scene,
+                self.params.coverage_samples as usize,
+                DENSIFY_STREAM,
+                |_| true,
+            );
+            let kept: Vec<bool> =
+                spots.par_iter().map(|s| eligible(s.triangle) && self.covered(&s.site(scene), a_pre)).collect();
+            self.densify_spots = Some(spots.into_iter().zip(kept).filter(|&(_, k)| k).map(|(s, _)| s).collect());
+        }
+        let spots = self.densify_spots.as_deref().unwrap_or_default();
+        let sites: Vec<GatherSite> =
+            spots.par_iter().filter(|s| near(s.triangle) && eligible(s.triangle)).map(|s| s.site(scene)).collect();
         let densify_ms = t.elapsed().as_secs_f64() * 1e3;
         // All points, those added at render time too: the move changes radii anyway.
         self.clamp_to_neighbours(self.points.len());
         stats.index_ms = self.rebuild_index(scene);
         let t = std::time::Instant::now();
-        let lost: Vec<_> = sites
-            .iter()
-            .zip(&covered_before)
-            .filter(|&(site, &before)| before && !self.covered(site, a_pre))
-            .map(|(site, _)| *site)
-            .collect();
-        stats.points_added = self.add_points_at(scene, bvh, &lost, usize::MAX, a_pre).added;
-        stats.densify_ms = densify_ms + t.elapsed().as_secs_f64() * 1e3;
-        if stats.points_added > 0 {
+        // As the bake fills holes: the points placed clamp their neighbours' radii, which may
+        // uncover spots again; a few rounds leave every spot covered, so that coming back to
+        // this pose finds nothing to do.
+        let mut index_ms = 0.0;
+        for _ in 0..crate::FILL_ROUNDS {
+            let lost: Vec<_> = sites.iter().filter(|site| !self.covered(site, a_pre)).copied().collect();
+            let added = self.add_points_at(scene, bvh, &lost, usize::MAX, a_pre).added;
+            if added == 0 {
+                break;
+            }
+            stats.points_added += added;
             self.clamp_to_neighbours(self.points.len());
-            stats.index_ms += self.rebuild_index(scene);
+            index_ms += self.rebuild_index(scene);
+            if !self.params.neighbour_clamping {
+                break;
+            }
         }
+        stats.densify_ms = densify_ms + t.elapsed().as_secs_f64() * 1e3 - index_ms;
+        stats.index_ms += index_ms;
         // The samples: found again from the records kept where few changed, else assigned
         // anew (the same result either way).
         let t = std::time::Instant::now();

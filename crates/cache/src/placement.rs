@@ -379,6 +379,31 @@ fn site_on(scene: &Scene, t: u32, b: Vec2, back: bool) -> GatherSite {
 
 /// [`area_samples`] on the triangles `keep` keeps.
 pub fn area_samples_where(scene: &Scene, n: usize, stream: u64, keep: impl Fn(u32) -> bool) -> Vec<GatherSite> {
+    area_spots_where(scene, n, stream, keep).iter().map(|s| s.site(scene)).collect()
+}
+
+/// Where on the scene's surfaces a sample lies: a triangle, barycentrics and the side — a
+/// spot that stays on its surface when its object moves ([`SurfaceSpot::site`] is where it
+/// is now).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SurfaceSpot {
+    pub triangle: u32,
+    pub barycentrics: Vec2,
+    /// On the back of a double-sided triangle.
+    pub back: bool,
+}
+
+impl SurfaceSpot {
+    /// The gather site at the spot, in the scene's current pose.
+    pub fn site(&self, scene: &Scene) -> GatherSite {
+        site_on(scene, self.triangle, self.barycentrics, self.back)
+    }
+}
+
+/// The spots of [`area_samples_where`]: `n` stratified by area (each side of a
+/// double-sided triangle counted) over the non-specular triangles `keep` keeps.
+/// Deterministic in `stream`.
+pub fn area_spots_where(scene: &Scene, n: usize, stream: u64, keep: impl Fn(u32) -> bool) -> Vec<SurfaceSpot> {
     let eligible: Vec<u32> =
         (0..scene.n_triangles() as u32).filter(|&t| scene.material(t).specular == Specular::None && keep(t)).collect();
     let mut cdf = Vec::with_capacity(eligible.len());
@@ -396,9 +421,9 @@ pub fn area_samples_where(scene: &Scene, n: usize, stream: u64, keep: impl Fn(u3
             let mut rng = Rng::for_index(stream, i as u64);
             let x = (i as f64 + rng.next_f32() as f64) / n as f64 * total;
             let k = cdf.partition_point(|&c| c <= x).min(eligible.len() - 1);
-            let t = eligible[k];
-            let b = geometry::sampling::uniform_triangle(rng.next_vec2());
-            site_on(scene, t, b, scene.material(t).double_sided && rng.next_f32() < 0.5)
+            let triangle = eligible[k];
+            let barycentrics = geometry::sampling::uniform_triangle(rng.next_vec2());
+            SurfaceSpot { triangle, barycentrics, back: scene.material(triangle).double_sided && rng.next_f32() < 0.5 }
         })
         .collect()
 }

@@ -153,3 +153,21 @@ fn a_moved_scene_cache_is_not_saved_or_loaded() {
     assert!(err.contains("front sphere"), "{err}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// Points are placed where a move took away the cover the cache had when the first move
+/// began, tested at the same spots every time: a pose the object comes back to adds none.
+#[test]
+fn a_pose_visited_before_adds_no_points() {
+    let mut scene = geometry::builtin_scene("cornell-spheres").unwrap();
+    let mut bvh = Bvh::build(&scene);
+    let mut cache = Cache::bake(&scene, &bvh, &params(), &|_, _, _| {}).unwrap();
+    let front = scene.find_object("front sphere").unwrap();
+    let rest = scene.objects()[front].pose;
+    let poses = [0.05f32, 0.1, 0.05, 0.0, 0.05, 0.1].map(|x| translated(&scene, front, Vec3::new(x, 0.0, 0.0)));
+    let added: Vec<usize> =
+        poses.iter().map(|&pose| move_object(&mut scene, &mut bvh, &mut cache, front, pose).points_added).collect();
+    assert!(added[0] + added[1] > 0, "the sphere's moves take some cover away: {added:?}");
+    assert_eq!(&added[2..], &[0, 0, 0, 0], "poses visited before: {added:?}");
+    assert_eq!(poses[3], rest);
+    assert_same(&cache, &cache.regathered(&scene, &bvh), "after the to-and-fro");
+}

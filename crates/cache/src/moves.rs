@@ -238,12 +238,10 @@ impl Cache {
         // a_pre), so the cache keeps the bake's density. "Covered" is tested at spots fixed
         // for the cache's life, at the bake's density of coverage samples, and "at the bake"
         // means when the first move began: every later move compares with that, not with the
-        // pose before it, so a pose the object comes back to adds nothing — comparing with the
-        // previous pose, a spot left uncovered on the way out (it was a hole before) gained a
-        // point on the way back, and a to-and-fro drag kept adding points (the dragon in
-        // scene b moved 15 × 1 cm and back: +2,941, of which 51–81 a move on the last moves
-        // back to the bake's pose). Spots on objects away from their rest pose are left out:
-        // the points there move with them.
+        // pose before it (which made the result depend on the path: a spot left a hole on
+        // the way out gained a point on the way back), so a pose the object comes back to
+        // adds nothing. Spots on objects away from their rest pose are left out: the points
+        // there move with them.
         let t = std::time::Instant::now();
         let reach = params.clamp.r_max;
         let regions: Vec<Bounds> =

@@ -33,6 +33,18 @@ struct Point {
     rel_mse: f64,
 }
 
+/// The default settings at `size`², interpolating with the irradiance gradients or (off)
+/// Ward's weighted mean of the points' irradiance.
+pub(crate) fn settings_with_gradients(size: u32, gradients: bool) -> RenderSettings {
+    RenderSettings {
+        width: size,
+        height: size,
+        rotational_gradients: gradients,
+        translational_gradients: gradients,
+        ..Default::default()
+    }
+}
+
 fn median3(mut f: impl FnMut() -> f64) -> f64 {
     crate::measure::median(vec![f(), f(), f()])
 }
@@ -447,13 +459,7 @@ pub fn report(size: u32, ref_spp: u32) -> Result<()> {
         // The frame right after a move, then at rest: jittered sub-frames accumulate; and
         // the same without the irradiance gradients (Ward's weighted mean).
         for gradients in [true, false] {
-            let settings = RenderSettings {
-                width: size,
-                height: size,
-                rotational_gradients: gradients,
-                translational_gradients: gradients,
-                ..Default::default()
-            };
+            let settings = settings_with_gradients(size, gradients);
             let (method, state) = if gradients {
                 ("ours, at rest (sub-frames)", "")
             } else {
@@ -468,6 +474,9 @@ pub fn report(size: u32, ref_spp: u32) -> Result<()> {
             let start = Instant::now();
             renderer.render(&camera, scene.lights()).unwrap();
             let mask = tests::regress::emitter_mask(renderer.gbuffer().expect("rendered"));
+            let save_frame = |r: &Renderer, what: &str| {
+                crate::save_png(&dir.join(format!("{label}-{what}.png")), size, size, &r.image().to_srgb8(exposure))
+            };
             let mut at_one_second = None;
             for spp in [1u32, 2, 4, 8, 16, 32, 64] {
                 renderer.refine_to(spp);
@@ -502,24 +511,14 @@ pub fn report(size: u32, ref_spp: u32) -> Result<()> {
                     let _ = writeln!(rest_table, "{}", row(frame));
                 }
                 if gradients && spp == 1 {
-                    crate::save_png(
-                        &dir.join(format!("{label}-moving.png")),
-                        size,
-                        size,
-                        &renderer.image().to_srgb8(exposure),
-                    )?;
+                    save_frame(&renderer, "moving")?;
                 }
             }
             if let Some(row) = at_one_second {
                 let _ = writeln!(rest_table, "{row}");
             }
             if gradients {
-                crate::save_png(
-                    &dir.join(format!("{label}-rested.png")),
-                    size,
-                    size,
-                    &renderer.image().to_srgb8(exposure),
-                )?;
+                save_frame(&renderer, "rested")?;
             }
         }
 

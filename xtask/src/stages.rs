@@ -45,7 +45,7 @@ use cache::{BakeParams, Cache, Lighting};
 use geometry::Bvh;
 use glam::Vec3;
 use render::pathtracer::{PathSettings, Progressive};
-use render::{Image, RenderSettings, Renderer};
+use render::{Image, Renderer};
 use std::fmt::Write as _;
 use std::time::Instant;
 use tests::regress::{self, BIAS_BLOCK};
@@ -67,13 +67,7 @@ fn with_direct(direct: &Image, indirect: &[Vec3]) -> Image {
 fn rested_frame(scene: &geometry::Scene, params: &BakeParams, gradients: bool, size: u32) -> Result<(Renderer, f64)> {
     let bvh = Bvh::build(scene);
     let baked = Cache::bake(scene, &bvh, params, &|_, _, _| {})?;
-    let settings = RenderSettings {
-        width: size,
-        height: size,
-        rotational_gradients: gradients,
-        translational_gradients: gradients,
-        ..Default::default()
-    };
+    let settings = crate::report::settings_with_gradients(size, gradients);
     let mut renderer = Renderer::new(scene.clone(), bvh, baked, settings)?;
     let t = Instant::now();
     renderer.render(&scene.cameras[0], scene.lights())?;

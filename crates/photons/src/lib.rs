@@ -183,11 +183,34 @@ fn cancelled(cancel: Option<&AtomicBool>) -> bool {
 /// Seed stream of the caustic pass (xored into `PhotonParams::seed`).
 const CAUSTIC_STREAM: u64 = 0x6361_7573_7469_6373; // "caustics"
 
+/// Past this many objects holding mirrors or glass, the caustic pass traces every candidate's
+/// first ray instead of testing it against their boxes first.
+const MAX_SPECULAR_BOXES: usize = 32;
+
+/// Per object holding mirror or glass triangles, the world box of those triangles, grown by
+/// a margin far above the slab test's rounding: a ray that meets one of them first enters its
+/// box. Empty when there are more than [`MAX_SPECULAR_BOXES`] such objects.
+fn specular_boxes(scene: &Scene) -> Vec<geometry::Bounds> {
+    let margin = 1e-5 * scene.bounds().extent();
+    let mut boxes = Vec::new();
+    for o in scene.objects() {
+        let specular = o.triangles.clone().filter(|&t| scene.material(t).specular != geometry::Specular::None);
+        let b = geometry::Bounds::from_points(specular.flat_map(|t| scene.vertices(t)));
+        if !b.is_empty() {
+            boxes.push(b.grown(margin + 1e-6 * b.min.abs().max(b.max.abs()).max_element()));
+        }
+    }
+    if boxes.len() > MAX_SPECULAR_BOXES { Vec::new() } else { boxes }
+}
+
 /// The caustic pass: `params.caustic_candidates` photons from an emission plan of that many
 /// (so each carries its light's power over that count), of which those whose first hit is
 /// specular are traced on; their L S+ D hits are the caustic map. Unbiased: a photon whose
 /// first hit is diffuse can never be a caustic photon, so dropping it after one ray loses
-/// nothing.
+/// nothing. A candidate whose ray enters no mirror's or glass's box ([`specular_boxes`]) is
+/// dropped without tracing that ray, and a path kept ends at its first diffuse hit: the same
+/// photons are stored, and a scene whose specular objects are small pays a slab test or two
+/// for most candidates instead of a traversal.
 fn caustic_photons(
     scene: &Scene,
     lights: &Lights,
@@ -197,33 +220,25 @@ fn caustic_photons(
 ) -> Result<Vec<Photon>, EmitError> {
     let emission = Emission::plan(scene, lights, params.caustic_candidates)?;
     let n = emission.n_photons();
+    let boxes = specular_boxes(scene);
+    let may_meet_specular = |ray: &geometry::Ray| boxes.is_empty() || boxes.iter().any(|b| b.ray_entry(ray).is_some());
     let batches: Vec<Vec<Photon>> = (0..n.div_ceil(BATCH))
         .into_par_iter()
         .map(|b| {
-            let (mut caustic, mut scratch, mut stats) = (Vec::new(), Vec::new(), PathStats::default());
+            let (mut caustic, mut stats) = (Vec::new(), PathStats::default());
             if cancelled(cancel) {
                 return caustic;
             }
             for i in b * BATCH..((b + 1) * BATCH).min(n) {
                 let mut rng = Rng::for_index(params.seed ^ CAUSTIC_STREAM, i as u64);
                 let photon = emission.emit(scene, bvh, i, &mut rng);
-                let first_specular = bvh
-                    .closest_hit(&photon.ray)
-                    .is_some_and(|hit| scene.material(hit.triangle).specular != geometry::Specular::None);
+                let first_specular = may_meet_specular(&photon.ray)
+                    && bvh
+                        .closest_hit(&photon.ray)
+                        .is_some_and(|hit| scene.material(hit.triangle).specular != geometry::Specular::None);
                 if first_specular {
-                    scratch.clear();
                     let (ray, flux, bounces) = (photon.ray, photon.flux, params.max_bounces);
-                    trace::trace_photon(
-                        scene,
-                        bvh,
-                        ray,
-                        flux,
-                        &mut rng,
-                        bounces,
-                        &mut scratch,
-                        Some(&mut caustic),
-                        &mut stats,
-                    );
+                    trace::trace_photon(scene, bvh, ray, flux, &mut rng, bounces, None, Some(&mut caustic), &mut stats);
                 }
             }
             caustic
@@ -278,7 +293,7 @@ impl PhotonMap {
                         photon.flux,
                         &mut rng,
                         params.max_bounces,
-                        &mut global,
+                        Some(&mut global),
                         caustic_out,
                         &mut stats,
                     );
@@ -379,6 +394,30 @@ pub fn density_estimate_with(
 mod tests {
     use super::*;
     use grid::{Photon, PhotonGrid};
+
+    /// The caustic pass drops candidates whose ray enters no specular box untraced: every
+    /// emitted ray that meets a mirror or glass first does enter one (scene c: a mirror and a
+    /// glass sphere under an area light).
+    #[test]
+    fn rays_meeting_mirrors_or_glass_first_enter_their_boxes() {
+        let scene = geometry::builtin_scene("cornell-specular").unwrap();
+        let bvh = Bvh::build(&scene);
+        let boxes = specular_boxes(&scene);
+        assert_eq!(boxes.len(), 2);
+        let n = 40_000;
+        let emission = Emission::plan(&scene, scene.lights(), n).unwrap();
+        let mut specular_first = 0;
+        for i in 0..n {
+            let photon = emission.emit(&scene, &bvh, i, &mut Rng::for_index(3, i as u64));
+            let hit = bvh.closest_hit(&photon.ray);
+            if hit.is_some_and(|h| scene.material(h.triangle).specular != geometry::Specular::None) {
+                specular_first += 1;
+                assert!(boxes.iter().any(|b| b.ray_entry(&photon.ray).is_some()), "photon {i}");
+            }
+        }
+        // About 6% of them.
+        assert!(specular_first > n / 40, "{specular_first}");
+    }
 
     /// Photons of 1 W each, uniform on the unit square: the density estimate's mean over the
     /// inner square equals the density, not k / (k − 1) times it.

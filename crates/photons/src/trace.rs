@@ -40,7 +40,8 @@ impl PathStats {
 }
 
 /// Traces one photon from `ray` with `flux`, appending diffuse hits to `global` and, for
-/// L S+ D paths, to `caustic` (when given).
+/// L S+ D paths, to `caustic` (when given). Without `global` (the caustic pass) the path ends
+/// at its first diffuse hit: no later hit can be a caustic's.
 #[allow(clippy::too_many_arguments)]
 pub fn trace_photon(
     scene: &Scene,
@@ -49,7 +50,7 @@ pub fn trace_photon(
     mut flux: Vec3,
     rng: &mut Rng,
     max_bounces: u32,
-    global: &mut Vec<Photon>,
+    mut global: Option<&mut Vec<Photon>>,
     mut caustic: Option<&mut Vec<Photon>>,
     stats: &mut PathStats,
 ) {
@@ -75,13 +76,14 @@ pub fn trace_photon(
         let direction = match material.specular {
             Specular::None => {
                 let photon = Photon { position: point.position, normal: ng, flux };
-                global.push(photon);
                 if specular_only
                     && n_specular > 0
                     && let Some(caustic) = caustic.as_deref_mut()
                 {
                     caustic.push(photon);
                 }
+                let Some(global) = global.as_deref_mut() else { break };
+                global.push(photon);
                 specular_only = false;
                 Frame::from_normal(ns).to_world(cosine_hemisphere(rng.next_vec2()))
             }

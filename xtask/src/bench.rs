@@ -729,8 +729,9 @@ const MOVE_CASES: &[(&str, &str, &str, [f32; 3], f32)] = &[
 ];
 
 /// Moving objects at 512², the scene's area light and the bulb: an object moved away from
-/// its rest pose and back, five moves, each followed by its frame; against a full re-bake of
-/// the moved scene and its first frame, in the same run.
+/// its rest pose and back, five moves, each followed by its frame and by the object at rest
+/// (the points the move left wanting placed, timed apart); against a full re-bake of the
+/// moved scene and its first frame, in the same run.
 fn move_bench(options: &Options) -> Result<()> {
     let size = 512;
     let moves = 5;
@@ -767,13 +768,18 @@ fn move_bench(options: &Options) -> Result<()> {
         let camera = scene.cameras[0].clone();
         renderer.render(&camera, scene.lights())?;
         let (mut updates, mut frames, mut retraced, mut own_known) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
-        let mut stages: [Vec<f64>; 7] = Default::default();
+        let mut stages: [Vec<f64>; 8] = Default::default();
         let mut first_update = 0.0;
         let mut rays_total = 0;
         for m in 0..moves {
             let pose = if m % 2 == 0 { away } else { rest };
             let report = renderer.move_objects(&[(o, pose)])?;
             let frame = renderer.render(&camera, scene.lights())?;
+            // Then the object rests: the first pass at rest places the points the move left
+            // wanting (timed here alone, not part of the move).
+            let fill_start = std::time::Instant::now();
+            let fill = renderer.fill_lost_cover();
+            let fill_ms = fill_start.elapsed().as_secs_f64() * 1e3;
             let update = report.update_ms + frame.photons_ms;
             if m == 0 {
                 first_update = update;
@@ -789,14 +795,16 @@ fn move_bench(options: &Options) -> Result<()> {
                 report.samples_ms,
                 report.index_ms,
                 frame.photons_ms,
-                report.points_added as f64,
+                fill.points_added as f64,
+                fill_ms,
             ]) {
                 v.push(x);
             }
             rays_total = report.rays_total;
         }
         let (update_ms, frame_ms) = (median(updates), median(frames));
-        let [bvh_ms, retrace_ms, densify_ms, samples_ms, index_ms, photons_ms, points_added] = stages.map(median);
+        let [bvh_ms, retrace_ms, densify_ms, samples_ms, index_ms, photons_ms, points_added, fill_ms] =
+            stages.map(median);
         let rays_retraced = median(retraced) as usize;
         let rays_own_known = median(own_known) as usize;
 
@@ -822,7 +830,7 @@ fn move_bench(options: &Options) -> Result<()> {
                     "rays_retraced": rays_retraced, "rays_own_known": rays_own_known, "rays_total": rays_total,
                     "rebake_ms": rebake_ms, "rebake_frame_ms": rebake_frame_ms, "speedup": rebake_total / total,
                     "bvh_ms": bvh_ms, "retrace_ms": retrace_ms, "densify_ms": densify_ms, "samples_ms": samples_ms,
-                    "index_ms": index_ms, "photons_ms": photons_ms, "points_added": points_added,
+                    "index_ms": index_ms, "photons_ms": photons_ms, "points_added": points_added, "fill_at_rest_ms": fill_ms,
                 })
             );
         } else {
@@ -833,7 +841,7 @@ fn move_bench(options: &Options) -> Result<()> {
                 rebake_total / total
             );
             println!(
-                "    update: BVH {bvh_ms:.1}, find + re-trace rays {retrace_ms:.1}, place {points_added:.0} points {densify_ms:.1}, samples {samples_ms:.1}, index {index_ms:.1}, photons {photons_ms:.1} ms"
+                "    update: BVH {bvh_ms:.1}, find + re-trace rays {retrace_ms:.1}, note regions {densify_ms:.1}, samples {samples_ms:.1}, index {index_ms:.1}, photons {photons_ms:.1} ms | at rest: place {points_added:.0} points {fill_ms:.1} ms"
             );
         }
     }

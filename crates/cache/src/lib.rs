@@ -39,7 +39,7 @@ pub mod ward;
 
 pub use gather::{GatherPattern, GatherSite};
 pub use index::CandidateIndex;
-pub use moves::{MoveStats, ObjectMove};
+pub use moves::{CoverFill, MoveStats, ObjectMove};
 pub use point::{CachePoint, ChainRecord, HitRecord, SamplePoint};
 pub use relight::{HitLookup, Lighting, RelightStats};
 pub use ward::{harmonic_mean_distance, usable_weight, ward_weight};
@@ -190,6 +190,10 @@ pub struct Cache {
     /// Where a move tests whether the surfaces near the moved object lost their cover
     /// ([`Cache::follow_move`]): the same spots at every move, drawn at the first.
     densify_spots: Option<Vec<placement::SurfaceSpot>>,
+    /// Where moves since the last [`Cache::fill_lost_cover`] may have left surfaces less
+    /// covered than the bake's threshold: the moved objects' boxes before and after, grown
+    /// by r_max.
+    lost_cover_regions: Vec<geometry::Bounds>,
     /// Per point, its gather site in its object's rest space: where its rays leave from,
     /// wherever the object is ([`geometry::Object::to_rest`]; the point itself while the
     /// object is at rest, as in every cache file).
@@ -893,6 +897,7 @@ impl Cache {
             extra: Vec::new(),
             sample_keys: None,
             densify_spots: None,
+            lost_cover_regions: Vec::new(),
             rest_sites,
             own_hits: Vec::new(),
             clamped_points: n_points,

@@ -93,13 +93,43 @@ struct Regathered {
     own_known: usize,
 }
 
+/// What filling the cover a move lost did ([`Cache::fill_lost_cover`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct CoverFill {
+    /// Cache points placed.
+    pub points_added: usize,
+    /// Testing the spots and placing the points, ms.
+    pub densify_ms: f64,
+    /// Candidate index rebuilt after each round that placed points, ms.
+    pub index_ms: f64,
+    /// Irradiance samples renumbered, ms.
+    pub samples_ms: f64,
+}
+
 impl Cache {
+    /// Follows `moves` (already made in `scene` and `bvh`): [`Cache::follow_move_only`], then
+    /// [`Cache::fill_lost_cover`]. A [`crate::Lighting`] of this cache must then be
+    /// invalidated (the photon map changed too).
+    pub fn follow_move(&mut self, scene: &Scene, bvh: &Bvh, moves: &[ObjectMove]) -> MoveStats {
+        let mut stats = self.follow_move_only(scene, bvh, moves);
+        let fill = self.fill_lost_cover(scene, bvh);
+        stats.points_added = fill.points_added;
+        stats.densify_ms += fill.densify_ms;
+        stats.index_ms += fill.index_ms;
+        stats.samples_ms += fill.samples_ms;
+        stats
+    }
+
     /// Follows `moves` (already made in `scene` and `bvh`): moves the points on moved objects
     /// and gathers them again, re-traces the other points' gather rays the moves can have
-    /// changed, and updates R_k, the irradiance samples and the candidate index. A
+    /// changed, and updates R_k, the irradiance samples and the candidate index. Where the
+    /// moves left surfaces near the objects less covered than the bake's threshold, nothing
+    /// is placed yet: the regions are noted for [`Cache::fill_lost_cover`], which a renderer
+    /// runs once the objects are at rest (a drag then places points only where its last pose
+    /// needs them). Until then the cache equals [`Cache::regathered`] all the same. A
     /// [`crate::Lighting`] of this cache must then be invalidated (the photon map changed
     /// too).
-    pub fn follow_move(&mut self, scene: &Scene, bvh: &Bvh, moves: &[ObjectMove]) -> MoveStats {
+    pub fn follow_move_only(&mut self, scene: &Scene, bvh: &Bvh, moves: &[ObjectMove]) -> MoveStats {
         let start = std::time::Instant::now();
         let n = self.params.gather_rays as usize;
         let mut moved_object = vec![false; scene.objects().len()];
@@ -234,21 +264,15 @@ impl Cache {
 
         // Where the object came near, the points around it now have smaller R_k and cover
         // less: where a surface near its old or new place was covered at the bake's a_pre
-        // and is not now, points are placed as the bake places them (Ward's criterion at
-        // a_pre), so the cache keeps the bake's density. "Covered" is tested at spots fixed
-        // for the cache's life, at the bake's density of coverage samples, and "at the bake"
-        // means when the first move began: every later move compares with that, not with the
-        // pose before it (which made the result depend on the path: a spot left a hole on
-        // the way out gained a point on the way back), so a pose the object comes back to
-        // adds nothing. Spots on objects away from their rest pose are left out: the points
-        // there move with them.
+        // and is not now, points are to be placed as the bake places them (Ward's criterion
+        // at a_pre), so the cache keeps the bake's density ([`Cache::fill_lost_cover`]).
+        // "Covered" is tested at spots fixed for the cache's life, at the bake's density of
+        // coverage samples, and "at the bake" means when the first move began: every later
+        // fill compares with that, not with the pose before it (which made the result depend
+        // on the path: a spot left a hole on the way out gained a point on the way back), so
+        // a pose the object comes back to adds nothing. Spots on objects away from their rest
+        // pose are left out: the points there move with them.
         let t = std::time::Instant::now();
-        let reach = params.clamp.r_max;
-        let regions: Vec<Bounds> =
-            moves.iter().flat_map(|m| [m.old_bounds.grown(reach), m.new_bounds.grown(reach)]).collect();
-        let near = |t: u32| regions.iter().any(|r| r.overlaps(&Bounds::from_points(scene.vertices(t))));
-        let a_pre = self.params.a_pre;
-        let eligible = |t: u32| scene.objects()[scene.object_of(t)].at_rest();
         if self.densify_spots.is_none() {
             // The index and its packed blocks are still the ones from before the move, and
             // the spots kept lie on objects that did not move in it.
@@ -258,37 +282,19 @@ impl Cache {
                 DENSIFY_STREAM,
                 |_| true,
             );
+            let a_pre = self.params.a_pre;
+            let at_rest = |t: u32| scene.objects()[scene.object_of(t)].at_rest();
             let kept: Vec<bool> =
-                spots.par_iter().map(|s| eligible(s.triangle) && self.covered(&s.site(scene), a_pre)).collect();
+                spots.par_iter().map(|s| at_rest(s.triangle) && self.covered(&s.site(scene), a_pre)).collect();
             self.densify_spots = Some(spots.into_iter().zip(kept).filter(|&(_, k)| k).map(|(s, _)| s).collect());
         }
-        let spots = self.densify_spots.as_deref().unwrap_or_default();
-        let sites: Vec<GatherSite> =
-            spots.par_iter().filter(|s| near(s.triangle) && eligible(s.triangle)).map(|s| s.site(scene)).collect();
-        let densify_ms = t.elapsed().as_secs_f64() * 1e3;
+        let reach = params.clamp.r_max;
+        self.lost_cover_regions
+            .extend(moves.iter().flat_map(|m| [m.old_bounds.grown(reach), m.new_bounds.grown(reach)]));
+        stats.densify_ms = t.elapsed().as_secs_f64() * 1e3;
         // All points, those added at render time too: the move changes radii anyway.
         self.clamp_to_neighbours(self.points.len());
         stats.index_ms = self.rebuild_index(scene);
-        let t = std::time::Instant::now();
-        // As the bake fills holes: the points placed clamp their neighbours' radii, which may
-        // uncover spots again; a few rounds leave every spot covered, so that coming back to
-        // this pose finds nothing to do.
-        let mut index_ms = 0.0;
-        for _ in 0..crate::FILL_ROUNDS {
-            let lost: Vec<_> = sites.iter().filter(|site| !self.covered(site, a_pre)).copied().collect();
-            let added = self.add_points_at(scene, bvh, &lost, usize::MAX, a_pre).added;
-            if added == 0 {
-                break;
-            }
-            stats.points_added += added;
-            self.clamp_to_neighbours(self.points.len());
-            index_ms += self.rebuild_index(scene);
-            if !self.params.neighbour_clamping {
-                break;
-            }
-        }
-        stats.densify_ms = densify_ms + t.elapsed().as_secs_f64() * 1e3 - index_ms;
-        stats.index_ms += index_ms;
         // The samples: found again from the records kept where few changed, else assigned
         // anew (the same result either way).
         let t = std::time::Instant::now();
@@ -311,6 +317,68 @@ impl Cache {
             stats.samples_ms = self.rebuild_samples(scene);
         }
         stats
+    }
+
+    /// Whether moves since the last [`Cache::fill_lost_cover`] left regions to look at.
+    pub fn has_lost_cover(&self) -> bool {
+        !self.lost_cover_regions.is_empty()
+    }
+
+    /// Places points where the moves since the last call left a surface near a moved
+    /// object (its old or new place) that was covered at the bake's `a_pre` when the first
+    /// move began, and is not now — as the bake fills holes: the points placed clamp their
+    /// neighbours' radii, which may uncover spots again, so a few rounds leave every spot
+    /// covered, and coming back to this pose finds nothing to do. Then the irradiance
+    /// samples are numbered as a bake numbers them. A [`crate::Lighting`] of this cache must
+    /// then be made anew if points were added.
+    pub fn fill_lost_cover(&mut self, scene: &Scene, bvh: &Bvh) -> CoverFill {
+        let mut fill = CoverFill::default();
+        if self.lost_cover_regions.is_empty() {
+            return fill;
+        }
+        let t = std::time::Instant::now();
+        let regions = std::mem::take(&mut self.lost_cover_regions);
+        let near = |t: u32| regions.iter().any(|r| r.overlaps(&Bounds::from_points(scene.vertices(t))));
+        let at_rest = |t: u32| scene.objects()[scene.object_of(t)].at_rest();
+        let spots = self.densify_spots.as_deref().unwrap_or_default();
+        let sites: Vec<GatherSite> =
+            spots.par_iter().filter(|s| near(s.triangle) && at_rest(s.triangle)).map(|s| s.site(scene)).collect();
+        let a_pre = self.params.a_pre;
+        for _ in 0..crate::FILL_ROUNDS {
+            let lost: Vec<_> = sites.iter().filter(|site| !self.covered(site, a_pre)).copied().collect();
+            let added = self.add_points_at(scene, bvh, &lost, usize::MAX, a_pre).added;
+            if added == 0 {
+                break;
+            }
+            fill.points_added += added;
+            self.clamp_to_neighbours(self.points.len());
+            fill.index_ms += self.rebuild_index(scene);
+            if !self.params.neighbour_clamping {
+                break;
+            }
+        }
+        fill.densify_ms = t.elapsed().as_secs_f64() * 1e3 - fill.index_ms;
+        if fill.points_added > 0 {
+            // The new points' records read samples appended after the others: numbered by
+            // first record again, as a bake numbers them.
+            let t = std::time::Instant::now();
+            let n = self.params.gather_rays as usize;
+            let spacing = self.params.sample_spacing_fraction * self.extent;
+            let keys = self.sample_keys.get_or_insert_with(Default::default);
+            samples::reassign_samples(
+                scene,
+                &self.points,
+                &mut self.hits,
+                &self.chains,
+                n,
+                spacing,
+                &mut self.samples,
+                keys,
+                &[],
+            );
+            fill.samples_ms = t.elapsed().as_secs_f64() * 1e3;
+        }
+        fill
     }
 
     /// The same cache points (those on moved objects as [`Cache::follow_move`] carried them)

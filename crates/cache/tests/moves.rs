@@ -171,3 +171,43 @@ fn a_pose_visited_before_adds_no_points() {
     assert_eq!(poses[3], rest);
     assert_same(&cache, &cache.regathered(&scene, &bvh), "after the to-and-fro");
 }
+
+/// A drag (moves with the cover filled only at its end, as the renderer does once the object
+/// is at rest): the cache equals a fresh gather after every move, before the fill and after
+/// it, and the fill places no more points than filling after every move did — only where
+/// the last pose needs them.
+#[test]
+fn cover_filled_after_a_drag_equals_a_fresh_gather() {
+    let mut scene = geometry::builtin_scene("cornell-spheres").unwrap();
+    let mut bvh = Bvh::build(&scene);
+    let baked = Cache::bake(&scene, &bvh, &params(), &|_, _, _| {}).unwrap();
+    let front = scene.find_object("front sphere").unwrap();
+    let poses = [0.03f32, 0.06, 0.09, 0.12].map(|x| translated(&scene, front, Vec3::new(x, 0.0, 0.0)));
+
+    let (mut each, mut each_scene, mut each_bvh) = (baked.clone(), scene.clone(), Bvh::build(&scene));
+    let added_each: usize = poses
+        .iter()
+        .map(|&pose| move_object(&mut each_scene, &mut each_bvh, &mut each, front, pose).points_added)
+        .sum();
+
+    let mut cache = baked.clone();
+    for &pose in &poses {
+        let (from, old_bounds) = (scene.objects()[front].pose, scene.objects()[front].bounds);
+        scene.set_pose(front, pose).unwrap();
+        bvh.set_pose(&scene, front);
+        let m = ObjectMove { object: front, from, to: pose, old_bounds, new_bounds: scene.objects()[front].bounds };
+        let stats = cache.follow_move_only(&scene, &bvh, &[m]);
+        assert_eq!(stats.points_added, 0);
+        assert!(cache.has_lost_cover());
+        assert_same(&cache, &cache.regathered(&scene, &bvh), "during the drag");
+    }
+    assert_eq!(cache.n_points(), baked.n_points());
+    let fill = cache.fill_lost_cover(&scene, &bvh);
+    assert!(!cache.has_lost_cover());
+    assert!(fill.points_added > 0, "the sphere moved 12 cm takes some cover away: {fill:?}");
+    assert!(fill.points_added <= added_each, "{} placed at the end, {added_each} move by move", fill.points_added);
+    assert_eq!(cache.n_points(), baked.n_points() + fill.points_added);
+    assert_same(&cache, &cache.regathered(&scene, &bvh), "after the fill");
+    // Nothing is left to fill at the same pose.
+    assert_eq!(cache.fill_lost_cover(&scene, &bvh).points_added, 0);
+}

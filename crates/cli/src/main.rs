@@ -433,6 +433,10 @@ fn render_shots(
                 .filter(|(o, pose)| renderer.scene().objects()[*o].pose != *pose)
                 .collect();
             renderer.move_objects(&moved)?;
+            if spp.is_none() {
+                // No pass at rest follows to place the points the move left wanting.
+                renderer.fill_lost_cover();
+            }
         }
         let mut stats = renderer.render(&camera, &lights)?;
         if let Some(spp) = spp {

@@ -712,10 +712,12 @@ impl Renderer {
     }
 
     /// Moves objects (`(object, pose)`, validated first: on an error nothing moved): the
-    /// scene, the BVH (top level) and the cache follow ([`cache::Cache::follow_move`]: the
-    /// points on moved objects gather again, the other points re-trace only the gather rays
-    /// the move can have changed). The next frame rebuilds the photon map, the G-buffer and
-    /// the direct light, and relights the cache as after a light move.
+    /// scene, the BVH (top level) and the cache follow ([`cache::Cache::follow_move_only`]:
+    /// the points on moved objects gather again, the other points re-trace only the gather
+    /// rays the move can have changed; the points the move's surroundings now lack are
+    /// placed once at rest, [`Renderer::fill_lost_cover`]). The next frame rebuilds the
+    /// photon map, the G-buffer and the direct light, and relights the cache as after a light
+    /// move.
     pub fn move_objects(&mut self, poses: &[(usize, geometry::Pose)]) -> Result<MoveReport, RenderError> {
         let start = Instant::now();
         let before: Vec<(usize, geometry::Pose, geometry::Bounds)> = poses
@@ -737,7 +739,9 @@ impl Renderer {
         let bvh_ms = t.elapsed().as_secs_f64() * 1e3;
         let mut report = MoveReport { bvh_ms, ..Default::default() };
         if !moves.is_empty() {
-            let stats = self.cache.follow_move(&self.scene, &self.bvh, &moves);
+            // Points where the moves took the bake's density away are placed at the first
+            // pass at rest ([`Renderer::fill_lost_cover`]), not during a drag.
+            let stats = self.cache.follow_move_only(&self.scene, &self.bvh, &moves);
             report.rays_retraced = stats.rays_retraced;
             report.rays_own_known = stats.rays_own_known;
             report.rays_total = stats.rays_total;
@@ -775,6 +779,30 @@ impl Renderer {
             self.moved = Some(report);
         }
         Ok(report)
+    }
+
+    /// Places the cache points that the moves since the last call left surfaces near the
+    /// moved objects wanting ([`cache::Cache::fill_lost_cover`]), and relights from a fresh
+    /// [`cache::Lighting`] if it placed any (the indirect light's mean restarts). The first
+    /// pass at rest does it; a caller rendering moves without passes at rest (`relume
+    /// render` without `--spp`) calls it after each move.
+    pub fn fill_lost_cover(&mut self) -> cache::CoverFill {
+        let mut current = self.current.take();
+        let fill = self.fill_lost_cover_of(current.as_mut());
+        self.current = current;
+        fill
+    }
+
+    fn fill_lost_cover_of(&mut self, current: Option<&mut Current>) -> cache::CoverFill {
+        let fill = self.cache.fill_lost_cover(&self.scene, &self.bvh);
+        if fill.points_added > 0 {
+            self.lighting = new_lighting(&self.cache, &self.settings);
+            if let Some(c) = current {
+                c.indirect_carriable = false;
+                c.subframes.indirect_outdated = true;
+            }
+        }
+        fill
     }
 
     /// Renders a frame with `camera` and `lights` (and the scene's emissive surfaces), doing
@@ -1116,6 +1144,9 @@ impl Renderer {
         shadows: bool,
         cancel: &AtomicBool,
     ) -> Option<()> {
+        if self.cache.has_lost_cover() {
+            self.fill_lost_cover_of(Some(current));
+        }
         if jitter && self.settings.indirect_per_subframe {
             self.refine_photons(current, cancel);
         }

@@ -203,6 +203,12 @@ pub struct Cache {
     /// since it depends on the object's own shape alone); empty while none is known. A
     /// memo for moves, not part of what the cache says.
     own_hits: Vec<u32>,
+    /// Per hit record, the world distance to its ray's first surface (m; infinite for a
+    /// miss), NaN where not known yet; empty while none is known. A memo for moves: R_k of a
+    /// point with some rays traced again reads its other rays' distances from here instead
+    /// of testing their recorded triangles again (the same bits: the memo holds what that
+    /// test or the trace gave).
+    first_distances: Vec<f32>,
     /// Points `0..clamped_points` have their R_k clamped to one another's
     /// ([`neighbours`]); those after, added at render time since, keep their gathered
     /// radius (clamping them would change radii frames have interpolated with) until the
@@ -846,6 +852,19 @@ impl Cache {
         self.own_hits[first..first + own.len()].copy_from_slice(own);
     }
 
+    /// Notes the first-surface distances of hit records `first..` ([`Cache::first_distances`]).
+    fn remember_distances(&mut self, first: usize, distances: &[f32]) {
+        if self.first_distances.len() < first + distances.len() {
+            self.first_distances.resize(self.hits.len().max(first + distances.len()), f32::NAN);
+        }
+        self.first_distances[first..first + distances.len()].copy_from_slice(distances);
+    }
+
+    /// Hit record `h`'s first-surface distance, if known ([`Cache::first_distances`]).
+    fn first_distance(&self, h: usize) -> Option<f32> {
+        self.first_distances.get(h).copied().filter(|d| !d.is_nan())
+    }
+
     /// Hit record `h`'s own-object hit code ([`gather::OWN_UNKNOWN`] when not known).
     fn own_hit(&self, h: usize) -> u32 {
         self.own_hits.get(h).copied().unwrap_or(gather::OWN_UNKNOWN)
@@ -900,6 +919,7 @@ impl Cache {
             lost_cover_regions: Vec::new(),
             rest_sites,
             own_hits: Vec::new(),
+            first_distances: Vec::new(),
             clamped_points: n_points,
             report,
         }

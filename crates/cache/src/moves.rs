@@ -12,8 +12,10 @@
 //!   it is a miss (which may be a chain that left the scene).
 //!
 //! Every other ray meets exactly the surfaces it met before: nothing on its segment moved.
-//! Its first surface's distance — needed for R_k — is recomputed bit for bit by the
-//! watertight test on the recorded triangle, which the BVH ran to find it.
+//! Its first surface's distance — needed for R_k — is the memo's (`Cache::first_distances`,
+//! filled by every move for the points it touched; 4 bytes a hit record once filled) or
+//! recomputed bit for bit by the watertight test on the recorded triangle, which the BVH ran
+//! to find it.
 //!
 //! Points on a moved object move with it and gather again — but their sites and rays live in
 //! the object's rest space ([`Cache::rest_site`], [`GatherRays::leaving`]), where the object's
@@ -86,6 +88,8 @@ pub struct MoveStats {
 /// known.
 struct Regathered {
     hits: Vec<HitRecord>,
+    /// World distances to the first surfaces (all N).
+    distances: Vec<f32>,
     chains: Vec<ChainRecord>,
     own: Vec<u32>,
     r0: f32,
@@ -184,9 +188,16 @@ impl Cache {
                             own_hint(cache.own_hit(k * n + i))
                         }
                     };
-                    return Some(regather_point(scene, bvh, hits, &rays, &params, first_hit, |i| {
-                        (true, own(i as usize))
-                    }));
+                    return Some(regather_point(
+                        scene,
+                        bvh,
+                        hits,
+                        &rays,
+                        &params,
+                        first_hit,
+                        |_| None,
+                        |i| (true, own(i as usize)),
+                    ));
                 }
                 let world_site = site.from_rest(scene);
                 let reachable = boxes.iter().any(|b| above_plane(b, world_site.position, world_site.geometric_normal));
@@ -230,7 +241,8 @@ impl Cache {
                 if !fates.iter().any(|&again| again) {
                     return None;
                 }
-                Some(regather_point(scene, bvh, hits, &rays, &params, first_hit, |i| {
+                let known = |i: u32| cache.first_distance(k * n + i as usize);
+                Some(regather_point(scene, bvh, hits, &rays, &params, first_hit, known, |i| {
                     let i = i as usize;
                     (fates[i], own_hint(cache.own_hit(k * n + i)))
                 }))
@@ -246,6 +258,7 @@ impl Cache {
                 Some(new) => {
                     self.hits[k * n..(k + 1) * n].copy_from_slice(&new.hits);
                     self.remember_own(k * n, &new.own);
+                    self.remember_distances(k * n, &new.distances);
                     chains.extend(new.chains);
                     self.points[k].r_gathered = new.r0;
                     self.points[k].r0 = new.r0;
@@ -404,6 +417,7 @@ impl Cache {
             own.extend(g.own);
         }
         cache.own_hits = Vec::new();
+        cache.first_distances = Vec::new();
         cache.remember_own(0, &own);
         // Clamped as far as this cache is (points added at render time since the last move
         // keep their gathered radius here too).
@@ -453,8 +467,10 @@ impl Cache {
 const DENSIFY_STREAM: u64 = 0x0064_656e_7369_6679; // "densify"
 
 /// A point's rays traced again where `again(i)` says so, each with its own-object hit if
-/// known ([`Bvh::closest_hit_leaving`]), the others kept from `old` (its hit records); R_k
-/// from the first surfaces.
+/// known ([`Bvh::closest_hit_leaving`]), the others kept from `old` (its hit records) —
+/// with their first surfaces' distances from `known` where it knows them
+/// ([`Cache::first_distances`]); R_k from the first surfaces.
+#[allow(clippy::too_many_arguments)]
 fn regather_point(
     scene: &Scene,
     bvh: &Bvh,
@@ -462,10 +478,12 @@ fn regather_point(
     rays: &GatherRays,
     params: &crate::placement::PlacementParams,
     first_hit: u32,
+    known: impl Fn(u32) -> Option<f32>,
     again: impl Fn(u32) -> (bool, Option<Option<u32>>),
 ) -> Regathered {
     let n = old.len();
     let mut new = Regathered {
+        distances: Vec::new(),
         hits: Vec::with_capacity(n),
         chains: Vec::new(),
         own: Vec::with_capacity(n),
@@ -487,7 +505,8 @@ fn regather_point(
         } else {
             // Not a chain (those are re-traced): the record is its first surface, and it
             // still reads its sample.
-            distances.push(rays.world_distance(hit_t(scene, bvh, rays, i as u32, hit)));
+            distances
+                .push(known(i as u32).unwrap_or_else(|| rays.world_distance(hit_t(scene, bvh, rays, i as u32, hit))));
             new.hits.push(*hit);
             new.own.push(own_code(own));
         }
@@ -495,6 +514,7 @@ fn regather_point(
     let harmonic_mean = harmonic_mean_distance(distances.iter().copied());
     let feature = feature_length(scene, rays.site_triangle(), &new.hits, &distances, harmonic_mean);
     new.r0 = params.clamp.radius(harmonic_mean, feature).0;
+    new.distances = distances;
     new
 }
 

@@ -76,9 +76,10 @@ pub struct MoveStats {
     /// Other cache points with at least one ray traced again.
     pub points_touched: usize,
     /// Cache points placed where the move left the surfaces around the object sparser than
-    /// the bake's threshold allows.
+    /// the bake's threshold allows ([`Cache::follow_move`]; 0 from
+    /// [`Cache::follow_move_only`], which leaves that to [`Cache::fill_lost_cover`]).
     pub points_added: usize,
-    /// Placing them, ms.
+    /// Placing them, or noting where to ([`Cache::follow_move_only`]), ms.
     pub densify_ms: f64,
 }
 

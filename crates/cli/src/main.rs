@@ -433,7 +433,7 @@ fn render_shots(
                 .filter(|(o, pose)| renderer.scene().objects()[*o].pose != *pose)
                 .collect();
             renderer.move_objects(&moved)?;
-            if spp.is_none() {
+            if spp.is_none_or(|s| s <= 1) {
                 // No pass at rest follows to place the points the move left wanting.
                 renderer.fill_lost_cover();
             }

@@ -218,12 +218,13 @@ pub struct MoveReport {
     pub points_moved: usize,
     /// Other cache points with a ray traced again.
     pub points_touched: usize,
-    /// Cache points placed near the moved objects (where the bake's density was lost).
-    pub points_added: usize,
-    /// The scene's, BVH's and cache's update, ms (the photon map is rebuilt in the frame).
+    /// The scene's, BVH's and cache's update, ms (the photon map is rebuilt in the frame;
+    /// the points the moves' surroundings lost are placed at rest,
+    /// [`Renderer::fill_lost_cover`]).
     pub update_ms: f64,
-    /// Of which: the BVH; finding and re-tracing gather rays; placing points near the
-    /// moved objects; the irradiance samples; the candidate index.
+    /// Of which: the BVH; finding and re-tracing gather rays; noting where cover may be lost
+    /// (at the first move, the spots it is tested at); the irradiance samples; the candidate
+    /// index.
     pub bvh_ms: f64,
     pub retrace_ms: f64,
     pub densify_ms: f64,
@@ -749,7 +750,7 @@ impl Renderer {
             report.points_touched = stats.points_touched;
             (report.retrace_ms, report.samples_ms, report.index_ms) =
                 (stats.retrace_ms, stats.samples_ms, stats.index_ms);
-            (report.points_added, report.densify_ms) = (stats.points_added, stats.densify_ms);
+            report.densify_ms = stats.densify_ms;
             self.lighting = new_lighting(&self.cache, &self.settings);
             if emissive_moved {
                 self.area_lights = AreaLights::new(&self.scene);

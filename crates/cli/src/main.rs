@@ -45,8 +45,8 @@ enum Command {
         /// N frames of a point light circling in the scene.
         #[arg(long, conflicts_with = "orbit_object")]
         orbit_light: Option<usize>,
-        /// N frames of object NAME (its glTF node's name, or its index) turning once about its
-        /// vertical axis, as on a turntable.
+        /// N frames of object NAME (its glTF node's name, or its index) turning once about the
+        /// vertical axis through its centre, as on a turntable.
         #[arg(long, num_args = 2, value_names = ["NAME", "N"])]
         orbit_object: Option<Vec<String>>,
         /// Write per-frame statistics as JSON here.

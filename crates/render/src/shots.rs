@@ -220,16 +220,24 @@ impl Shots {
         Shots { frames }
     }
 
-    /// `n` frames of an object turning once about its vertical axis (a turntable), from its
-    /// current pose; `None` when the scene has no object `object` (a name or an index).
+    /// `n` frames of an object turning once about the vertical axis through the centre of its
+    /// box (a turntable; a file's node origin may lie anywhere, often at the world's), from
+    /// its current pose; `None` when the scene has no object `object` (a name or an index).
     pub fn orbit_object(scene: &geometry::Scene, object: &str, n: usize) -> Option<Shots> {
         let o = scene.find_object(object)?;
-        let pose = scene.objects()[o].pose;
+        let (pose, centre) = (scene.objects()[o].pose, scene.objects()[o].bounds.center());
         let frames = (0..n)
             .map(|i| {
                 let turn = glam::Quat::from_rotation_y(2.0 * std::f32::consts::PI * i as f32 / n.max(1) as f32);
                 let rotation = (turn * pose.rotation).normalize();
-                let spec = ObjectSpec { index: Some(o), rotation: Some(rotation.to_array()), ..Default::default() };
+                // The node's origin turned about the axis through the centre.
+                let translation = centre + turn * (pose.translation - centre);
+                let spec = ObjectSpec {
+                    index: Some(o),
+                    rotation: Some(rotation.to_array()),
+                    translation: Some(translation.to_array()),
+                    ..Default::default()
+                };
                 Shot { objects: vec![spec], ..Default::default() }
             })
             .collect();
@@ -559,6 +567,20 @@ mod tests {
         turntable.frames[1].apply_objects(1, &scene, &mut poses).unwrap();
         assert!((poses[front].rotation * Vec3::X - -Vec3::Z).length() < 1e-6);
         assert!(Shots::orbit_object(&scene, "chair", 4).is_none());
+        // It turns in place, also when its node's origin lies far from it (here the world's
+        // origin, as many exporters write it): its box keeps its centre.
+        let mut parts = scene.to_parts();
+        let offset = scene.objects()[front].pose.translation;
+        let vertices = scene.objects()[front].vertices.clone();
+        parts.positions[vertices.start as usize..vertices.end as usize].iter_mut().for_each(|p| *p += offset);
+        parts.objects[front].pose.translation -= offset;
+        let (far, _) = geometry::Scene::from_parts(parts, geometry::NonFinitePolicy::Reject).unwrap();
+        let mut poses = far.poses();
+        Shots::orbit_object(&far, "front sphere", 4).unwrap().frames[1].apply_objects(1, &far, &mut poses).unwrap();
+        let mut turned = far.clone();
+        turned.set_pose(front, poses[front]).unwrap();
+        let (before, after) = (far.objects()[front].bounds.center(), turned.objects()[front].bounds.center());
+        assert!((before - after).length() < 1e-4 * far.bounds().extent(), "{before} → {after}");
     }
 
     #[test]

@@ -311,25 +311,11 @@ impl Cache {
         stats.index_ms = self.rebuild_index(scene);
         // The samples: found again from the records kept where few changed, else assigned
         // anew (the same result either way).
-        let t = std::time::Instant::now();
-        if 2 * changed.len() < self.hits.len() {
-            let spacing = self.params.sample_spacing_fraction * self.extent;
-            let keys = self.sample_keys.get_or_insert_with(Default::default);
-            samples::reassign_samples(
-                scene,
-                &self.points,
-                &mut self.hits,
-                &self.chains,
-                n,
-                spacing,
-                &mut self.samples,
-                keys,
-                &changed,
-            );
-            stats.samples_ms = t.elapsed().as_secs_f64() * 1e3;
+        stats.samples_ms = if 2 * changed.len() < self.hits.len() {
+            self.reassign_samples(scene, &changed)
         } else {
-            stats.samples_ms = self.rebuild_samples(scene);
-        }
+            self.rebuild_samples(scene)
+        };
         stats
     }
 
@@ -375,22 +361,7 @@ impl Cache {
         if fill.points_added > 0 {
             // The new points' records read samples appended after the others: numbered by
             // first record again, as a bake numbers them.
-            let t = std::time::Instant::now();
-            let n = self.params.gather_rays as usize;
-            let spacing = self.params.sample_spacing_fraction * self.extent;
-            let keys = self.sample_keys.get_or_insert_with(Default::default);
-            samples::reassign_samples(
-                scene,
-                &self.points,
-                &mut self.hits,
-                &self.chains,
-                n,
-                spacing,
-                &mut self.samples,
-                keys,
-                &[],
-            );
-            fill.samples_ms = t.elapsed().as_secs_f64() * 1e3;
+            fill.samples_ms = self.reassign_samples(scene, &[]);
         }
         fill
     }
@@ -438,6 +409,28 @@ impl Cache {
             p.r0 = p.r_gathered;
         }
         self.clamped_points = upto;
+    }
+
+    /// The irradiance samples found again from the current ones, the records `changed` (flat
+    /// indices, ascending) keyed anew ([`samples::reassign_samples`]: equal to assigning them
+    /// all). Returns the ms it took.
+    fn reassign_samples(&mut self, scene: &Scene, changed: &[u32]) -> f64 {
+        let start = std::time::Instant::now();
+        let n = self.params.gather_rays as usize;
+        let spacing = self.params.sample_spacing_fraction * self.extent;
+        let keys = self.sample_keys.get_or_insert_with(Default::default);
+        samples::reassign_samples(
+            scene,
+            &self.points,
+            &mut self.hits,
+            &self.chains,
+            n,
+            spacing,
+            &mut self.samples,
+            keys,
+            changed,
+        );
+        start.elapsed().as_secs_f64() * 1e3
     }
 
     /// The irradiance samples of all hits, assigned as a bake assigns them. Returns the ms

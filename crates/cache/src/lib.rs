@@ -187,13 +187,13 @@ pub struct Cache {
     extra: Vec<Vec<PackedCandidate>>,
     /// The samples' keys, built on the first [`Cache::add_points`].
     sample_keys: Option<samples::SampleKeys>,
-    /// Where a move tests whether the surfaces near the moved object lost their cover
-    /// ([`Cache::follow_move`]): the same spots at every move, drawn at the first.
+    /// Where [`Cache::fill_lost_cover`] tests whether the surfaces near moved objects lost
+    /// their cover: the same spots at every fill, drawn at the first move.
     densify_spots: Option<Vec<placement::SurfaceSpot>>,
-    /// Where moves since the last [`Cache::fill_lost_cover`] may have left surfaces less
-    /// covered than the bake's threshold: the moved objects' boxes before and after, grown
-    /// by r_max.
-    lost_cover_regions: Vec<geometry::Bounds>,
+    /// The objects moved since the last [`Cache::fill_lost_cover`], each with its world box
+    /// before the first of those moves: around it and around the object's box now (grown by
+    /// r_max), surfaces may be less covered than the bake's threshold.
+    lost_cover_regions: Vec<(usize, geometry::Bounds)>,
     /// Per point, its gather site in its object's rest space: where its rays leave from,
     /// wherever the object is ([`geometry::Object::to_rest`]; the point itself while the
     /// object is at rest, as in every cache file).

@@ -302,9 +302,14 @@ impl Cache {
                 spots.par_iter().map(|s| at_rest(s.triangle) && self.covered(&s.site(scene), a_pre)).collect();
             self.densify_spots = Some(spots.into_iter().zip(kept).filter(|&(_, k)| k).map(|(s, _)| s).collect());
         }
-        let reach = params.clamp.r_max;
-        self.lost_cover_regions
-            .extend(moves.iter().flat_map(|m| [m.old_bounds.grown(reach), m.new_bounds.grown(reach)]));
+        // Each moved object's box before its first move since the last fill: with its box
+        // then, where it is not any more, and its box now, where it is (the poses in between
+        // left nothing behind), it bounds where cover can be lost however long the drag.
+        for m in moves {
+            if !self.lost_cover_regions.iter().any(|&(o, _)| o == m.object) {
+                self.lost_cover_regions.push((m.object, m.old_bounds));
+            }
+        }
         stats.densify_ms = t.elapsed().as_secs_f64() * 1e3;
         // All points, those added at render time too: the move changes radii anyway.
         self.clamp_to_neighbours(self.points.len());
@@ -325,7 +330,7 @@ impl Cache {
     }
 
     /// Places points where the moves since the last call left a surface near a moved
-    /// object (its old or new place) that was covered at the bake's `a_pre` when the first
+    /// object (where it was before them, or where it is) that was covered at the bake's `a_pre` when the first
     /// move began, and is not now — as the bake fills holes: the points placed clamp their
     /// neighbours' radii, which may uncover spots again, so a few rounds leave every spot
     /// covered, and coming back to this pose finds nothing to do. Then the irradiance
@@ -337,8 +342,15 @@ impl Cache {
             return fill;
         }
         let t = std::time::Instant::now();
-        let regions = std::mem::take(&mut self.lost_cover_regions);
-        let near = |t: u32| regions.iter().any(|r| r.overlaps(&Bounds::from_points(scene.vertices(t))));
+        let reach = self.placement_params().clamp.r_max;
+        let regions: Vec<Bounds> = std::mem::take(&mut self.lost_cover_regions)
+            .into_iter()
+            .flat_map(|(o, before)| [before.grown(reach), scene.objects()[o].bounds.grown(reach)])
+            .collect();
+        let near = |t: u32| {
+            let triangle = Bounds::from_points(scene.vertices(t));
+            regions.iter().any(|r| r.overlaps(&triangle))
+        };
         let at_rest = |t: u32| scene.objects()[scene.object_of(t)].at_rest();
         let spots = self.densify_spots.as_deref().unwrap_or_default();
         let sites: Vec<GatherSite> =

@@ -786,7 +786,7 @@ impl Renderer {
     /// moved objects wanting ([`cache::Cache::fill_lost_cover`]), and relights from a fresh
     /// [`cache::Lighting`] if it placed any (the indirect light's mean restarts). The first
     /// pass at rest does it; a caller rendering moves without passes at rest (`relume
-    /// render` without `--spp`) calls it after each move.
+    /// render --spp 1`, the demo) calls it after each move.
     pub fn fill_lost_cover(&mut self) -> cache::CoverFill {
         let mut current = self.current.take();
         let fill = self.fill_lost_cover_of(current.as_mut());

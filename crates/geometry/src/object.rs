@@ -150,6 +150,8 @@ pub struct Object {
     pub local_bounds: Bounds,
     /// Whether any of its triangles emits (it is, or carries, an area light).
     pub emissive: bool,
+    /// Surface area of its triangles at the current pose, m².
+    pub area: f64,
 }
 
 impl Object {

@@ -512,6 +512,14 @@ pub struct Scene {
     /// Unit geometric normal per triangle (derived from the vertices; cached because every
     /// hit needs it).
     face_normals: Vec<Vec3>,
+    /// See [`Scene::generation`].
+    generation: u64,
+}
+
+/// A generation no scene has had yet in this process.
+fn new_generation() -> u64 {
+    static NEXT: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(1);
+    NEXT.fetch_add(1, std::sync::atomic::Ordering::Relaxed)
 }
 
 /// An axis-aligned box.
@@ -753,6 +761,7 @@ impl Scene {
                 bounds: Bounds::EMPTY,
                 local_bounds: Bounds::EMPTY,
                 emissive: false,
+                area: 0.0,
             });
         }
         // Shading normals, in object space: keep given ones that are usable (normalised),
@@ -809,6 +818,7 @@ impl Scene {
             cameras,
             bounds: Bounds::EMPTY,
             face_normals: Vec::new(),
+            generation: new_generation(),
         };
         scene.face_normals = scene.compute_face_normals();
         scene.emitters = scene.find_emitters();
@@ -877,7 +887,15 @@ impl Scene {
     /// Adds `light` (checked) to the lights the scene brings, as a file with it would.
     pub fn add_light(&mut self, light: Light) -> Result<(), SceneError> {
         self.lights = self.lights.with(light)?;
+        self.generation = new_generation();
         Ok(())
+    }
+
+    /// An id of the scene's content, O(1) to compare: new at construction and after every
+    /// change through `&mut self`, kept by a clone. Two scenes of the same generation are the
+    /// same scene (what is derived from one, a photon path say, holds for the other).
+    pub fn generation(&self) -> u64 {
+        self.generation
     }
 
     /// The objects, in triangle order.
@@ -919,6 +937,7 @@ impl Scene {
         }
         self.objects[object].pose = pose;
         self.update_object_bounds(object);
+        self.generation = new_generation();
         self.bounds = self.objects.iter().fold(Bounds::EMPTY, |b, o| b.union(&o.bounds));
         if self.objects[object].emissive {
             self.emitters = self.find_emitters();
@@ -987,8 +1006,9 @@ impl Scene {
         let world = Bounds::from_points(corners.clone().map(|&i| self.positions[i as usize]));
         let local = Bounds::from_points(corners.map(|&i| self.local_positions[i as usize]));
         let emissive = o.triangles.clone().any(|t| self.material(t).is_emissive());
+        let area = o.triangles.clone().map(|t| self.triangle_area(t) as f64).sum();
         let o = &mut self.objects[object];
-        (o.bounds, o.local_bounds, o.emissive) = (world, local, emissive);
+        (o.bounds, o.local_bounds, o.emissive, o.area) = (world, local, emissive, area);
     }
 
     /// Changes the emitted radiance of material `material` (W/(m²·sr)): area lights are
@@ -1000,6 +1020,7 @@ impl Scene {
         }
         self.materials[material].emission = emission;
         self.emitters = self.find_emitters();
+        self.generation = new_generation();
         for o in 0..self.objects.len() {
             self.update_object_bounds(o);
         }
@@ -1118,9 +1139,10 @@ impl Scene {
         if m.double_sided || self.geometric_normal(t).dot(wo) > 0.0 { m.emission } else { Vec3::ZERO }
     }
 
-    /// Total surface area of all triangles, m².
+    /// Total surface area of all triangles, m² (kept per object, so O(objects): the photon
+    /// map reads it at every build).
     pub fn surface_area(&self) -> f32 {
-        (0..self.triangles.len() as u32).map(|t| self.triangle_area(t) as f64).sum::<f64>() as f32
+        self.objects.iter().map(|o| o.area).sum::<f64>() as f32
     }
 
     /// A hash of geometry (object space and the objects' rest poses, not their current
@@ -1194,6 +1216,7 @@ impl Scene {
         }
         s.lights = self.lights.scaled(factor);
         s.bounds = s.objects.iter().fold(Bounds::EMPTY, |b, o| b.union(&o.bounds));
+        s.generation = new_generation();
         s
     }
 }

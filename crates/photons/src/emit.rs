@@ -40,6 +40,14 @@ enum SourceKind {
     },
 }
 
+/// What a source's photons are made of, given the scene: its light (`None`: the scene's
+/// emissive triangles, planned from the scene alone) and its photon indices.
+#[derive(Clone, Debug, PartialEq)]
+pub(crate) struct SourceKey {
+    light: Option<geometry::Light>,
+    pub photons: std::ops::Range<usize>,
+}
+
 /// One unit of photon allocation.
 #[derive(Clone, Debug)]
 struct Source {
@@ -147,6 +155,19 @@ impl Emission {
     /// Photons actually planned (the request, less nothing unless every light is dark).
     pub fn n_photons(&self) -> usize {
         self.n_photons
+    }
+
+    /// Each source's key and photon indices, in index order. In one scene (one
+    /// [`Scene::generation`]), photon i of two plans is the same photon wherever the source
+    /// holding it has the same key: its ray comes from that light and the index alone.
+    pub(crate) fn sources(&self) -> impl Iterator<Item = SourceKey> + '_ {
+        self.sources.iter().map(|s| {
+            let light = match s.kind {
+                SourceKind::Light(l) => Some(self.lights[l].clone()),
+                SourceKind::Area { .. } => None,
+            };
+            SourceKey { light, photons: s.first..s.first + s.n_photons }
+        })
     }
 
     /// Photon `index` of the plan, drawing its numbers from `rng` (seeded by the index).

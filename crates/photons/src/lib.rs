@@ -31,6 +31,7 @@ pub mod emit;
 pub mod grid;
 pub mod trace;
 
+use emit::SourceKey;
 pub use emit::{Emission, EmitError, EmittedPhoton};
 pub use grid::{Neighbours, Photon, PhotonGrid};
 pub use trace::PathStats;
@@ -40,6 +41,7 @@ use geometry::{Bvh, Lights, Scene};
 use glam::Vec3;
 use rayon::prelude::*;
 use std::f32::consts::PI;
+use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
 use std::time::Instant;
 
@@ -150,6 +152,9 @@ pub enum CausticStatus {
 #[derive(Clone, Debug, PartialEq)]
 pub struct PhotonReport {
     pub emitted: usize,
+    /// Of the photons emitted (main and caustic pass), those taken from the previous map
+    /// instead of being traced (their light had not changed).
+    pub photons_reused: usize,
     pub stored_global: usize,
     pub stored_caustic: usize,
     pub caustic: CausticStatus,
@@ -169,6 +174,8 @@ pub struct PhotonMap {
     pub caustic: Option<PhotonGrid>,
     pub estimate: EstimateParams,
     pub report: PhotonReport,
+    /// The photons per source, for a rebuild that reuses them.
+    traced: Traced,
 }
 
 /// Photons per parallel batch: fixed, so batch boundaries (and the joined order) never
@@ -203,6 +210,94 @@ fn specular_boxes(scene: &Scene) -> Vec<geometry::Bounds> {
     if boxes.len() > MAX_SPECULAR_BOXES { Vec::new() } else { boxes }
 }
 
+/// The photons one source of an emission plan stored (global and caustic) and its paths'
+/// statistics, kept with the map so that a rebuild traces only the sources that changed.
+#[derive(Clone, Debug)]
+struct TracedSource {
+    key: SourceKey,
+    global: Arc<[Photon]>,
+    caustic: Arc<[Photon]>,
+    stats: PathStats,
+}
+
+/// What a map's photons were traced from, beside the lights: the scene's generation and the
+/// parameters that make the paths.
+#[derive(Clone, Debug, PartialEq)]
+struct Provenance {
+    scene: u64,
+    seed: u64,
+    max_bounces: u32,
+    caustics: CausticStatus,
+    caustic_pass: bool,
+}
+
+/// Every source's photons, of the main pass and of the caustic pass.
+#[derive(Clone, Debug)]
+struct Traced {
+    provenance: Provenance,
+    main: Vec<TracedSource>,
+    caustic_pass: Vec<TracedSource>,
+}
+
+/// Traces photon `index` into `global` and `caustic`.
+type TraceOne<'a> = dyn Fn(usize, &mut Vec<Photon>, &mut Vec<Photon>, &mut PathStats) + Sync + 'a;
+
+/// The photons of every source of `emission`: those whose key `kept` holds are taken from
+/// it, the others traced by `trace_one` in parallel batches of [`BATCH`] indices (each photon
+/// seeded by its index, so neither the batches nor the threads change a photon). `None` when
+/// `cancel` is raised.
+fn trace_sources(
+    emission: &Emission,
+    kept: &[TracedSource],
+    cancel: Option<&AtomicBool>,
+    trace_one: &TraceOne,
+) -> Option<Vec<TracedSource>> {
+    let keys: Vec<SourceKey> = emission.sources().collect();
+    let reused: Vec<Option<&TracedSource>> = keys.iter().map(|k| kept.iter().find(|t| t.key == *k)).collect();
+    // The batches of the sources to trace, as (source, indices).
+    let batches: Vec<(usize, std::ops::Range<usize>)> = keys
+        .iter()
+        .enumerate()
+        .filter(|(s, _)| reused[*s].is_none())
+        .flat_map(|(s, k)| k.photons.clone().step_by(BATCH).map(move |b| (s, b..(b + BATCH).min(k.photons.end))))
+        .collect();
+    let traced: Vec<(Vec<Photon>, Vec<Photon>, PathStats)> = batches
+        .par_iter()
+        .map(|(_, range)| {
+            let (mut global, mut caustic, mut stats) =
+                (Vec::with_capacity(BATCH * 3), Vec::new(), PathStats::default());
+            if !cancelled(cancel) {
+                for i in range.clone() {
+                    trace_one(i, &mut global, &mut caustic, &mut stats);
+                }
+            }
+            (global, caustic, stats)
+        })
+        .collect();
+    if cancelled(cancel) {
+        return None;
+    }
+    let mut traced = batches.iter().map(|b| b.0).zip(traced).peekable();
+    let sources = keys
+        .into_iter()
+        .zip(reused)
+        .enumerate()
+        .map(|(s, (key, reused))| match reused {
+            Some(t) => t.clone(),
+            None => {
+                let (mut global, mut caustic, mut stats) = (Vec::new(), Vec::new(), PathStats::default());
+                while let Some((_, (g, c, st))) = traced.next_if(|(source, _)| *source == s) {
+                    global.extend_from_slice(&g);
+                    caustic.extend_from_slice(&c);
+                    stats.add(&st);
+                }
+                TracedSource { key, global: global.into(), caustic: caustic.into(), stats }
+            }
+        })
+        .collect();
+    Some(sources)
+}
+
 /// The caustic pass: `params.caustic_candidates` photons from an emission plan of that many
 /// (so each carries its light's power over that count), of which those whose first hit is
 /// specular are traced on; their L S+ D hits are the caustic map. Unbiased: a photon whose
@@ -210,57 +305,51 @@ fn specular_boxes(scene: &Scene) -> Vec<geometry::Bounds> {
 /// nothing. A candidate whose ray enters no mirror's or glass's box ([`specular_boxes`]) is
 /// dropped without tracing that ray, and a path kept ends at its first diffuse hit: the same
 /// photons are stored, and a scene whose specular objects are small pays a slab test or two
-/// for most candidates instead of a traversal.
+/// for most candidates instead of a traversal. Sources `kept` holds are not traced again.
 fn caustic_photons(
     scene: &Scene,
     lights: &Lights,
     bvh: &Bvh,
     params: &PhotonParams,
+    kept: &[TracedSource],
     cancel: Option<&AtomicBool>,
-) -> Result<Vec<Photon>, EmitError> {
+) -> Result<Option<Vec<TracedSource>>, EmitError> {
     let emission = Emission::plan(scene, lights, params.caustic_candidates)?;
-    let n = emission.n_photons();
     let boxes = specular_boxes(scene);
     let may_meet_specular = |ray: &geometry::Ray| boxes.is_empty() || boxes.iter().any(|b| b.ray_entry(ray).is_some());
-    let batches: Vec<Vec<Photon>> = (0..n.div_ceil(BATCH))
-        .into_par_iter()
-        .map(|b| {
-            let (mut caustic, mut stats) = (Vec::new(), PathStats::default());
-            if cancelled(cancel) {
-                return caustic;
-            }
-            for i in b * BATCH..((b + 1) * BATCH).min(n) {
-                let mut rng = Rng::for_index(params.seed ^ CAUSTIC_STREAM, i as u64);
-                let photon = emission.emit(scene, bvh, i, &mut rng);
-                let first_specular = may_meet_specular(&photon.ray)
-                    && bvh
-                        .closest_hit(&photon.ray)
-                        .is_some_and(|hit| scene.material(hit.triangle).specular != geometry::Specular::None);
-                if first_specular {
-                    let (ray, flux, bounces) = (photon.ray, photon.flux, params.max_bounces);
-                    trace::trace_photon(scene, bvh, ray, flux, &mut rng, bounces, None, Some(&mut caustic), &mut stats);
-                }
-            }
-            caustic
-        })
-        .collect();
-    Ok(batches.concat())
+    let trace_one = |i: usize, _: &mut Vec<Photon>, caustic: &mut Vec<Photon>, stats: &mut PathStats| {
+        let mut rng = Rng::for_index(params.seed ^ CAUSTIC_STREAM, i as u64);
+        let photon = emission.emit(scene, bvh, i, &mut rng);
+        let first_specular = may_meet_specular(&photon.ray)
+            && bvh
+                .closest_hit(&photon.ray)
+                .is_some_and(|hit| scene.material(hit.triangle).specular != geometry::Specular::None);
+        if first_specular {
+            let (ray, flux, bounces) = (photon.ray, photon.flux, params.max_bounces);
+            trace::trace_photon(scene, bvh, ray, flux, &mut rng, bounces, None, Some(caustic), stats);
+        }
+    };
+    Ok(trace_sources(&emission, kept, cancel, &trace_one))
 }
 
 impl PhotonMap {
     /// Emits `params.emitted` photons from `lights` and the scene's emissive surfaces and
     /// traces them.
     pub fn build(scene: &Scene, lights: &Lights, bvh: &Bvh, params: &PhotonParams) -> Result<PhotonMap, EmitError> {
-        Ok(PhotonMap::build_cancellable(scene, lights, bvh, params, None)?.expect("not cancellable"))
+        Ok(PhotonMap::build_cancellable(scene, lights, bvh, params, None, None)?.expect("not cancellable"))
     }
 
     /// [`PhotonMap::build`], giving up (`Ok(None)`) when `cancel` is raised: each batch of
-    /// photons checks it before it is traced.
+    /// photons checks it before it is traced. With `previous` (a map of the same scene, not
+    /// moved or changed since), the photons of every light that is as it was there (the
+    /// scene's emissive triangles count as one) are taken from it instead of being traced
+    /// again: the same photons, so the same map, bit for bit.
     pub fn build_cancellable(
         scene: &Scene,
         lights: &Lights,
         bvh: &Bvh,
         params: &PhotonParams,
+        previous: Option<&PhotonMap>,
         cancel: Option<&AtomicBool>,
     ) -> Result<Option<PhotonMap>, EmitError> {
         let start = Instant::now();
@@ -272,49 +361,48 @@ impl PhotonMap {
         };
         let with_caustics = caustic_status == CausticStatus::Built;
         let caustic_pass = with_caustics && params.caustic_candidates > 0;
-        let n = emission.n_photons();
-        let batches: Vec<(Vec<Photon>, Vec<Photon>, PathStats)> = (0..n.div_ceil(BATCH))
-            .into_par_iter()
-            .map(|b| {
-                let mut global = Vec::with_capacity(BATCH * 3);
-                let mut caustic = Vec::new();
-                let mut stats = PathStats::default();
-                if cancelled(cancel) {
-                    return (global, caustic, stats);
-                }
-                for i in b * BATCH..((b + 1) * BATCH).min(n) {
-                    let mut rng = Rng::for_index(params.seed, i as u64);
-                    let photon = emission.emit(scene, bvh, i, &mut rng);
-                    let caustic_out = if with_caustics && !caustic_pass { Some(&mut caustic) } else { None };
-                    trace::trace_photon(
-                        scene,
-                        bvh,
-                        photon.ray,
-                        photon.flux,
-                        &mut rng,
-                        params.max_bounces,
-                        Some(&mut global),
-                        caustic_out,
-                        &mut stats,
-                    );
-                }
-                (global, caustic, stats)
-            })
-            .collect();
+        let provenance = Provenance {
+            scene: scene.generation(),
+            seed: params.seed,
+            max_bounces: params.max_bounces,
+            caustics: caustic_status,
+            caustic_pass,
+        };
+        let kept = previous.map(|p| &p.traced).filter(|t| t.provenance == provenance);
+        let trace_one = |i: usize, global: &mut Vec<Photon>, caustic: &mut Vec<Photon>, stats: &mut PathStats| {
+            let mut rng = Rng::for_index(params.seed, i as u64);
+            let photon = emission.emit(scene, bvh, i, &mut rng);
+            let caustic_out = if with_caustics && !caustic_pass { Some(caustic) } else { None };
+            let (ray, flux, bounces) = (photon.ray, photon.flux, params.max_bounces);
+            trace::trace_photon(scene, bvh, ray, flux, &mut rng, bounces, Some(global), caustic_out, stats);
+        };
+        let Some(main) = trace_sources(&emission, kept.map_or(&[], |k| &k.main), cancel, &trace_one) else {
+            return Ok(None);
+        };
+        let caustic_sources = match caustic_pass {
+            true => match caustic_photons(scene, lights, bvh, params, kept.map_or(&[], |k| &k.caustic_pass), cancel)? {
+                Some(sources) => sources,
+                None => return Ok(None),
+            },
+            false => Vec::new(),
+        };
         let mut stats = PathStats::default();
-        let mut global = Vec::with_capacity(batches.iter().map(|b| b.0.len()).sum());
+        let mut global = Vec::with_capacity(main.iter().map(|s| s.global.len()).sum());
         let mut caustic = Vec::new();
-        for (g, c, s) in &batches {
-            global.extend_from_slice(g);
-            caustic.extend_from_slice(c);
-            stats.add(s);
+        for s in &main {
+            global.extend_from_slice(&s.global);
+            caustic.extend_from_slice(&s.caustic);
+            stats.add(&s.stats);
         }
         if caustic_pass {
-            caustic = caustic_photons(scene, lights, bvh, params, cancel)?;
+            caustic = caustic_sources.iter().flat_map(|s| s.caustic.iter().copied()).collect();
         }
-        if cancelled(cancel) {
-            return Ok(None);
-        }
+        let reused = |sources: &[TracedSource], kept: Option<&[TracedSource]>| -> usize {
+            let kept = kept.unwrap_or_default();
+            sources.iter().filter(|s| kept.iter().any(|k| k.key == s.key)).map(|s| s.key.photons.len()).sum()
+        };
+        let photons_reused = reused(&main, kept.map(|k| k.main.as_slice()))
+            + reused(&caustic_sources, kept.map(|k| k.caustic_pass.as_slice()));
         let trace_ms = start.elapsed().as_secs_f64() * 1e3;
 
         let start = Instant::now();
@@ -323,7 +411,8 @@ impl PhotonMap {
         let caustic_grid = with_caustics.then(|| PhotonGrid::build(&caustic, 0.5 * estimate.max_radius));
         let build_ms = start.elapsed().as_secs_f64() * 1e3;
         let report = PhotonReport {
-            emitted: n,
+            emitted: emission.n_photons(),
+            photons_reused,
             stored_global: global_grid.len(),
             stored_caustic: caustic_grid.as_ref().map_or(0, |g| g.len()),
             caustic: caustic_status,
@@ -333,7 +422,8 @@ impl PhotonMap {
             trace_ms,
             build_ms,
         };
-        Ok(Some(PhotonMap { global: global_grid, caustic: caustic_grid, estimate, report }))
+        let traced = Traced { provenance, main, caustic_pass: caustic_sources };
+        Ok(Some(PhotonMap { global: global_grid, caustic: caustic_grid, estimate, report, traced }))
     }
 
     /// Irradiance E at surface point `p` with unit normal `n` (turned to the side being

@@ -332,12 +332,52 @@ fn a_cancelled_build_gives_up() {
     let bvh = Bvh::build(&scene);
     let params = PhotonParams { emitted: 20_000, ..Default::default() };
     let raised = std::sync::atomic::AtomicBool::new(true);
-    let map = PhotonMap::build_cancellable(&scene, scene.lights(), &bvh, &params, Some(&raised)).unwrap();
+    let map = PhotonMap::build_cancellable(&scene, scene.lights(), &bvh, &params, None, Some(&raised)).unwrap();
     assert!(map.is_none());
     let lowered = std::sync::atomic::AtomicBool::new(false);
-    let map = PhotonMap::build_cancellable(&scene, scene.lights(), &bvh, &params, Some(&lowered)).unwrap().unwrap();
+    let map =
+        PhotonMap::build_cancellable(&scene, scene.lights(), &bvh, &params, None, Some(&lowered)).unwrap().unwrap();
     let plain = PhotonMap::build(&scene, scene.lights(), &bvh, &params).unwrap();
     assert_eq!(map.report.stored_global, plain.report.stored_global);
     let p = Vec3::new(0.5, 0.0, 0.5);
     assert_eq!(map.irradiance(p, Vec3::Y), plain.irradiance(p, Vec3::Y));
+}
+
+fn same_photons(a: &photons::PhotonGrid, b: &photons::PhotonGrid) -> bool {
+    a.len() == b.len() && (0..a.len() as u32).all(|i| a.photon(i) == b.photon(i))
+}
+
+/// A rebuild for lights of which one moved takes the photons of the others (here the area
+/// light, in the main and the caustic pass) from the previous map, and equals a fresh build
+/// for the new lights photon for photon; a moved object, or other parameters, reuse nothing.
+#[test]
+fn a_rebuild_reuses_the_photons_of_the_lights_that_stayed() {
+    let mut scene = geometry::builtin_scene("cornell-specular").unwrap();
+    let bvh = Bvh::build(&scene);
+    let params = PhotonParams { emitted: 20_000, caustic_candidates: 40_000, ..Default::default() };
+    let bulb = |x: f32| Lights::new(vec![point_light(Vec3::new(x, 0.45, 0.3), 0.05)]).unwrap();
+    let before = PhotonMap::build(&scene, &bulb(0.2), &bvh, &params).unwrap();
+    let rebuilt =
+        PhotonMap::build_cancellable(&scene, &bulb(0.3), &bvh, &params, Some(&before), None).unwrap().unwrap();
+    let fresh = PhotonMap::build(&scene, &bulb(0.3), &bvh, &params).unwrap();
+    assert_eq!(before.report.photons_reused, 0);
+    assert!(same_photons(&rebuilt.global, &fresh.global));
+    assert!(same_photons(rebuilt.caustic.as_ref().unwrap(), fresh.caustic.as_ref().unwrap()));
+    assert_eq!(rebuilt.report.paths, fresh.report.paths);
+    // The area light's share of both passes (43% of the power here), not the bulb's photons:
+    // the same bulb again reuses every photon.
+    let (reused, all) = (rebuilt.report.photons_reused, params.emitted + params.caustic_candidates);
+    assert!(reused > all / 3 && reused < all / 2, "{reused} of {all}");
+    let again = PhotonMap::build_cancellable(&scene, &bulb(0.3), &bvh, &params, Some(&rebuilt), None).unwrap().unwrap();
+    assert_eq!(again.report.photons_reused, params.emitted + params.caustic_candidates);
+    assert!(same_photons(&again.global, &fresh.global));
+
+    let other_seed = PhotonParams { seed: 5, ..params.clone() };
+    let reseeded = PhotonMap::build_cancellable(&scene, &bulb(0.3), &bvh, &other_seed, Some(&fresh), None);
+    assert_eq!(reseeded.unwrap().unwrap().report.photons_reused, 0);
+    let pose = geometry::Pose { translation: Vec3::new(0.0, 0.0, 0.01), ..scene.objects()[1].pose };
+    scene.set_pose(1, pose).unwrap();
+    let bvh = Bvh::build(&scene);
+    let moved = PhotonMap::build_cancellable(&scene, &bulb(0.3), &bvh, &params, Some(&fresh), None).unwrap().unwrap();
+    assert_eq!(moved.report.photons_reused, 0);
 }

@@ -495,6 +495,9 @@ struct Lit {
     /// The map's photons as a multiple of `RenderSettings::photons` (refinement at rest
     /// raises it).
     photon_factor: u32,
+    /// The map of `RenderSettings::photons` when refinement replaced it, whose photons the
+    /// next light change reuses for the lights it leaves as they are.
+    base_map: Option<PhotonMap>,
 }
 
 /// What the camera sees at pixel `px` of the radiance `reflected` (W/(m²·sr)) at its first
@@ -841,12 +844,18 @@ impl Renderer {
             }
             previous => {
                 let t = Instant::now();
-                match PhotonMap::build(&self.scene, lights, &self.bvh, &self.settings.photons) {
+                // The lights that did not change keep their photons (when the scene did not
+                // change either: a move makes a scene of a new generation).
+                let kept = previous.as_ref().map(|c| c.lit.base_map.as_ref().unwrap_or(&c.lit.photon_map));
+                let params = &self.settings.photons;
+                match PhotonMap::build_cancellable(&self.scene, lights, &self.bvh, params, kept, None)
+                    .map(|m| m.expect("not cancellable"))
+                {
                     Ok(photon_map) => {
                         self.lighting.invalidate();
                         stats.photons_ms = t.elapsed().as_secs_f64() * 1e3;
                         stats.photon_map_rebuilt = true;
-                        let lit = Lit { lights: lights.clone(), photon_map, photon_factor: 1 };
+                        let lit = Lit { lights: lights.clone(), photon_map, photon_factor: 1, base_map: None };
                         let previous = previous.map(|c| Previous {
                             view: c.view,
                             subframes: c.subframes,
@@ -1231,9 +1240,12 @@ impl Renderer {
             caustic_candidates: base.caustic_candidates * factor as usize,
             ..base.clone()
         };
-        if let Ok(Some(map)) = PhotonMap::build_cancellable(&self.scene, &lit.lights, &self.bvh, &params, Some(cancel))
+        if let Ok(Some(map)) =
+            PhotonMap::build_cancellable(&self.scene, &lit.lights, &self.bvh, &params, None, Some(cancel))
         {
-            (lit.photon_map, lit.photon_factor) = (map, factor);
+            let base = std::mem::replace(&mut lit.photon_map, map);
+            lit.base_map = lit.base_map.take().or(Some(base));
+            lit.photon_factor = factor;
             self.lighting.invalidate();
             current.indirect_carriable = false;
             current.subframes.indirect_outdated = true;

@@ -194,14 +194,88 @@ pub struct GatherRays<'a> {
     pattern: GatherPattern,
     rotation: f32,
     seed: u32,
-    /// The smallest cos θ a [`GatherRays::rotational_weight`] divides by.
-    min_cos: f32,
     /// The pattern's local directions, when it is not rotated per point
     /// ([`GatherPattern::local_directions`]): the same numbers, computed once.
     local: Option<&'a [Vec3]>,
 }
 
+/// [`GatherRays::strata`] of a pattern of `n` rays.
+fn grid_of(n: u32) -> Option<(u32, u32)> {
+    let ideal = (std::f32::consts::PI * n as f32).sqrt();
+    let most = 1u32 << n.trailing_zeros().min(16);
+    let sectors = (0..=most.trailing_zeros())
+        .map(|b| 1u32 << b)
+        .min_by(|a, b| (*a as f32 / ideal).ln().abs().total_cmp(&(*b as f32 / ideal).ln().abs()))?;
+    (sectors >= 4).then_some((n / sectors, sectors))
+}
+
+/// What the gradients of one pattern need, the same for every point (computed once per
+/// pattern, [`GatherPattern::gradient_table`]), in the unrotated pattern's frame: the
+/// points' frames and rotations turn the sums, not each term.
+#[derive(Clone, Debug, Default)]
+pub struct GradientTable {
+    /// Per ray, what it adds to the rotational gradient per unit of its value (Ward &
+    /// Heckbert 1992, for any cosine-distributed pattern): turning the normal by a small
+    /// rotation vector δ changes cos θ_i by δ · (n × ω_i), so the estimate (1/N) Σ v_i of
+    /// E = ∫ L cos θ dω with pdf cos θ / π changes by δ · (1/N) Σ v_i (n × ω_i) / cos θ_i.
+    /// cos θ_i is taken no smaller than the first stratum's midpoint, √(½/N) (the paper's
+    /// ray 0 lies in the tangent plane). 1/rad.
+    rotational: Vec<glam::Vec2>,
+    /// The boundaries between neighbouring cells of the pattern's grid
+    /// ([`GatherRays::strata`]), for the translational gradient; empty when the pattern is
+    /// not a grid.
+    boundaries: Vec<Boundary>,
+}
+
+/// A boundary between the cells of rays `here` and `other`: moving the point trades
+/// projected solid angle between them at `weight` (direction × extent) over the nearer
+/// surface's distance.
+#[derive(Clone, Copy, Debug)]
+struct Boundary {
+    here: u32,
+    other: u32,
+    weight: glam::Vec2,
+}
+
 impl GatherPattern {
+    /// The table [`GatherRays::rotational_gradient`] and
+    /// [`GatherRays::translational_gradient`] read.
+    pub fn gradient_table(&self) -> GradientTable {
+        let min_cos = (0.5 / self.n.max(1) as f32).sqrt();
+        let rotational =
+            self.unrotated_directions().iter().map(|l| glam::Vec2::new(-l.y, l.x) / l.z.max(min_cos)).collect();
+        let mut boundaries = Vec::new();
+        if let Some((strata, sectors)) = grid_of(self.n) {
+            let ray = |j: u32, k: u32| ray_of_cell(j, k, sectors);
+            let d_phi = std::f32::consts::TAU / sectors as f32;
+            let turn = |t: f32| {
+                let (sin, cos) = (std::f32::consts::TAU * (t / sectors as f32)).sin_cos();
+                glam::Vec2::new(cos, sin)
+            };
+            for k in 0..sectors {
+                let (u, boundary) = (turn(k as f32 + 0.5), turn(k as f32));
+                let v = glam::Vec2::new(-boundary.y, boundary.x);
+                for j in 0..strata {
+                    // Stratum j spans cos²θ ∈ [j, j + 1] / strata: larger j lies nearer the normal.
+                    let (e_low, e_high) = (j as f32 / strata as f32, (j + 1) as f32 / strata as f32);
+                    // The boundary of constant φ between sector k and the one before it.
+                    let sin_span = (1.0 - e_low).sqrt() - (1.0 - e_high).max(0.0).sqrt();
+                    boundaries.push(Boundary { here: ray(j, k), other: ray(j, k + sectors - 1), weight: v * sin_span });
+                    if j + 1 < strata {
+                        // The circle cos²θ = e_high between stratum j (outer) and j + 1 (inner).
+                        let sin_b = (1.0 - e_high).max(0.0).sqrt();
+                        boundaries.push(Boundary {
+                            here: ray(j, k),
+                            other: ray(j + 1, k),
+                            weight: u * (d_phi * sin_b * e_high),
+                        });
+                    }
+                }
+            }
+        }
+        GradientTable { rotational, boundaries }
+    }
+
     /// The local (z = normal) directions of an unrotated pattern, for [`GatherRays::leaving`]:
     /// `None` for a rotated one (each point's differ).
     pub fn local_directions(&self) -> Option<Vec<Vec3>> {
@@ -250,7 +324,6 @@ impl<'a> GatherRays<'a> {
             pattern: *pattern,
             rotation,
             seed,
-            min_cos: (0.5 / pattern.n.max(1) as f32).sqrt(),
             local: None,
         }
     }
@@ -359,16 +432,28 @@ impl<'a> GatherRays<'a> {
         }
     }
 
-    /// What ray `i` adds to the rotational gradient per unit of its value (Ward & Heckbert
-    /// 1992, for any cosine-distributed pattern): turning the normal by a small rotation
-    /// vector δ changes cos θ_i by δ · (n × ω_i), so the estimate (1/N) Σ v_i of
-    /// E = ∫ L cos θ dω with pdf cos θ / π changes by δ · (1/N) Σ v_i (n × ω_i) / cos θ_i.
-    /// cos θ_i is taken no smaller than the first stratum's midpoint, √(½/N) (the paper's
-    /// ray 0 lies in the tangent plane). World space, 1/rad.
+    /// A tangent vector of the unrotated pattern's frame (z = the shading normal, before the
+    /// point's rotation about it) in world space: how [`GradientTable`]'s sums become
+    /// gradients. Linear, so a sum of weights turns as one.
     #[inline]
-    pub fn rotational_weight(&self, i: u32) -> Vec3 {
-        let l = self.local_direction(i);
-        self.in_world(self.frame.to_world(Vec3::new(-l.y, l.x, 0.0) / l.z.max(self.min_cos)))
+    fn tangent_in_world(&self, v: glam::Vec2) -> Vec3 {
+        let (sin_r, cos_r) = (std::f32::consts::TAU * self.rotation).sin_cos();
+        let turned = Vec3::new(v.x * cos_r - v.y * sin_r, v.x * sin_r + v.y * cos_r, 0.0);
+        self.in_world(self.frame.to_world(turned))
+    }
+
+    /// The rotational gradient per colour channel, W/m² per radian (world space), from each
+    /// ray's value `values[i]` (ρ·E of its hit, W/m²; zero for a miss): (1/N) Σ_i v_i w_i
+    /// with w_i = `table`'s rotational weight of ray i, turned into the world.
+    pub fn rotational_gradient(&self, table: &GradientTable, values: &[Vec3]) -> [Vec3; 3] {
+        let mut sum = [glam::Vec2::ZERO; 3];
+        for (w, v) in table.rotational.iter().zip(values) {
+            for (s, c) in sum.iter_mut().zip(v.to_array()) {
+                *s += *w * c;
+            }
+        }
+        let inv_n = 1.0 / values.len().max(1) as f32;
+        sum.map(|s| self.tangent_in_world(s * inv_n))
     }
 
     /// The pattern as Ward & Heckbert's stratified grid: the paper's directions (e0 = cos²θ
@@ -379,13 +464,7 @@ impl<'a> GatherRays<'a> {
     /// proportion, S ≈ √(πN) (N = 200: 25 × 8; N = 256: 8 × 32). `None` when fewer than 4
     /// sectors are possible. (strata, sectors).
     pub fn strata(&self) -> Option<(u32, u32)> {
-        let n = self.pattern.n;
-        let ideal = (std::f32::consts::PI * n as f32).sqrt();
-        let most = 1u32 << n.trailing_zeros().min(16);
-        let sectors = (0..=most.trailing_zeros())
-            .map(|b| 1u32 << b)
-            .min_by(|a, b| (*a as f32 / ideal).ln().abs().total_cmp(&(*b as f32 / ideal).ln().abs()))?;
-        (sectors >= 4).then_some((n / sectors, sectors))
+        grid_of(self.pattern.n)
     }
 
     /// The translational gradient of the irradiance per colour channel, W/m³ (world space,
@@ -401,45 +480,21 @@ impl<'a> GatherRays<'a> {
     /// ```
     ///
     /// over the boundaries of constant θ (u_k: the sector's mid azimuth) and of constant φ
-    /// (v_k: perpendicular to it). Zero for a pattern that is not a grid ([`Self::strata`]).
-    pub fn translational_gradient(&self, values: &[Vec3], inv_distances: &[f32]) -> [Vec3; 3] {
-        let Some((strata, sectors)) = self.strata() else { return [Vec3::ZERO; 3] };
-        // Per cell (stratum j, sector k), its ray's radiance and inverse distance.
-        let mut cells = vec![(Vec3::ZERO, 0.0f32); self.pattern.n as usize];
-        for (i, (v, inv_r)) in values.iter().zip(inv_distances).enumerate() {
-            let (j, k) = cell_of(i as u32, sectors);
-            cells[(j * sectors + k) as usize] = (*v * std::f32::consts::FRAC_1_PI, *inv_r);
+    /// (v_k: perpendicular to it), listed in `table` (this point's pattern's). Zero for a
+    /// pattern that is not a grid ([`Self::strata`]).
+    pub fn translational_gradient(&self, table: &GradientTable, values: &[Vec3], inv_distances: &[f32]) -> [Vec3; 3] {
+        if table.boundaries.is_empty() || values.len() != table.rotational.len() {
+            return [Vec3::ZERO; 3];
         }
-        let cell = |j: u32, k: u32| cells[(j * sectors + k % sectors) as usize];
-        let d_phi = std::f32::consts::TAU / sectors as f32;
         let mut gradient = [glam::Vec2::ZERO; 3];
-        let mut add = |direction: glam::Vec2, coefficient: f32, dl: Vec3| {
+        for b in &table.boundaries {
+            let (here, other) = (b.here as usize, b.other as usize);
+            let dl = (values[here] - values[other]) * (inv_distances[here].max(inv_distances[other]));
             for (g, d) in gradient.iter_mut().zip(dl.to_array()) {
-                *g += direction * (coefficient * d);
-            }
-        };
-        for k in 0..sectors {
-            let turn = |t: f32| {
-                let (sin, cos) = (std::f32::consts::TAU * (t / sectors as f32 + self.rotation)).sin_cos();
-                glam::Vec2::new(cos, sin)
-            };
-            let (u, boundary) = (turn(k as f32 + 0.5), turn(k as f32));
-            let v = glam::Vec2::new(-boundary.y, boundary.x);
-            for j in 0..strata {
-                // Stratum j spans cos²θ ∈ [j, j + 1] / strata: larger j lies nearer the normal.
-                let (e_low, e_high) = (j as f32 / strata as f32, (j + 1) as f32 / strata as f32);
-                let (here, before) = (cell(j, k), cell(j, k + sectors - 1));
-                let sin_span = (1.0 - e_low).sqrt() - (1.0 - e_high).max(0.0).sqrt();
-                add(v, sin_span * here.1.max(before.1), here.0 - before.0);
-                if j + 1 < strata {
-                    // The circle cos²θ = e_high between stratum j (outer) and j + 1 (inner).
-                    let inner = cell(j + 1, k);
-                    let sin_b = (1.0 - e_high).max(0.0).sqrt();
-                    add(u, d_phi * sin_b * e_high * here.1.max(inner.1), here.0 - inner.0);
-                }
+                *g += b.weight * d;
             }
         }
-        gradient.map(|g| self.in_world(self.frame.to_world(g.extend(0.0))))
+        gradient.map(|g| self.tangent_in_world(g * std::f32::consts::FRAC_1_PI))
     }
 
     /// Gather ray `i`, leaving the surface (in the site's space: its object's rest space).
@@ -495,12 +550,12 @@ impl<'a> GatherRays<'a> {
     }
 }
 
-/// The cell (stratum of cos²θ, sector of φ) of ray `i` of a pattern with `sectors` sectors
-/// ([`GatherRays::strata`]): its index's leading part, and its last log₂(sectors) bits
-/// reversed.
-fn cell_of(i: u32, sectors: u32) -> (u32, u32) {
+/// The ray in cell (stratum `j` of cos²θ, sector `k` of φ, taken modulo `sectors`) of a
+/// pattern with `sectors` sectors ([`GatherRays::strata`]): j·sectors, plus k's
+/// log₂(sectors) bits reversed.
+fn ray_of_cell(j: u32, k: u32, sectors: u32) -> u32 {
     let bits = sectors.trailing_zeros();
-    (i >> bits, if bits == 0 { 0 } else { (i & (sectors - 1)).reverse_bits() >> (32 - bits) })
+    j * sectors + if bits == 0 { 0 } else { (k % sectors).reverse_bits() >> (32 - bits) }
 }
 
 /// Where a gather ray ends.
@@ -582,7 +637,7 @@ mod tests {
                     let j = ((d.z * d.z * strata as f32 + 1e-4) as u32).min(strata - 1);
                     let turns = (d.y.atan2(d.x) / std::f32::consts::TAU - rays.rotation).rem_euclid(1.0);
                     let k = ((turns * sectors as f32 + 1e-4) as u32) % sectors;
-                    assert_eq!(cell_of(i, sectors), (j, k), "N = {n}, ray {i}");
+                    assert_eq!(ray_of_cell(j, k, sectors), i, "N = {n}, ray {i}");
                     seen[(j * sectors + k) as usize] += 1;
                 }
                 assert!(seen.iter().all(|&c| c == 1), "N = {n}: cells {seen:?}");

@@ -6,7 +6,7 @@
 //! flag is 0 are recomputed — from their stored hit records, without tracing a ray.
 
 use crate::Cache;
-use crate::gather::GatherRays;
+use crate::gather::{GatherRays, GradientTable};
 use crate::point::{ChainRecord, HitRecord};
 use geometry::Scene;
 use glam::{Vec3, Vec4};
@@ -126,8 +126,8 @@ pub fn chained_mean(
 pub struct PointLighting {
     /// E, W/m² ([`chained_mean`]).
     pub irradiance: Vec3,
-    /// ∇_r E per colour channel, W/m² per radian: (1/N) Σ_i T_i v_i w_i with w_i =
-    /// [`GatherRays::rotational_weight`] of ray i.
+    /// ∇_r E per colour channel, W/m² per radian: (1/N) Σ_i T_i v_i w_i with w_i ray i's
+    /// rotational weight ([`GatherRays::rotational_gradient`]).
     pub rotation: [Vec3; 3],
     /// ∇_t E per colour channel, W/m³ ([`GatherRays::translational_gradient`]; zero unless
     /// asked for).
@@ -182,33 +182,26 @@ pub fn first_surface_inv_distances(
 }
 
 /// [`chained_mean`] with the estimate's gradients ([`PointLighting`]): `rays` are the point's
-/// gather rays; `inv_distances` ([`first_surface_inv_distances`]) are needed for the
-/// translational gradient, which is zero without them (empty).
+/// gather rays and `table` their pattern's ([`crate::GatherPattern::gradient_table`]);
+/// `inv_distances` ([`first_surface_inv_distances`]) are needed for the translational
+/// gradient, which is zero without them (empty).
 pub fn chained_mean_and_gradients(
     hits: &[HitRecord],
     chains: &[ChainRecord],
     first_hit: u32,
     rays: &GatherRays,
+    table: &GradientTable,
     inv_distances: &[f32],
     value: impl Fn(&HitRecord, Option<&ChainRecord>) -> Vec3,
 ) -> PointLighting {
-    let (mut sum, mut rotation) = (Vec3::ZERO, [Vec3::ZERO; 3]);
     let n = hits.len();
+    let mut values = vec![Vec3::ZERO; n];
+    for_each_chained(hits, chains, first_hit, value, |i, v| values[i] = v);
+    let irradiance = values.iter().sum::<Vec3>() / n.max(1) as f32;
     let translational = inv_distances.len() == n && n > 0;
-    let mut values = if translational { vec![Vec3::ZERO; n] } else { Vec::new() };
-    for_each_chained(hits, chains, first_hit, value, |i, v| {
-        sum += v;
-        let w = rays.rotational_weight(i as u32);
-        for (r, c) in rotation.iter_mut().zip(v.to_array()) {
-            *r += w * c;
-        }
-        if translational {
-            values[i] = v;
-        }
-    });
-    let inv_n = 1.0 / n.max(1) as f32;
-    let translation = if translational { rays.translational_gradient(&values, inv_distances) } else { [Vec3::ZERO; 3] };
-    PointLighting { irradiance: sum * inv_n, rotation: rotation.map(|r| r * inv_n), translation }
+    let translation =
+        if translational { rays.translational_gradient(table, &values, inv_distances) } else { [Vec3::ZERO; 3] };
+    PointLighting { irradiance, rotation: rays.rotational_gradient(table, &values), translation }
 }
 
 /// Calls `f(i, T_i · v_i)` for each hit record i that is not a miss (see [`chained_mean`]).
@@ -363,6 +356,7 @@ impl Lighting {
         };
         let (rotational, translational) = (self.rotational_gradients, self.translational_gradients);
         let (pattern, table) = (cache.pattern(), cache.pattern().local_directions());
+        let gradients = pattern.gradient_table();
         let known = &self.inv_distances;
         let values: Vec<(PointLighting, Option<Box<[f32]>>)> = stale
             .par_iter()
@@ -383,7 +377,9 @@ impl Lighting {
                     false => &[],
                 };
                 let mut lit =
-                    chained_mean_and_gradients(hits, chains, first, &rays, inv_distances, |h, c| value(k, h, c));
+                    chained_mean_and_gradients(hits, chains, first, &rays, &gradients, inv_distances, |h, c| {
+                        value(k, h, c)
+                    });
                 if !rotational {
                     lit.rotation = [Vec3::ZERO; 3];
                 }

@@ -486,7 +486,8 @@ fn lit_site(
     let table = pattern.local_directions();
     let rays = cache::gather::GatherRays::leaving(&f.scene, site, pattern, seed, table.as_deref());
     let inv_distances = first_surface_inv_distances(&f.scene, &g.hits, &g.chains, 0, site.position);
-    let lit = chained_mean_and_gradients(&g.hits, &g.chains, 0, &rays, &inv_distances, value);
+    let gradients = pattern.gradient_table();
+    let lit = chained_mean_and_gradients(&g.hits, &g.chains, 0, &rays, &gradients, &inv_distances, value);
     assert_eq!(lit.irradiance, chained_mean(&g.hits, &g.chains, 0, value));
     lit
 }

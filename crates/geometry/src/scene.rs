@@ -1288,6 +1288,27 @@ mod tests {
         }
     }
 
+    /// A clone keeps the generation, every change makes a new one; the surface area kept
+    /// per object follows a scaling pose and equals the sum over the triangles.
+    #[test]
+    fn generation_changes_with_the_scene_and_area_follows_the_pose() {
+        let (mut scene, _) = Scene::from_parts(quad_parts(), NonFinitePolicy::Reject).unwrap();
+        let (other, _) = Scene::from_parts(quad_parts(), NonFinitePolicy::Reject).unwrap();
+        assert_ne!(scene.generation(), other.generation());
+        let copy = scene.clone();
+        assert_eq!(copy.generation(), scene.generation());
+        let sum = |s: &Scene| (0..s.n_triangles() as u32).map(|t| s.triangle_area(t) as f64).sum::<f64>() as f32;
+        assert_eq!(scene.surface_area(), sum(&scene));
+        scene.set_pose(0, crate::Pose::new(Vec3::X, glam::Quat::IDENTITY, 2.0).unwrap()).unwrap();
+        assert_ne!(scene.generation(), copy.generation());
+        assert!((scene.surface_area() - 4.0 * copy.surface_area()).abs() < 1e-5);
+        assert_eq!(scene.surface_area(), sum(&scene));
+        let before = scene.generation();
+        scene.set_emission(0, Vec3::ONE).unwrap();
+        assert_ne!(scene.generation(), before);
+        assert_ne!(scene.scaled(2.0).generation(), scene.generation());
+    }
+
     #[test]
     fn project_inverts_direction() {
         let camera = Camera::look_at("c", Vec3::new(1.0, 2.0, 3.0), Vec3::new(-0.5, 1.0, -2.0), Vec3::Y, 0.7).unwrap();

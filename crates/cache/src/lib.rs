@@ -299,6 +299,19 @@ fn pack(points: &[CachePoint], index: &CandidateIndex) -> (Vec<Block4>, Vec<u32>
     (blocks, offsets)
 }
 
+/// The packed candidates' 1/R_k (`blocks` and the `extra` lists) set from `points` again,
+/// after R_k changed but the index's slots still hold each point where it may be usable.
+fn refresh_packed_radii(points: &[CachePoint], blocks: &mut [Block4], extra: &mut [Vec<PackedCandidate>]) {
+    blocks.par_iter_mut().for_each(|b| {
+        for (inv_r0, &id) in b.inv_r0.iter_mut().zip(&b.id) {
+            if id != EMPTY_LANE {
+                *inv_r0 = 1.0 / points[id as usize].r0;
+            }
+        }
+    });
+    extra.par_iter_mut().flatten().for_each(|c| c.inv_r0 = 1.0 / points[c.id as usize].r0);
+}
+
 /// Ward's test (`ward::usable_weight_inv`) on the four candidates of a block at once, in
 /// SIMD lanes (glam's `Vec4`). Returns the weights, 0 for lanes not usable.
 #[inline(always)]

@@ -363,11 +363,24 @@ impl Cache {
                 break;
             }
             fill.points_added += added;
-            self.clamp_to_neighbours(self.points.len());
-            fill.index_ms += self.rebuild_index(scene);
+            // The new points clamp their neighbours (the terms they add: the same radii as
+            // clamping all points again), and the next round's coverage test needs the radii
+            // that leaves. They only shrink, so the index's slots, made for the larger
+            // spheres, still hold every point usable there: the packed radii are brought up
+            // to date instead of rebuilding the index each round.
+            let before: Vec<f32> = self.points.iter().map(|p| p.r0).collect();
+            self.clamp_added_to_neighbours();
+            if self.points.iter().zip(&before).all(|(p, &r)| p.r0 <= r) {
+                crate::refresh_packed_radii(&self.points, &mut self.blocks, &mut self.extra);
+            } else {
+                fill.index_ms += self.rebuild_index(scene);
+            }
             if !self.params.neighbour_clamping {
                 break;
             }
+        }
+        if fill.points_added > 0 {
+            fill.index_ms += self.rebuild_index(scene);
         }
         fill.densify_ms = t.elapsed().as_secs_f64() * 1e3 - fill.index_ms;
         if fill.points_added > 0 {
@@ -421,6 +434,18 @@ impl Cache {
             p.r0 = p.r_gathered;
         }
         self.clamped_points = upto;
+    }
+
+    /// [`Cache::clamp_to_neighbours`] of all points, from a cache whose first
+    /// `clamped_points` are clamped among themselves: only the terms the others add are
+    /// computed ([`crate::neighbours::clamp_added`]).
+    fn clamp_added_to_neighbours(&mut self) {
+        if self.params.neighbour_clamping {
+            crate::neighbours::clamp_added(&mut self.points, self.clamped_points);
+        } else {
+            crate::neighbours::clamp_points(&mut self.points, false);
+        }
+        self.clamped_points = self.points.len();
     }
 
     /// The irradiance samples found again from the current ones, the records `changed` (flat

@@ -59,6 +59,41 @@ pub fn clamp_points(points: &mut [CachePoint], on: bool) {
     }
 }
 
+/// [`clamp_points`] (on) of `points` whose first `clamped` are clamped among themselves
+/// already (their R_k a clamp over just them) and the rest not: the same radii, bit for bit,
+/// as the minimum over the same terms — the old points take the terms the others add, the
+/// others every term. O(points × added), for a few points added to many.
+pub fn clamp_added(points: &mut [CachePoint], clamped: usize) {
+    let valid = |p: &CachePoint| p.position().is_finite() && p.r_gathered.is_finite() && p.r_gathered > 0.0;
+    let term = |p: &CachePoint| valid(p).then(|| (p.position(), p.r_gathered));
+    let (old, added) = points.split_at_mut(clamped.min(points.len()));
+    let new_terms: Vec<(Vec3, f32)> = added.iter().filter_map(term).collect();
+    let all_terms: Vec<(Vec3, f32)> = old.iter().chain(added.iter()).filter_map(term).collect();
+    // min(best, g + ‖p − q‖) over `terms`, skipping (by the squared distance) the terms that
+    // cannot lower it, with the slack the grid's pruning has.
+    let lowest = |p: Vec3, mut best: f32, terms: &[(Vec3, f32)]| {
+        for &(q, g) in terms {
+            let room = best - g;
+            if room <= 0.0 {
+                continue;
+            }
+            let d2 = (p - q).length_squared();
+            if d2 * (PRUNE_SLACK * PRUNE_SLACK) >= room * room {
+                continue;
+            }
+            best = best.min(g + (p - q).length());
+        }
+        best
+    };
+    if !new_terms.is_empty() {
+        old.par_iter_mut().filter(|p| valid(p)).for_each(|p| p.r0 = lowest(p.position(), p.r0, &new_terms));
+    }
+    added.par_iter_mut().for_each(|p| {
+        p.r0 =
+            if valid(p) && all_terms.len() >= 2 { lowest(p.position(), p.r_gathered, &all_terms) } else { p.r_gathered }
+    });
+}
+
 /// The points in a uniform grid, each cell's points in order of their gathered radius.
 struct Grid {
     origin: Vec3,
@@ -199,6 +234,43 @@ mod tests {
             let gathered: Vec<f32> = points.iter().map(|&(_, r)| r).collect();
             let fast = clamped_radii(&positions, &gathered);
             prop_assert_eq!(fast, brute_force(&positions, &gathered));
+        }
+
+        /// Points added to points clamped among themselves, then clamped by the terms they
+        /// add: the radii of clamping all of them, bit for bit (a point with a non-finite
+        /// position among them, which clamps no one and keeps its radius).
+        #[test]
+        fn clamping_the_added_points_equals_clamping_all(
+            points in prop::collection::vec(
+                ((-1.0f32..1.0, -1.0f32..1.0, -0.05f32..0.05), 0.001f32..0.5),
+                1..200,
+            ),
+            split in 0.0f64..1.0,
+            broken in prop::option::of(0usize..200),
+        ) {
+            let mut all: Vec<CachePoint> = points
+                .iter()
+                .enumerate()
+                .map(|(i, &((x, y, z), r))| CachePoint {
+                    position: [x, y, z],
+                    normal: [0.0, 1.0, 0.0],
+                    r0: r,
+                    r_gathered: r,
+                    gather_seed: i as u32,
+                    triangle: 0,
+                })
+                .collect();
+            if let Some(b) = broken.filter(|&b| b < all.len()) {
+                all[b].position[0] = f32::NAN;
+            }
+            let clamped = (split * all.len() as f64) as usize;
+            let mut expected = all.clone();
+            clamp_points(&mut expected, true);
+            let mut incremental = all.clone();
+            clamp_points(&mut incremental[..clamped], true);
+            clamp_added(&mut incremental, clamped);
+            let radii = |p: &[CachePoint]| p.iter().map(|p| p.r0.to_bits()).collect::<Vec<_>>();
+            prop_assert_eq!(radii(&incremental), radii(&expected));
         }
     }
 }

@@ -157,7 +157,7 @@ impl Emission {
         self.n_photons
     }
 
-    /// Each source's key and photon indices, in index order. In one scene (one
+    /// Each source's key (its light and photon indices), in index order. In one scene (one
     /// [`Scene::generation`]), photon i of two plans is the same photon wherever the source
     /// holding it has the same key: its ray comes from that light and the index alone.
     pub(crate) fn sources(&self) -> impl Iterator<Item = SourceKey> + '_ {

@@ -432,14 +432,16 @@ impl<'a> GatherRays<'a> {
         }
     }
 
-    /// A tangent vector of the unrotated pattern's frame (z = the shading normal, before the
+    /// Tangent vectors of the unrotated pattern's frame (z = the shading normal, before the
     /// point's rotation about it) in world space: how [`GradientTable`]'s sums become
     /// gradients. Linear, so a sum of weights turns as one.
     #[inline]
-    fn tangent_in_world(&self, v: glam::Vec2) -> Vec3 {
+    fn tangents_in_world(&self, v: [glam::Vec2; 3]) -> [Vec3; 3] {
         let (sin_r, cos_r) = (std::f32::consts::TAU * self.rotation).sin_cos();
-        let turned = Vec3::new(v.x * cos_r - v.y * sin_r, v.x * sin_r + v.y * cos_r, 0.0);
-        self.in_world(self.frame.to_world(turned))
+        v.map(|v| {
+            let turned = Vec3::new(v.x * cos_r - v.y * sin_r, v.x * sin_r + v.y * cos_r, 0.0);
+            self.in_world(self.frame.to_world(turned))
+        })
     }
 
     /// The rotational gradient per colour channel, W/m² per radian (world space), from each
@@ -453,7 +455,7 @@ impl<'a> GatherRays<'a> {
             }
         }
         let inv_n = 1.0 / values.len().max(1) as f32;
-        sum.map(|s| self.tangent_in_world(s * inv_n))
+        self.tangents_in_world(sum.map(|s| s * inv_n))
     }
 
     /// The pattern as Ward & Heckbert's stratified grid: the paper's directions (e0 = cos²θ
@@ -494,7 +496,7 @@ impl<'a> GatherRays<'a> {
                 *g += b.weight * d;
             }
         }
-        gradient.map(|g| self.tangent_in_world(g * std::f32::consts::FRAC_1_PI))
+        self.tangents_in_world(gradient.map(|g| g * std::f32::consts::FRAC_1_PI))
     }
 
     /// Gather ray `i`, leaving the surface (in the site's space: its object's rest space).

@@ -198,6 +198,11 @@ mod tests {
     use super::*;
     use proptest::prelude::*;
 
+    /// Up to `most` points scattered over a thin slab, each with a gathered radius.
+    fn scattered(most: usize) -> impl Strategy<Value = Vec<((f32, f32, f32), f32)>> {
+        prop::collection::vec(((-1.0f32..1.0, -1.0f32..1.0, -0.05f32..0.05), 0.001f32..0.5), 1..most)
+    }
+
     fn brute_force(positions: &[Vec3], gathered: &[f32]) -> Vec<f32> {
         (0..positions.len())
             .map(|k| {
@@ -223,10 +228,7 @@ mod tests {
         #![proptest_config(ProptestConfig::with_cases(48))]
         #[test]
         fn clamped_radii_equal_brute_force(
-            points in prop::collection::vec(
-                ((-1.0f32..1.0, -1.0f32..1.0, -0.05f32..0.05), 0.001f32..0.5),
-                1..300,
-            ),
+            points in scattered(300),
             squash in 0.01f32..1.0,
         ) {
             let positions: Vec<Vec3> =
@@ -241,10 +243,7 @@ mod tests {
         /// position among them, which clamps no one and keeps its radius).
         #[test]
         fn clamping_the_added_points_equals_clamping_all(
-            points in prop::collection::vec(
-                ((-1.0f32..1.0, -1.0f32..1.0, -0.05f32..0.05), 0.001f32..0.5),
-                1..200,
-            ),
+            points in scattered(200),
             split in 0.0f64..1.0,
             broken in prop::option::of(0usize..200),
         ) {

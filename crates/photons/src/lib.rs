@@ -218,6 +218,8 @@ struct TracedSource {
     global: Arc<[Photon]>,
     caustic: Arc<[Photon]>,
     stats: PathStats,
+    /// Taken from the previous map by the build that made this one.
+    reused: bool,
 }
 
 /// What a map's photons were traced from, beside the lights: the scene's generation and the
@@ -283,7 +285,7 @@ fn trace_sources(
         .zip(reused)
         .enumerate()
         .map(|(s, (key, reused))| match reused {
-            Some(t) => t.clone(),
+            Some(t) => TracedSource { reused: true, ..t.clone() },
             None => {
                 let (mut global, mut caustic, mut stats) = (Vec::new(), Vec::new(), PathStats::default());
                 while let Some((_, (g, c, st))) = traced.next_if(|(source, _)| *source == s) {
@@ -291,7 +293,7 @@ fn trace_sources(
                     caustic.extend_from_slice(&c);
                     stats.add(&st);
                 }
-                TracedSource { key, global: global.into(), caustic: caustic.into(), stats }
+                TracedSource { key, global: global.into(), caustic: caustic.into(), stats, reused: false }
             }
         })
         .collect();
@@ -397,12 +399,8 @@ impl PhotonMap {
         if caustic_pass {
             caustic = caustic_sources.iter().flat_map(|s| s.caustic.iter().copied()).collect();
         }
-        let reused = |sources: &[TracedSource], kept: Option<&[TracedSource]>| -> usize {
-            let kept = kept.unwrap_or_default();
-            sources.iter().filter(|s| kept.iter().any(|k| k.key == s.key)).map(|s| s.key.photons.len()).sum()
-        };
-        let photons_reused = reused(&main, kept.map(|k| k.main.as_slice()))
-            + reused(&caustic_sources, kept.map(|k| k.caustic_pass.as_slice()));
+        let photons_reused =
+            main.iter().chain(&caustic_sources).filter(|s| s.reused).map(|s| s.key.photons.len()).sum();
         let trace_ms = start.elapsed().as_secs_f64() * 1e3;
 
         let start = Instant::now();

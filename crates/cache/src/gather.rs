@@ -526,7 +526,7 @@ impl<'a> GatherRays<'a> {
         let (first, world, own) = if self.object == usize::MAX {
             (bvh.closest_hit(&ray), ray, None)
         } else {
-            let leaving = bvh.closest_hit_leaving(scene, self.object, &ray, own);
+            let leaving = bvh.closest_hit_leaving(scene, self.object, self.from_rest.as_ref(), &ray, own);
             (leaving.hit, leaving.ray, leaving.own)
         };
         let first_distance = first.map_or(f32::INFINITY, |h| self.world_distance(h.t));

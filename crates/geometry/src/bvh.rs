@@ -148,8 +148,11 @@ pub struct Bvh {
     group_of: Vec<u32>,
     /// Per primitive of group 0: whether its object has left the group (empty while none has).
     left_first_group: Vec<bool>,
-    /// Over the groups' current world boxes; empty with one group.
+    /// Over the groups' current world boxes; empty with at most [`FEW_GROUPS`] groups, whose
+    /// `group_boxes` are tested in turn instead.
     top: CwBvh,
+    /// Each group's world box, padded as a triangle's is ([`padded_aabb`]).
+    group_boxes: Vec<Aabb>,
     /// Vertices of each BVH primitive in its group's space (world for the first group, the
     /// object's rest space for the others), group by group, each in BVH leaf order (so a
     /// leaf's triangles are adjacent in memory).
@@ -178,6 +181,11 @@ struct Group {
 /// triangles stay (a build of ~0.6 µs per triangle here); above, the object's triangles are
 /// skipped in it instead.
 pub const REBUILD_FIRST_GROUP_UP_TO: usize = 250_000;
+
+/// Up to this many groups the top level is a list of their boxes, not a tree: testing two to
+/// four boxes is cheaper than a traversal (a moved object's rays past itself into a small
+/// room: 176 → 140 ns a ray, measured on scene b's dragon).
+const FEW_GROUPS: usize = 4;
 
 /// How far behind its origin a ray's BVH traversal starts, m: twice obvhs' node-test cut-off
 /// of t = 1e-4 (pitfall 5 in the module doc).
@@ -209,6 +217,7 @@ impl Bvh {
             group_of: vec![0; scene.objects().len()],
             left_first_group: Vec::new(),
             top: CwBvh::default(),
+            group_boxes: Vec::new(),
             triangles: Vec::new(),
             ids: Vec::new(),
             offset_floor: extent * OFFSET_RELATIVE,
@@ -275,20 +284,37 @@ impl Bvh {
     }
 
     fn build_top(&mut self) {
-        self.top = if self.groups.len() > 1 {
-            let boxes: Vec<PaddedBox> = self
-                .groups
-                .iter()
-                .map(|g| {
-                    let b = if g.bounds.is_empty() { Bounds { min: Vec3::ZERO, max: Vec3::ZERO } } else { g.bounds };
-                    let vertices = [Vec3A::from(b.min), Vec3A::from(b.max), Vec3A::from(b.max)];
-                    PaddedBox(padded_aabb(&vertices, self.offset_floor))
-                })
-                .collect();
+        let boxes: Vec<PaddedBox> = self
+            .groups
+            .iter()
+            .map(|g| {
+                let b = if g.bounds.is_empty() { Bounds { min: Vec3::ZERO, max: Vec3::ZERO } } else { g.bounds };
+                let vertices = [Vec3A::from(b.min), Vec3A::from(b.max), Vec3A::from(b.max)];
+                PaddedBox(padded_aabb(&vertices, self.offset_floor))
+            })
+            .collect();
+        self.top = if self.groups.len() > FEW_GROUPS {
             obvhs::cwbvh::builder::build_cwbvh(&boxes, build_params(), &mut Duration::default())
         } else {
             CwBvh::default()
         };
+        self.group_boxes = boxes.into_iter().map(|b| b.0).collect();
+    }
+
+    /// With at most [`FEW_GROUPS`] groups (and more than one): the groups but `skip` whose
+    /// padded box `ray` (as obvhs traverses it) enters before its `tmax`, with the entry
+    /// distances (in `ray`'s t), in group order; how many.
+    fn few_groups_entered(&self, ray: &obvhs::ray::Ray, skip: usize) -> ([(f32, usize); FEW_GROUPS], usize) {
+        let mut entered = [(0.0, 0); FEW_GROUPS];
+        let mut n = 0;
+        for (g, b) in self.group_boxes.iter().enumerate() {
+            let entry = b.intersect_ray(ray);
+            if g != skip && entry <= ray.tmax {
+                entered[n] = (entry, g);
+                n += 1;
+            }
+        }
+        (entered, n)
     }
 
     /// Follows a pose change of `object` in `scene` (already made there). The first time an
@@ -413,6 +439,16 @@ impl Bvh {
         }
         let mut occluded = false;
         let mut inner = 0u32;
+        if self.top.nodes.is_empty() {
+            let (entered, n) = self.few_groups_entered(&Bvh::obvhs_ray(ray, ray.t_max), usize::MAX);
+            let occluded = entered[..n].iter().any(|&(_, group)| {
+                if COUNT {
+                    visits += 1;
+                }
+                self.group_occluded::<COUNT>(group, ray, &test, &mut inner)
+            });
+            return (occluded, visits + inner);
+        }
         visits += traverse::<COUNT>(&self.top, Bvh::obvhs_ray(ray, ray.t_max), |group, _| {
             occluded = self.group_occluded::<COUNT>(self.top.primitive_indices[group] as usize, ray, &test, &mut inner);
             if occluded { Visit::Stop } else { Visit::Continue }
@@ -469,6 +505,23 @@ impl Bvh {
         }
         let mut inner = 0u32;
         let t_top = best.map_or(ray.t_max, |b| b.0);
+        if self.top.nodes.is_empty() {
+            // A few groups: nearest box first, the farther ones skipped once a hit lies
+            // before them (a hit at t is inside its group's padded box, which the backed-off
+            // ray enters before t + TRAVERSAL_BACKOFF).
+            let (mut entered, n) = self.few_groups_entered(&Bvh::obvhs_ray(ray, t_top), skip);
+            entered[..n].sort_unstable_by(|a, b| a.0.total_cmp(&b.0));
+            for &(entry, group) in &entered[..n] {
+                if COUNT {
+                    visits += 1;
+                }
+                if best.is_some_and(|b| entry > b.0 + 2.0 * TRAVERSAL_BACKOFF) {
+                    break;
+                }
+                self.group_closest::<COUNT>(group, ray, &test, best, &mut inner);
+            }
+            return visits + inner;
+        }
         visits += traverse::<COUNT>(&self.top, Bvh::obvhs_ray(ray, t_top), |group, t_max| {
             let group = self.top.primitive_indices[group] as usize;
             if group != skip
@@ -545,31 +598,34 @@ impl Bvh {
     /// the object; `Some(Some(t))`: its closest own hit is on triangle `t`), so that only
     /// the rest of the scene is traversed. The result says what the own part was, when the
     /// object has a group of its own (`None` in the first group, where it is not separated).
+    /// `from_rest` is the object's [`crate::Object::from_rest`], which a caller tracing many
+    /// rays leaving the object computes once.
     pub fn closest_hit_leaving(
         &self,
         scene: &Scene,
         object: usize,
+        from_rest: Option<&Pose>,
         ray: &Ray,
         own: Option<Option<TriangleId>>,
     ) -> Leaving {
-        let o = &scene.objects()[object];
-        let world = o.from_rest().map_or(*ray, |p| ray.transformed(&p));
+        let world = from_rest.map_or(*ray, |p| ray.transformed(p));
         let g = self.group_of[object] as usize;
         if g == 0 {
             return Leaving { hit: self.closest_hit(&world), ray: world, own: None };
         }
-        let test = WatertightRay::new(ray);
-        let known = |t: TriangleId| {
-            let vertices = scene.rest_vertices(t).map(Vec3A::from);
-            test.intersect(&vertices, ray.t_max).map(|(d, b1, b2)| (d, t, b1, b2))
-        };
         let own_hit: Best = match own {
             Some(None) => None,
-            Some(Some(t)) if let Some(hit) = known(t) => Some(hit),
-            _ => {
-                let mut best = None;
-                self.group_closest_in::<false>(g, ray, &test, &mut best, &mut 0);
-                best
+            own => {
+                let test = WatertightRay::new(ray);
+                let known = own.flatten().and_then(|t| {
+                    let vertices = scene.rest_vertices(t).map(Vec3A::from);
+                    test.intersect(&vertices, ray.t_max).map(|(d, b1, b2)| (d, t, b1, b2))
+                });
+                known.or_else(|| {
+                    let mut best = None;
+                    self.group_closest_in::<false>(g, ray, &test, &mut best, &mut 0);
+                    best
+                })
             }
         };
         let mut best = own_hit;
@@ -971,12 +1027,12 @@ mod tests {
                             }
                         }
                     }
-                    let found = bvh.closest_hit_leaving(&scene, object, &ray, None);
+                    let found = bvh.closest_hit_leaving(&scene, object, o.from_rest().as_ref(), &ray, None);
                     prop_assert_eq!(found.hit, best);
                     prop_assert_eq!(found.ray, world);
                     if let Some(reported) = found.own {
                         prop_assert_eq!(reported, own.map(|h| h.triangle));
-                        let hinted = bvh.closest_hit_leaving(&scene, object, &ray, Some(reported));
+                        let hinted = bvh.closest_hit_leaving(&scene, object, o.from_rest().as_ref(), &ray, Some(reported));
                         prop_assert_eq!(hinted.hit, best);
                     } else {
                         prop_assert!(o.at_rest());

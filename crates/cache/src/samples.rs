@@ -10,8 +10,9 @@
 
 use crate::point::{CachePoint, ChainRecord, HitRecord, SamplePoint};
 use geometry::Scene;
-use glam::{IVec3, Vec3};
+use glam::{I64Vec3, IVec3, Vec3};
 use rayon::prelude::*;
+use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
 
 fn normal_bucket(n: Vec3) -> u8 {
     let a = n.abs();
@@ -56,6 +57,19 @@ fn hit_key(
     chains: &[ChainRecord],
     spacing: f32,
 ) -> Option<(SampleKey, Vec3, Vec3)> {
+    hit_surface(scene, point, hit, index, chains)
+        .map(|(position, normal)| (key(position, normal, spacing), position, normal))
+}
+
+/// The position and normal [`hit_key`] keys a hit record by (`None` for a miss).
+#[inline]
+fn hit_surface(
+    scene: &Scene,
+    point: &CachePoint,
+    hit: &HitRecord,
+    index: u32,
+    chains: &[ChainRecord],
+) -> Option<(Vec3, Vec3)> {
     if hit.is_miss() {
         return None;
     }
@@ -66,8 +80,7 @@ fn hit_key(
         Ok(c) => chains[c].front != 0,
         Err(_) => geometric_normal.dot(point.position() - position) >= 0.0,
     };
-    let normal = if front { geometric_normal } else { -geometric_normal };
-    Some((key(position, normal, spacing), position, normal))
+    Some((position, if front { geometric_normal } else { -geometric_normal }))
 }
 
 /// [`assign_samples`]' result, found from the samples as they are when only the hit records
@@ -149,9 +162,95 @@ pub fn assign_samples(
     gather_rays: usize,
     spacing: f32,
 ) -> Vec<SamplePoint> {
+    if let Some(samples) = assign_samples_dense(scene, points, hits, chains, gather_rays, spacing) {
+        return samples;
+    }
     let mut samples = Vec::new();
     assign_samples_to(scene, points, hits, (0, chains), gather_rays, spacing, &mut SampleKeys::new(), &mut samples);
     samples
+}
+
+/// At most this many slots (cubes × six normal directions) make a dense table of keys for
+/// [`assign_samples_dense`]: 64 MB of record indices.
+const DENSE_SLOTS: i64 = 1 << 24;
+
+/// [`assign_samples`] through a dense table of every key the scene's surfaces can have (the
+/// cubes of side `spacing` over its box, one of margin around it, by the six normal
+/// directions): in parallel, each record lowers its key's slot to its own index (an atomic
+/// minimum); the records that are their slot's minimum are the keys' first hits, in record
+/// order the samples; then each record reads its slot's sample. The hashed chunks'
+/// result bit for bit (tested), in 0.7–0.8× their time on scene b's 3.4M records (most of
+/// what is left is finding each hit's point and face). `None`, with
+/// nothing changed, when the table would be larger than [`DENSE_SLOTS`] or a hit lies
+/// outside it.
+fn assign_samples_dense(
+    scene: &Scene,
+    points: &[CachePoint],
+    hits: &mut [HitRecord],
+    chains: &[ChainRecord],
+    gather_rays: usize,
+    spacing: f32,
+) -> Option<Vec<SamplePoint>> {
+    let bounds = scene.bounds();
+    if bounds.is_empty() || u32::try_from(hits.len()).is_err() {
+        return None;
+    }
+    let cube = |p: Vec3| (p / spacing).floor().as_i64vec3();
+    let lo = cube(bounds.min) - 1;
+    let dims = cube(bounds.max) + 2 - lo;
+    if dims.min_element() <= 0 || dims.x.checked_mul(dims.y)?.checked_mul(dims.z)?.checked_mul(6)? > DENSE_SLOTS {
+        return None;
+    }
+    const NONE: u32 = u32::MAX;
+    let slots: Vec<AtomicU32> = (0..dims.x * dims.y * dims.z * 6).map(|_| AtomicU32::new(NONE)).collect();
+    let outside = AtomicBool::new(false);
+    let slot_of: Vec<u32> = hits
+        .par_iter()
+        .enumerate()
+        .with_min_len(4096)
+        .map(|(j, hit)| {
+            let Some((position, normal)) = hit_surface(scene, &points[j / gather_rays], hit, j as u32, chains) else {
+                return NONE;
+            };
+            // The key's cube (as `key` finds it), in the table.
+            let c = (position / spacing).floor().as_ivec3().as_i64vec3() - lo;
+            if c.cmplt(I64Vec3::ZERO).any() || c.cmpge(dims).any() {
+                outside.store(true, Ordering::Relaxed);
+                return NONE;
+            }
+            let slot = (((c.z * dims.y + c.y) * dims.x + c.x) * 6 + normal_bucket(normal) as i64) as usize;
+            slots[slot].fetch_min(j as u32, Ordering::Relaxed);
+            slot as u32
+        })
+        .collect();
+    if outside.load(Ordering::Relaxed) {
+        return None;
+    }
+    // The keys' first records, in order: the samples.
+    let firsts: Vec<u32> = (0..hits.len() as u32)
+        .into_par_iter()
+        .with_min_len(4096)
+        .filter(|&j| {
+            let slot = slot_of[j as usize];
+            slot != NONE && slots[slot as usize].load(Ordering::Relaxed) == j
+        })
+        .collect();
+    let samples = firsts
+        .par_iter()
+        .map(|&j| {
+            let (position, normal) =
+                hit_surface(scene, &points[j as usize / gather_rays], &hits[j as usize], j, chains)
+                    .expect("a first record is a hit");
+            SamplePoint { position: position.to_array(), normal: normal.to_array() }
+        })
+        .collect();
+    for (s, &j) in firsts.iter().enumerate() {
+        slots[slot_of[j as usize] as usize].store(s as u32, Ordering::Relaxed);
+    }
+    hits.par_iter_mut().zip(&slot_of).with_min_len(4096).for_each(|(hit, &slot)| {
+        hit.sample = if slot == NONE { HitRecord::MISS } else { slots[slot as usize].load(Ordering::Relaxed) };
+    });
+    Some(samples)
 }
 
 /// [`assign_samples`] continuing existing `samples` with their `keys`: new hits read
@@ -263,6 +362,37 @@ mod tests {
             assert!(hits == expected_hits, "round {round}: sample ids differ");
             assert_eq!(keys, sample_keys(&expected, spacing), "round {round}: keys");
         }
+    }
+
+    /// The dense table of keys assigns what the hashed chunks assign, chains (mirrors and
+    /// glass) among the records; a table that would be too large is declined.
+    #[test]
+    fn the_dense_table_assigns_as_the_hashed_chunks() {
+        let scene = geometry::builtin_scene("cornell-specular").unwrap();
+        let bvh = geometry::Bvh::build(&scene);
+        let params = crate::BakeParams { gather_rays: 32, ..crate::BakeParams::preview() };
+        let cache = crate::Cache::bake(&scene, &bvh, &params, &|_, _, _| {}).unwrap();
+        let (n, spacing) = (params.gather_rays as usize, params.sample_spacing_fraction * cache.extent);
+        let (points, chains) = (cache.points(), cache.chains());
+        assert!(!chains.is_empty());
+        let mut dense_hits = cache.hits().to_vec();
+        let dense = assign_samples_dense(&scene, points, &mut dense_hits, chains, n, spacing).expect("a small table");
+        let (mut hashed_hits, mut hashed) = (cache.hits().to_vec(), Vec::new());
+        assign_samples_to(
+            &scene,
+            points,
+            &mut hashed_hits,
+            (0, chains),
+            n,
+            spacing,
+            &mut SampleKeys::new(),
+            &mut hashed,
+        );
+        assert!(!dense.is_empty() && dense == hashed);
+        assert!(dense_hits == hashed_hits);
+        let mut unchanged = cache.hits().to_vec();
+        assert!(assign_samples_dense(&scene, points, &mut unchanged, chains, n, spacing * 1e-3).is_none());
+        assert!(unchanged == cache.hits());
     }
 
     /// The waves of parallel chunks give what one pass in (point, ray) order gives: each

@@ -529,6 +529,22 @@ impl<'a> GatherRays<'a> {
             let leaving = bvh.closest_hit_leaving(scene, self.object, self.from_rest.as_ref(), &ray, own);
             (leaving.hit, leaving.ray, leaving.own)
         };
+        self.traced_from(scene, bvh, i, first, world, own)
+    }
+
+    /// What [`GatherRays::trace`] makes of ray `i` given what its traversal found: its first
+    /// surface `first` (specular or not), the ray in the world `world`
+    /// ([`GatherRays::world_ray`]) and its own-object hit `own` as
+    /// [`Bvh::closest_hit_leaving`] reports it.
+    pub fn traced_from(
+        &self,
+        scene: &Scene,
+        bvh: &Bvh,
+        i: u32,
+        first: Option<Hit>,
+        world: Ray,
+        own: Option<Option<u32>>,
+    ) -> TracedRay {
         let first_distance = first.map_or(f32::INFINITY, |h| self.world_distance(h.t));
         // A chain goes on in the world, along a unit direction.
         let world = if self.from_rest.is_some_and(|p| p.scale != 1.0) {

@@ -5,8 +5,11 @@
 //! - its record's hit is on a moved object (the hit is gone or elsewhere; a ray whose
 //!   segment crossed the object without hitting it never met it);
 //! - or its stored segment (origin to its first surface, or to infinity for a miss) meets a
-//!   moved object's triangles at their new pose (it may be blocked now): the segment is
-//!   tested against the moved object's own BVH, for the rays whose line enters its new box;
+//!   moved object's triangles at their new pose (it is blocked now): the segment is tested
+//!   against the moved object's own BVH, for the rays whose line enters its new box, and the
+//!   nearest hit there is the ray's new first surface (the record was the nearest of all that
+//!   did not move, so it is what a trace would find: only a chain through mirrors or glass
+//!   from it is traced);
 //! - or its record does not tell its segment: it went through mirrors or glass (the record
 //!   holds the chain's last surface, not its first), or, in a scene with specular surfaces,
 //!   it is a miss (which may be a chain that left the scene).
@@ -40,7 +43,7 @@
 use crate::gather::{GatherRays, GatherSite, feature_length, own_code, own_hint};
 use crate::{Cache, ChainRecord, HitRecord, harmonic_mean_distance, samples};
 use geometry::bvh::{WatertightRay, intersect_triangle};
-use geometry::{Bounds, Bvh, Pose, Ray, Scene};
+use geometry::{Bounds, Bvh, Hit, Pose, Ray, Scene};
 use glam::{Vec3, Vec3A};
 use rayon::prelude::*;
 
@@ -197,7 +200,7 @@ impl Cache {
                         &params,
                         first_hit,
                         |_| None,
-                        |i| (true, own(i as usize)),
+                        |i| (Fate::Trace, own(i as usize)),
                     ));
                 }
                 let world_site = site.from_rest(scene);
@@ -212,40 +215,64 @@ impl Cache {
                     .iter()
                     .map(|(_, b)| rays.ball_filter(b.center(), 0.5 * b.diagonal().length() + 2.0 * offset))
                     .collect();
-                // Whether ray i must be traced again.
-                let stale = |i: usize| -> bool {
+                // The rays' own-object hits, which the move leaves as they are.
+                let own = |i: usize| own_hint(cache.own_hit(k * n + i));
+                // What becomes of ray i.
+                let fate = |i: usize| -> Fate {
                     let hit = &hits[i];
                     if chained(i) || (hit.is_miss() && specular_misses) {
-                        return true;
+                        return Fate::Trace;
                     }
                     if !hit.is_miss() && moved_object[scene.object_of(hit.triangle)] {
-                        return true;
+                        return Fate::Trace;
                     }
                     // Blocked now? Only rays whose line enters a moved object's new box can be.
                     if !balls.iter().any(|ball| rays.may_enter(ball, i as u32, &unrotated)) {
-                        return false;
+                        return Fate::Keep;
                     }
                     let ray = rays.world_ray(bvh, i as u32);
                     let mut end = None;
-                    new_boxes.iter().any(|&(object, ref b)| {
+                    // Nothing else on the ray changed, and its record is the nearest of all
+                    // that did not move: the nearest of it and the moved objects' hits on
+                    // the closed segment up to it (a new triangle exactly at the old hit's t
+                    // may win the tie, to the lower triangle id) is what a trace finds.
+                    let mut nearest: Option<Hit> = None;
+                    for &(moved, ref b) in &new_boxes {
                         if b.ray_entry(&ray).is_none() {
-                            return false;
+                            continue;
                         }
                         let end = *end.get_or_insert_with(|| hit_t(scene, bvh, &rays, i as u32, hit));
-                        // The closed segment: a new triangle exactly at the old hit's t may win
-                        // the tie.
                         let segment = Ray { t_max: end.next_up(), ..ray };
-                        bvh.occluded_by_object(object, &segment).unwrap_or(true)
-                    })
+                        match bvh.closest_hit_on_object(moved, &segment) {
+                            None => return Fate::Trace,
+                            Some(Some(h)) if nearest.is_none_or(|b| (h.t, h.triangle) < (b.t, b.triangle)) => {
+                                nearest = Some(h)
+                            }
+                            Some(_) => {}
+                        }
+                    }
+                    match (nearest, end) {
+                        (Some(h), Some(end)) if (h.t, h.triangle) < (end, hit.triangle) => {
+                            // The own-object hit as a trace reports it: known for an object
+                            // with a BVH group of its own (every gather on it fills the memo),
+                            // none reported for the others.
+                            match own(i) {
+                                Some(known) => Fate::First(h, ray, Some(known)),
+                                None if !bvh.has_group_of_its_own(object) => Fate::First(h, ray, None),
+                                None => Fate::Trace,
+                            }
+                        }
+                        _ => Fate::Keep,
+                    }
                 };
-                let fates: Vec<bool> = (0..n).map(stale).collect();
-                if !fates.iter().any(|&again| again) {
+                let fates: Vec<Fate> = (0..n).map(fate).collect();
+                if fates.iter().all(|f| matches!(f, Fate::Keep)) {
                     return None;
                 }
                 let known = |i: u32| cache.first_distance(k * n + i as usize);
                 Some(regather_point(scene, bvh, hits, &rays, &params, first_hit, known, |i| {
                     let i = i as usize;
-                    (fates[i], own_hint(cache.own_hit(k * n + i)))
+                    (fates[i], own(i))
                 }))
             })
             .collect();
@@ -497,10 +524,23 @@ impl Cache {
 /// Stream of the surface samples where a move places new points.
 const DENSIFY_STREAM: u64 = 0x0064_656e_7369_6679; // "densify"
 
-/// A point's rays traced again where `again(i)` says so, each with its own-object hit if
-/// known ([`Bvh::closest_hit_leaving`]), the others kept from `old` (its hit records) —
-/// with their first surfaces' distances from `known` where it knows them
-/// ([`Cache::first_distances`]); R_k from the first surfaces.
+/// What a move makes of one gather ray.
+#[derive(Clone, Copy)]
+enum Fate {
+    /// It meets what it met: its record stays.
+    Keep,
+    /// Traced again.
+    Trace,
+    /// Its first surface is this hit on a moved object (found on the ray in the world, also
+    /// given, as [`Bvh::closest_hit_leaving`] would have), and its own-object hit as that
+    /// reports it: only the rest of its path is traced.
+    First(Hit, Ray, Option<Option<u32>>),
+}
+
+/// A point's rays made anew where `fate(i)` says so — traced, each with its own-object hit
+/// if known ([`Bvh::closest_hit_leaving`]), or from a given first surface — the others kept
+/// from `old` (its hit records), with their first surfaces' distances from `known` where it
+/// knows them ([`Cache::first_distances`]); R_k from the first surfaces.
 #[allow(clippy::too_many_arguments)]
 fn regather_point(
     scene: &Scene,
@@ -510,7 +550,7 @@ fn regather_point(
     params: &crate::placement::PlacementParams,
     first_hit: u32,
     known: impl Fn(u32) -> Option<f32>,
-    again: impl Fn(u32) -> (bool, Option<Option<u32>>),
+    fate: impl Fn(u32) -> (Fate, Option<Option<u32>>),
 ) -> Regathered {
     let n = old.len();
     let mut new = Regathered {
@@ -524,9 +564,15 @@ fn regather_point(
     };
     let mut distances = Vec::with_capacity(n);
     for (i, hit) in old.iter().enumerate() {
-        let (trace, own) = again(i as u32);
-        if trace {
-            let traced = rays.trace(scene, bvh, i as u32, own);
+        let (fate, own) = fate(i as u32);
+        let traced = match fate {
+            Fate::Keep => None,
+            Fate::Trace => Some(rays.trace(scene, bvh, i as u32, own)),
+            Fate::First(first, world, reported) => {
+                Some(rays.traced_from(scene, bvh, i as u32, Some(first), world, reported))
+            }
+        };
+        if let Some(traced) = traced {
             distances.push(traced.first_distance);
             new.hits.push(traced.hit);
             new.chains.extend(traced.chain.map(|c| ChainRecord { hit: first_hit + c.hit, ..c }));

@@ -464,6 +464,23 @@ impl Bvh {
         (g != 0).then(|| self.group_occluded::<false>(g, ray, &WatertightRay::new(ray), &mut 0))
     }
 
+    /// Whether object `object` has a BVH of its own (it has moved since the build).
+    pub fn has_group_of_its_own(&self, object: usize) -> bool {
+        self.group_of.get(object).is_some_and(|&g| g != 0)
+    }
+
+    /// The closest hit of world ray `ray` on object `object`'s triangles alone, with
+    /// `0 < t < ray.t_max` (ties to the lower triangle id) — what its group contributes to
+    /// [`Bvh::closest_hit`], bit for bit. `None` while the object has no BVH of its own.
+    pub fn closest_hit_on_object(&self, object: usize, ray: &Ray) -> Option<Option<Hit>> {
+        let g = *self.group_of.get(object)? as usize;
+        (g != 0).then(|| {
+            let mut best = None;
+            self.group_closest::<false>(g, ray, &WatertightRay::new(ray), &mut best, &mut 0);
+            best.map(|(t, triangle, b1, b2)| Hit { triangle, t, b1, b2 })
+        })
+    }
+
     /// The primitives of group `g` that have left it (empty: none).
     fn left(&self, g: usize) -> &[bool] {
         if g == 0 { &self.left_first_group } else { &[] }

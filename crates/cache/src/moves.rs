@@ -60,8 +60,12 @@ pub struct ObjectMove {
 }
 
 /// What following a move did.
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[derive(Clone, Debug, Default, PartialEq)]
 pub struct MoveStats {
+    /// The cache points whose site or hit records changed (moved, or with a ray made anew),
+    /// ascending: what a [`crate::Lighting`] kept through the move must forget of them
+    /// ([`crate::Lighting::follow_cache_change`]).
+    pub changed_points: Vec<u32>,
     /// Finding the rays to trace again and tracing them, ms.
     pub retrace_ms: f64,
     /// Irradiance samples assigned anew, ms.
@@ -116,8 +120,8 @@ pub struct CoverFill {
 
 impl Cache {
     /// Follows `moves` (already made in `scene` and `bvh`): [`Cache::follow_move_only`], then
-    /// [`Cache::fill_lost_cover`]. A [`crate::Lighting`] of this cache must then be
-    /// invalidated (the photon map changed too).
+    /// [`Cache::fill_lost_cover`]. A [`crate::Lighting`] of this cache must then follow
+    /// ([`crate::Lighting::follow_cache_change`]; the photon map changed too).
     pub fn follow_move(&mut self, scene: &Scene, bvh: &Bvh, moves: &[ObjectMove]) -> MoveStats {
         let mut stats = self.follow_move_only(scene, bvh, moves);
         let fill = self.fill_lost_cover(scene, bvh);
@@ -135,8 +139,9 @@ impl Cache {
     /// is placed yet: the regions are noted for [`Cache::fill_lost_cover`], which a renderer
     /// runs once the objects are at rest (a drag then places points only where its last pose
     /// needs them). Until then the cache equals [`Cache::regathered`] all the same. A
-    /// [`crate::Lighting`] of this cache must then be invalidated (the photon map changed
-    /// too).
+    /// [`crate::Lighting`] of this cache must then follow
+    /// ([`crate::Lighting::follow_cache_change`] with [`MoveStats::changed_points`]; the
+    /// photon map changed too).
     pub fn follow_move_only(&mut self, scene: &Scene, bvh: &Bvh, moves: &[ObjectMove]) -> MoveStats {
         let start = std::time::Instant::now();
         let n = self.params.gather_rays as usize;
@@ -284,6 +289,7 @@ impl Cache {
             match new {
                 None => chains.extend_from_slice(self.chains_of(k as u32)),
                 Some(new) => {
+                    stats.changed_points.push(k as u32);
                     self.hits[k * n..(k + 1) * n].copy_from_slice(&new.hits);
                     self.remember_own(k * n, &new.own);
                     self.remember_distances(k * n, &new.distances);

@@ -45,8 +45,10 @@ pub struct Lighting {
     state: Vec<PointState>,
     /// Per cache point, once it has been relit with translational gradients: the inverse
     /// distances of its gather rays' first surfaces ([`first_surface_inv_distances`]). They
-    /// depend only on the cache, so a light move reuses them (a cache change — holes filled,
-    /// objects moved — makes a new lighting, or grows this one for the new points).
+    /// depend only on a point's site and records, so a light move reuses them all, and a
+    /// cache change keeps those of the points it left as they were (holes filled or cover
+    /// filled: all; objects moved: all but [`crate::MoveStats::changed_points`] —
+    /// [`Lighting::follow_cache_change`]).
     inv_distances: Vec<Option<Box<[f32]>>>,
     sample_irradiance: Vec<Vec3>,
     sample_fresh: Vec<bool>,
@@ -242,6 +244,21 @@ impl Lighting {
             s.irradiance.w = 0.0;
         }
         self.sample_fresh.fill(false);
+    }
+
+    /// Follows a change of its cache: points moved or with hit records made anew
+    /// (`changed`), points added, samples renumbered (a move, a fill of the cover it lost),
+    /// R_k changed. Every flag is 0 (the gradients' limits follow R_k, and the samples'
+    /// numbers changed); the inverse distances kept for the points not in `changed` stay —
+    /// they depend only on a point's site and records, so they are the ones a fresh lighting
+    /// would compute (a point's relight equals the fresh lighting's, bit for bit), and a
+    /// relight after a move reads the hit points of only the points it changed.
+    pub fn follow_cache_change(&mut self, cache: &Cache, changed: &[u32]) {
+        self.grow(cache);
+        self.invalidate();
+        for &k in changed {
+            self.inv_distances[k as usize] = None;
+        }
     }
 
     /// Makes room for cache points added after this lighting was created (flag 0).

@@ -456,14 +456,6 @@ impl Bvh {
         (occluded, visits + inner)
     }
 
-    /// Whether the ray meets a triangle of object `object` with `0 < t < ray.t_max` — the
-    /// same test as [`Bvh::occluded`] on that object's triangles alone. `None` while the
-    /// object has no BVH of its own (it has not moved since the build).
-    pub fn occluded_by_object(&self, object: usize, ray: &Ray) -> Option<bool> {
-        let g = *self.group_of.get(object)? as usize;
-        (g != 0).then(|| self.group_occluded::<false>(g, ray, &WatertightRay::new(ray), &mut 0))
-    }
-
     /// Whether object `object` has a BVH of its own (it has moved since the build).
     pub fn has_group_of_its_own(&self, object: usize) -> bool {
         self.group_of.get(object).is_some_and(|&g| g != 0)

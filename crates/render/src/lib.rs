@@ -754,7 +754,7 @@ impl Renderer {
             (report.retrace_ms, report.samples_ms, report.index_ms) =
                 (stats.retrace_ms, stats.samples_ms, stats.index_ms);
             report.densify_ms = stats.densify_ms;
-            self.lighting = new_lighting(&self.cache, &self.settings);
+            self.lighting.follow_cache_change(&self.cache, &stats.changed_points);
             if emissive_moved {
                 self.area_lights = AreaLights::new(&self.scene);
             }
@@ -786,8 +786,8 @@ impl Renderer {
     }
 
     /// Places the cache points that the moves since the last call left surfaces near the
-    /// moved objects wanting ([`cache::Cache::fill_lost_cover`]), and relights from a fresh
-    /// [`cache::Lighting`] if it placed any (the indirect light's mean restarts). The first
+    /// moved objects wanting ([`cache::Cache::fill_lost_cover`]), and relights every point
+    /// if it placed any (their radii changed; the indirect light's mean restarts). The first
     /// pass at rest does it; a caller rendering moves without passes at rest (`relume
     /// render --spp 1`, the demo) calls it after each move.
     pub fn fill_lost_cover(&mut self) -> cache::CoverFill {
@@ -800,7 +800,8 @@ impl Renderer {
     fn fill_lost_cover_of(&mut self, current: Option<&mut Current>) -> cache::CoverFill {
         let fill = self.cache.fill_lost_cover(&self.scene, &self.bvh);
         if fill.points_added > 0 {
-            self.lighting = new_lighting(&self.cache, &self.settings);
+            // The points there keep their records: only the added ones are new.
+            self.lighting.follow_cache_change(&self.cache, &[]);
             if let Some(c) = current {
                 c.indirect_carriable = false;
                 c.subframes.indirect_outdated = true;

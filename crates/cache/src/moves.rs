@@ -62,10 +62,12 @@ pub struct ObjectMove {
 /// What following a move did.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct MoveStats {
-    /// The cache points whose site or hit records changed (moved, or with a ray made anew),
-    /// ascending: what a [`crate::Lighting`] kept through the move must forget of them
-    /// ([`crate::Lighting::follow_cache_change`]).
-    pub changed_points: Vec<u32>,
+    /// The cache points on moved objects (their sites moved), ascending.
+    pub moved_points: Vec<u32>,
+    /// The gather rays made anew (flat indices, ascending; all those of moved points among
+    /// them). With `moved_points`, what a [`crate::Lighting`] kept through the move must
+    /// update ([`crate::Lighting::follow_cache_change`]).
+    pub changed_rays: Vec<u32>,
     /// Finding the rays to trace again and tracing them, ms.
     pub retrace_ms: f64,
     /// Irradiance samples assigned anew, ms.
@@ -140,8 +142,8 @@ impl Cache {
     /// runs once the objects are at rest (a drag then places points only where its last pose
     /// needs them). Until then the cache equals [`Cache::regathered`] all the same. A
     /// [`crate::Lighting`] of this cache must then follow
-    /// ([`crate::Lighting::follow_cache_change`] with [`MoveStats::changed_points`]; the
-    /// photon map changed too).
+    /// ([`crate::Lighting::follow_cache_change`] with [`MoveStats::moved_points`] and
+    /// [`MoveStats::changed_rays`]; the photon map changed too).
     pub fn follow_move_only(&mut self, scene: &Scene, bvh: &Bvh, moves: &[ObjectMove]) -> MoveStats {
         let start = std::time::Instant::now();
         let n = self.params.gather_rays as usize;
@@ -289,7 +291,6 @@ impl Cache {
             match new {
                 None => chains.extend_from_slice(self.chains_of(k as u32)),
                 Some(new) => {
-                    stats.changed_points.push(k as u32);
                     self.hits[k * n..(k + 1) * n].copy_from_slice(&new.hits);
                     self.remember_own(k * n, &new.own);
                     self.remember_distances(k * n, &new.distances);
@@ -300,6 +301,7 @@ impl Cache {
                     changed.extend(&new.retraced_rays);
                     if moved_object[scene.object_of(self.points[k].triangle)] {
                         stats.rays_own_known += new.own_known;
+                        stats.moved_points.push(k as u32);
                     } else {
                         stats.points_touched += 1;
                     }
@@ -354,6 +356,7 @@ impl Cache {
         } else {
             self.rebuild_samples(scene)
         };
+        stats.changed_rays = changed;
         stats
     }
 

@@ -47,8 +47,8 @@ pub struct Lighting {
     /// distances of its gather rays' first surfaces ([`first_surface_inv_distances`]). They
     /// depend only on a point's site and records, so a light move reuses them all, and a
     /// cache change keeps those of the points it left as they were (holes filled or cover
-    /// filled: all; objects moved: all but [`crate::MoveStats::changed_points`] —
-    /// [`Lighting::follow_cache_change`]).
+    /// filled: all; objects moved: all but those of the points it moved, the records it
+    /// made anew recomputed — [`Lighting::follow_cache_change`]).
     inv_distances: Vec<Option<Box<[f32]>>>,
     sample_irradiance: Vec<Vec3>,
     sample_fresh: Vec<bool>,
@@ -174,13 +174,19 @@ pub fn first_surface_inv_distances(
         .enumerate()
         .map(|(i, h)| {
             let chained = chains.next_if(|c| c.hit == first_hit + i as u32).is_some();
-            if h.is_miss() || chained {
-                return 0.0;
-            }
-            let (b1, b2) = h.barycentrics();
-            1.0 / (scene.position_at(h.triangle, b1, b2) - origin).length().max(f32::MIN_POSITIVE)
+            first_surface_inv_distance(scene, h, chained, origin)
         })
         .collect()
+}
+
+/// One record's [`first_surface_inv_distances`]: `chained` when its ray went through a chain.
+#[inline]
+fn first_surface_inv_distance(scene: &Scene, hit: &HitRecord, chained: bool, origin: Vec3) -> f32 {
+    if hit.is_miss() || chained {
+        return 0.0;
+    }
+    let (b1, b2) = hit.barycentrics();
+    1.0 / (scene.position_at(hit.triangle, b1, b2) - origin).length().max(f32::MIN_POSITIVE)
 }
 
 /// [`chained_mean`] with the estimate's gradients ([`PointLighting`]): `rays` are the point's
@@ -246,18 +252,28 @@ impl Lighting {
         self.sample_fresh.fill(false);
     }
 
-    /// Follows a change of its cache: points moved or with hit records made anew
-    /// (`changed`), points added, samples renumbered (a move, a fill of the cover it lost),
-    /// R_k changed. Every flag is 0 (the gradients' limits follow R_k, and the samples'
-    /// numbers changed); the inverse distances kept for the points not in `changed` stay —
-    /// they depend only on a point's site and records, so they are the ones a fresh lighting
-    /// would compute (a point's relight equals the fresh lighting's, bit for bit), and a
-    /// relight after a move reads the hit points of only the points it changed.
-    pub fn follow_cache_change(&mut self, cache: &Cache, changed: &[u32]) {
+    /// Follows a change of its cache in `scene`: points whose sites moved (`moved`), hit
+    /// records made anew (`changed_rays`, flat indices), points added, samples renumbered,
+    /// R_k changed (a move, a fill of the cover it lost). Every flag is 0 (the gradients'
+    /// limits follow R_k, and the samples' numbers changed); of the inverse distances kept,
+    /// the moved points' are dropped and the new records' recomputed in place, so the rest —
+    /// most of them, after a move — need not be read from the hit points again, and each is
+    /// what a fresh lighting would compute (a relight equals the fresh lighting's, bit for
+    /// bit).
+    pub fn follow_cache_change(&mut self, scene: &Scene, cache: &Cache, moved: &[u32], changed_rays: &[u32]) {
         self.grow(cache);
         self.invalidate();
-        for &k in changed {
+        for &k in moved {
             self.inv_distances[k as usize] = None;
+        }
+        let n = cache.gather_rays() as usize;
+        for &j in changed_rays {
+            let (k, i) = (j as usize / n, j as usize % n);
+            if let Some(kept) = self.inv_distances[k].as_mut() {
+                let chained = cache.chains_of(k as u32).binary_search_by_key(&j, |c| c.hit).is_ok();
+                kept[i] =
+                    first_surface_inv_distance(scene, &cache.hits()[j as usize], chained, cache.points()[k].position());
+            }
         }
     }
 

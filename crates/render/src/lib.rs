@@ -754,7 +754,7 @@ impl Renderer {
             (report.retrace_ms, report.samples_ms, report.index_ms) =
                 (stats.retrace_ms, stats.samples_ms, stats.index_ms);
             report.densify_ms = stats.densify_ms;
-            self.lighting.follow_cache_change(&self.cache, &stats.changed_points);
+            self.lighting.follow_cache_change(&self.scene, &self.cache, &stats.moved_points, &stats.changed_rays);
             if emissive_moved {
                 self.area_lights = AreaLights::new(&self.scene);
             }
@@ -801,7 +801,7 @@ impl Renderer {
         let fill = self.cache.fill_lost_cover(&self.scene, &self.bvh);
         if fill.points_added > 0 {
             // The points there keep their records: only the added ones are new.
-            self.lighting.follow_cache_change(&self.cache, &[]);
+            self.lighting.follow_cache_change(&self.scene, &self.cache, &[], &[]);
             if let Some(c) = current {
                 c.indirect_carriable = false;
                 c.subframes.indirect_outdated = true;

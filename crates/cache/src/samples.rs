@@ -328,16 +328,23 @@ pub fn assign_samples_to(
 mod tests {
     use super::*;
 
+    /// Built-in scene `name` baked with the preview parameters and `gather_rays` rays a
+    /// point; the rays a point and the sample spacing.
+    fn preview_bake(name: &str, gather_rays: u32) -> (Scene, crate::Cache, usize, f32) {
+        let scene = geometry::builtin_scene(name).unwrap();
+        let bvh = geometry::Bvh::build(&scene);
+        let params = crate::BakeParams { gather_rays, ..crate::BakeParams::preview() };
+        let cache = crate::Cache::bake(&scene, &bvh, &params, &|_, _, _| {}).unwrap();
+        let spacing = params.sample_spacing_fraction * cache.extent;
+        (scene, cache, gather_rays as usize, spacing)
+    }
+
     /// Re-keying only the records that changed gives what keying every record
     /// gives: the same samples, numbered the same, read by the same records — whether a
     /// changed record takes a key's first place, leaves it, or opens a new key.
     #[test]
     fn reassigning_changed_points_equals_assigning_all() {
-        let scene = geometry::builtin_scene("cornell-spheres").unwrap();
-        let bvh = geometry::Bvh::build(&scene);
-        let params = crate::BakeParams { gather_rays: 16, ..crate::BakeParams::preview() };
-        let cache = crate::Cache::bake(&scene, &bvh, &params, &|_, _, _| {}).unwrap();
-        let (n, spacing) = (params.gather_rays as usize, params.sample_spacing_fraction * cache.extent);
+        let (scene, cache, n, spacing) = preview_bake("cornell-spheres", 16);
         let points = cache.points();
         let mut rng = geometry::sampling::Rng::for_index(0x5a3, 0);
         for round in 0..4 {
@@ -368,11 +375,7 @@ mod tests {
     /// glass) among the records; a table that would be too large is declined.
     #[test]
     fn the_dense_table_assigns_as_the_hashed_chunks() {
-        let scene = geometry::builtin_scene("cornell-specular").unwrap();
-        let bvh = geometry::Bvh::build(&scene);
-        let params = crate::BakeParams { gather_rays: 32, ..crate::BakeParams::preview() };
-        let cache = crate::Cache::bake(&scene, &bvh, &params, &|_, _, _| {}).unwrap();
-        let (n, spacing) = (params.gather_rays as usize, params.sample_spacing_fraction * cache.extent);
+        let (scene, cache, n, spacing) = preview_bake("cornell-specular", 32);
         let (points, chains) = (cache.points(), cache.chains());
         assert!(!chains.is_empty());
         let mut dense_hits = cache.hits().to_vec();

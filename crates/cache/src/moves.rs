@@ -259,14 +259,14 @@ impl Cache {
                         }
                     }
                     match (nearest, end) {
+                        // Its own-object hit is reported as a trace would report it: the
+                        // memo's for an object with a BVH group of its own (every gather on it
+                        // fills the memo), none for the others.
                         (Some(h), Some(end)) if (h.t, h.triangle) < (end, hit.triangle) => {
-                            // The own-object hit as a trace reports it: known for an object
-                            // with a BVH group of its own (every gather on it fills the memo),
-                            // none reported for the others.
-                            match own(i) {
-                                Some(known) => Fate::First(h, ray, Some(known)),
-                                None if !bvh.has_group_of_its_own(object) => Fate::First(h, ray, None),
-                                None => Fate::Trace,
+                            if own(i).is_none() && bvh.has_group_of_its_own(object) {
+                                Fate::Trace
+                            } else {
+                                Fate::First(h, ray)
                             }
                         }
                         _ => Fate::Keep,
@@ -540,10 +540,10 @@ enum Fate {
     Keep,
     /// Traced again.
     Trace,
-    /// Its first surface is this hit on a moved object (found on the ray in the world, also
-    /// given, as [`Bvh::closest_hit_leaving`] would have), and its own-object hit as that
-    /// reports it: only the rest of its path is traced.
-    First(Hit, Ray, Option<Option<u32>>),
+    /// Its first surface is this hit on a moved object, found on the ray in the world (also
+    /// given, as [`Bvh::closest_hit_leaving`] would have): only the rest of its path is
+    /// traced, its own-object hit reported as given.
+    First(Hit, Ray),
 }
 
 /// A point's rays made anew where `fate(i)` says so — traced, each with its own-object hit
@@ -577,9 +577,7 @@ fn regather_point(
         let traced = match fate {
             Fate::Keep => None,
             Fate::Trace => Some(rays.trace(scene, bvh, i as u32, own)),
-            Fate::First(first, world, reported) => {
-                Some(rays.traced_from(scene, bvh, i as u32, Some(first), world, reported))
-            }
+            Fate::First(first, world) => Some(rays.traced_from(scene, bvh, i as u32, Some(first), world, own)),
         };
         if let Some(traced) = traced {
             distances.push(traced.first_distance);

@@ -170,6 +170,10 @@ impl Cache {
             }
         }
 
+        // Whether a triangle is on a moved object (the objects' triangles are ranges of ids).
+        let moved_triangles: Vec<std::ops::Range<u32>> =
+            moves.iter().map(|m| scene.objects()[m.object].triangles.clone()).collect();
+        let on_moved = |t: u32| moved_triangles.iter().any(|r| r.contains(&t));
         let specular_misses = scene.has_specular();
         let params = self.placement_params();
         let table = params.pattern.local_directions();
@@ -230,7 +234,7 @@ impl Cache {
                     if chained(i) || (hit.is_miss() && specular_misses) {
                         return Fate::Trace;
                     }
-                    if !hit.is_miss() && moved_object[scene.object_of(hit.triangle)] {
+                    if !hit.is_miss() && on_moved(hit.triangle) {
                         return Fate::Trace;
                     }
                     // Blocked now? Only rays whose line enters a moved object's new box can be.
@@ -596,7 +600,10 @@ fn regather_point(
         }
     }
     let harmonic_mean = harmonic_mean_distance(distances.iter().copied());
-    let feature = feature_length(scene, rays.site_triangle(), &new.hits, &distances, harmonic_mean);
+    let feature = match params.clamp.local_fraction {
+        Some(_) => feature_length(scene, rays.site_triangle(), &new.hits, &distances, harmonic_mean),
+        None => f32::INFINITY, // not read: the lower clamp is r_min
+    };
     new.r0 = params.clamp.radius(harmonic_mean, feature).0;
     new.distances = distances;
     new

@@ -253,7 +253,7 @@ impl Cache {
                             continue;
                         }
                         let end = *end.get_or_insert_with(|| hit_t(scene, bvh, &rays, i as u32, hit));
-                        let segment = Ray { t_max: end.next_up(), ..ray };
+                        let segment = Ray { t_max: geometry::bvh::tie_limit(end), ..ray };
                         match bvh.closest_hit_on_object(moved, &segment) {
                             None => return Fate::Trace,
                             Some(Some(h)) if nearest.is_none_or(|b| (h.t, h.triangle) < (b.t, b.triangle)) => {

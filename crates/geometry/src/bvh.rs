@@ -33,6 +33,7 @@ use crate::scene::{Bounds, Scene, TriangleId};
 use glam::{UVec2, Vec3, Vec3A, Vec3Swizzles};
 use obvhs::{Boundable, BvhBuildParams, aabb::Aabb, cwbvh::CwBvh, ploc::PlocSearchDistance};
 use std::time::Duration;
+use wide::f32x8;
 
 /// A ray `origin + t·direction`, `0 < t < t_max`.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -141,7 +142,10 @@ pub fn padded_aabb(vertices: &TriangleVertices, floor: f32) -> Aabb {
 /// it moves again, bit for bit ([`Bvh::closest_hit_leaving`]: what lets a cache keep the
 /// gather rays a moved object's points cast at itself). Ties (two triangles at the same `t`)
 /// go to the lower triangle id, so a hit does not depend on the grouping or the order groups
-/// are visited in.
+/// or triangles are visited in (a triangle is tested up to [`tie_limit`] of the best `t`, as
+/// the test's division-free distance check can drop one of the same `t` just past it). A
+/// group of at most [`SMALL_GROUP`] triangles is not traversed: its triangles are tested
+/// eight at a time ([`SmallGroup`]), with the same bits as the scalar test.
 pub struct Bvh {
     groups: Vec<Group>,
     /// Each object's group (0: the first).
@@ -175,6 +179,9 @@ struct Group {
     to_built: Option<Pose>,
     /// World box of its triangles (those still in it).
     bounds: Bounds,
+    /// Its triangles component by component, when there are at most [`SMALL_GROUP`]: such a
+    /// group is tested whole instead of traversed.
+    small: Option<Box<SmallGroup>>,
 }
 
 /// The first group is built again without an object that leaves it when at most this many
@@ -186,6 +193,12 @@ pub const REBUILD_FIRST_GROUP_UP_TO: usize = 250_000;
 /// four boxes is cheaper than a traversal (a moved object's rays past itself into a small
 /// room: 176 → 140 ns a ray, measured on scene b's dragon).
 const FEW_GROUPS: usize = 4;
+
+/// A group of at most this many triangles is tested whole, eight triangles at a time
+/// ([`SmallGroup`]), instead of traversed: a room of a dozen triangles around a moved
+/// object (scene b's box and light panel), which every ray leaving the object crosses, costs
+/// a node traversal several times the tests themselves.
+pub const SMALL_GROUP: usize = 16;
 
 /// How far behind its origin a ray's BVH traversal starts, m: twice obvhs' node-test cut-off
 /// of t = 1e-4 (pitfall 5 in the module doc).
@@ -253,9 +266,10 @@ impl Bvh {
         let (cwbvh, ids, vertices) = self.group_bvh(scene, triangles, params, pad);
         let first = self.triangles.len() as u32;
         let bounds = bounds.into_iter().fold(Bounds::EMPTY, |b, o| b.union(&o));
+        let small = SmallGroup::new(&vertices);
         self.ids.extend(ids);
         self.triangles.extend(vertices);
-        self.groups.push(Group { cwbvh, first, to_built, bounds });
+        self.groups.push(Group { cwbvh, first, to_built, bounds, small });
     }
 
     /// A BVH over scene triangles `triangles` in their rest space, with their ids and
@@ -357,6 +371,7 @@ impl Bvh {
         if staying.len() <= self.rebuild_up_to {
             // Rebuilt over the triangles that stay, at the current world positions.
             let (cwbvh, ids, triangles) = self.group_bvh(scene, &staying, build_params(), true);
+            self.groups[0].small = SmallGroup::new(&triangles);
             let n_old = range.len();
             // The first group's primitives are at the front: replace them, shift the others.
             let shift = n_old as i64 - ids.len() as i64;
@@ -484,6 +499,14 @@ impl Bvh {
         let (ray, test) = self.in_group(g, ray, test);
         let triangles = &self.triangles[group.first as usize..];
         let left = self.left(g);
+        if let Some(small) = &group.small
+            && left.is_empty()
+        {
+            *visits += COUNT as u32;
+            let hits = small.intersect(&test, ray.t_max);
+            return hits.hit != 0
+                || hits.candidates().any(|i| hits.get(i, || test.intersect(&triangles[i], ray.t_max)).is_some());
+        }
         let mut occluded = false;
         *visits += traverse::<COUNT>(&group.cwbvh, Bvh::obvhs_ray(&ray, ray.t_max), |primitive, _| {
             if !left.is_empty() && left[primitive] {
@@ -573,23 +596,41 @@ impl Bvh {
         let ids = &self.ids[group.first as usize..];
         let left = self.left(g);
         let mut found = false;
+        // Reach past the best so far, for the tie-break by triangle id ([`tie_limit`]).
+        let limit = |best: &Best| match *best {
+            Some((t, ..)) => tie_limit(t).min(ray.t_max),
+            None => ray.t_max,
+        };
+        let mut consider = |best: &mut Best, primitive: usize, hit: Option<(f32, f32, f32)>| -> Option<f32> {
+            let (t, b1, b2) = hit?;
+            let id = ids[primitive];
+            if best.is_none_or(|(t_best, id_best, ..)| t < t_best || (t == t_best && id < id_best)) {
+                *best = Some((t, id, b1, b2));
+                found = true;
+                return Some(t);
+            }
+            None
+        };
+        if let Some(small) = &group.small
+            && left.is_empty()
+        {
+            // The closest of all its hits, ties to the lower id: what the traversal finds.
+            *visits += COUNT as u32;
+            let hits = small.intersect(test, limit(best));
+            for i in hits.candidates() {
+                let hit = hits.get(i, || test.intersect(&triangles[i], limit(best)));
+                consider(best, i, hit);
+            }
+            return found;
+        }
         *visits += traverse::<COUNT>(&group.cwbvh, Bvh::obvhs_ray(ray, t_best), |primitive, t_max| {
             if !left.is_empty() && left[primitive] {
                 return Visit::Continue;
             }
-            // Accept t equal to the best so far, for the tie-break by triangle id.
-            let limit = match *best {
-                Some((t, ..)) => t.next_up(),
-                None => ray.t_max,
-            };
-            if let Some((t, b1, b2)) = test.intersect(&triangles[primitive], limit) {
-                let id = ids[primitive];
-                if best.is_none_or(|(t_best, id_best, ..)| t < t_best || id < id_best) {
-                    *best = Some((t, id, b1, b2));
-                    found = true;
-                    // Nodes beyond the hit are culled (in the backed-off ray's t).
-                    *t_max = t + TRAVERSAL_BACKOFF;
-                }
+            let hit = test.intersect(&triangles[primitive], limit(best));
+            if let Some(t) = consider(best, primitive, hit) {
+                // Nodes beyond the hit are culled (in the backed-off ray's t).
+                *t_max = t + TRAVERSAL_BACKOFF;
             }
             Visit::Continue
         });
@@ -679,6 +720,17 @@ impl Bvh {
     }
 }
 
+/// The `t_max` under which [`WatertightRay::intersect`] reports every triangle whose `t`
+/// comes out as `t`: its distance test compares without dividing (t·det against
+/// t_max·det, each rounded once), which a triangle of the same rounded `t` can fail at
+/// `t.next_up()` — so a tie between two triangles (a ray through their shared edge) would
+/// go to whichever was tested first. Four ulps on is past that rounding; a caller keeps
+/// the hits beyond `t` out itself.
+#[inline]
+pub fn tie_limit(t: f32) -> f32 {
+    t.next_up().next_up().next_up().next_up()
+}
+
 /// What [`traverse`] does after a primitive.
 enum Visit {
     Continue,
@@ -724,6 +776,118 @@ fn traverse<const COUNT: bool>(
     visits
 }
 
+/// Lanes of [`SmallGroup::intersect`].
+const LANES: usize = 8;
+
+/// The triangles of a group of at most [`SMALL_GROUP`], component by component
+/// (`vertices[vertex][axis][chunk]`, eight triangles a chunk, padded with zeros), for
+/// [`SmallGroup::intersect`].
+struct SmallGroup {
+    n: usize,
+    vertices: [[[f32x8; SMALL_GROUP / LANES]; 3]; 3],
+}
+
+impl SmallGroup {
+    /// `None` for an empty group or one of more than [`SMALL_GROUP`] triangles.
+    fn new(triangles: &[TriangleVertices]) -> Option<Box<SmallGroup>> {
+        if triangles.is_empty() || triangles.len() > SMALL_GROUP {
+            return None;
+        }
+        let mut lanes = [[[0.0f32; SMALL_GROUP]; 3]; 3];
+        for (i, triangle) in triangles.iter().enumerate() {
+            for (vertex, v) in triangle.iter().enumerate() {
+                for axis in 0..3 {
+                    lanes[vertex][axis][i] = v[axis];
+                }
+            }
+        }
+        let vertices =
+            lanes.map(|axes| axes.map(|row| std::array::from_fn(|c| f32x8::from(&row[c * LANES..(c + 1) * LANES]))));
+        Some(Box::new(SmallGroup { n: triangles.len(), vertices }))
+    }
+
+    /// [`WatertightRay::intersect`]`(triangle, t_max)` for every triangle, eight at a time:
+    /// its arithmetic repeated operation for operation (IEEE operations give the same bits
+    /// in a lane as in a scalar), except where an edge function is exactly zero, which the
+    /// scalar test decides again in double precision — those triangles are left
+    /// `undecided`, for the caller to test itself.
+    #[inline]
+    fn intersect(&self, test: &WatertightRay, t_max: f32) -> SmallHits {
+        let [kx, ky, kz] = test.permutation.axes();
+        let o = [kx, ky, kz].map(|k| f32x8::splat(test.origin[k]));
+        let [sx, sy, sz] = [test.shear.x, test.shear.y, test.shear.z].map(f32x8::splat);
+        let (zero, t_max) = (f32x8::ZERO, f32x8::splat(t_max));
+        let mut hits =
+            SmallHits { hit: 0, undecided: 0, t: [0.0; SMALL_GROUP], b1: [0.0; SMALL_GROUP], b2: [0.0; SMALL_GROUP] };
+        for chunk in 0..self.n.div_ceil(LANES) {
+            // Vertex j relative to the origin, permuted: (v[kx], v[ky], v[kz]) − o.
+            let rel = |j: usize| {
+                let v = &self.vertices[j];
+                [v[kx][chunk] - o[0], v[ky][chunk] - o[1], v[kz][chunk] - o[2]]
+            };
+            let (a, b, c) = (rel(0), rel(1), rel(2));
+            let (ax, ay) = (a[0] - sx * a[2], a[1] - sy * a[2]);
+            let (bx, by) = (b[0] - sx * b[2], b[1] - sy * b[2]);
+            let (cx, cy) = (c[0] - sx * c[2], c[1] - sy * c[2]);
+            let u = cx * by - cy * bx;
+            let v = ax * cy - ay * cx;
+            let w = bx * ay - by * ax;
+            let on_edge = u.simd_eq(zero) | v.simd_eq(zero) | w.simd_eq(zero);
+            let mixed = (u.simd_lt(zero) | v.simd_lt(zero) | w.simd_lt(zero))
+                & (u.simd_gt(zero) | v.simd_gt(zero) | w.simd_gt(zero));
+            let det = u + v + w;
+            let t_scaled = u * (sz * a[2]) + v * (sz * b[2]) + w * (sz * c[2]);
+            let t_signed = t_scaled * det.signum();
+            let outside = t_signed.simd_le(zero) | t_signed.simd_ge(t_max * det.abs());
+            let inv_det = f32x8::ONE / det;
+            let t = t_scaled * inv_det;
+            let behind = t.simd_le(zero) | t.simd_ge(t_max);
+            let missed = (mixed | det.simd_eq(zero) | outside | behind).to_bitmask();
+            let on_edge = on_edge.to_bitmask();
+            hits.undecided |= on_edge << (chunk * LANES);
+            hits.hit |= (!missed & !on_edge & 0xff) << (chunk * LANES);
+            let lanes = chunk * LANES..(chunk + 1) * LANES;
+            hits.t[lanes.clone()].copy_from_slice(t.as_array());
+            hits.b1[lanes.clone()].copy_from_slice((v * inv_det).as_array());
+            hits.b2[lanes].copy_from_slice((w * inv_det).as_array());
+        }
+        let all = (1u32 << self.n) - 1;
+        hits.hit &= all;
+        hits.undecided &= all;
+        hits
+    }
+}
+
+/// What [`SmallGroup::intersect`] found: bit i of `hit` set where triangle i is hit at
+/// `t[i]` with barycentrics `b1[i]`, `b2[i]`; of `undecided`, where the scalar test is to
+/// decide.
+struct SmallHits {
+    hit: u32,
+    undecided: u32,
+    t: [f32; SMALL_GROUP],
+    b1: [f32; SMALL_GROUP],
+    b2: [f32; SMALL_GROUP],
+}
+
+impl SmallHits {
+    /// The triangles hit or undecided, lowest first.
+    fn candidates(&self) -> impl Iterator<Item = usize> {
+        let mut bits = self.hit | self.undecided;
+        std::iter::from_fn(move || {
+            (bits != 0).then(|| {
+                let i = bits.trailing_zeros() as usize;
+                bits &= bits - 1;
+                i
+            })
+        })
+    }
+
+    /// Triangle i's hit: decided here, or by `scalar` where undecided.
+    fn get(&self, i: usize, scalar: impl FnOnce() -> Option<(f32, f32, f32)>) -> Option<(f32, f32, f32)> {
+        if self.undecided & (1 << i) != 0 { scalar() } else { Some((self.t[i], self.b1[i], self.b2[i])) }
+    }
+}
+
 /// The per-ray part of the watertight ray/triangle test (Woop, Benthin, Wald 2013): a shear
 /// that maps the ray to the +z axis, so edge tests are exact 2D sign tests that two triangles
 /// sharing an edge evaluate identically.
@@ -757,6 +921,19 @@ impl Permutation {
             (0, 1, 2) => Permutation::Xyz,
             (1, 0, 2) => Permutation::Yxz,
             other => unreachable!("not a permutation of the axes: {other:?}"),
+        }
+    }
+
+    /// [kx, ky, kz].
+    #[inline(always)]
+    fn axes(self) -> [usize; 3] {
+        match self {
+            Permutation::Yzx => [1, 2, 0],
+            Permutation::Zyx => [2, 1, 0],
+            Permutation::Zxy => [2, 0, 1],
+            Permutation::Xzy => [0, 2, 1],
+            Permutation::Xyz => [0, 1, 2],
+            Permutation::Yxz => [1, 0, 2],
         }
     }
 
@@ -1107,6 +1284,66 @@ mod tests {
                 prop_assert!(bvh.closest_hit(&ray).is_some(), "ray {:?} slipped through at {}", ray, target);
                 prop_assert!(bvh.occluded(&ray));
             }
+        }
+
+        /// Rays aimed exactly at the shared edges and vertices of a k×k grid (where two or
+        /// more triangles give the same t, and edge functions are exactly zero), and at random,
+        /// through a few loose triangles besides: the BVH's hits are brute force's, ties to
+        /// the lower triangle id, whether the group is traversed or (at most [`SMALL_GROUP`]
+        /// triangles) tested whole; a small group's lanes give the watertight test's hits bit
+        /// for bit, or leave the triangle to it.
+        #[test]
+        fn ties_go_to_the_lower_id_in_any_group(seed in any::<u64>(), k in 1u32..5, extra in 0usize..8) {
+            let mut parts = SceneParts { materials: vec![Material::diffuse("m", Vec3::ONE)], ..Default::default() };
+            add_grid(&mut parts, k, 0.0, 2.0);
+            let mut rng = Rng::for_index(seed, 12);
+            for _ in 0..extra {
+                let c = Vec3::new(rng.next_f32(), rng.next_f32(), rng.next_f32()) * 2.0 - 1.0;
+                let base = parts.positions.len() as u32;
+                for _ in 0..3 {
+                    parts.positions.push(c + (Vec3::new(rng.next_f32(), rng.next_f32(), rng.next_f32()) - 0.5) * 0.8);
+                }
+                parts.triangles.push([base, base + 1, base + 2]);
+                parts.material_ids.push(0);
+            }
+            let Ok((scene, _)) = Scene::from_parts(parts, NonFinitePolicy::Reject) else { return Ok(()) };
+            let bvh = Bvh::build(&scene);
+            let small = bvh.groups[0].small.as_ref();
+            prop_assert_eq!(small.is_some(), scene.n_triangles() <= SMALL_GROUP);
+            let (mut hits, mut undecided) = (0, 0);
+            for j in 0..300 {
+                let ray = if j % 2 == 0 {
+                    let origin = Vec3::new(rng.next_f32(), rng.next_f32(), rng.next_f32()) * 3.0 - 1.5;
+                    Ray::new(origin, uniform_sphere(rng.next_vec2()), 0.5 + 3.0 * rng.next_f32())
+                } else {
+                    // A vertex or an edge midpoint of the grid (half its spacing apart), from
+                    // above or below.
+                    let pick = |r: u32| (r % (2 * k + 1)) as f32 / k as f32 - 1.0;
+                    let target = Vec3::new(pick(rng.next_u32()), 0.0, pick(rng.next_u32()));
+                    let mut d = uniform_sphere(rng.next_vec2());
+                    if d.y.abs() < 0.05 { d = Vec3::new(d.x, 0.5, d.z).normalize(); }
+                    Ray::new(target + d * (0.1 + rng.next_f32()), -d, f32::INFINITY)
+                };
+                prop_assert_eq!(bvh.closest_hit(&ray), brute_force_closest_hit(&scene, &ray), "ray {:?}", ray);
+                prop_assert_eq!(bvh.occluded(&ray), brute_force_closest_hit(&scene, &ray).is_some());
+                let Some(small) = small else { continue };
+                let test = WatertightRay::new(&ray);
+                let lanes = small.intersect(&test, ray.t_max);
+                for (i, triangle) in bvh.triangles[..small.n].iter().enumerate() {
+                    let scalar = test.intersect(triangle, ray.t_max);
+                    let lane = if lanes.undecided & (1 << i) != 0 {
+                        scalar
+                    } else {
+                        (lanes.hit & (1 << i) != 0).then(|| (lanes.t[i], lanes.b1[i], lanes.b2[i]))
+                    };
+                    // Bit for bit, -0.0 against 0.0 included.
+                    prop_assert_eq!(lane.map(|h| [h.0, h.1, h.2].map(f32::to_bits)), scalar.map(|h| [h.0, h.1, h.2].map(f32::to_bits)), "triangle {} of ray {:?}", i, ray);
+                    hits += scalar.is_some() as u32;
+                    undecided += (lanes.undecided & (1 << i) != 0) as u32;
+                }
+            }
+            // Rays at the grid's edges and vertices leave some lanes to the scalar test.
+            prop_assert!(small.is_none() || (hits > 0 && undecided > 0), "{} hits, {} undecided", hits, undecided);
         }
 
         /// Rays spawned from a hit point never hit the surface they leave, at any scene scale

@@ -110,13 +110,14 @@ fn view_sites(scene: &Scene, bvh: &Bvh, size: u32) -> Vec<Option<GatherSite>> {
 pub(crate) fn shade_view(
     scene: &Scene,
     bvh: &Bvh,
+    map: &photons::PhotonMap,
     size: u32,
     irradiance: impl Fn(usize, &render::Surface) -> Vec3 + Sync,
 ) -> Image {
     use rayon::prelude::*;
     let g = render::GBuffer::build(scene, bvh, &scene.cameras[0], size, size, 8);
     let emitters = render::direct::EmitterSampler::new(scene);
-    let pixels = g
+    let mut pixels: Vec<Vec3> = g
         .pixels
         .par_iter()
         .enumerate()
@@ -137,11 +138,14 @@ pub(crate) fn shade_view(
             px.emitted + px.throughput * reflected
         })
         .collect();
+    // The glass branches, lit from `map` as the frame lights them (without its keyed estimates).
+    g.add_branch_light(&mut pixels, |s| map.irradiance(s.position, s.geometric_normal));
     Image { width: size, height: size, pixels }
 }
 
-/// The indirect light of a G-buffer's pixels as the camera sees it, W/(m²·sr): (ρ/π)·E
-/// through the specular throughput, E from `irradiance(pixel, surface)`.
+/// The indirect light of a G-buffer's pixels' own surfaces as the camera sees it,
+/// W/(m²·sr): (ρ/π)·E through the specular throughput, E from `irradiance(pixel, surface)`
+/// (not the glass branches').
 pub(crate) fn shade_indirect(
     g: &render::GBuffer,
     irradiance: impl Fn(usize, &render::Surface) -> Vec3 + Sync,
@@ -166,7 +170,7 @@ pub(crate) fn image_from_cache(
     size: u32,
 ) -> Image {
     let a = cache.params().a_render;
-    shade_view(scene, bvh, size, |_, s| {
+    shade_view(scene, bvh, map, size, |_, s| {
         cache.interpolate(lighting, s.position, s.shading_normal, a).map_or(Vec3::ZERO, |e| e.irradiance)
             + map.caustic_irradiance(s.position, s.geometric_normal)
     })
@@ -190,7 +194,7 @@ fn final_gather(scene: &Scene, bvh: &Bvh, map: &photons::PhotonMap, n: u32, i: u
 
 /// Final gathering at every pixel, no cache (see [`final_gather`]), shaded like the baselines.
 pub(crate) fn final_gather_image(scene: &Scene, bvh: &Bvh, map: &photons::PhotonMap, n: u32, size: u32) -> Image {
-    shade_view(scene, bvh, size, |i, s| final_gather(scene, bvh, map, n, i, s))
+    shade_view(scene, bvh, map, size, |i, s| final_gather(scene, bvh, map, n, i, s))
 }
 
 /// The indirect light of final gathering at every pixel of `g` (see [`final_gather`]).

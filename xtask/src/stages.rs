@@ -87,9 +87,10 @@ pub fn run(size: u32) -> Result<()> {
          direct-light noise. Each row replaces one more stage of the method by its exact version, all else equal (the \
          module doc of `xtask/src/stages.rs` says how). Block bias: the relative difference of 16×16-pixel mean luminance \
          (blocks touching an emitter left out); the maps show it per block, red too bright, blue too dark, full colour at \
-         ±{:.0}%. Scene c has no bulb (see `tests::regress::RegressCase`); its rows 2–5 look light up at the pixel \
-         centres' surfaces, one Fresnel branch per pixel where the frame averages both over its sub-frames, so their \
-         glass sphere carries that choice (the ring in its final-gathering map): compare them with each other.\n",
+         ±{:.0}%. Scene c has no bulb (see `tests::regress::RegressCase`); at its glass sphere the rows do not \
+         compare with the reference: each pixel's weaker Fresnel branch is lit from the photon map, direct light \
+         included, which the path-traced direct image holds too, in the frame's row, and left out of rows 2–5, which \
+         light each pixel's own surface only.\n",
         100.0 * MAP_SCALE
     );
     for name in ["a-rest", "b-rest", "c-rest"] {

@@ -1,7 +1,7 @@
 //! Primary visibility: per pixel, the first diffuse surface seen (through up to
 //! `max_specular_depth` mirror/glass bounces), with what shading needs.
 
-use geometry::sampling::{Rng, radical_inverse};
+use geometry::sampling::radical_inverse;
 use geometry::{Bvh, Camera, Hit, Ray, Scene, Specular};
 use glam::{Vec2, Vec3};
 use photons::trace::{fresnel_dielectric, reflect, refract};
@@ -28,9 +28,31 @@ pub struct GPixel {
     /// Emitted radiance seen along the path (area lights seen directly or in a mirror),
     /// W/(m²·sr), already weighted by `throughput`.
     pub emitted: Vec3,
-    /// Product of the specular reflectances on the way to `surface`.
+    /// Product of the specular reflectances and glass Fresnel weights on the way to `surface`.
     pub throughput: Vec3,
 }
+
+/// The other branch of a glass split on a pixel's path, followed to its first diffuse
+/// surface: the pixel's own path takes the likelier branch (its surface is shaded in full),
+/// this one is lit from the photon map ([`photons::PhotonMap::irradiance`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Branch {
+    pub pixel: u32,
+    pub surface: Surface,
+    /// Product of the Fresnel weights and specular reflectances from the camera to
+    /// `surface`: what its reflected radiance is seen with.
+    pub throughput: Vec3,
+}
+
+/// The most branches a pixel's path splits off ([`Branch`]): a glass sphere seen straight
+/// on makes two (its front's reflection, its back's internal reflection), near its outline
+/// the light bouncing inside makes more. A split past them, or one whose branch would be
+/// weighted less than [`MIN_BRANCH_WEIGHT`], keeps only the likelier branch, and of the other
+/// only the emission it meets first.
+pub const MAX_BRANCHES: usize = 8;
+
+/// The least weight (of any channel) a [`Branch`] is followed with.
+pub const MIN_BRANCH_WEIGHT: f32 = 1e-2;
 
 /// The G-buffer of one camera at one size.
 #[derive(Clone, Debug)]
@@ -39,6 +61,8 @@ pub struct GBuffer {
     pub width: u32,
     pub height: u32,
     pub pixels: Vec<GPixel>,
+    /// The glass splits' other branches, by increasing pixel (empty without glass).
+    pub branches: Vec<Branch>,
 }
 
 /// Where in its pixel each camera ray of a G-buffer goes.
@@ -52,19 +76,7 @@ pub enum Jitter {
     Subframe(u32),
 }
 
-/// Stream of the glass choices of jittered sub-frames.
-const GLASS_STREAM: u64 = 0x0067_6c61_7373; // "glass"
-
 impl Jitter {
-    /// The numbers pixel `i` draws its glass choices from: none through pixel centres; per
-    /// sub-frame and pixel otherwise (deterministic).
-    fn glass_choices(self, i: usize) -> Option<Rng> {
-        match self {
-            Jitter::Centre => None,
-            Jitter::Subframe(j) => Some(Rng::for_index(GLASS_STREAM ^ ((j as u64) << 32), i as u64)),
-        }
-    }
-
     /// The ray's position in its pixel, in [0, 1)².
     pub fn offset(self) -> Vec2 {
         match self {
@@ -116,40 +128,45 @@ impl GBuffer {
         );
         // In stages over a tile's row of pixels: the chains of divisions and memory loads of
         // one pixel's ray, hit and surface are long, and independent of its neighbours'.
-        let done = crate::fill_tiled_runs(
-            &mut pixels,
-            width as usize,
-            cancel,
-            || (),
-            |_, first, run| {
-                let n = run.len();
-                let mut rays = [Ray::new(Vec3::ZERO, Vec3::Z, 0.0); crate::TILE];
-                for (k, ray) in rays[..n].iter_mut().enumerate() {
-                    *ray = camera_ray(camera, &plane, width, height, offset, first + k);
-                }
-                let mut hits = [None; crate::TILE];
-                for (k, hit) in hits[..n].iter_mut().enumerate() {
-                    *hit = match &candidates {
-                        Some(candidates) => {
-                            geometry::raster::primary_hit(scene, bvh, &rays[k], candidates[first + k]).0
-                        }
-                        None => bvh.closest_hit(&rays[k]),
-                    };
-                }
-                for (k, px) in run.iter_mut().enumerate() {
-                    *px = trace_primary(
-                        scene,
-                        bvh,
-                        rays[k],
-                        hits[k],
-                        max_specular_depth,
-                        jitter.glass_choices(first + k),
-                    );
-                }
-            },
-        )
-        .is_some();
-        done.then(|| GBuffer { camera: camera.clone(), width, height, pixels })
+        let bands = crate::fill_tiled_runs(&mut pixels, width as usize, cancel, Vec::new, |branches, first, run| {
+            let n = run.len();
+            let mut rays = [Ray::new(Vec3::ZERO, Vec3::Z, 0.0); crate::TILE];
+            for (k, ray) in rays[..n].iter_mut().enumerate() {
+                *ray = camera_ray(camera, &plane, width, height, offset, first + k);
+            }
+            let mut hits = [None; crate::TILE];
+            for (k, hit) in hits[..n].iter_mut().enumerate() {
+                *hit = match &candidates {
+                    Some(candidates) => geometry::raster::primary_hit(scene, bvh, &rays[k], candidates[first + k]).0,
+                    None => bvh.closest_hit(&rays[k]),
+                };
+            }
+            for (k, px) in run.iter_mut().enumerate() {
+                *px = trace_primary(scene, bvh, rays[k], hits[k], max_specular_depth, (first + k) as u32, branches);
+            }
+        })?;
+        // A band's pixels go tile by tile; the bands are in pixel order.
+        let branches = bands
+            .into_iter()
+            .flat_map(|mut band: Vec<Branch>| {
+                band.sort_by_key(|b| b.pixel);
+                band
+            })
+            .collect();
+        Some(GBuffer { camera: camera.clone(), width, height, pixels, branches })
+    }
+
+    /// Adds to `seen` (per pixel, W/(m²·sr) as the camera sees it) the light of the glass
+    /// branches: each one's throughput × (ρ/π)·`irradiance(its surface)`, E in W/m².
+    pub fn add_branch_light(&self, seen: &mut [Vec3], irradiance: impl Fn(&Surface) -> Vec3 + Sync) {
+        let light: Vec<Vec3> = self
+            .branches
+            .par_iter()
+            .map(|b| b.throughput * b.surface.albedo / std::f32::consts::PI * irradiance(&b.surface))
+            .collect();
+        for (b, l) in self.branches.iter().zip(light) {
+            seen[b.pixel as usize] += l;
+        }
     }
 
     /// This G-buffer (through pixel centres, [`GBuffer::build`]'s) made to follow the moves
@@ -219,7 +236,8 @@ impl GBuffer {
             }
             *retraced = true;
             let first = bvh.closest_hit(&ray);
-            *px = trace_primary(scene, bvh, ray, first, max_specular_depth, None);
+            // No glass here (returned above): no branches.
+            *px = trace_primary(scene, bvh, ray, first, max_specular_depth, i as u32, &mut Vec::new());
         });
         Some(retraced)
     }
@@ -234,43 +252,68 @@ fn camera_ray(camera: &Camera, plane: &geometry::ImagePlane, width: u32, height:
     Ray::new(camera.eye, plane.direction(ndc), f32::INFINITY)
 }
 
-/// Follows a camera ray to its first diffuse surface. At glass, with `choices` (a sub-frame's
-/// numbers), the ray reflects with the Fresnel probability and refracts otherwise, weight 1
-/// either way, so the sub-frames average both branches; without (the frame right after a
-/// move: one path per pixel, deterministic) it refracts, weighted by 1 − F, and the reflected
-/// branch is left out. `first` is the camera ray's closest hit, already found.
+/// Follows a camera ray to its first diffuse surface (`first`: its closest hit, already
+/// found), appending the branches its glass splits leave to `branches` as pixel `pixel`'s.
 ///
-/// The emission each branch meets first is not left to the choice: in a scene with
-/// emitters, the branch not taken is traced one segment and its emission added with its
-/// Fresnel weight, and the taken branch's with its own (F or 1 − F, not the choice's weight
-/// 1). So an area light reflected in glass — a small, bright highlight — is in every sub-frame
-/// with weight F instead of at full brightness in a fraction F of them (at 16 sub-frames and
-/// F ≈ 0.05, in none or one), and in the frame right after a move too. The estimate's mean
-/// is unchanged: the sum of each branch's emission times its weight is what the choice
-/// averages to.
+/// At glass the path takes the likelier branch — refraction, but reflection where the
+/// Fresnel factor F passes ½ — weighted by its F or 1 − F, and the other branch goes on
+/// to its first diffuse surface (splitting in turn, [`MAX_BRANCHES`]): a
+/// [`Branch`], weighted by the other factor, lit from the photon map. So every pixel, in every
+/// sub-frame, sees both sides of a glass surface in proportion (no sub-frame draws a random
+/// branch, whose noise took 16 sub-frames to average), the pixel's own surface gets the
+/// frame's full shading, and the weaker branch — 4% of a clear sphere's light seen straight
+/// on — the photon map's smoother estimate. The emission both branches meet on the way is
+/// added to the pixel's, so an area light reflected in glass shows in every frame.
 fn trace_primary(
+    scene: &Scene,
+    bvh: &Bvh,
+    ray: Ray,
+    first: Option<Hit>,
+    max_specular_depth: u32,
+    pixel: u32,
+    branches: &mut Vec<Branch>,
+) -> GPixel {
+    let mut splits = Vec::new();
+    let px = follow_specular(scene, bvh, ray, first, max_specular_depth, Vec3::ONE, &mut splits);
+    let mut emitted = px.emitted;
+    // Branches split too, while the pixel has fewer than MAX_BRANCHES.
+    let mut next = 0;
+    while let Some(&(ray, throughput, depth)) = splits.get(next) {
+        next += 1;
+        let branch = follow_specular(scene, bvh, ray, bvh.closest_hit(&ray), depth, throughput, &mut splits);
+        emitted += branch.emitted;
+        if let Some(surface) = branch.surface {
+            branches.push(Branch { pixel, surface, throughput: branch.throughput });
+        }
+    }
+    GPixel { emitted, ..px }
+}
+
+/// The specular chain from `ray` (its closest hit `first`) to its first diffuse surface,
+/// over at most `depth` mirror and glass bounces, starting with `throughput`. At glass it
+/// takes the likelier branch with its Fresnel weight and appends the other branch's ray,
+/// weight and remaining depth to `splits` while they are fewer than [`MAX_BRANCHES`] (and
+/// weigh at least [`MIN_BRANCH_WEIGHT`]); past that, only the emission the other branch
+/// meets first is added.
+fn follow_specular(
     scene: &Scene,
     bvh: &Bvh,
     mut ray: Ray,
     first: Option<Hit>,
-    max_specular_depth: u32,
-    mut choices: Option<Rng>,
+    depth: u32,
+    mut throughput: Vec3,
+    splits: &mut Vec<(Ray, Vec3, u32)>,
 ) -> GPixel {
-    let mut throughput = Vec3::ONE;
-    // What the emission at the next hit is weighted by: `throughput`, but after a glass
-    // split the taken branch's Fresnel weight in place of the choice's.
-    let mut emission_weight = Vec3::ONE;
     let mut emitted = Vec3::ZERO;
-    let split_emission = !scene.emitters().is_empty();
     let mut next = first;
-    for bounce in 0..=max_specular_depth {
+    for bounce in 0..=depth {
         if bounce > 0 {
             next = bvh.closest_hit(&ray);
         }
         let Some(hit) = next else { break };
         let point = scene.surface_point(hit.triangle, hit.b1, hit.b2);
         let wo = -ray.direction;
-        emitted += emission_weight * scene.emitted_radiance(hit.triangle, wo);
+        emitted += throughput * scene.emitted_radiance(hit.triangle, wo);
         let front = point.geometric_normal.dot(wo) >= 0.0;
         let (ng, ns) = if front {
             (point.geometric_normal, point.shading_normal)
@@ -292,43 +335,49 @@ fn trace_primary(
             }
             Specular::Mirror => {
                 throughput *= albedo;
-                emission_weight = throughput;
                 reflect(ray.direction, ns)
             }
             Specular::Dielectric { ior } => {
                 let eta = if front { 1.0 / ior } else { ior };
-                let fresnel = fresnel_dielectric(wo.dot(ns).clamp(0.0, 1.0), eta);
                 let reflected = reflect(ray.direction, ns);
+                throughput *= albedo;
                 match refract(ray.direction, ns, eta) {
-                    None => {
-                        // Total internal reflection.
-                        throughput *= albedo;
-                        emission_weight = throughput;
-                        reflected
-                    }
+                    // Total internal reflection.
+                    None => reflected,
                     Some(refracted) => {
-                        let u = choices.as_mut().map(Rng::next_f32);
+                        let fresnel = fresnel_dielectric(wo.dot(ns).clamp(0.0, 1.0), eta);
                         // (direction taken, its Fresnel weight, the other direction, its weight)
-                        let (taken, taken_weight, other, other_weight) = match u {
-                            Some(u) if u < fresnel => (reflected, fresnel, refracted, 1.0 - fresnel),
-                            _ => (refracted, 1.0 - fresnel, reflected, fresnel),
+                        let (taken, taken_weight, other, other_weight) = if fresnel > 0.5 {
+                            (reflected, fresnel, refracted, 1.0 - fresnel)
+                        } else {
+                            (refracted, 1.0 - fresnel, reflected, fresnel)
                         };
-                        let before = throughput * albedo;
-                        if split_emission && let Some(other) = other.try_normalize() {
+                        if other_weight > 0.0
+                            && let Some(other) = other.try_normalize()
+                        {
                             let other_ray = bvh.spawn_ray(point.position, point.geometric_normal, other);
-                            if let Some(h) = bvh.closest_hit(&other_ray) {
-                                emitted += before * other_weight * scene.emitted_radiance(h.triangle, -other);
+                            let weight = throughput * other_weight;
+                            if bounce < depth
+                                && splits.len() < MAX_BRANCHES
+                                && weight.max_element() >= MIN_BRANCH_WEIGHT
+                            {
+                                splits.push((other_ray, weight, depth - bounce - 1));
+                            } else if !scene.emitters().is_empty()
+                                && let Some(h) = bvh.closest_hit(&other_ray)
+                            {
+                                // Past the branches, the emission it meets first still counts.
+                                emitted += weight * scene.emitted_radiance(h.triangle, -other);
                             }
                         }
-                        // The choice's weight (F / F, or (1 − F) / (1 − F)) or, without choices,
-                        // 1 − F.
-                        throughput = if u.is_some() { before } else { before * taken_weight };
-                        emission_weight = if split_emission { before * taken_weight } else { throughput };
+                        throughput *= taken_weight;
                         taken
                     }
                 }
             }
         };
+        if bounce == depth {
+            break;
+        }
         let Some(direction) = direction.try_normalize() else { break };
         ray = bvh.spawn_ray(point.position, point.geometric_normal, direction);
     }
@@ -339,38 +388,42 @@ fn trace_primary(
 mod tests {
     use super::*;
 
-    /// The expected emission along a camera ray, every glass split followed both ways with
-    /// its Fresnel weight (what the sub-frames' choices average to).
-    fn expected_emitted(scene: &Scene, bvh: &Bvh, ray: Ray, depth: u32) -> Vec3 {
-        let Some(hit) = bvh.closest_hit(&ray) else { return Vec3::ZERO };
+    /// Every glass split on a camera ray's path followed both ways with its Fresnel weight, to
+    /// `depth` specular bounces: the emission met on the way, and the weight with which the
+    /// diffuse surfaces reached are seen (what a pixel's own throughput and its branches'
+    /// share).
+    fn expected(scene: &Scene, bvh: &Bvh, ray: Ray, depth: u32) -> (Vec3, Vec3) {
+        let Some(hit) = bvh.closest_hit(&ray) else { return (Vec3::ZERO, Vec3::ZERO) };
         let point = scene.surface_point(hit.triangle, hit.b1, hit.b2);
         let wo = -ray.direction;
         let emitted = scene.emitted_radiance(hit.triangle, wo);
-        if depth == 0 {
-            return emitted;
-        }
         let front = point.geometric_normal.dot(wo) >= 0.0;
         let ns = if front { point.shading_normal } else { -point.shading_normal };
         let albedo = scene.albedo(&point);
-        let follow = |d: Vec3| {
-            d.try_normalize().map_or(Vec3::ZERO, |d| {
-                expected_emitted(scene, bvh, bvh.spawn_ray(point.position, point.geometric_normal, d), depth - 1)
-            })
+        let follow = |d: Vec3| match d.try_normalize() {
+            Some(d) if depth > 0 => {
+                expected(scene, bvh, bvh.spawn_ray(point.position, point.geometric_normal, d), depth - 1)
+            }
+            _ => (Vec3::ZERO, Vec3::ZERO),
         };
-        emitted
-            + match scene.material(hit.triangle).specular {
-                Specular::None => Vec3::ZERO,
-                Specular::Mirror => albedo * follow(reflect(ray.direction, ns)),
-                Specular::Dielectric { ior } => {
-                    let eta = if front { 1.0 / ior } else { ior };
-                    let f = fresnel_dielectric(wo.dot(ns).clamp(0.0, 1.0), eta);
-                    let r = follow(reflect(ray.direction, ns));
-                    match refract(ray.direction, ns, eta) {
-                        Some(t) => albedo * (f * r + (1.0 - f) * follow(t)),
-                        None => albedo * r,
+        let scaled = |(e, w): (Vec3, Vec3), k: Vec3| (e * k, w * k);
+        let (e, w) = match scene.material(hit.triangle).specular {
+            Specular::None => return (emitted, Vec3::ONE),
+            Specular::Mirror => scaled(follow(reflect(ray.direction, ns)), albedo),
+            Specular::Dielectric { ior } => {
+                let eta = if front { 1.0 / ior } else { ior };
+                let f = fresnel_dielectric(wo.dot(ns).clamp(0.0, 1.0), eta);
+                let r = follow(reflect(ray.direction, ns));
+                match refract(ray.direction, ns, eta) {
+                    Some(t) => {
+                        let t = follow(t);
+                        scaled((r.0 * f + t.0 * (1.0 - f), r.1 * f + t.1 * (1.0 - f)), albedo)
                     }
+                    None => scaled(r, albedo),
                 }
             }
+        };
+        (emitted + e, w)
     }
 
     /// Camera rays of scene c (64², pixel centres) whose first hit is glass and whose
@@ -393,8 +446,21 @@ mod tests {
             .collect()
     }
 
+    /// Camera rays of scene c (`n`², pixel centres) whose first hit is glass.
+    fn glass_rays(scene: &Scene, bvh: &Bvh, n: u32) -> Vec<Ray> {
+        let camera = &scene.cameras[0];
+        let plane = camera.image_plane(1.0);
+        (0..(n * n) as usize)
+            .map(|i| camera_ray(camera, &plane, n, n, Vec2::splat(0.5), i))
+            .filter(|ray| {
+                bvh.closest_hit(ray)
+                    .is_some_and(|h| matches!(scene.material(h.triangle).specular, Specular::Dielectric { .. }))
+            })
+            .collect()
+    }
+
     #[test]
-    fn an_emitter_reflected_in_glass_is_in_every_subframe() {
+    fn an_emitter_reflected_in_glass_is_in_its_pixel() {
         let scene = geometry::builtin_scene("cornell-specular").unwrap();
         let bvh = Bvh::build(&scene);
         let rays = highlight_rays(&scene, &bvh);
@@ -407,43 +473,47 @@ mod tests {
             let r = reflect(ray.direction, point.shading_normal).normalize();
             let out = bvh.closest_hit(&bvh.spawn_ray(point.position, point.geometric_normal, r)).unwrap();
             let highlight = scene.albedo(&point) * f * scene.emitted_radiance(out.triangle, -r);
-            // The frame right after a move, and 64 sub-frames whichever way they turn.
-            let centre = trace_primary(&scene, &bvh, ray, Some(hit), 8, None);
-            assert!(centre.emitted.cmpge(highlight * 0.999).all(), "{} < {highlight}", centre.emitted);
-            for j in 1..=64u32 {
-                let px = trace_primary(&scene, &bvh, ray, Some(hit), 8, Jitter::Subframe(j).glass_choices(7));
-                assert!(px.emitted.cmpge(highlight * 0.999).all(), "sub-frame {j}: {} < {highlight}", px.emitted);
-            }
+            let px = trace_primary(&scene, &bvh, ray, Some(hit), 8, 0, &mut Vec::new());
+            assert!(px.emitted.cmpge(highlight * 0.999).all(), "{} < {highlight}", px.emitted);
         }
     }
 
     #[test]
-    fn glass_choices_average_to_both_branches_emission() {
+    fn branches_carry_both_sides_of_glass() {
         let scene = geometry::builtin_scene("cornell-specular").unwrap();
         let bvh = Bvh::build(&scene);
-        let camera = &scene.cameras[0];
-        let plane = camera.image_plane(1.0);
-        // Camera rays that meet glass first (a 32² grid over the image).
-        let glass: Vec<Ray> = (0..32 * 32)
-            .map(|i| camera_ray(camera, &plane, 32, 32, Vec2::splat(0.5), i))
-            .filter(|ray| {
-                bvh.closest_hit(ray)
-                    .is_some_and(|h| matches!(scene.material(h.triangle).specular, Specular::Dielectric { .. }))
-            })
-            .collect();
-        assert!(glass.len() > 10);
-        let n = 40_000u32;
-        let (mut sum, mut expected) = (Vec3::ZERO, Vec3::ZERO);
+        let glass = glass_rays(&scene, &bvh, 48);
+        assert!(glass.len() > 20);
+        // The brightest emission a dropped branch could have reached.
+        let brightest = scene.emitters().iter().map(|e| e.radiance.max_element()).fold(0.0, f32::max);
+        let (mut weight, mut expected_w, mut some_emission) = (Vec3::ZERO, Vec3::ZERO, false);
+        let mut branched = 0;
         for (k, ray) in glass.iter().enumerate() {
-            let hit = bvh.closest_hit(ray);
-            for j in 1..=n {
-                sum += trace_primary(&scene, &bvh, *ray, hit, 8, Jitter::Subframe(j).glass_choices(k)).emitted;
-            }
-            expected += expected_emitted(&scene, &bvh, *ray, 8);
+            let mut branches = Vec::new();
+            let px = trace_primary(&scene, &bvh, *ray, bvh.closest_hit(ray), 8, k as u32, &mut branches);
+            assert!(branches.len() <= MAX_BRANCHES && branches.iter().all(|b| b.pixel == k as u32));
+            branched += !branches.is_empty() as usize;
+            let own = if px.surface.is_some() { px.throughput } else { Vec3::ZERO };
+            let w = own + branches.iter().map(|b| b.throughput).sum::<Vec3>();
+            let (expected_e, e) = expected(&scene, &bvh, *ray, 8);
+            // Only what the dropped branches weighed is lost.
+            assert!(w.cmple(e * 1.0001 + 1e-6).all(), "pixel {k}: weights {w} > {e}");
+            (weight, expected_w) = (weight + w, expected_w + e);
+            // And of the emission, at most that weight times the brightest emitter.
+            some_emission |= expected_e.x > 0.0;
+            let lost = expected_e - px.emitted;
+            assert!(lost.cmpge(-1e-4 * expected_e - 1e-6).all(), "pixel {k}: emission {} > {expected_e}", px.emitted);
+            let bound = (e - w).max_element() * brightest * 1.001 + 1e-5;
+            assert!(
+                lost.max_element() <= bound,
+                "pixel {k}: emission {} of {expected_e}, lost more than {bound}",
+                px.emitted
+            );
         }
-        let mean = sum / n as f32;
-        assert!(expected.x > 0.0, "some glass pixel sees the emitter");
-        let relative = ((mean - expected).abs() / expected).max_element();
-        assert!(relative < 0.02, "choices average {mean}, both branches {expected}");
+        // (The box is open towards the camera: what glass reflects that way sees nothing.)
+        assert!(branched * 2 > glass.len(), "{branched} of {} glass pixels see a reflection", glass.len());
+        assert!(some_emission, "some glass pixel sees the emitter");
+        let lost = 1.0 - (weight / expected_w).min_element();
+        assert!(lost < 0.01, "{:.2}% of the weight lost", lost * 100.0);
     }
 }

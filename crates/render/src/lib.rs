@@ -498,6 +498,26 @@ struct Lit {
     /// The map of `RenderSettings::photons` when refinement replaced it, whose photons the
     /// next light change reuses for the lights it leaves as they are.
     base_map: Option<PhotonMap>,
+    /// The irradiance `photon_map` gives the glass branches, by key ([`add_branches`]).
+    branch_irradiance: BranchIrradiance,
+}
+
+/// Irradiance of the photon map at glass branches' surfaces, W/m², by [`branch_key`]: the
+/// estimate at the first branch surface of each key, kept while the photon map is the same.
+type BranchIrradiance = std::collections::HashMap<(glam::IVec3, u8), Vec3>;
+
+/// The key of a branch surface at `position` with unit normal `normal`: the cube of side
+/// `spacing` holding it, and which of the six axis directions the normal is nearest.
+fn branch_key(position: Vec3, normal: Vec3, spacing: f32) -> (glam::IVec3, u8) {
+    let a = normal.abs();
+    let axis = if a.x >= a.y && a.x >= a.z {
+        0
+    } else if a.y >= a.z {
+        1
+    } else {
+        2
+    };
+    ((position / spacing).floor().as_ivec3(), axis * 2 + (normal[axis as usize] < 0.0) as u8)
 }
 
 /// What the camera sees at pixel `px` of the radiance `reflected` (W/(m²·sr)) at its first
@@ -513,6 +533,38 @@ fn seen(px: &GPixel, reflected: Vec3, emitted: bool) -> Vec3 {
 /// the camera sees of them.
 fn seen_in_place(gbuffer: &GBuffer, radiance: &mut [Vec3], emitted: bool) {
     radiance.par_iter_mut().zip(&gbuffer.pixels).for_each(|(l, px)| *l = seen(px, *l, emitted));
+}
+
+/// Adds the light of `gbuffer`'s glass branches ([`gbuffer::Branch`]) to `seen`, the
+/// indirect radiance the camera sees at each pixel, W/(m²·sr): each branch's throughput
+/// times (ρ/π)·E, E the photon map's estimate near its surface, W/m² — direct and indirect
+/// light in one, since the global map stores every diffuse hit of a photon.
+///
+/// A branch weighs a Fresnel factor (4% of the light of clear glass seen straight on), so a
+/// smoother estimate will do: branches whose surfaces share a key — a cube of the estimate's
+/// radius, and a normal direction — share the estimate at the first of them, kept in `lit`
+/// for the next frames of the same photon map (a camera move, a sub-frame) to read. So a
+/// branch reads light at most 1.7 radii from its surface (the estimate itself blurs over one
+/// radius), and what a frame estimates depends on the frames of the same map before it.
+fn add_branches(gbuffer: &GBuffer, lit: &mut Lit, seen: &mut [Vec3]) {
+    if gbuffer.branches.is_empty() {
+        return;
+    }
+    let map = &lit.photon_map;
+    let spacing = map.estimate.max_radius / 2.0;
+    let key = |s: &Surface| branch_key(s.position, s.geometric_normal, spacing);
+    let known = &mut lit.branch_irradiance;
+    let mut missing = std::collections::HashSet::new();
+    let new: Vec<(&Surface, (glam::IVec3, u8))> = gbuffer
+        .branches
+        .iter()
+        .map(|b| (&b.surface, key(&b.surface)))
+        .filter(|(_, k)| !known.contains_key(k) && missing.insert(*k))
+        .collect();
+    let estimates: Vec<Vec3> = new.par_iter().map(|(s, _)| map.irradiance(s.position, s.geometric_normal)).collect();
+    known.extend(new.iter().map(|(_, k)| *k).zip(estimates));
+    let known = &*known;
+    gbuffer.add_branch_light(seen, |s| known[&key(s)]);
 }
 
 /// The image of `frames`: the mean of each part over its sub-frames, the area lights'
@@ -856,7 +908,13 @@ impl Renderer {
                         self.lighting.invalidate();
                         stats.photons_ms = t.elapsed().as_secs_f64() * 1e3;
                         stats.photon_map_rebuilt = true;
-                        let lit = Lit { lights: lights.clone(), photon_map, photon_factor: 1, base_map: None };
+                        let lit = Lit {
+                            lights: lights.clone(),
+                            photon_map,
+                            photon_factor: 1,
+                            base_map: None,
+                            branch_irradiance: BranchIrradiance::new(),
+                        };
                         let previous = previous.map(|c| Previous {
                             view: c.view,
                             subframes: c.subframes,
@@ -969,6 +1027,10 @@ impl Renderer {
             area_irradiance.as_deref(),
             &indirect_irradiance,
         );
+        let t = Instant::now();
+        let mut lit = lit;
+        add_branches(gbuffer, &mut lit, &mut indirect);
+        stats.indirect_ms += t.elapsed().as_secs_f64() * 1e3;
         let subframes = Subframes {
             punctual_sum: punctual,
             indirect_sum: indirect,
@@ -1211,6 +1273,7 @@ impl Renderer {
                     self.indirect(&current.lit, Some(&current.last_used), &g, None, false, &mut FrameStats::default());
                 let (mut l, frames) = (indirect, &mut current.subframes);
                 seen_in_place(&g, &mut l, false);
+                add_branches(&g, &mut current.lit, &mut l);
                 if frames.indirect_outdated {
                     (frames.indirect_sum, frames.indirect_frames, frames.indirect_outdated) = (l, 1, false);
                 } else {
@@ -1245,6 +1308,7 @@ impl Renderer {
             PhotonMap::build_cancellable(&self.scene, &lit.lights, &self.bvh, &params, None, Some(cancel))
         {
             let base = std::mem::replace(&mut lit.photon_map, map);
+            lit.branch_irradiance.clear();
             lit.base_map = lit.base_map.take().or(Some(base));
             lit.photon_factor = factor;
             self.lighting.invalidate();
@@ -1311,8 +1375,8 @@ impl Renderer {
     }
 
     /// Indirect radiance per pixel as the camera sees it (cache + caustics, through the
-    /// specular throughput), W/(m²·sr), averaged over the sub-frames; empty before the first
-    /// frame.
+    /// specular throughput, and the glass branches' light from the photon map), W/(m²·sr),
+    /// averaged over the sub-frames; empty before the first frame.
     pub fn indirect_image(&self) -> Vec<Vec3> {
         let Some(c) = &self.current else { return Vec::new() };
         let scale = 1.0 / c.subframes.indirect_frames.max(1) as f32;

@@ -11,7 +11,9 @@
 //! - area: emitters picked by power with stratified numbers, position uniform on the
 //!   triangle, direction cosine-weighted; emitter k's photons carry Φ_k / n_k.
 
-use geometry::sampling::{Frame, Rng, concentric_disk, cosine_hemisphere, uniform_sphere, uniform_triangle};
+use geometry::sampling::{
+    Frame, Rng, concentric_disk, cosine_hemisphere, uniform_cone, uniform_sphere, uniform_triangle,
+};
 use geometry::{Bvh, LightKind, Lights, Ray, Scene};
 use glam::Vec3;
 use std::f32::consts::PI;
@@ -222,6 +224,123 @@ impl Emission {
                 EmittedPhoton { ray, flux: emitter.power() / counts[k].max(1) as f32 }
             }
         }
+    }
+
+    /// Photon `index` of the plan aimed at `targets`, or `None` where it cannot be aimed (no
+    /// targets, a directional light, or a point the light leaves from inside a target, which
+    /// can send light anywhere): from a point light, a spot or an area light's sampled point,
+    /// the direction is drawn from the cones the targets subtend there ([`Aim`]) and the flux
+    /// weighted by the light's own direction density over the cones' — an estimate of the
+    /// same light along every direction that meets a target, and of none along the others. A
+    /// photon whose direction the light does not emit into carries zero flux.
+    pub fn emit_aimed(
+        &self,
+        scene: &Scene,
+        bvh: &Bvh,
+        index: usize,
+        rng: &mut Rng,
+        targets: &[Target],
+    ) -> Option<EmittedPhoton> {
+        let source = self.sources.partition_point(|s| s.first + s.n_photons <= index);
+        let source = &self.sources[source];
+        let n = source.n_photons as f32;
+        let local = index - source.first;
+        match &source.kind {
+            SourceKind::Light(l) => {
+                let light = &self.lights[*l];
+                match light.kind {
+                    LightKind::Point { position } => {
+                        let (dir, pdf) = Aim::new(position, targets)?.sample(rng);
+                        // Φ = 4π·I over n photons, times the density 1/(4π) over the cones'.
+                        Some(EmittedPhoton {
+                            ray: Ray::new(position, dir, f32::INFINITY),
+                            flux: light.intensity / (n * pdf),
+                        })
+                    }
+                    LightKind::Spot { position, direction, cone } => {
+                        let (dir, pdf) = Aim::new(position, targets)?.sample(rng);
+                        // Φ = I·∫falloff dω over n photons, times the density falloff / ∫falloff dω.
+                        let flux = light.intensity * cone.falloff(dir.dot(direction)) / (n * pdf);
+                        Some(EmittedPhoton { ray: Ray::new(position, dir, f32::INFINITY), flux })
+                    }
+                    LightKind::Directional { .. } => None,
+                }
+            }
+            SourceKind::Area { cdf, counts } => {
+                let k = pick_emitter(cdf, local, source.n_photons);
+                let emitter = &scene.emitters()[k];
+                let b = uniform_triangle(rng.next_vec2());
+                let p = scene.surface_point(emitter.triangle, b.x, b.y);
+                let mut normal = p.geometric_normal;
+                if emitter.double_sided && rng.next_f32() < 0.5 {
+                    normal = -normal;
+                }
+                let (dir, pdf) = Aim::new(p.position, targets)?.sample(rng);
+                // Φ_k / n_k, times the density cos θ / π over the cones' (zero behind the side).
+                let flux = emitter.power() / counts[k].max(1) as f32 * (dir.dot(normal).max(0.0) / PI / pdf);
+                Some(EmittedPhoton { ray: bvh.spawn_ray(p.position, p.geometric_normal, dir), flux })
+            }
+        }
+    }
+}
+
+/// A sphere bounding the mirrors and glass of an object: where the caustic pass aims.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Target {
+    pub centre: Vec3,
+    /// m.
+    pub radius: f32,
+}
+
+/// The directions from a point towards targets: the mixture of the cones they subtend,
+/// target j drawn with probability Ω_j / ΣΩ (its cone's solid angle), the direction uniform
+/// in its cone. Its density at a direction is (the number of cones holding it) / ΣΩ.
+struct Aim {
+    /// Per target: its axis (unit), cos of the cone's half-angle, and the cone's solid angle.
+    cones: Vec<(Vec3, f32, f32)>,
+    total: f32,
+}
+
+impl Aim {
+    /// `None` without targets, or from a point inside one (every direction can meet it).
+    fn new(origin: Vec3, targets: &[Target]) -> Option<Aim> {
+        if targets.is_empty() {
+            return None;
+        }
+        let mut cones = Vec::with_capacity(targets.len());
+        for t in targets {
+            let to = t.centre - origin;
+            let d2 = to.length_squared();
+            let r2 = t.radius * t.radius;
+            // Inside (or NaN): no cone.
+            if d2.is_nan() || d2 <= r2 {
+                return None;
+            }
+            let cos_max = (1.0 - r2 / d2).sqrt();
+            // 1 − cos θ_max without cancellation for far targets.
+            let omega = 2.0 * PI * (r2 / d2) / (1.0 + cos_max);
+            cones.push((to / d2.sqrt(), cos_max, omega));
+        }
+        let total = cones.iter().map(|c| c.2).sum::<f32>();
+        (total > 0.0 && total.is_finite()).then_some(Aim { cones, total })
+    }
+
+    /// A direction and its density (per steradian).
+    fn sample(&self, rng: &mut Rng) -> (Vec3, f32) {
+        let mut u = rng.next_f32() * self.total;
+        let j = self
+            .cones
+            .iter()
+            .position(|c| {
+                u -= c.2;
+                u < 0.0
+            })
+            .unwrap_or(self.cones.len() - 1);
+        let (axis, cos_max, _) = self.cones[j];
+        let dir = Frame::from_normal(axis).to_world(uniform_cone(rng.next_vec2(), cos_max)).normalize();
+        // The cone drawn from holds it whatever the rounding; the others if they contain it.
+        let holding = 1 + self.cones.iter().enumerate().filter(|&(k, c)| k != j && dir.dot(c.0) >= c.1).count();
+        (dir, holding as f32 / self.total)
     }
 }
 

@@ -272,15 +272,22 @@ fn caustic_map_only_for_specular_scenes() {
     let map = PhotonMap::build(&scene, scene.lights(), &bvh, &PhotonParams { emitted: 20_000, ..Default::default() })
         .unwrap();
     assert_eq!(map.report.caustic, CausticStatus::Built);
-    assert!(map.report.stored_caustic > 1_000);
+    assert!(map.report.stored_caustic > 10_000, "{}", map.report.stored_caustic);
     // No photon is stored on the mirror itself.
     let on_mirror = (0..map.global.len() as u32).filter(|&i| map.global.photon(i).position.z == 0.0).count();
     assert_eq!(on_mirror, 0);
+    // The light is inside the mirror's sphere: the caustic pass cannot aim, and its photons,
+    // split, carry the caustic flux the main pass's do.
+    let main_pass = PhotonParams { emitted: 400_000, caustic_candidates: 0, ..Default::default() };
+    let main_pass = PhotonMap::build(&scene, scene.lights(), &bvh, &main_pass).unwrap();
+    let (split, main) = (map.caustic.as_ref().unwrap().total_flux(), main_pass.caustic.as_ref().unwrap().total_flux());
+    let relative = ((split - main).abs() / main).max_element();
+    assert!(relative < 0.03, "caustic flux {split} (split) against {main} (main pass)");
 }
 
-/// The caustic pass (photons traced on only when their first hit is specular) carries the
-/// caustic flux the main pass carries — the same light, by more photons — and is the same on
-/// one and two threads. Scene c: a mirror and a glass sphere under the Cornell area light.
+/// The caustic pass (photons aimed at the mirrors and glass, traced on only when their first
+/// hit is specular) carries the caustic flux the main pass carries — the same light, by more
+/// photons — and is the same on one and two threads. Scene c: a mirror and a glass sphere under the Cornell area light.
 #[test]
 fn caustic_pass_carries_the_main_pass_caustic_flux() {
     let scene = geometry::builtin_scene("cornell-specular").unwrap();
@@ -290,7 +297,7 @@ fn caustic_pass_carries_the_main_pass_caustic_flux() {
         let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
         pool.install(|| PhotonMap::build(&scene, scene.lights(), &bvh, &params).unwrap())
     };
-    let (main, pass) = (build(0, 2), build(200_000, 2));
+    let (main, pass) = (build(0, 2), build(20_000, 2));
     let (main_flux, pass_flux) =
         (main.caustic.as_ref().unwrap().total_flux(), pass.caustic.as_ref().unwrap().total_flux());
     assert!(
@@ -303,7 +310,7 @@ fn caustic_pass_carries_the_main_pass_caustic_flux() {
     assert!(relative.max_element() < 0.05, "caustic flux {pass_flux} (pass) vs {main_flux} (main)");
     // The global map is the main pass's either way.
     assert_eq!(main.global.total_flux(), pass.global.total_flux());
-    let one = build(200_000, 1);
+    let one = build(20_000, 1);
     assert_eq!(one.caustic.as_ref().unwrap().total_flux(), pass_flux);
     assert_eq!(one.report.stored_caustic, pass.report.stored_caustic);
 }

@@ -172,12 +172,15 @@ impl Emission {
         })
     }
 
+    /// The source of photon `index`, its photon count, and the photon's index within it.
+    fn source_of(&self, index: usize) -> (&Source, f32, usize) {
+        let source = &self.sources[self.sources.partition_point(|s| s.first + s.n_photons <= index)];
+        (source, source.n_photons as f32, index - source.first)
+    }
+
     /// Photon `index` of the plan, drawing its numbers from `rng` (seeded by the index).
     pub fn emit(&self, scene: &Scene, bvh: &Bvh, index: usize, rng: &mut Rng) -> EmittedPhoton {
-        let source = self.sources.partition_point(|s| s.first + s.n_photons <= index);
-        let source = &self.sources[source];
-        let n = source.n_photons as f32;
-        let local = index - source.first;
+        let (source, n, local) = self.source_of(index);
         match &source.kind {
             SourceKind::Light(l) => {
                 let light = &self.lights[*l];
@@ -211,17 +214,10 @@ impl Emission {
                 }
             }
             SourceKind::Area { cdf, counts } => {
-                let k = pick_emitter(cdf, local, source.n_photons);
-                let emitter = &scene.emitters()[k];
-                let b = uniform_triangle(rng.next_vec2());
-                let p = scene.surface_point(emitter.triangle, b.x, b.y);
-                let mut normal = p.geometric_normal;
-                if emitter.double_sided && rng.next_f32() < 0.5 {
-                    normal = -normal;
-                }
+                let (p, normal, flux) = area_origin(scene, cdf, counts, local, source.n_photons, rng);
                 let dir = Frame::from_normal(normal).to_world(cosine_hemisphere(rng.next_vec2())).normalize();
                 let ray = bvh.spawn_ray(p.position, p.geometric_normal, dir);
-                EmittedPhoton { ray, flux: emitter.power() / counts[k].max(1) as f32 }
+                EmittedPhoton { ray, flux }
             }
         }
     }
@@ -241,10 +237,7 @@ impl Emission {
         rng: &mut Rng,
         targets: &[Target],
     ) -> Option<EmittedPhoton> {
-        let source = self.sources.partition_point(|s| s.first + s.n_photons <= index);
-        let source = &self.sources[source];
-        let n = source.n_photons as f32;
-        let local = index - source.first;
+        let (source, n, local) = self.source_of(index);
         match &source.kind {
             SourceKind::Light(l) => {
                 let light = &self.lights[*l];
@@ -267,17 +260,10 @@ impl Emission {
                 }
             }
             SourceKind::Area { cdf, counts } => {
-                let k = pick_emitter(cdf, local, source.n_photons);
-                let emitter = &scene.emitters()[k];
-                let b = uniform_triangle(rng.next_vec2());
-                let p = scene.surface_point(emitter.triangle, b.x, b.y);
-                let mut normal = p.geometric_normal;
-                if emitter.double_sided && rng.next_f32() < 0.5 {
-                    normal = -normal;
-                }
+                let (p, normal, flux) = area_origin(scene, cdf, counts, local, source.n_photons, rng);
                 let (dir, pdf) = Aim::new(p.position, targets)?.sample(rng);
                 // Φ_k / n_k, times the density cos θ / π over the cones' (zero behind the side).
-                let flux = emitter.power() / counts[k].max(1) as f32 * (dir.dot(normal).max(0.0) / PI / pdf);
+                let flux = flux * (dir.dot(normal).max(0.0) / PI / pdf);
                 Some(EmittedPhoton { ray: bvh.spawn_ray(p.position, p.geometric_normal, dir), flux })
             }
         }
@@ -342,6 +328,27 @@ impl Aim {
         let holding = 1 + self.cones.iter().enumerate().filter(|&(k, c)| k != j && dir.dot(c.0) >= c.1).count();
         (dir, holding as f32 / self.total)
     }
+}
+
+/// Where photon `local` of an area source's `n` leaves from: its emitter's point, the side it
+/// leaves on (a double-sided emitter's drawn), and its flux Φ_k / n_k, W.
+fn area_origin(
+    scene: &Scene,
+    cdf: &[f32],
+    counts: &[u32],
+    local: usize,
+    n: usize,
+    rng: &mut Rng,
+) -> (geometry::SurfacePoint, Vec3, Vec3) {
+    let k = pick_emitter(cdf, local, n);
+    let emitter = &scene.emitters()[k];
+    let b = uniform_triangle(rng.next_vec2());
+    let p = scene.surface_point(emitter.triangle, b.x, b.y);
+    let mut normal = p.geometric_normal;
+    if emitter.double_sided && rng.next_f32() < 0.5 {
+        normal = -normal;
+    }
+    (p, normal, emitter.power() / counts[k].max(1) as f32)
 }
 
 /// The emitters' power CDF and how many of `n` photons each receives.

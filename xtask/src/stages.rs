@@ -87,10 +87,10 @@ pub fn run(size: u32) -> Result<()> {
          direct-light noise. Each row replaces one more stage of the method by its exact version, all else equal (the \
          module doc of `xtask/src/stages.rs` says how). Block bias: the relative difference of 16×16-pixel mean luminance \
          (blocks touching an emitter left out); the maps show it per block, red too bright, blue too dark, full colour at \
-         ±{:.0}%. Scene c has no bulb (see `tests::regress::RegressCase`); at its glass sphere the rows do not \
-         compare with the reference: each pixel's weaker Fresnel branch is lit from the photon map, direct light \
-         included, which the path-traced direct image holds too, in the frame's row, and left out of rows 2–5, which \
-         light each pixel's own surface only.\n",
+         ±{:.0}%. Scene c has no bulb (see `tests::regress::RegressCase`); its glass sphere is left out of the \
+         metrics with the emitters: there the frame lights each pixel's weaker Fresnel branch from the photon map, \
+         direct light included, which the path-traced direct image holds too, and rows 2–5 light each pixel's own \
+         surface only.\n",
         100.0 * MAP_SCALE
     );
     for name in ["a-rest", "b-rest", "c-rest"] {
@@ -105,7 +105,13 @@ pub fn run(size: u32) -> Result<()> {
             estimate.image()
         };
         let (renderer, frame_s) = rested_frame(&scene, &BakeParams::paper(), true, size)?;
-        let mask = regress::emitter_mask(renderer.gbuffer().context("rendered")?);
+        // Left out with the emitters: the pixels with glass branches, which the rows light
+        // differently (see the header).
+        let centre = renderer.gbuffer().context("rendered")?;
+        let mut mask = regress::emitter_mask(centre);
+        for b in &centre.branches {
+            mask[b.pixel as usize] = true;
+        }
         // The cache with the frame's holes filled, and the frame's photon map.
         let cache = renderer.cache().clone();
         let map = renderer.photon_map().context("rendered")?;

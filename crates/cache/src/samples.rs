@@ -14,7 +14,8 @@ use glam::{I64Vec3, IVec3, Vec3};
 use rayon::prelude::*;
 use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
 
-fn normal_bucket(n: Vec3) -> u8 {
+/// Which of the six axis directions `n` is nearest (0 +x, 1 −x, 2 +y, 3 −y, 4 +z, 5 −z).
+pub fn normal_bucket(n: Vec3) -> u8 {
     let a = n.abs();
     let axis = if a.x >= a.y && a.x >= a.z {
         0

@@ -509,15 +509,7 @@ type BranchIrradiance = std::collections::HashMap<(glam::IVec3, u8), Vec3>;
 /// The key of a branch surface at `position` with unit normal `normal`: the cube of side
 /// `spacing` holding it, and which of the six axis directions the normal is nearest.
 fn branch_key(position: Vec3, normal: Vec3, spacing: f32) -> (glam::IVec3, u8) {
-    let a = normal.abs();
-    let axis = if a.x >= a.y && a.x >= a.z {
-        0
-    } else if a.y >= a.z {
-        1
-    } else {
-        2
-    };
-    ((position / spacing).floor().as_ivec3(), axis * 2 + (normal[axis as usize] < 0.0) as u8)
+    ((position / spacing).floor().as_ivec3(), cache::samples::normal_bucket(normal))
 }
 
 /// What the camera sees at pixel `px` of the radiance `reflected` (W/(m²·sr)) at its first

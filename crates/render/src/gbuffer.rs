@@ -25,8 +25,9 @@ pub struct Surface {
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct GPixel {
     pub surface: Option<Surface>,
-    /// Emitted radiance seen along the path (area lights seen directly or in a mirror),
-    /// W/(m²·sr), already weighted by `throughput`.
+    /// Emitted radiance seen along the path and its glass branches (area lights seen
+    /// directly, in a mirror or in glass), W/(m²·sr), each weighted by the throughput it was
+    /// met with.
     pub emitted: Vec3,
     /// Product of the specular reflectances and glass Fresnel weights on the way to `surface`.
     pub throughput: Vec3,

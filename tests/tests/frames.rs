@@ -46,6 +46,8 @@ fn relit_frame_equals_freshly_gathered_frame() {
 
     let mut fresh = renderer(&scene, fresh_cache);
     fresh.render(&camera, &moved).unwrap();
+    // The relit frame's view stayed, so its edges are resolved; the fresh one's as well.
+    assert!(fresh.resolve_edges() > 0);
     assert_eq!(relit.image(), fresh.image());
     assert_ne!(relit.image(), &before, "the light did move");
 }
@@ -62,6 +64,8 @@ fn each_kind_of_frame_does_only_its_work() {
     let first = r.render(&a, scene.lights()).unwrap();
     assert_eq!(first.change, Some(Change::First));
     assert!(first.photon_map_rebuilt && !first.gbuffer_reused);
+    // A new view's frame does not look for its edges (every camera move would pay for it).
+    assert_eq!((first.edge_pixels, first.edges_ms), (0, 0.0));
 
     let camera_only = r.render(&b, scene.lights()).unwrap();
     assert_eq!(camera_only.change, Some(Change::Camera));
@@ -83,6 +87,13 @@ fn each_kind_of_frame_does_only_its_work() {
     assert_eq!(light_only.change, Some(Change::Lights));
     assert!(light_only.photon_map_rebuilt && light_only.gbuffer_reused);
     assert_eq!(light_only.gbuffer_ms, 0.0);
+    // The view stays: its edges are found once and resolved in this frame and the next
+    // light changes'.
+    assert!(light_only.edge_pixels > 1000, "{} edge pixels", light_only.edge_pixels);
+    let again = r.render(&a, scene.lights()).unwrap();
+    assert_eq!(again.change, Some(Change::Lights));
+    assert_eq!((again.edge_pixels, again.edges_ms), (light_only.edge_pixels, 0.0));
+    let light_only = r.render(&a, &moved).unwrap();
     // Only what visible pixels use is relit.
     assert_eq!(light_only.cache_points_relit, light_only.cache_points_used);
     assert!(light_only.cache_points_used < r.cache().n_points());
@@ -379,6 +390,7 @@ fn moved_frame_equals_a_frame_of_the_regathered_cache() {
 
         let mut fresh = renderer(&moved_scene, fresh_cache);
         fresh.render(&camera, scene.lights()).unwrap();
+        fresh.resolve_edges();
         // The camera stayed: only the pixels whose rays the moves reach were traced again,
         // and the G-buffer is the one the moved scene gives.
         let pixels = r.gbuffer().unwrap().pixels.len();

@@ -184,9 +184,11 @@ fn identities() -> Vec<(&'static str, bool)> {
     let scene = tests::scene_a_with_bulb(glam::Vec3::new(0.3, 0.4, 0.3));
     let (bvh, cache) = tests::bake(&scene);
     let camera = tests::camera(&scene);
+    // Its edges resolved, as those of a relit frame (whose view stayed) are.
     let frame = |cache: cache::Cache, lights: &geometry::Lights| {
         let mut r = tests::renderer(&scene, cache);
         r.render(&camera, lights).unwrap();
+        r.resolve_edges();
         r.image().clone()
     };
     let in_memory = frame(cache.clone(), scene.lights());

@@ -442,6 +442,9 @@ fn render_shots(
         if let Some(spp) = spp {
             stats.refine_ms = renderer.refine_to(spp);
         }
+        // A written frame of one sample per pixel gets its edges resolved, as a frame whose
+        // view stays does.
+        renderer.resolve_edges();
         let image = renderer.image();
         let exposure = *fixed.get_or_insert(Exposure::Fixed(image.exposure_scale(exposure)));
         let png = out.join(format!("{prefix}-{i:03}.png"));

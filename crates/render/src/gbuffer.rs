@@ -1,9 +1,10 @@
 //! Primary visibility: per pixel, the first diffuse surface seen (through up to
 //! `max_specular_depth` mirror/glass bounces), with what shading needs.
 
+use geometry::bvh::WatertightRay;
 use geometry::sampling::radical_inverse;
 use geometry::{Bvh, Camera, Hit, Ray, Scene, Specular};
-use glam::{Vec2, Vec3};
+use glam::{Vec2, Vec3, Vec3A};
 use photons::trace::{fresnel_dielectric, reflect, refract};
 use rayon::prelude::*;
 use std::sync::atomic::AtomicBool;
@@ -242,6 +243,212 @@ impl GBuffer {
         });
         Some(retraced)
     }
+}
+
+/// Sub-pixel samples per pixel at a geometric edge ([`EdgeCoverage`]).
+pub const EDGE_SAMPLES: usize = 4;
+
+/// Where in its pixel each sub-pixel sample of [`EdgeCoverage`] goes: the rotated grid (every
+/// row and column of the pixel's quarters holds one), so an edge near either axis — most
+/// edges of a room — is resolved to a quarter of the pixel.
+const EDGE_OFFSETS: [Vec2; EDGE_SAMPLES] =
+    [Vec2::new(0.375, 0.125), Vec2::new(0.875, 0.375), Vec2::new(0.125, 0.625), Vec2::new(0.625, 0.875)];
+
+/// Least cosine between the shading normals of two samples of one smooth piece of surface.
+const SAME_SURFACE_COS: f32 = 0.9;
+
+/// Sub-pixel coverage at the geometric edges of a pixel-centre G-buffer, for a frame after a
+/// change that keeps the view (`RenderSettings::resolve_edges`) — one sample per pixel, at
+/// its centre, where the reference (and the refinement passes' mean) box-filters: a pixel on
+/// a room's edge is all floor or all wall, and a row of them puts a 16-pixel block of the
+/// floor's front edge 6% off.
+///
+/// Subpixel reconstruction (after Chajed et al., "Subpixel reconstruction antialiasing",
+/// 2011): at an edge pixel — one whose centre does not see the same smooth piece of surface
+/// as all eight neighbours' ([`same_surface`]) — [`EDGE_SAMPLES`] camera rays are cast, and
+/// each is lit with the shaded colour of the nearest of the pixel and its neighbours whose
+/// centre sees the same surface as the sample (the pixel's own where none does: a feature
+/// thinner than a pixel). Shading itself stays at one sample per pixel; only visibility is
+/// sampled finer. Most samples cost a few ray/triangle tests: they are tested against the
+/// triangles the 3×3 centres see, and go through the BVH only where an object nearer than
+/// the one they meet could cover them, or where the view opens onto nothing.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct EdgeCoverage {
+    /// The edge pixels, ascending.
+    pub pixels: Vec<u32>,
+    /// For each edge pixel, the pixels whose colours stand for its samples.
+    pub sources: Vec<[u32; EDGE_SAMPLES]>,
+}
+
+impl EdgeCoverage {
+    /// The edge pixels of `gbuffer` (traced through pixel centres, [`GBuffer::build`]) and
+    /// their samples' sources, in `scene` as it was traced.
+    pub fn find(scene: &Scene, bvh: &Bvh, gbuffer: &GBuffer, max_specular_depth: u32) -> EdgeCoverage {
+        let (width, height) = (gbuffer.width as i32, gbuffer.height as i32);
+        let camera = &gbuffer.camera;
+        let plane = camera.image_plane(width as f32 / height as f32);
+        // One pixel's extent at unit distance from the eye.
+        let pixel_angle = 2.0 * plane.up.length() / height as f32;
+        let same = |sample: &GPixel, centre: &GPixel| same_surface(scene, sample, centre, camera.eye, pixel_angle);
+        let centres = &gbuffer.pixels;
+        // The triangle a pixel's camera ray meets first, if it is diffuse (else u32::MAX):
+        // neighbours that share one see one plane the same way.
+        let direct: Vec<u32> = centres
+            .par_iter()
+            .map(|px| px.surface.filter(|_| px.throughput == Vec3::ONE).map_or(u32::MAX, |s| s.triangle))
+            .collect();
+        let neighbours = |i: usize| {
+            let (x, y) = (i as i32 % width, i as i32 / width);
+            (-1..=1).flat_map(move |dy| (-1..=1).map(move |dx| (x + dx, y + dy))).filter_map(move |(nx, ny)| {
+                ((0..width).contains(&nx) && (0..height).contains(&ny)).then_some((ny * width + nx) as usize)
+            })
+        };
+        // Per pixel, which of its neighbours right, lower left, below and lower right see
+        // another surface (bits 0–3); a pixel is an edge pixel if it or one of its eight
+        // neighbours says so of the other.
+        const FORWARD: [(i32, i32); 4] = [(1, 0), (-1, 1), (0, 1), (1, 1)];
+        let differs: Vec<u8> = (0..centres.len())
+            .into_par_iter()
+            .map(|i| {
+                let (x, y) = (i as i32 % width, i as i32 / width);
+                let mut bits = 0;
+                for (bit, (dx, dy)) in FORWARD.into_iter().enumerate() {
+                    let (nx, ny) = (x + dx, y + dy);
+                    let n = (ny * width + nx) as usize;
+                    if (0..width).contains(&nx)
+                        && ny < height
+                        && (direct[n] != direct[i] || direct[i] == u32::MAX)
+                        && !same(&centres[n], &centres[i])
+                    {
+                        bits |= 1 << bit;
+                    }
+                }
+                bits
+            })
+            .collect();
+        let pixels: Vec<u32> = (0..centres.len())
+            .into_par_iter()
+            .filter(|&i| {
+                let (x, y) = (i as i32 % width, i as i32 / width);
+                differs[i] != 0
+                    || FORWARD.into_iter().enumerate().any(|(bit, (dx, dy))| {
+                        let (nx, ny) = (x - dx, y - dy);
+                        (0..width).contains(&nx) && ny >= 0 && differs[(ny * width + nx) as usize] & (1 << bit) != 0
+                    })
+            })
+            .map(|i| i as u32)
+            .collect();
+        // Per sample, the pixel and its neighbours (dx, dy) nearest its point first.
+        let order: [[(i32, i32); 9]; EDGE_SAMPLES] = EDGE_OFFSETS.map(|o| {
+            let mut d: [(i32, i32); 9] = std::array::from_fn(|k| (k as i32 % 3 - 1, k as i32 / 3 - 1));
+            d.sort_by(|a, b| {
+                let distance =
+                    |&(dx, dy): &(i32, i32)| (Vec2::new(dx as f32 + 0.5, dy as f32 + 0.5) - o).length_squared();
+                distance(a).total_cmp(&distance(b))
+            });
+            d
+        });
+        let sources = pixels
+            .par_iter()
+            .map(|&i| {
+                let (x, y) = (i as i32 % width, i as i32 / width);
+                // The distinct triangles the 3×3 pixels' centres see straight on (those of
+                // objects at rest with their vertices, the others' tested as the BVH tests
+                // them), the object of the nearest, and whether a centre sees nothing.
+                let mut triangles = [(u32::MAX, None); 9];
+                let mut n_triangles = 0;
+                let (mut nearest, mut open) = ((f32::INFINITY, u32::MAX), false);
+                for n in neighbours(i as usize) {
+                    let px = &gbuffer.pixels[n];
+                    open |= px.surface.is_none();
+                    let Some(s) = px.surface.filter(|_| px.throughput == Vec3::ONE) else { continue };
+                    let d = (s.position - camera.eye).length_squared();
+                    if d < nearest.0 {
+                        nearest = (d, s.triangle);
+                    }
+                    if !triangles[..n_triangles].iter().any(|&(t, _)| t == s.triangle) {
+                        let at_rest = scene.objects()[scene.object_of(s.triangle)].at_rest();
+                        let vertices = at_rest.then(|| scene.vertices(s.triangle).map(Vec3A::from));
+                        triangles[n_triangles] = (s.triangle, vertices);
+                        n_triangles += 1;
+                    }
+                }
+                let foreground = (nearest.1 != u32::MAX).then(|| scene.object_of(nearest.1));
+                std::array::from_fn(|k| {
+                    let ray = camera_ray(camera, &plane, gbuffer.width, gbuffer.height, EDGE_OFFSETS[k], i as usize);
+                    // The sample lies between those centres: it most likely meets one of
+                    // those triangles. The nearest it meets is its first hit if it lies on
+                    // the nearest object around (what could lie before it, no centre sees);
+                    // else anything nearer is looked for. Meeting none, it is traced where a
+                    // centre around sees nothing (it may too), else left to the pixel.
+                    let test = WatertightRay::new(&ray);
+                    let candidate = triangles[..n_triangles]
+                        .iter()
+                        .filter_map(|&(t, vertices)| match vertices {
+                            Some(v) => test.intersect(&v, ray.t_max).map(|(t_hit, b1, b2)| Hit {
+                                triangle: t,
+                                t: t_hit,
+                                b1,
+                                b2,
+                            }),
+                            None => geometry::bvh::intersect_triangle(scene, &ray, t),
+                        })
+                        .min_by(|a, b| a.t.total_cmp(&b.t));
+                    let first = match candidate {
+                        Some(c) if Some(scene.object_of(c.triangle)) == foreground => Some(c),
+                        Some(c) => bvh.closest_hit(&Ray { t_max: c.t, ..ray }).or(Some(c)),
+                        None if open => bvh.closest_hit(&ray),
+                        None => return i,
+                    };
+                    // The path's own chain (its branches only light it).
+                    let sample =
+                        follow_specular(scene, bvh, ray, first, max_specular_depth, Vec3::ONE, &mut Vec::new());
+                    order[k]
+                        .iter()
+                        .map(|&(dx, dy)| (x + dx, y + dy))
+                        .filter(|&(nx, ny)| (0..width).contains(&nx) && (0..height).contains(&ny))
+                        .map(|(nx, ny)| (ny * width + nx) as u32)
+                        .find(|&n| same(&sample, &centres[n as usize]))
+                        .unwrap_or(i)
+                })
+            })
+            .collect();
+        EdgeCoverage { pixels, sources }
+    }
+
+    /// `image` (the shaded pixel centres of the G-buffer this was found for) with each edge
+    /// pixel the mean of its samples' colours.
+    pub fn resolve(&self, image: &mut [Vec3]) {
+        let resolved: Vec<Vec3> = self
+            .sources
+            .par_iter()
+            .map(|s| s.iter().map(|&n| image[n as usize]).sum::<Vec3>() / EDGE_SAMPLES as f32)
+            .collect();
+        for (&i, value) in self.pixels.iter().zip(resolved) {
+            image[i as usize] = value;
+        }
+    }
+}
+
+/// Whether `sample` sees the same smooth piece of surface as `centre` (a pixel centre), the
+/// same way: both nothing, or the same object with shading normals within 25° and `sample`'s
+/// point within a pixel's extent (`pixel_angle` × the distance from `eye`) of `centre`'s
+/// tangent plane — through the same specular throughput, with the same emission (within 5%).
+fn same_surface(scene: &Scene, sample: &GPixel, centre: &GPixel, eye: Vec3, pixel_angle: f32) -> bool {
+    // Within 5%: what glass passes on turns with the angle.
+    let close = |x: Vec3, y: Vec3| x == y || (x - y).abs().max_element() <= 0.05 * x.abs().max(y.abs()).max_element();
+    let surfaces = match (&sample.surface, &centre.surface) {
+        (None, None) => true,
+        // One triangle is one plane.
+        (Some(s), Some(c)) if s.triangle == c.triangle => true,
+        (Some(s), Some(c)) => {
+            s.shading_normal.dot(c.shading_normal) >= SAME_SURFACE_COS
+                && (s.position - c.position).dot(c.shading_normal).abs() <= (c.position - eye).length() * pixel_angle
+                && scene.object_of(s.triangle) == scene.object_of(c.triangle)
+        }
+        _ => false,
+    };
+    surfaces && close(sample.throughput, centre.throughput) && close(sample.emitted, centre.emitted)
 }
 
 /// The camera ray of pixel `i` of a `width`×`height` image through the point `offset` of
@@ -516,5 +723,54 @@ mod tests {
         assert!(some_emission, "some glass pixel sees the emitter");
         let lost = 1.0 - (weight / expected_w).min_element();
         assert!(lost < 0.01, "{:.2}% of the weight lost", lost * 100.0);
+    }
+
+    /// Scene a at 48², an image that is 1 where a pixel's centre sees the front sphere: the
+    /// edge pixels resolved, each pixel's value is nearer the share of its area the sphere
+    /// covers (16×16 rays per pixel) than the centre's 0 or 1 — the summed error at most
+    /// half the centre-sampled image's — and a view of one wall has no edge pixel.
+    #[test]
+    fn edge_pixels_take_the_share_of_each_surface() {
+        let scene = geometry::builtin_scene("cornell-spheres").unwrap();
+        let bvh = Bvh::build(&scene);
+        let sphere = scene.find_object("front sphere").unwrap();
+        let n = 48;
+        let gbuffer = GBuffer::build(&scene, &bvh, &scene.cameras[0], n, n, 8);
+        let on_sphere = |px: &GPixel| px.surface.is_some_and(|s| scene.object_of(s.triangle) == sphere);
+        let mut image: Vec<Vec3> = gbuffer.pixels.iter().map(|px| Vec3::splat(on_sphere(px) as u8 as f32)).collect();
+        let centre = image.clone();
+        let edges = EdgeCoverage::find(&scene, &bvh, &gbuffer, 8);
+        assert!(edges.pixels.windows(2).all(|w| w[0] < w[1]) && edges.sources.len() == edges.pixels.len());
+        edges.resolve(&mut image);
+        let camera = &scene.cameras[0];
+        let plane = camera.image_plane(1.0);
+        let (mut centre_error, mut resolved_error) = (0.0, 0.0);
+        for i in 0..(n * n) as usize {
+            let k = 16;
+            let covered = (0..k * k)
+                .filter(|j| {
+                    let offset = Vec2::new((j % k) as f32 + 0.5, (j / k) as f32 + 0.5) / k as f32;
+                    let ray = camera_ray(camera, &plane, n, n, offset, i);
+                    bvh.closest_hit(&ray).is_some_and(|h| scene.object_of(h.triangle) == sphere)
+                })
+                .count() as f32
+                / (k * k) as f32;
+            centre_error += (centre[i].x - covered).abs();
+            resolved_error += (image[i].x - covered).abs();
+            if covered > 0.0 && covered < 1.0 {
+                assert!(
+                    edges.pixels.binary_search(&(i as u32)).is_ok(),
+                    "pixel {i}, {covered} on the sphere, is an edge"
+                );
+            }
+        }
+        assert!(centre_error > 5.0, "the sphere has an outline: {centre_error}");
+        assert!(resolved_error < 0.5 * centre_error, "{resolved_error} against {centre_error} at the centres");
+
+        let wall =
+            Camera::look_at("wall", Vec3::new(0.278, 0.3, 0.3), Vec3::new(0.278, 0.3, 0.56), Vec3::Y, 0.2).unwrap();
+        let gbuffer = GBuffer::build(&scene, &bvh, &wall, n, n, 8);
+        assert!(gbuffer.pixels.iter().all(|px| px.surface.is_some()));
+        assert_eq!(EdgeCoverage::find(&scene, &bvh, &gbuffer, 8).pixels, Vec::<u32>::new());
     }
 }

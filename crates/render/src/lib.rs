@@ -104,6 +104,12 @@ pub struct RenderSettings {
     /// irradiance computed within 1.5 pixel extents, punctual visibility away from shadow
     /// edges. Without, every camera move computes every pixel afresh.
     pub carry_shading: bool,
+    /// A pixel-centre frame whose view stays — after a light change or an object move under
+    /// the same camera, or refined without jitter — resolves its geometric edges from
+    /// sub-pixel samples ([`gbuffer::EdgeCoverage`], found once per view: a few ray/triangle
+    /// tests per sample). A new view's frame (the camera moved) does not: it would cost 60%
+    /// of its G-buffer, every frame.
+    pub resolve_edges: bool,
 }
 
 impl Default for RenderSettings {
@@ -125,6 +131,7 @@ impl Default for RenderSettings {
             translational_gradients: true,
             rest_photon_factor: 8,
             carry_shading: true,
+            resolve_edges: true,
         }
     }
 }
@@ -190,6 +197,10 @@ pub struct FrameStats {
     /// After objects moved under an unchanged camera, the pixels whose camera rays were
     /// traced again ([`GBuffer::follow_moves`]; the others kept what they saw).
     pub pixels_retraced: Option<usize>,
+    /// Edge pixels the frame resolved from sub-pixel samples ([`gbuffer::EdgeCoverage`]), and
+    /// the ms it took to find them (0 where the view had them already).
+    pub edge_pixels: usize,
+    pub edges_ms: f64,
     /// Pixels whose holes wait for a later pass, lit from points usable at a relaxed
     /// threshold meanwhile: covered holes ([`RenderSettings::defer_covered_holes`]) and
     /// those past `max_new_points_per_pass`.
@@ -399,6 +410,9 @@ fn carried_after_moves(before: &BeforeMove, retraced: &[bool], lights: &Lights) 
 struct View {
     gbuffer: GBuffer,
     guides: Vec<Guide>,
+    /// Its edge pixels' sub-pixel samples, once a frame needed them
+    /// ([`RenderSettings::resolve_edges`]).
+    edges: Option<gbuffer::EdgeCoverage>,
 }
 
 /// The picture as an average over sub-frames (pixel centre, then jittered), of three parts,
@@ -557,6 +571,14 @@ fn add_branches(gbuffer: &GBuffer, lit: &mut Lit, seen: &mut [Vec3]) {
     known.extend(new.iter().map(|(_, k)| *k).zip(estimates));
     let known = &*known;
     gbuffer.add_branch_light(seen, |s| known[&key(s)]);
+}
+
+impl Subframes {
+    /// Whether every part holds the pixel-centre sub-frame alone (the frame after a change,
+    /// or shadow samples added to it).
+    fn at_centres(&self) -> bool {
+        self.lit_frames == 1 && self.indirect_frames <= 1 && self.area.frames <= 1
+    }
 }
 
 /// The image of `frames`: the mean of each part over its sub-frames, the area lights'
@@ -959,7 +981,7 @@ impl Renderer {
                     shadow::guides(&self.scene, &gbuffer)
                 };
                 stats.gbuffer_ms = t.elapsed().as_secs_f64() * 1e3;
-                let view = View { gbuffer, guides };
+                let view = View { gbuffer, guides, edges: None };
                 match previous {
                     Some(p) if !p.view.guides.is_empty() && !view.guides.is_empty() => {
                         let previous = carry::PreviousView {
@@ -1032,8 +1054,11 @@ impl Renderer {
             area,
             refinements: 0,
         };
-        let current = Current { lit, view, subframes, last_used, shading, indirect_carriable: true };
-        self.image.pixels = compose(&current.subframes, !self.area_lights.is_empty());
+        let mut current = Current { lit, view, subframes, last_used, shading, indirect_carriable: true };
+        if matches!(stats.change, Some(Change::Lights | Change::Objects)) {
+            (stats.edge_pixels, stats.edges_ms) = self.find_edges(&mut current);
+        }
+        self.image.pixels = self.picture(&current);
         self.current = Some(current);
         stats.gi_ms = stats.photons_ms + stats.relight_ms + stats.indirect_ms;
         stats.total_ms = start.elapsed().as_secs_f64() * 1e3;
@@ -1188,7 +1213,8 @@ impl Renderer {
         let mut current = self.current.take()?;
         let refined = self.refine_current(&mut current, jitter, shadows, cancel);
         if refined.is_some() {
-            self.image.pixels = compose(&current.subframes, !self.area_lights.is_empty());
+            self.find_edges(&mut current);
+            self.image.pixels = self.picture(&current);
         }
         self.current = Some(current);
         refined?;
@@ -1333,6 +1359,52 @@ impl Renderer {
     /// since (0 before the first frame).
     pub fn subframes(&self) -> u32 {
         self.current.as_ref().map_or(0, |c| 1 + c.subframes.refinements)
+    }
+
+    /// Resolves the geometric edges of the picture on screen if it is a pixel-centre one
+    /// (a new view's frame does not, [`RenderSettings::resolve_edges`]): for a frame that is
+    /// the result (`relume render --spp 1`), or compared with one that resolved them. Returns
+    /// the edge pixels resolved.
+    pub fn resolve_edges(&mut self) -> usize {
+        let Some(mut current) = self.current.take() else { return 0 };
+        let (n, _) = self.find_edges(&mut current);
+        if n > 0 {
+            self.image.pixels = self.picture(&current);
+        }
+        self.current = Some(current);
+        n
+    }
+
+    /// Finds the edge pixels of `current`'s view if its picture is a pixel-centre one and
+    /// they are not known yet ([`RenderSettings::resolve_edges`]); returns how many it has
+    /// and the ms it took.
+    fn find_edges(&self, current: &mut Current) -> (usize, f64) {
+        if !self.settings.resolve_edges || !current.subframes.at_centres() {
+            return (0, 0.0);
+        }
+        let view = &mut current.view;
+        if let Some(edges) = &view.edges {
+            return (edges.pixels.len(), 0.0);
+        }
+        let t = Instant::now();
+        let edges =
+            gbuffer::EdgeCoverage::find(&self.scene, &self.bvh, &view.gbuffer, self.settings.max_specular_depth);
+        let n = edges.pixels.len();
+        view.edges = Some(edges);
+        (n, t.elapsed().as_secs_f64() * 1e3)
+    }
+
+    /// The picture of `current`: its sub-frames composed, the edge pixels of a pixel-centre
+    /// frame resolved from their sub-pixel samples where the view has them
+    /// ([`Renderer::find_edges`]; the jittered sub-frames box-filter the pixels themselves).
+    fn picture(&self, current: &Current) -> Vec<Vec3> {
+        let mut pixels = compose(&current.subframes, !self.area_lights.is_empty());
+        if current.subframes.at_centres()
+            && let Some(edges) = &current.view.edges
+        {
+            edges.resolve(&mut pixels);
+        }
+        pixels
     }
 
     /// Area-light shadow samples per pixel in the current direct light, on average.

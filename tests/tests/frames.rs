@@ -390,7 +390,9 @@ fn moved_frame_equals_a_frame_of_the_regathered_cache() {
 
         let mut fresh = renderer(&moved_scene, fresh_cache);
         fresh.render(&camera, scene.lights()).unwrap();
-        fresh.resolve_edges();
+        // The moved frame's view stayed: its edges are resolved (after the first move, those
+        // of the view before kept where the moves cannot reach them), as found afresh.
+        assert_eq!(stats.edge_pixels, fresh.resolve_edges(), "move {m}");
         // The camera stayed: only the pixels whose rays the moves reach were traced again,
         // and the G-buffer is the one the moved scene gives.
         let pixels = r.gbuffer().unwrap().pixels.len();

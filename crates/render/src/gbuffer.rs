@@ -178,8 +178,10 @@ impl GBuffer {
     /// having seen nothing, meeting none anywhere — sees what it saw; the others are traced
     /// again. Only pixels within the boxes' outlines on the screen are looked at. Then equal
     /// to [`GBuffer::build`] in the moved scene, bit for bit (its hits are the ray tracer's,
-    /// and nothing on a kept path changed). Returns which pixels were traced again; `None`,
-    /// and nothing changed, in a scene with mirrors or glass, whose paths are not straight.
+    /// and nothing on a kept path changed). Returns which pixels were traced again, and which
+    /// were looked at (every ray through any point of the others' pixels misses the boxes);
+    /// `None`, and nothing changed, in a scene with mirrors or glass, whose paths are not
+    /// straight.
     pub fn follow_moves(
         &mut self,
         scene: &Scene,
@@ -187,7 +189,7 @@ impl GBuffer {
         moved: &[bool],
         boxes: &[geometry::Bounds],
         max_specular_depth: u32,
-    ) -> Option<Vec<bool>> {
+    ) -> Option<(Vec<bool>, Vec<bool>)> {
         if scene.has_specular() {
             return None;
         }
@@ -221,12 +223,15 @@ impl GBuffer {
             .collect();
         let offset = Jitter::Centre.offset();
         let mut retraced = crate::par_vec(self.pixels.len(), false);
-        self.pixels.par_iter_mut().zip(&mut retraced).enumerate().for_each(|(i, (px, retraced))| {
+        let mut looked_at = crate::par_vec(self.pixels.len(), false);
+        let flags = retraced.par_iter_mut().zip(&mut looked_at);
+        self.pixels.par_iter_mut().zip(flags).enumerate().for_each(|(i, (px, (retraced, looked_at)))| {
             let centre = Vec2::new((i as u32 % width) as f32 + offset.x, (i as u32 / width) as f32 + offset.y);
             let inside = |o: &[f32; 4]| (o[0]..=o[1]).contains(&centre.x) && (o[2]..=o[3]).contains(&centre.y);
             if !outlines.iter().any(inside) {
                 return;
             }
+            *looked_at = true;
             let ray = camera_ray(camera, &plane, width, height, offset, i);
             let reach = match px.surface.as_ref() {
                 Some(s) if !moved[scene.object_of(s.triangle)] => (s.position - ray.origin).length() * (1.0 + 1e-5),
@@ -241,7 +246,7 @@ impl GBuffer {
             // No glass here (returned above): no branches.
             *px = trace_primary(scene, bvh, ray, first, max_specular_depth, i as u32, &mut Vec::new());
         });
-        Some(retraced)
+        Some((retraced, looked_at))
     }
 }
 
@@ -284,6 +289,31 @@ impl EdgeCoverage {
     /// The edge pixels of `gbuffer` (traced through pixel centres, [`GBuffer::build`]) and
     /// their samples' sources, in `scene` as it was traced.
     pub fn find(scene: &Scene, bvh: &Bvh, gbuffer: &GBuffer, max_specular_depth: u32) -> EdgeCoverage {
+        EdgeCoverage::find_reusing(scene, bvh, gbuffer, max_specular_depth, None)
+    }
+
+    /// [`EdgeCoverage::find`] for `gbuffer` as [`GBuffer::follow_moves`] made it of the
+    /// G-buffer these were found for, `looked_at` the pixels it looked at: the samples of an
+    /// edge pixel whose 3×3 neighbourhood it did not look at are taken from these (nothing
+    /// they or their centres saw can have moved), the rest found again. Equal to `find`.
+    pub fn followed(
+        &self,
+        scene: &Scene,
+        bvh: &Bvh,
+        gbuffer: &GBuffer,
+        max_specular_depth: u32,
+        looked_at: &[bool],
+    ) -> EdgeCoverage {
+        EdgeCoverage::find_reusing(scene, bvh, gbuffer, max_specular_depth, Some((self, looked_at)))
+    }
+
+    fn find_reusing(
+        scene: &Scene,
+        bvh: &Bvh,
+        gbuffer: &GBuffer,
+        max_specular_depth: u32,
+        before: Option<(&EdgeCoverage, &[bool])>,
+    ) -> EdgeCoverage {
         let (width, height) = (gbuffer.width as i32, gbuffer.height as i32);
         let camera = &gbuffer.camera;
         let plane = camera.image_plane(width as f32 / height as f32);
@@ -351,6 +381,12 @@ impl EdgeCoverage {
         let sources = pixels
             .par_iter()
             .map(|&i| {
+                if let Some((before, looked_at)) = before
+                    && !neighbours(i as usize).any(|n| looked_at[n])
+                    && let Ok(k) = before.pixels.binary_search(&i)
+                {
+                    return before.sources[k];
+                }
                 let (x, y) = (i as i32 % width, i as i32 / width);
                 // The distinct triangles the 3×3 pixels' centres see straight on (those of
                 // objects at rest with their vertices, the others' tested as the BVH tests

@@ -198,7 +198,9 @@ pub struct FrameStats {
     /// traced again ([`GBuffer::follow_moves`]; the others kept what they saw).
     pub pixels_retraced: Option<usize>,
     /// Edge pixels the frame resolved from sub-pixel samples ([`gbuffer::EdgeCoverage`]), and
-    /// the ms it took to find them (0 where the view had them already).
+    /// the ms it took to find them (0 where the view had them already; after object moves,
+    /// those of the view before are kept where the moves cannot reach,
+    /// [`gbuffer::EdgeCoverage::followed`]).
     pub edge_pixels: usize,
     pub edges_ms: f64,
     /// Pixels whose holes wait for a later pass, lit from points usable at a relaxed
@@ -963,13 +965,18 @@ impl Renderer {
                 let t = Instant::now();
                 let s = &self.settings;
                 let mut carried_after_move = None;
+                // The edges the view before the moves had, and the pixels the moves may have
+                // changed.
+                let mut edges_before = None;
                 let followed = before_move.and_then(|mut b| {
                     let (scene, bvh) = (&self.scene, &self.bvh);
-                    let retraced = b.view.gbuffer.follow_moves(scene, bvh, &b.moved, &b.boxes, s.max_specular_depth)?;
+                    let (retraced, looked_at) =
+                        b.view.gbuffer.follow_moves(scene, bvh, &b.moved, &b.boxes, s.max_specular_depth)?;
                     stats.pixels_retraced = Some(retraced.iter().filter(|&&r| r).count());
                     if carry {
                         carried_after_move = Some(carried_after_moves(&b, &retraced, lights));
                     }
+                    edges_before = b.view.edges.take().map(|e| (e, looked_at));
                     Some(b.view.gbuffer)
                 });
                 let gbuffer = followed.unwrap_or_else(|| {
@@ -981,7 +988,13 @@ impl Renderer {
                     shadow::guides(&self.scene, &gbuffer)
                 };
                 stats.gbuffer_ms = t.elapsed().as_secs_f64() * 1e3;
-                let view = View { gbuffer, guides, edges: None };
+                let edges = edges_before.map(|(before, looked_at)| {
+                    let t = Instant::now();
+                    let edges = before.followed(&self.scene, &self.bvh, &gbuffer, s.max_specular_depth, &looked_at);
+                    stats.edges_ms = t.elapsed().as_secs_f64() * 1e3;
+                    edges
+                });
+                let view = View { gbuffer, guides, edges };
                 match previous {
                     Some(p) if !p.view.guides.is_empty() && !view.guides.is_empty() => {
                         let previous = carry::PreviousView {
@@ -1056,7 +1069,8 @@ impl Renderer {
         };
         let mut current = Current { lit, view, subframes, last_used, shading, indirect_carriable: true };
         if matches!(stats.change, Some(Change::Lights | Change::Objects)) {
-            (stats.edge_pixels, stats.edges_ms) = self.find_edges(&mut current);
+            let (pixels, ms) = self.find_edges(&mut current);
+            (stats.edge_pixels, stats.edges_ms) = (pixels, stats.edges_ms + ms);
         }
         self.image.pixels = self.picture(&current);
         self.current = Some(current);

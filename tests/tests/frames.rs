@@ -64,11 +64,13 @@ fn each_kind_of_frame_does_only_its_work() {
     let first = r.render(&a, scene.lights()).unwrap();
     assert_eq!(first.change, Some(Change::First));
     assert!(first.photon_map_rebuilt && !first.gbuffer_reused);
-    // A new view's frame does not look for its edges (every camera move would pay for it).
-    assert_eq!((first.edge_pixels, first.edges_ms), (0, 0.0));
+    // The first frame resolves its edges; a camera move's does not (every camera move would
+    // pay for it).
+    assert!(first.edge_pixels > 1000, "{} edge pixels", first.edge_pixels);
 
     let camera_only = r.render(&b, scene.lights()).unwrap();
     assert_eq!(camera_only.change, Some(Change::Camera));
+    assert_eq!((camera_only.edge_pixels, camera_only.edges_ms), (0, 0.0));
     assert!(!camera_only.photon_map_rebuilt, "a camera move does no photon work");
     assert_eq!(camera_only.photons_ms, 0.0);
 

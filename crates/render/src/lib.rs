@@ -104,11 +104,11 @@ pub struct RenderSettings {
     /// irradiance computed within 1.5 pixel extents, punctual visibility away from shadow
     /// edges. Without, every camera move computes every pixel afresh.
     pub carry_shading: bool,
-    /// A pixel-centre frame whose view stays — after a light change or an object move under
-    /// the same camera, or refined without jitter — resolves its geometric edges from
-    /// sub-pixel samples ([`gbuffer::EdgeCoverage`], found once per view: a few ray/triangle
-    /// tests per sample). A new view's frame (the camera moved) does not: it would cost 60%
-    /// of its G-buffer, every frame.
+    /// The first frame, and a pixel-centre frame whose view stays — after a light change or
+    /// an object move under the same camera, or refined without jitter — resolve their
+    /// geometric edges from sub-pixel samples ([`gbuffer::EdgeCoverage`], found once per
+    /// view: a few ray/triangle tests per sample). A camera move's frame does not: it would
+    /// cost 60% of its G-buffer, every frame.
     pub resolve_edges: bool,
 }
 
@@ -1068,7 +1068,7 @@ impl Renderer {
             refinements: 0,
         };
         let mut current = Current { lit, view, subframes, last_used, shading, indirect_carriable: true };
-        if matches!(stats.change, Some(Change::Lights | Change::Objects)) {
+        if matches!(stats.change, Some(Change::First | Change::Lights | Change::Objects)) {
             let (pixels, ms) = self.find_edges(&mut current);
             (stats.edge_pixels, stats.edges_ms) = (pixels, stats.edges_ms + ms);
         }
@@ -1376,7 +1376,7 @@ impl Renderer {
     }
 
     /// Resolves the geometric edges of the picture on screen if it is a pixel-centre one
-    /// (a new view's frame does not, [`RenderSettings::resolve_edges`]): for a frame that is
+    /// (a camera move's frame does not, [`RenderSettings::resolve_edges`]): for a frame that is
     /// the result (`relume render --spp 1`), or compared with one that resolved them. Returns
     /// the edge pixels resolved.
     pub fn resolve_edges(&mut self) -> usize {

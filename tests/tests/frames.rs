@@ -106,6 +106,36 @@ fn each_kind_of_frame_does_only_its_work() {
     assert_eq!(nothing.unfilled_pixels, 0);
 }
 
+/// At rest, once the larger map is built, each pass of a scene with a caustic pass traces an
+/// independent caustic map: the main photons and the global grid stay (the cache's lighting
+/// reads only them), the caustic photons are new, and the mean holds every pass. Without
+/// progressive caustics the map on screen stays. Scene c (a mirror and a glass sphere).
+#[test]
+fn passes_at_rest_average_independent_caustic_maps() {
+    let scene = geometry::builtin_scene("cornell-specular").unwrap();
+    let (_, cache) = bake(&scene);
+    let a = camera(&scene);
+    let caustic_photons = |r: &render::Renderer| {
+        let c = r.photon_map().unwrap().caustic.as_ref().unwrap().clone();
+        (0..c.len() as u32).map(|i| c.photon(i).position).collect::<Vec<_>>()
+    };
+    for progressive in [true, false] {
+        let settings = render::RenderSettings { progressive_caustics: progressive, ..quick_settings() };
+        let mut r = renderer_with(&scene, cache.clone(), settings);
+        r.render(&a, scene.lights()).unwrap();
+        r.refine_to(2);
+        let (global, caustic) = (r.photon_map().unwrap().global.clone(), caustic_photons(&r));
+        assert!(!caustic.is_empty());
+        for subframes in [3, 4] {
+            r.refine_to(subframes);
+            let map = r.photon_map().unwrap();
+            assert!(std::sync::Arc::ptr_eq(&global, &map.global), "the global grid stays");
+            assert_eq!(caustic_photons(&r) != caustic, progressive, "{subframes} sub-frames");
+        }
+        assert_eq!(r.subframes(), 4);
+    }
+}
+
 /// At rest the first refinement pass lights the frame from a map of `rest_photon_factor`
 /// times the photons, whose indirect light replaces (not joins) the sub-frames lit by the
 /// smaller map; a camera move keeps the larger map (no photon work), a light move goes back

@@ -73,6 +73,10 @@ pub struct PhotonParams {
     /// 5,800 caustic photons, where 100,000 emitted like the main pass gave 6,000
     /// (docs/CHOICES.md). 0: caustic photons come from the main pass.
     pub caustic_candidates: usize,
+    /// Seed of the caustic pass's photon sequences, beside `seed` (xored into it): a map
+    /// built again with another takes the main pass's photons from the previous map and
+    /// traces an independent caustic map (a frame at rest averages one per pass).
+    pub caustic_seed: u64,
     /// Density-estimate parameters; `None` derives them from the scene's surface area and the
     /// number of photons stored ([`EstimateParams::for_scene`]).
     pub estimate: Option<EstimateParams>,
@@ -86,6 +90,7 @@ impl Default for PhotonParams {
             seed: 0x9e37_79b9,
             caustics: CausticMode::Auto,
             caustic_candidates: 6_500,
+            caustic_seed: 0,
             estimate: None,
         }
     }
@@ -172,7 +177,8 @@ pub struct PhotonReport {
 /// The photon maps for the scene's current lights.
 #[derive(Clone, Debug)]
 pub struct PhotonMap {
-    pub global: PhotonGrid,
+    /// Shared with the map a rebuild took all its main photons from.
+    pub global: Arc<PhotonGrid>,
     pub caustic: Option<PhotonGrid>,
     pub estimate: EstimateParams,
     pub report: PhotonReport,
@@ -257,6 +263,8 @@ struct Provenance {
 #[derive(Clone, Debug)]
 struct Traced {
     provenance: Provenance,
+    /// [`PhotonParams::caustic_seed`] of the caustic pass.
+    caustic_seed: u64,
     main: Vec<TracedSource>,
     caustic_pass: Vec<TracedSource>,
 }
@@ -344,7 +352,7 @@ fn caustic_photons(
     let (boxes, targets) = specular_bounds(scene);
     let may_meet_specular = |ray: &geometry::Ray| boxes.is_empty() || boxes.iter().any(|b| b.ray_entry(ray).is_some());
     let trace_one = |i: usize, _: &mut Vec<Photon>, caustic: &mut Vec<Photon>, stats: &mut PathStats| {
-        let mut rng = Rng::for_index(params.seed ^ CAUSTIC_STREAM, i as u64);
+        let mut rng = Rng::for_index(params.seed ^ params.caustic_seed ^ CAUSTIC_STREAM, i as u64);
         let mut trace = |photon: emit::EmittedPhoton, rng: &mut Rng| {
             let first_specular = photon.flux.max_element() > 0.0
                 && may_meet_specular(&photon.ray)
@@ -361,7 +369,10 @@ fn caustic_photons(
             // Emitted as the main pass emits, in UNAIMED_SPLIT photons of that share of its flux.
             None => {
                 for m in 0..UNAIMED_SPLIT {
-                    let mut rng = Rng::for_index(params.seed ^ UNAIMED_STREAM, (i * UNAIMED_SPLIT + m) as u64);
+                    let mut rng = Rng::for_index(
+                        params.seed ^ params.caustic_seed ^ UNAIMED_STREAM,
+                        (i * UNAIMED_SPLIT + m) as u64,
+                    );
                     let mut photon = emission.emit(scene, bvh, i, &mut rng);
                     photon.flux /= UNAIMED_SPLIT as f32;
                     trace(photon, &mut rng);
@@ -420,17 +431,34 @@ impl PhotonMap {
             return Ok(None);
         };
         let caustic_sources = match caustic_pass {
-            true => match caustic_photons(scene, lights, bvh, params, kept.map_or(&[], |k| &k.caustic_pass), cancel)? {
+            true => match caustic_photons(
+                scene,
+                lights,
+                bvh,
+                params,
+                kept.filter(|k| k.caustic_seed == params.caustic_seed).map_or(&[], |k| &k.caustic_pass),
+                cancel,
+            )? {
                 Some(sources) => sources,
                 None => return Ok(None),
             },
             false => Vec::new(),
         };
+        // Every main photon taken from `previous` (the same photons in the same order): its
+        // global grid is this map's too, shared rather than built again (a rebuild for
+        // another caustic seed).
+        let n_global: usize = main.iter().map(|s| s.global.len()).sum();
+        let estimate = params.estimate.unwrap_or_else(|| EstimateParams::for_scene(scene.surface_area(), n_global));
+        let same_global = previous
+            .filter(|p| kept.is_some() && main.iter().all(|s| s.reused) && p.estimate == estimate)
+            .map(|p| Arc::clone(&p.global));
         let mut stats = PathStats::default();
-        let mut global = Vec::with_capacity(main.iter().map(|s| s.global.len()).sum());
+        let mut global = Vec::with_capacity(if same_global.is_some() { 0 } else { n_global });
         let mut caustic = Vec::new();
         for s in &main {
-            global.extend_from_slice(&s.global);
+            if same_global.is_none() {
+                global.extend_from_slice(&s.global);
+            }
             caustic.extend_from_slice(&s.caustic);
             stats.add(&s.stats);
         }
@@ -442,8 +470,8 @@ impl PhotonMap {
         let trace_ms = start.elapsed().as_secs_f64() * 1e3;
 
         let start = Instant::now();
-        let estimate = params.estimate.unwrap_or_else(|| EstimateParams::for_scene(scene.surface_area(), global.len()));
-        let global_grid = PhotonGrid::build(&global, 0.5 * estimate.max_radius);
+        let global_grid =
+            same_global.unwrap_or_else(|| Arc::new(PhotonGrid::build(&global, 0.5 * estimate.max_radius)));
         let caustic_grid = with_caustics.then(|| PhotonGrid::build(&caustic, 0.5 * estimate.max_radius));
         let build_ms = start.elapsed().as_secs_f64() * 1e3;
         let report = PhotonReport {
@@ -458,8 +486,14 @@ impl PhotonMap {
             trace_ms,
             build_ms,
         };
-        let traced = Traced { provenance, main, caustic_pass: caustic_sources };
+        let traced = Traced { provenance, caustic_seed: params.caustic_seed, main, caustic_pass: caustic_sources };
         Ok(Some(PhotonMap { global: global_grid, caustic: caustic_grid, estimate, report, traced }))
+    }
+
+    /// Whether its caustic map comes from an aimed caustic pass
+    /// ([`PhotonParams::caustic_candidates`]), which [`PhotonParams::caustic_seed`] reseeds.
+    pub fn has_caustic_pass(&self) -> bool {
+        self.traced.provenance.caustic_pass
     }
 
     /// Irradiance E at surface point `p` with unit normal `n` (turned to the side being
@@ -471,7 +505,18 @@ impl PhotonMap {
 
     /// Irradiance from caustic paths (L S+ D) only, W/m²; zero without a caustic map.
     pub fn caustic_irradiance(&self, p: Vec3, n: Vec3) -> Vec3 {
-        self.caustic.as_ref().map_or(Vec3::ZERO, |c| density_estimate(c, p, n, &self.estimate))
+        self.caustic.as_ref().map_or(Vec3::ZERO, |c| {
+            let mut e = self.estimate;
+            if let Ok(v) = std::env::var("XCAUSTIC") {
+                let f: Vec<f32> = v.split(',').map(|x| x.parse().unwrap()).collect();
+                e.k = f[0] as usize;
+                e.max_radius *= f[1];
+                if f[2] > 0.0 {
+                    e.filter = Filter::Cone { k: f[2] };
+                }
+            }
+            density_estimate(c, p, n, &e)
+        })
     }
 }
 

@@ -388,3 +388,34 @@ fn a_rebuild_reuses_the_photons_of_the_lights_that_stayed() {
     let moved = PhotonMap::build_cancellable(&scene, &bulb(0.3), &bvh, &params, Some(&fresh), None).unwrap().unwrap();
     assert_eq!(moved.report.photons_reused, 0);
 }
+
+/// A rebuild with another caustic seed traces an independent caustic pass of the same light
+/// — its own photons, the same flux within their noise — and takes everything else from the
+/// previous map: the main photons, and the global grid itself (shared, not built again).
+/// Going back to the first seed gives the first caustic map, photon for photon. Scene c.
+#[test]
+fn another_caustic_seed_traces_only_an_independent_caustic_map() {
+    let scene = geometry::builtin_scene("cornell-specular").unwrap();
+    let bvh = Bvh::build(&scene);
+    let params = PhotonParams { emitted: 20_000, caustic_candidates: 20_000, ..Default::default() };
+    let first = PhotonMap::build(&scene, scene.lights(), &bvh, &params).unwrap();
+    let build = |seed: u64, previous: &PhotonMap| {
+        let params = PhotonParams { caustic_seed: seed, ..params.clone() };
+        PhotonMap::build_cancellable(&scene, scene.lights(), &bvh, &params, Some(previous), None).unwrap().unwrap()
+    };
+    let second = build(1, &first);
+    assert!(std::sync::Arc::ptr_eq(&first.global, &second.global), "the global grid is shared");
+    assert_eq!(second.report.photons_reused, params.emitted);
+    assert!(first.has_caustic_pass() && second.has_caustic_pass());
+    let (a, b) = (first.caustic.as_ref().unwrap(), second.caustic.as_ref().unwrap());
+    let differing = (0..a.len().min(b.len()) as u32).filter(|&i| a.photon(i) != b.photon(i)).count();
+    assert!(differing > a.len() * 9 / 10, "{differing} of {} caustic photons differ", a.len());
+    let relative = ((a.total_flux() - b.total_flux()).abs() / a.total_flux()).max_element();
+    assert!(relative < 0.05, "caustic flux {} against {}", b.total_flux(), a.total_flux());
+
+    let back = build(0, &second);
+    let c = back.caustic.as_ref().unwrap();
+    assert_eq!(c.len(), a.len());
+    assert!((0..a.len() as u32).all(|i| a.photon(i) == c.photon(i)));
+    assert!(std::sync::Arc::ptr_eq(&first.global, &back.global));
+}

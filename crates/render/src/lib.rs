@@ -110,6 +110,12 @@ pub struct RenderSettings {
     /// view: a few ray/triangle tests per sample). A camera move's frame does not: it would
     /// cost 60% of its G-buffer, every frame.
     pub resolve_edges: bool,
+    /// At rest, once the map of `rest_photon_factor` times the photons is built, each further
+    /// pass traces an independent caustic map (another `PhotonParams::caustic_seed`, the
+    /// main photons kept), so the caustics' noise falls with the passes like the pixels'
+    /// sampling does, instead of staying the one map's. Scenes without a caustic pass do no
+    /// extra work.
+    pub progressive_caustics: bool,
 }
 
 impl Default for RenderSettings {
@@ -132,6 +138,7 @@ impl Default for RenderSettings {
             rest_photon_factor: 8,
             carry_shading: true,
             resolve_edges: true,
+            progressive_caustics: true,
         }
     }
 }
@@ -1326,9 +1333,6 @@ impl Renderer {
     /// (a later pass at rest tries again).
     fn refine_photons(&mut self, current: &mut Current, cancel: &AtomicBool) {
         let lit = &mut current.lit;
-        if lit.photon_factor >= self.settings.rest_photon_factor {
-            return;
-        }
         let factor = self.settings.rest_photon_factor;
         let base = &self.settings.photons;
         let params = PhotonParams {
@@ -1336,6 +1340,23 @@ impl Renderer {
             caustic_candidates: base.caustic_candidates * factor as usize,
             ..base.clone()
         };
+        if lit.photon_factor >= factor {
+            if self.settings.progressive_caustics && lit.photon_map.has_caustic_pass() {
+                // An independent caustic map for this pass (the main photons, and the global
+                // grid, taken from the map on screen): the passes' mean averages caustic maps
+                // the way it averages pixel positions. The cache's lighting reads the global
+                // map only and stays valid.
+                let params = PhotonParams { caustic_seed: current.subframes.refinements as u64 + 1, ..params };
+                let previous = Some(&lit.photon_map);
+                if let Ok(Some(map)) =
+                    PhotonMap::build_cancellable(&self.scene, &lit.lights, &self.bvh, &params, previous, Some(cancel))
+                {
+                    debug_assert!(std::sync::Arc::ptr_eq(&map.global, &lit.photon_map.global));
+                    lit.photon_map = map;
+                }
+            }
+            return;
+        }
         if let Ok(Some(map)) =
             PhotonMap::build_cancellable(&self.scene, &lit.lights, &self.bvh, &params, None, Some(cancel))
         {

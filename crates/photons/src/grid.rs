@@ -6,6 +6,7 @@
 //! 25 contiguous runs of photons.
 
 use glam::{UVec3, Vec3};
+use rayon::prelude::*;
 
 /// One stored photon, as the tracer produces it.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -49,16 +50,22 @@ impl PhotonGrid {
     /// Sorts `photons` into a grid with cells of `cell_size` (the estimate's maximum radius).
     /// Photons with a non-finite field are not stored.
     pub fn build(photons: &[Photon], cell_size: f32) -> PhotonGrid {
-        let finite: Vec<&Photon> =
-            photons.iter().filter(|p| p.position.is_finite() && p.normal.is_finite() && p.flux.is_finite()).collect();
+        let is_finite = |p: &Photon| p.position.is_finite() && p.normal.is_finite() && p.flux.is_finite();
+        let all_finite = photons.par_iter().all(is_finite);
+        let kept: Vec<Photon>;
+        let finite: &[Photon] = if all_finite {
+            photons
+        } else {
+            kept = photons.iter().filter(|p| is_finite(p)).copied().collect();
+            &kept
+        };
         if finite.is_empty() {
             return PhotonGrid { cell_start: vec![0, 0], cell_size: 1.0, dims: UVec3::ONE, ..Default::default() };
         }
-        let (mut lo, mut hi) = (Vec3::INFINITY, Vec3::NEG_INFINITY);
-        for p in &finite {
-            lo = lo.min(p.position);
-            hi = hi.max(p.position);
-        }
+        let (lo, hi) = finite
+            .par_iter()
+            .fold(|| (Vec3::INFINITY, Vec3::NEG_INFINITY), |(lo, hi), p| (lo.min(p.position), hi.max(p.position)))
+            .reduce(|| (Vec3::INFINITY, Vec3::NEG_INFINITY), |a, b| (a.0.min(b.0), a.1.max(b.1)));
         let extent = (hi - lo).max(Vec3::splat(f32::MIN_POSITIVE));
         let mut cell_size = if cell_size.is_finite() && cell_size > 0.0 { cell_size } else { extent.max_element() };
         let dims_for = |c: f32| ((extent / c).floor().as_uvec3() + UVec3::ONE).min(UVec3::splat(1 << 20));
@@ -69,8 +76,9 @@ impl PhotonGrid {
         let mut grid = PhotonGrid { origin: lo, cell_size, dims, ..Default::default() };
         let n_cells = (dims.x * dims.y * dims.z) as usize;
 
-        // Counting sort by cell.
-        let cells: Vec<u32> = finite.iter().map(|p| grid.cell_of(p.position)).collect();
+        // Counting sort by cell (stable: a cell's photons in input order). The scatter runs
+        // backwards from each cell's end, so the counts become the cells' starts in place.
+        let cells: Vec<u32> = finite.par_iter().map(|p| grid.cell_of(p.position)).collect();
         let mut start = vec![0u32; n_cells + 1];
         for &c in &cells {
             start[c as usize + 1] += 1;
@@ -78,15 +86,18 @@ impl PhotonGrid {
         for c in 0..n_cells {
             start[c + 1] += start[c];
         }
-        let mut next = start.clone();
         let mut order = vec![0u32; finite.len()];
-        for (i, &c) in cells.iter().enumerate() {
-            order[next[c as usize] as usize] = i as u32;
-            next[c as usize] += 1;
+        for (i, &c) in cells.iter().enumerate().rev() {
+            let end = &mut start[c as usize + 1];
+            *end -= 1;
+            order[*end as usize] = i as u32;
         }
-        grid.positions = order.iter().map(|&i| finite[i as usize].position).collect();
-        grid.normals = order.iter().map(|&i| finite[i as usize].normal).collect();
-        grid.flux = order.iter().map(|&i| finite[i as usize].flux).collect();
+        // start[c + 1] is now cell c's first photon; shifted, start[c] is.
+        start.copy_within(1.., 0);
+        start[n_cells] = finite.len() as u32;
+        grid.positions = order.par_iter().map(|&i| finite[i as usize].position).collect();
+        grid.normals = order.par_iter().map(|&i| finite[i as usize].normal).collect();
+        grid.flux = order.par_iter().map(|&i| finite[i as usize].flux).collect();
         grid.cell_start = start;
         grid
     }

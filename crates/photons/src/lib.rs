@@ -505,18 +505,7 @@ impl PhotonMap {
 
     /// Irradiance from caustic paths (L S+ D) only, W/m²; zero without a caustic map.
     pub fn caustic_irradiance(&self, p: Vec3, n: Vec3) -> Vec3 {
-        self.caustic.as_ref().map_or(Vec3::ZERO, |c| {
-            let mut e = self.estimate;
-            if let Ok(v) = std::env::var("XCAUSTIC") {
-                let f: Vec<f32> = v.split(',').map(|x| x.parse().unwrap()).collect();
-                e.k = f[0] as usize;
-                e.max_radius *= f[1];
-                if f[2] > 0.0 {
-                    e.filter = Filter::Cone { k: f[2] };
-                }
-            }
-            density_estimate(c, p, n, &e)
-        })
+        self.caustic.as_ref().map_or(Vec3::ZERO, |c| density_estimate(c, p, n, &self.estimate))
     }
 }
 

@@ -1329,8 +1329,10 @@ impl Renderer {
     /// The photon map of `rest_photon_factor` times the photons, if it is not built yet (at
     /// once: a mean restarted later would hold fewer sub-frames): the lighting is invalidated
     /// (the pass relights what it uses) and the indirect light's mean restarts with the pass.
-    /// A map that fails to build, or whose build `cancel` stopped, leaves the current one
-    /// (a later pass at rest tries again).
+    /// Once it is built, a scene with a caustic pass gets an independent caustic map each
+    /// pass ([`RenderSettings::progressive_caustics`]), nothing else changed. A map that
+    /// fails to build, or whose build `cancel` stopped, leaves the current one (a later pass
+    /// at rest tries again).
     fn refine_photons(&mut self, current: &mut Current, cancel: &AtomicBool) {
         let lit = &mut current.lit;
         let factor = self.settings.rest_photon_factor;

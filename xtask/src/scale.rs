@@ -171,9 +171,18 @@ fn peak_mb() -> Option<f64> {
     Some(kb / 1024.0)
 }
 
-/// `scale-one NAME bake|render|accuracy DIR [--local-clamps]`: one phase of one hall, its
-/// figures as one JSON object.
-pub fn one(name: &str, phase: &str, dir: &Path, local_clamps: bool) -> Result<()> {
+/// `scale-one NAME bake|render|accuracy DIR [--local-clamps] [--photons N]
+/// [--second-reference]`: one phase of one hall, its figures as one JSON object. `photons`
+/// cuts the accuracy phase's sweep to that one count; `second_reference` also measures the
+/// reference's own noise against an independent one.
+pub fn one(
+    name: &str,
+    phase: &str,
+    dir: &Path,
+    local_clamps: bool,
+    photons: Option<usize>,
+    second_reference: bool,
+) -> Result<()> {
     let cache_path = dir.join(format!("{name}.relume"));
     let hall = scene_named(name)?;
     let scene = hall.scene.clone();
@@ -244,7 +253,8 @@ pub fn one(name: &str, phase: &str, dir: &Path, local_clamps: bool) -> Result<()
             );
         }
         "accuracy" => {
-            let figures = accuracy(&hall, &cache_path, dir)?;
+            let counts = photons.map_or(PHOTON_COUNTS.to_vec(), |n| vec![n]);
+            let figures = accuracy(&hall, &cache_path, dir, &counts, second_reference)?;
             println!("{figures}");
         }
         other => bail!("scale-one: unknown phase {other} (bake, render, accuracy)"),
@@ -263,28 +273,47 @@ const BLOCK_BIAS_TARGET: f64 = 0.03;
 
 /// The accuracy phase: the hall's first camera with the bulb, our frame refined at rest to
 /// 16 samples per pixel against a path-traced reference (cached in `dir`), once per photon
-/// count of [`PHOTON_COUNTS`]; the figures at the first count are the row's.
-fn accuracy(hall: &Hall, cache_path: &Path, dir: &Path) -> Result<serde_json::Value> {
+/// count of `photon_counts` (smallest first; [`PHOTON_COUNTS`] by default); the figures at the
+/// first count are the row's. With `second_reference`, an independent reference (another
+/// seed, cached too) measures the first one's noise: `reference_noise` holds the first
+/// against the second.
+fn accuracy(
+    hall: &Hall,
+    cache_path: &Path,
+    dir: &Path,
+    photon_counts: &[usize],
+    second_reference: bool,
+) -> Result<serde_json::Value> {
     let scene = &hall.scene;
     let name = scene.name();
     let bvh = Bvh::build(scene);
     let lights = bulb(hall, 0.0);
     let camera = scene.cameras[0].clone();
-    let reference_path = dir.join(format!("{name}-reference-{ACCURACY_SIZE}.exr"));
-    let reference = match render::Image::load_exr(&reference_path) {
-        Ok(image) if image.width == ACCURACY_SIZE && image.height == ACCURACY_SIZE => image,
-        _ => {
-            let start = Instant::now();
-            let mut estimate = render::pathtracer::Progressive::new(ACCURACY_SIZE, ACCURACY_SIZE);
-            estimate.refine(scene, &lights, &bvh, &camera, &render::pathtracer::PathSettings::default(), REFERENCE_SPP);
-            let image = estimate.image();
-            image.save_exr(&reference_path)?;
-            eprintln!("{name}: reference ({REFERENCE_SPP} spp) in {:.0} s", start.elapsed().as_secs_f64());
-            image
+    let reference_seeded = |what: &str, seed: u64| -> Result<render::Image> {
+        let path = dir.join(format!("{name}-{what}-{ACCURACY_SIZE}.exr"));
+        match render::Image::load_exr(&path) {
+            Ok(image) if image.width == ACCURACY_SIZE && image.height == ACCURACY_SIZE => Ok(image),
+            _ => {
+                let start = Instant::now();
+                let mut estimate = render::pathtracer::Progressive::new(ACCURACY_SIZE, ACCURACY_SIZE);
+                let settings = render::pathtracer::PathSettings { seed, ..Default::default() };
+                estimate.refine(scene, &lights, &bvh, &camera, &settings, REFERENCE_SPP);
+                let image = estimate.image();
+                image.save_exr(&path)?;
+                eprintln!("{name}: {what} ({REFERENCE_SPP} spp) in {:.0} s", start.elapsed().as_secs_f64());
+                Ok(image)
+            }
         }
     };
+    let seed = render::pathtracer::PathSettings::default().seed;
+    let reference = reference_seeded("reference", seed)?;
+    let second = match second_reference {
+        true => Some(reference_seeded("reference-second", seed ^ tests::regress::SECOND_REFERENCE_SEED)?),
+        false => None,
+    };
+    let mut reference_noise = serde_json::Value::Null;
     let mut rows = Vec::new();
-    for photons in PHOTON_COUNTS {
+    for &photons in photon_counts {
         let cache =
             cache::file::load(cache_path, scene).with_context(|| format!("loading {}", cache_path.display()))?;
         let mut settings = render::RenderSettings { width: ACCURACY_SIZE, height: ACCURACY_SIZE, ..Default::default() };
@@ -294,7 +323,13 @@ fn accuracy(hall: &Hall, cache_path: &Path, dir: &Path) -> Result<serde_json::Va
         renderer.refine_to(16);
         let mask = tests::regress::emitter_mask(renderer.gbuffer().expect("rendered"));
         let (m, _) = tests::regress::compare(renderer.image(), &reference, &mask);
-        if photons == PHOTON_COUNTS[0] {
+        if let (Some(second), true) = (&second, reference_noise.is_null()) {
+            let (n, _) = tests::regress::compare(&reference, second, &mask);
+            reference_noise = serde_json::json!({
+                "mean_ratio": n.mean_ratio, "block_bias_rms": n.block_bias_rms, "rrmse_masked": n.rrmse_masked,
+            });
+        }
+        if photons == photon_counts[0] {
             // The two pictures, at the reference's exposure.
             let exposure = render::Exposure::Fixed(reference.exposure_scale(render::Exposure::Auto));
             for (image, what) in [(renderer.image(), "ours"), (&reference, "reference")] {
@@ -311,7 +346,7 @@ fn accuracy(hall: &Hall, cache_path: &Path, dir: &Path) -> Result<serde_json::Va
     let first = &rows[0];
     Ok(serde_json::json!({
         "mean_ratio": first["mean_ratio"], "block_bias_rms": first["block_bias_rms"],
-        "rrmse_masked": first["rrmse_masked"], "photon_sweep": rows,
+        "rrmse_masked": first["rrmse_masked"], "photon_sweep": rows, "reference_noise": reference_noise,
     }))
 }
 

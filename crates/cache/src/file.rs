@@ -24,13 +24,14 @@ use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
 pub const MAGIC: [u8; 8] = *b"RELUMEC\0";
-/// The format this build writes and reads. 4: cache points keep R_k before neighbour
+/// The format this build writes and reads. 5: hit records near their cache point read
+/// samples in finer cubes (`sample_levels`; each sample keeps its `level`); 4: cache points keep R_k before neighbour
 /// clamping (`r_gathered`) and the bake parameters say whether it was on
 /// (`neighbour_clamping`); 3: the bake parameters say whether R_k's lower
 /// clamp was local (`local_clamps`) and whether coverage had a site on every triangle
 /// (`coverage_per_triangle`); 2: hit records keep their specular chains
 /// (`ChainRecord`s); version 1 files stopped gather rays at mirrors and glass.
-pub const FORMAT_VERSION: u32 = 4;
+pub const FORMAT_VERSION: u32 = 5;
 const PREFIX: usize = 20;
 
 #[derive(Serialize, Deserialize)]
@@ -48,6 +49,7 @@ struct ParamsRecord {
     r_max_fraction: f32,
     local_clamps: bool,
     sample_spacing_fraction: f32,
+    sample_levels: u8,
     coverage_samples: u32,
     coverage_per_triangle: bool,
     fill_holes: bool,
@@ -170,6 +172,7 @@ fn params_record(p: &BakeParams) -> ParamsRecord {
         r_max_fraction: p.r_max_fraction,
         local_clamps: p.local_clamps,
         sample_spacing_fraction: p.sample_spacing_fraction,
+        sample_levels: p.sample_levels,
         coverage_samples: p.coverage_samples,
         coverage_per_triangle: p.coverage_per_triangle,
         fill_holes: p.fill_holes,
@@ -196,6 +199,7 @@ fn params_from(r: &ParamsRecord) -> Result<BakeParams, FileErrorKind> {
         r_max_fraction: r.r_max_fraction,
         local_clamps: r.local_clamps,
         sample_spacing_fraction: r.sample_spacing_fraction,
+        sample_levels: r.sample_levels,
         coverage_samples: r.coverage_samples,
         coverage_per_triangle: r.coverage_per_triangle,
         fill_holes: r.fill_holes,
@@ -208,6 +212,7 @@ fn params_from(r: &ParamsRecord) -> Result<BakeParams, FileErrorKind> {
         || !ok(p.r_min_fraction)
         || !ok(p.r_max_fraction)
         || !ok(p.sample_spacing_fraction)
+        || p.sample_levels > crate::MAX_SAMPLE_LEVELS
     {
         return Err(FileErrorKind::Corrupt("bake parameters are out of range".into()));
     }
@@ -370,6 +375,12 @@ fn cache_from_bytes(bytes: &[u8], scene: &Scene) -> Result<Cache, FileErrorKind>
     }
     if let Some(s) = samples.iter().position(|s| !(finite(s.position) && finite(s.normal))) {
         return Err(FileErrorKind::Corrupt(format!("sample point {s} is not finite")));
+    }
+    if let Some(s) = samples.iter().position(|s| s.level > params.sample_levels as u32) {
+        return Err(FileErrorKind::Corrupt(format!(
+            "sample point {s} is at level {}, but the bake had {} finer levels",
+            samples[s].level, params.sample_levels
+        )));
     }
     let n_samples = samples.len() as u32;
     let bad_hit = |h: &HitRecord| {

@@ -83,8 +83,12 @@ pub struct BakeParams {
     /// ([`placement::RadiusClamp`]). Off by default: measured no more accurate on any
     /// scene, halls and growing rooms included (docs/CHOICES.md).
     pub local_clamps: bool,
-    /// Spacing of irradiance sample points × extent.
+    /// Spacing of irradiance sample points × extent: the side of the coarsest cube that
+    /// groups hit records into samples ([`samples::SampleGrid`]).
     pub sample_spacing_fraction: f32,
+    /// Finer cubes for hits near their cache point beside an object small against the
+    /// coarsest cube, each level half the one before ([`samples::SampleGrid::levels`]).
+    pub sample_levels: u8,
     /// Points sampled by area for the coverage measure.
     pub coverage_samples: u32,
     /// Also `coverage_samples` coverage sites spread by triangle count (one on every
@@ -99,7 +103,18 @@ pub struct BakeParams {
     pub neighbour_clamping: bool,
 }
 
+/// [`BakeParams::sample_levels`] by default: cubes down to a quarter of the coarsest
+/// (docs/CHOICES.md).
+pub const SAMPLE_LEVELS: u8 = 2;
+/// The most [`BakeParams::sample_levels`] a bake takes: cubes of 1/256 of the coarsest.
+pub const MAX_SAMPLE_LEVELS: u8 = 8;
+
 impl BakeParams {
+    /// The cubes that key hit records to samples in a scene of this `extent` (m).
+    pub fn sample_grid(&self, extent: f32) -> samples::SampleGrid {
+        samples::SampleGrid { spacing: self.sample_spacing_fraction * extent, levels: self.sample_levels }
+    }
+
     /// The paper's setting: N = 200.
     pub fn paper() -> BakeParams {
         BakeParams {
@@ -115,6 +130,7 @@ impl BakeParams {
             r_max_fraction: 0.2,
             local_clamps: false,
             sample_spacing_fraction: 0.01,
+            sample_levels: SAMPLE_LEVELS,
             coverage_samples: 100_000,
             coverage_per_triangle: true,
             fill_holes: true,
@@ -411,6 +427,7 @@ impl Cache {
             || !ok(params.r_min_fraction)
             || params.r_max_fraction < params.r_min_fraction
             || !ok(params.sample_spacing_fraction)
+            || params.sample_levels > MAX_SAMPLE_LEVELS
         {
             return Err(BakeError::BadParams(format!("{params:?}")));
         }
@@ -504,7 +521,7 @@ impl Cache {
             &mut hits,
             &chains,
             params.gather_rays as usize,
-            params.sample_spacing_fraction * extent,
+            params.sample_grid(extent),
         );
         let report = BakeReport { placement: counts, bake_seconds: start.elapsed().as_secs_f64(), ..report };
         let fingerprint = scene.fingerprint();
@@ -734,7 +751,7 @@ impl Cache {
             &mut hits,
             &chains,
             params.gather_rays as usize,
-            params.sample_spacing_fraction * self.extent,
+            params.sample_grid(self.extent),
         );
         Cache { hits, chains, samples, params, ..self.clone() }
     }
@@ -819,8 +836,8 @@ impl Cache {
             spacing = (0.5 * spacing).max(min_spacing);
         }
         // New hits read existing samples where there are some, else new ones (appended).
-        let spacing = self.params.sample_spacing_fraction * self.extent;
-        let keys = self.sample_keys.get_or_insert_with(|| samples::sample_keys(&self.samples, spacing));
+        let grid = self.params.sample_grid(self.extent);
+        let keys = self.sample_keys.get_or_insert_with(|| samples::sample_keys(&self.samples, grid));
         let first_hit = self.hits.len() as u32;
         samples::assign_samples_to(
             scene,
@@ -828,7 +845,7 @@ impl Cache {
             &mut new_hits,
             (first_hit, &new_chains),
             n,
-            spacing,
+            grid,
             keys,
             &mut self.samples,
         );

@@ -494,7 +494,7 @@ impl Cache {
     fn reassign_samples(&mut self, scene: &Scene, changed: &[u32]) -> f64 {
         let start = std::time::Instant::now();
         let n = self.params.gather_rays as usize;
-        let spacing = self.params.sample_spacing_fraction * self.extent;
+        let grid = self.params.sample_grid(self.extent);
         let keys = self.sample_keys.get_or_insert_with(Default::default);
         samples::reassign_samples(
             scene,
@@ -502,7 +502,7 @@ impl Cache {
             &mut self.hits,
             &self.chains,
             n,
-            spacing,
+            grid,
             &mut self.samples,
             keys,
             changed,
@@ -515,8 +515,8 @@ impl Cache {
     fn rebuild_samples(&mut self, scene: &Scene) -> f64 {
         let start = std::time::Instant::now();
         let n = self.params.gather_rays as usize;
-        let spacing = self.params.sample_spacing_fraction * self.extent;
-        self.samples = samples::assign_samples(scene, &self.points, &mut self.hits, &self.chains, n, spacing);
+        let grid = self.params.sample_grid(self.extent);
+        self.samples = samples::assign_samples(scene, &self.points, &mut self.hits, &self.chains, n, grid);
         self.sample_keys = None;
         start.elapsed().as_secs_f64() * 1e3
     }

@@ -125,6 +125,8 @@ pub struct SamplePoint {
     pub position: [f32; 3],
     /// Unit geometric normal, turned to the side the gather rays arrived from.
     pub normal: [f32; 3],
+    /// The level of its key's cube ([`crate::samples::SampleGrid`]): 0 the coarsest.
+    pub level: u32,
 }
 
 impl SamplePoint {

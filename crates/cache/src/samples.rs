@@ -1,12 +1,17 @@
 //! Irradiance sample points: where a relight evaluates the photon map on behalf of the hit
 //! records near it.
 //!
-//! Hit records are visited in (cache point, ray) order; each lands in a key (the cube of
-//! side `spacing` containing it, and which of the six axis directions its normal — turned
-//! towards the cache point — is closest to). The first hit in a key becomes that key's
-//! sample point, and every hit in the key reads that sample. A hit is at most
-//! `spacing·√3` from its sample; with `spacing` below the photon estimate's radius this adds
-//! little blur to what the density estimate blurs anyway (measured in the cache bench).
+//! Hit records are visited in (cache point, ray) order; each lands in a key (the cube of a
+//! [`SampleGrid`] level containing it, and which of the six axis directions its normal —
+//! turned towards the cache point — is closest to). The first hit in a key becomes that key's
+//! sample point, and every hit in the key reads that sample. A hit is at most its cube's
+//! diagonal from its sample. The coarsest cube is `spacing` on a side, a fraction of the
+//! scene's extent; a hit near its cache point and beside an object small against that cube —
+//! in the contact shadow of a chair in a hall — is keyed in cubes halved until they are no
+//! larger than [`NEAR_SIDE`] × its distance or [`FEATURE_SIDE`] × the object's size (at most
+//! `levels` times), so it does not read an estimate taken on the lit floor beside it however
+//! large the room around it (docs/CHOICES.md). A hit's key depends only on its own record
+//! and its cache point.
 
 use crate::point::{CachePoint, ChainRecord, HitRecord, SamplePoint};
 use geometry::Scene;
@@ -27,39 +32,102 @@ pub fn normal_bucket(n: Vec3) -> u8 {
     axis * 2 + (n[axis as usize] < 0.0) as u8
 }
 
-/// A sample's key: the cube of side `spacing` a hit lies in, and its normal's direction.
+/// A sample's key: the cube a hit lies in, at its level, and its normal's direction
+/// (`level · 6 +` [`normal_bucket`]).
 pub type SampleKey = (IVec3, u8);
+
+/// A hit's cube is halved while its side is more than this × the hit's distance from its
+/// cache point …
+pub const NEAR_SIDE: f32 = 1.0;
+/// … and more than this × the size of the smaller of the two objects the hit's ray joins
+/// (the cache point's and the hit's; [`geometry::Object::size`]), and the grid has a finer
+/// level.
+pub const FEATURE_SIDE: f32 = 0.125;
+
+/// The cubes that group hit records into samples: `spacing` (m) on a side at level 0, and
+/// halved at each of up to `levels` finer levels for hits near their cache point.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SampleGrid {
+    /// Side of a level-0 cube, m.
+    pub spacing: f32,
+    /// Finer levels, each half the side of the one before.
+    pub levels: u8,
+}
+
+impl SampleGrid {
+    /// The level of a hit `distance` m from its cache point, on a ray between objects the
+    /// smaller of which is `feature` m in size: the coarsest whose cube's side is at most
+    /// [`NEAR_SIDE`] × `distance` or at most [`FEATURE_SIDE`] × `feature`, or the finest there
+    /// is. A room's cubes stay coarse; a hit beside a small object in it is keyed in cubes
+    /// at that object's scale.
+    pub fn level(&self, distance: f32, feature: f32) -> u8 {
+        let (mut level, mut side) = (0, self.spacing);
+        while level < self.levels && side > NEAR_SIDE * distance && side > FEATURE_SIDE * feature {
+            side *= 0.5;
+            level += 1;
+        }
+        level
+    }
+
+    /// Whether any hit in `scene` can be keyed finer than level 0: only beside an object
+    /// smaller than `spacing` / [`FEATURE_SIDE`].
+    pub fn refines_in(&self, scene: &Scene) -> bool {
+        self.levels > 0 && scene.objects().iter().any(|o| self.spacing > FEATURE_SIDE * o.size())
+    }
+
+    /// Side of a cube at `level`, m.
+    pub fn side(&self, level: u8) -> f32 {
+        self.spacing * 0.5f32.powi(level as i32)
+    }
+
+    fn key(&self, position: Vec3, normal: Vec3, level: u8) -> SampleKey {
+        ((position / self.side(level)).floor().as_ivec3(), level * 6 + normal_bucket(normal))
+    }
+}
 
 /// A chunk's first hit of each key (key, position, normal) in order, and for each of its
 /// hits the index of its key's first among them ([`HitRecord::MISS`] for a miss).
-type ChunkKeys = (Vec<(SampleKey, Vec3, Vec3)>, Vec<u32>);
+type ChunkKeys = (Vec<HitKeyed>, Vec<u32>);
 
 /// Which sample serves each key.
 pub type SampleKeys = ahash::AHashMap<SampleKey, u32>;
 
-fn key(position: Vec3, normal: Vec3, spacing: f32) -> SampleKey {
-    ((position / spacing).floor().as_ivec3(), normal_bucket(normal))
-}
-
 /// The keys of existing samples (each sample is the first hit of its key, so its own
-/// position and normal give the key back).
-pub fn sample_keys(samples: &[SamplePoint], spacing: f32) -> SampleKeys {
-    samples.iter().enumerate().map(|(i, s)| (key(s.position(), s.normal(), spacing), i as u32)).collect()
+/// position, normal and level give the key back).
+pub fn sample_keys(samples: &[SamplePoint], grid: SampleGrid) -> SampleKeys {
+    samples.iter().enumerate().map(|(i, s)| (grid.key(s.position(), s.normal(), s.level as u8), i as u32)).collect()
 }
 
-/// The key, position and normal a hit record reads its sample by (`None` for a miss): the
-/// cube of `spacing` holding the hit, and the side of its triangle facing its cache point —
-/// or the side its chain arrived on. `index` is the hit's flat index, `point` its cache point.
+/// A hit's surface as a sample keys it: position (m), normal, level.
+type HitKeyed = (SampleKey, Vec3, Vec3, u8);
+
+/// The key, position, normal and level a hit record reads its sample by (`None` for a
+/// miss): the cube holding the hit at the level its distance from its cache point gives, and
+/// the side of its triangle facing its cache point — or the side its chain arrived on.
+/// `index` is the hit's flat index, `point` its cache point.
 fn hit_key(
     scene: &Scene,
     point: &CachePoint,
     hit: &HitRecord,
     index: u32,
     chains: &[ChainRecord],
-    spacing: f32,
-) -> Option<(SampleKey, Vec3, Vec3)> {
-    hit_surface(scene, point, hit, index, chains)
-        .map(|(position, normal)| (key(position, normal, spacing), position, normal))
+    grid: SampleGrid,
+) -> Option<HitKeyed> {
+    hit_surface(scene, point, hit, index, chains).map(|(position, normal)| {
+        let level = grid.level(position.distance(point.position()), feature(scene, point, hit));
+        (grid.key(position, normal, level), position, normal, level)
+    })
+}
+
+/// The size of the smaller of the objects a hit record's ray joins: its cache point's and
+/// its hit's, m.
+fn feature(scene: &Scene, point: &CachePoint, hit: &HitRecord) -> f32 {
+    let size = |t: u32| scene.objects()[scene.object_of(t)].size();
+    size(point.triangle).min(size(hit.triangle))
+}
+
+fn sample_at(position: Vec3, normal: Vec3, level: u8) -> SamplePoint {
+    SamplePoint { position: position.to_array(), normal: normal.to_array(), level: level as u32 }
 }
 
 /// The position and normal [`hit_key`] keys a hit record by (`None` for a miss).
@@ -98,13 +166,13 @@ pub fn reassign_samples(
     hits: &mut [HitRecord],
     chains: &[ChainRecord],
     gather_rays: usize,
-    spacing: f32,
+    grid: SampleGrid,
     samples: &mut Vec<SamplePoint>,
     keys: &mut SampleKeys,
     changed: &[u32],
 ) {
     if keys.is_empty() {
-        *keys = sample_keys(samples, spacing);
+        *keys = sample_keys(samples, grid);
     }
     // Each sample's first record among those that kept theirs.
     let mut first = vec![u32::MAX; samples.len()];
@@ -120,7 +188,7 @@ pub fn reassign_samples(
         .par_iter()
         .map(|&j| {
             let hit = &hits[j as usize];
-            hit_key(scene, &points[j as usize / n], hit, j, chains, spacing).map(|(key, ..)| key)
+            hit_key(scene, &points[j as usize / n], hit, j, chains, grid).map(|(key, ..)| key)
         })
         .collect();
     for (&j, key) in changed.iter().zip(&keyed) {
@@ -144,9 +212,10 @@ pub fn reassign_samples(
         .par_iter()
         .map(|&s| {
             let j = first[s as usize];
-            let (_, position, normal) = hit_key(scene, &points[j as usize / n], &hits[j as usize], j, chains, spacing)
-                .expect("a sample's first record is a hit");
-            SamplePoint { position: position.to_array(), normal: normal.to_array() }
+            let (_, position, normal, level) =
+                hit_key(scene, &points[j as usize / n], &hits[j as usize], j, chains, grid)
+                    .expect("a sample's first record is a hit");
+            sample_at(position, normal, level)
         })
         .collect();
     hits.par_iter_mut().filter(|h| h.sample != HitRecord::MISS).for_each(|h| h.sample = renumbered[h.sample as usize]);
@@ -161,13 +230,15 @@ pub fn assign_samples(
     hits: &mut [HitRecord],
     chains: &[ChainRecord],
     gather_rays: usize,
-    spacing: f32,
+    grid: SampleGrid,
 ) -> Vec<SamplePoint> {
-    if let Some(samples) = assign_samples_dense(scene, points, hits, chains, gather_rays, spacing) {
+    if !grid.refines_in(scene)
+        && let Some(samples) = assign_samples_dense(scene, points, hits, chains, gather_rays, grid.spacing)
+    {
         return samples;
     }
     let mut samples = Vec::new();
-    assign_samples_to(scene, points, hits, (0, chains), gather_rays, spacing, &mut SampleKeys::new(), &mut samples);
+    assign_samples_to(scene, points, hits, (0, chains), gather_rays, grid, &mut SampleKeys::new(), &mut samples);
     samples
 }
 
@@ -175,8 +246,8 @@ pub fn assign_samples(
 /// [`assign_samples_dense`]: 64 MB of record indices.
 const DENSE_SLOTS: i64 = 1 << 24;
 
-/// [`assign_samples`] through a dense table of every key the scene's surfaces can have (the
-/// cubes of side `spacing` over its box, one of margin around it, by the six normal
+/// [`assign_samples`] of a grid that keys every hit at level 0 through a dense table of every key the
+/// scene's surfaces can have (the cubes of side `spacing` over its box, one of margin around it, by the six normal
 /// directions): in parallel, each record lowers its key's slot to its own index (an atomic
 /// minimum); the records that are their slot's minimum are the keys' first hits, in record
 /// order the samples; then each record reads its slot's sample. The hashed chunks'
@@ -242,7 +313,7 @@ fn assign_samples_dense(
             let (position, normal) =
                 hit_surface(scene, &points[j as usize / gather_rays], &hits[j as usize], j, chains)
                     .expect("a first record is a hit");
-            SamplePoint { position: position.to_array(), normal: normal.to_array() }
+            sample_at(position, normal, 0)
         })
         .collect();
     for (s, &j) in firsts.iter().enumerate() {
@@ -265,7 +336,7 @@ pub fn assign_samples_to(
     hits: &mut [HitRecord],
     chains: (u32, &[ChainRecord]),
     gather_rays: usize,
-    spacing: f32,
+    grid: SampleGrid,
     keys: &mut SampleKeys,
     samples: &mut Vec<SamplePoint>,
 ) {
@@ -278,9 +349,8 @@ pub fn assign_samples_to(
     // samples; then each hit takes its first's sample, in parallel.
     const CHUNK: usize = 1 << 15;
     const WAVE: usize = 16;
-    let key_of = |j: usize, hit: &HitRecord| {
-        hit_key(scene, &points[j / gather_rays], hit, first_hit + j as u32, chains, spacing)
-    };
+    let key_of =
+        |j: usize, hit: &HitRecord| hit_key(scene, &points[j / gather_rays], hit, first_hit + j as u32, chains, grid);
     for (w, wave) in hits.chunks_mut(CHUNK * WAVE).enumerate() {
         let chunks: Vec<ChunkKeys> = wave
             .par_chunks(CHUNK)
@@ -294,8 +364,8 @@ pub fn assign_samples_to(
                     .enumerate()
                     .map(|(j, hit)| match key_of(base + j, hit) {
                         None => HitRecord::MISS,
-                        Some((k, position, normal)) => *seen.entry(k).or_insert_with(|| {
-                            firsts.push((k, position, normal));
+                        Some(keyed) => *seen.entry(keyed.0).or_insert_with(|| {
+                            firsts.push(keyed);
                             firsts.len() as u32 - 1
                         }),
                     })
@@ -306,9 +376,9 @@ pub fn assign_samples_to(
         let first_samples: Vec<Vec<u32>> = chunks
             .iter()
             .map(|(firsts, _)| {
-                let sample_of = |&(k, position, normal): &(SampleKey, Vec3, Vec3)| {
+                let sample_of = |&(k, position, normal, level): &HitKeyed| {
                     *keys.entry(k).or_insert_with(|| {
-                        samples.push(SamplePoint { position: position.to_array(), normal: normal.to_array() });
+                        samples.push(sample_at(position, normal, level));
                         samples.len() as u32 - 1
                     })
                 };
@@ -329,23 +399,82 @@ pub fn assign_samples_to(
 mod tests {
     use super::*;
 
-    /// Built-in scene `name` baked with the preview parameters and `gather_rays` rays a
-    /// point; the rays a point and the sample spacing.
-    fn preview_bake(name: &str, gather_rays: u32) -> (Scene, crate::Cache, usize, f32) {
+    /// Built-in scene `name` baked with the preview parameters, `gather_rays` rays a point,
+    /// `levels` finer sample levels and level-0 cubes of `spacing` × its extent; the rays a
+    /// point and the sample grid.
+    fn preview_bake(
+        name: &str,
+        gather_rays: u32,
+        levels: u8,
+        spacing: f32,
+    ) -> (Scene, crate::Cache, usize, SampleGrid) {
         let scene = geometry::builtin_scene(name).unwrap();
         let bvh = geometry::Bvh::build(&scene);
-        let params = crate::BakeParams { gather_rays, ..crate::BakeParams::preview() };
+        let params = crate::BakeParams {
+            gather_rays,
+            sample_levels: levels,
+            sample_spacing_fraction: spacing,
+            ..crate::BakeParams::preview()
+        };
         let cache = crate::Cache::bake(&scene, &bvh, &params, &|_, _, _| {}).unwrap();
-        let spacing = params.sample_spacing_fraction * cache.extent;
-        (scene, cache, gather_rays as usize, spacing)
+        let grid = params.sample_grid(cache.extent);
+        (scene, cache, gather_rays as usize, grid)
+    }
+
+    /// A hit's level: the coarsest cube no larger than its distance or than the feature's
+    /// fraction, the finest there is for a hit at its point beside a small object.
+    #[test]
+    fn near_hits_beside_small_objects_are_keyed_in_finer_cubes() {
+        let grid = SampleGrid { spacing: 0.08, levels: 2 };
+        let small = 0.0;
+        assert_eq!(grid.level(1.0, small), 0);
+        assert_eq!(grid.level(0.08, small), 0);
+        assert_eq!(grid.level(0.079, small), 1);
+        assert_eq!(grid.level(0.04, small), 1);
+        assert_eq!(grid.level(0.03, small), 2);
+        assert_eq!(grid.level(0.0, small), 2);
+        // The room's own scale: no finer cube than the feature's fraction.
+        assert_eq!(grid.level(0.0, 0.08 / FEATURE_SIDE), 0);
+        assert_eq!(grid.level(0.0, 0.05 / FEATURE_SIDE), 1);
+        assert_eq!(grid.level(0.0, 0.03 / FEATURE_SIDE), 2);
+        assert_eq!(SampleGrid { levels: 0, ..grid }.level(0.0, small), 0);
+        assert_eq!(grid.side(2), 0.02);
+    }
+
+    /// With finer levels, every hit is within its cube's diagonal of its sample, at the level
+    /// its distance and objects give; and the samples' own levels give their keys back.
+    /// Scene a's spheres are small against cubes of 8% of its extent.
+    #[test]
+    fn a_hit_reads_a_sample_near_it_for_its_distance() {
+        let (scene, cache, n, grid) = preview_bake("cornell-spheres", 32, 2, 0.08);
+        let (_, coarse, _, coarse_grid) = preview_bake("cornell-spheres", 32, 0, 0.08);
+        let (points, samples) = (cache.points(), cache.samples());
+        let mut finer = 0;
+        for (j, hit) in cache.hits().iter().enumerate().filter(|(_, h)| !h.is_miss()) {
+            let (b1, b2) = hit.barycentrics();
+            let at = scene.position_at(hit.triangle, b1, b2);
+            let sample = &samples[hit.sample as usize];
+            let distance = at.distance(points[j / n].position());
+            let side = grid.side(sample.level as u8);
+            assert_eq!(sample.level as u8, grid.level(distance, feature(&scene, &points[j / n], hit)), "record {j}");
+            assert!(at.distance(sample.position()) <= side * 3f32.sqrt() * 1.0001, "record {j}");
+            finer += (sample.level > 0) as usize;
+        }
+        assert!(finer > 100, "{finer} records read finer samples");
+        assert!(grid.refines_in(&scene) && !coarse_grid.refines_in(&scene));
+        assert!(samples.len() > coarse.samples().len());
+        assert!(coarse.samples().iter().all(|s| s.level == 0) && coarse_grid.spacing == grid.spacing);
+        let keys = sample_keys(samples, grid);
+        assert_eq!(keys.len(), samples.len(), "every sample its own key");
     }
 
     /// Re-keying only the records that changed gives what keying every record
     /// gives: the same samples, numbered the same, read by the same records — whether a
-    /// changed record takes a key's first place, leaves it, or opens a new key.
+    /// changed record takes a key's first place, leaves it, or opens a new key, at any level.
     #[test]
     fn reassigning_changed_points_equals_assigning_all() {
-        let (scene, cache, n, spacing) = preview_bake("cornell-spheres", 16);
+        let (scene, cache, n, grid) = preview_bake("cornell-spheres", 16, crate::SAMPLE_LEVELS, 0.08);
+        assert!(cache.samples().iter().any(|s| s.level > 0) && cache.samples().iter().any(|s| s.level == 0));
         let points = cache.points();
         let mut rng = geometry::sampling::Rng::for_index(0x5a3, 0);
         for round in 0..4 {
@@ -363,35 +492,34 @@ mod tests {
                 hits[j as usize] = HitRecord { sample: HitRecord::MISS, ..replaced };
             }
             let mut expected_hits = hits.clone();
-            let expected = assign_samples(&scene, points, &mut expected_hits, &[], n, spacing);
+            let expected = assign_samples(&scene, points, &mut expected_hits, &[], n, grid);
             let mut keys = SampleKeys::new();
-            reassign_samples(&scene, points, &mut hits, &[], n, spacing, &mut samples, &mut keys, &changed);
+            reassign_samples(&scene, points, &mut hits, &[], n, grid, &mut samples, &mut keys, &changed);
             assert!(samples == expected, "round {round}: samples differ");
             assert!(hits == expected_hits, "round {round}: sample ids differ");
-            assert_eq!(keys, sample_keys(&expected, spacing), "round {round}: keys");
+            assert_eq!(keys, sample_keys(&expected, grid), "round {round}: keys");
         }
     }
 
     /// The dense table of keys assigns what the hashed chunks assign, chains (mirrors and
-    /// glass) among the records; a table that would be too large is declined.
+    /// glass) among the records; a table that would be too large is declined. The built-in
+    /// scenes' objects are large against their cubes, so their bakes key every hit at level 0
+    /// and take the table.
     #[test]
     fn the_dense_table_assigns_as_the_hashed_chunks() {
-        let (scene, cache, n, spacing) = preview_bake("cornell-specular", 32);
+        for name in ["cornell-spheres", "cornell-dragon", "cornell-specular"] {
+            let scene = geometry::builtin_scene(name).unwrap();
+            let extent = scene.bounds().extent();
+            assert!(!crate::BakeParams::paper().sample_grid(extent).refines_in(&scene), "{name}");
+        }
+        let (scene, cache, n, grid) = preview_bake("cornell-specular", 32, 0, 0.01);
+        let spacing = grid.spacing;
         let (points, chains) = (cache.points(), cache.chains());
         assert!(!chains.is_empty());
         let mut dense_hits = cache.hits().to_vec();
         let dense = assign_samples_dense(&scene, points, &mut dense_hits, chains, n, spacing).expect("a small table");
         let (mut hashed_hits, mut hashed) = (cache.hits().to_vec(), Vec::new());
-        assign_samples_to(
-            &scene,
-            points,
-            &mut hashed_hits,
-            (0, chains),
-            n,
-            spacing,
-            &mut SampleKeys::new(),
-            &mut hashed,
-        );
+        assign_samples_to(&scene, points, &mut hashed_hits, (0, chains), n, grid, &mut SampleKeys::new(), &mut hashed);
         assert!(!dense.is_empty() && dense == hashed);
         assert!(dense_hits == hashed_hits);
         let mut unchanged = cache.hits().to_vec();
@@ -407,7 +535,7 @@ mod tests {
         let bvh = geometry::Bvh::build(&scene);
         let params = crate::BakeParams::paper();
         let cache = crate::Cache::bake(&scene, &bvh, &params, &|_, _, _| {}).unwrap();
-        let spacing = params.sample_spacing_fraction * cache.extent;
+        let grid = params.sample_grid(cache.extent);
         let (n, chains) = (params.gather_rays as usize, cache.chains());
         assert!(cache.hits().len() > (1 << 15) * 16, "more than one wave: {}", cache.hits().len());
         let mut keys = SampleKeys::new();
@@ -426,8 +554,9 @@ mod tests {
                 Err(_) => at.geometric_normal.dot(point.position() - at.position) >= 0.0,
             };
             let normal = if front { at.geometric_normal } else { -at.geometric_normal };
-            expected.push(*keys.entry(key(at.position, normal, spacing)).or_insert_with(|| {
-                samples.push(SamplePoint { position: at.position.to_array(), normal: normal.to_array() });
+            let level = grid.level(at.position.distance(point.position()), feature(&scene, point, hit));
+            expected.push(*keys.entry(grid.key(at.position, normal, level)).or_insert_with(|| {
+                samples.push(sample_at(at.position, normal, level));
                 samples.len() as u32 - 1
             }));
         }

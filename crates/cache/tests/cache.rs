@@ -260,6 +260,17 @@ fn file_round_trip() {
     file::save(&grown, &f.scene, &path).unwrap();
     let loaded = file::load(&path, &f.scene).unwrap();
     assert_eq!((loaded.points(), loaded.clamped_points()), (grown.points(), f.cache.n_points()));
+    // Samples at finer levels (cubes of 8% of the extent, coarse against the spheres) keep
+    // their levels, and a cache point added after loading reads them as before saving.
+    let params = BakeParams { sample_spacing_fraction: 0.08, ..BakeParams::preview() };
+    let mut levelled = Cache::bake(&f.scene, &f.bvh, &params, &|_, _, _| {}).unwrap();
+    assert!(levelled.samples().iter().any(|s| s.level > 0));
+    file::save(&levelled, &f.scene, &path).unwrap();
+    let mut loaded = file::load(&path, &f.scene).unwrap();
+    assert_eq!(loaded.samples(), levelled.samples());
+    levelled.add_points(&f.scene, &f.bvh, &[site], usize::MAX);
+    loaded.add_points(&f.scene, &f.bvh, &[site], usize::MAX);
+    assert!(loaded.hits() == levelled.hits() && loaded.samples() == levelled.samples());
     std::fs::remove_dir_all(&dir).unwrap();
 }
 

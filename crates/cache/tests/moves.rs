@@ -5,7 +5,7 @@
 use cache::{BakeParams, Cache, ObjectMove};
 use geometry::{Bvh, ObjectPart, Pose, Scene};
 use glam::{Quat, Vec3};
-use proptest::prelude::{ProptestConfig, prop_assert, proptest};
+use proptest::prelude::{ProptestConfig, prop_assert, prop_assert_eq, proptest};
 
 fn params() -> BakeParams {
     BakeParams { gather_rays: 32, seed_rays: 512, coverage_samples: 2000, ..BakeParams::preview() }
@@ -114,21 +114,27 @@ proptest! {
     #![proptest_config(ProptestConfig::with_cases(6))]
 
     /// Random moves of random objects (the panel light too): the candidate search misses no
-    /// ray that changed — the update equals re-tracing every ray.
+    /// ray that changed — the update equals re-tracing every ray. Once with sample cubes of
+    /// 1% of the extent, once of 8%, where hits near the spheres are keyed at finer levels
+    /// ([`cache::samples::SampleGrid`]).
     #[test]
     fn random_moves_equal_a_fresh_gather(seed in 0u64..1_000_000) {
-        let mut scene = geometry::builtin_scene("cornell-spheres").unwrap();
-        let mut bvh = Bvh::build(&scene);
-        let mut cache = Cache::bake(&scene, &bvh, &BakeParams { gather_rays: 16, ..params() }, &|_, _, _| {}).unwrap();
-        let mut rng = geometry::sampling::Rng::for_index(seed, 0);
-        for _ in 0..2 {
-            let object = 1 + (rng.next_f32() * 3.0) as usize % 3;
-            let by = (Vec3::new(rng.next_f32(), rng.next_f32() * 0.3, rng.next_f32()) - 0.5) * 0.2;
-            let pose = Pose { rotation: Quat::from_rotation_y(rng.next_f32()), ..translated(&scene, object, by) };
-            move_object(&mut scene, &mut bvh, &mut cache, object, pose);
-            let fresh = cache.regathered(&scene, &bvh);
-            prop_assert!(cache.points() == fresh.points() && cache.hits() == fresh.hits());
-            prop_assert!(cache.samples() == fresh.samples() && cache.index() == fresh.index());
+        for (spacing, finer) in [(0.01, false), (0.08, true)] {
+            let mut scene = geometry::builtin_scene("cornell-spheres").unwrap();
+            let mut bvh = Bvh::build(&scene);
+            let params = BakeParams { gather_rays: 16, sample_spacing_fraction: spacing, ..params() };
+            let mut cache = Cache::bake(&scene, &bvh, &params, &|_, _, _| {}).unwrap();
+            prop_assert_eq!(cache.samples().iter().any(|s| s.level > 0), finer);
+            let mut rng = geometry::sampling::Rng::for_index(seed, 0);
+            for _ in 0..2 {
+                let object = 1 + (rng.next_f32() * 3.0) as usize % 3;
+                let by = (Vec3::new(rng.next_f32(), rng.next_f32() * 0.3, rng.next_f32()) - 0.5) * 0.2;
+                let pose = Pose { rotation: Quat::from_rotation_y(rng.next_f32()), ..translated(&scene, object, by) };
+                move_object(&mut scene, &mut bvh, &mut cache, object, pose);
+                let fresh = cache.regathered(&scene, &bvh);
+                prop_assert!(cache.points() == fresh.points() && cache.hits() == fresh.hits());
+                prop_assert!(cache.samples() == fresh.samples() && cache.index() == fresh.index());
+            }
         }
     }
 }

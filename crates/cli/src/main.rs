@@ -320,7 +320,7 @@ fn info_command(file: &Path) -> Result<()> {
         info.n_points, info.n_hits, p.gather_rays, info.n_samples, info.n_index_entries
     );
     println!(
-        "  parameters: a_pre {}, a_render {}, gather offset {:?}, rotated pattern {}, seed points {} × {} rays, R in [{}, {}] × extent (lower clamp local: {}), sample spacing {} × extent, coverage {} by area (and one per triangle: {}), fill holes {}, neighbour clamping {}",
+        "  parameters: a_pre {}, a_render {}, gather offset {:?}, rotated pattern {}, seed points {} × {} rays, R in [{}, {}] × extent (lower clamp local: {}), sample spacing {} × extent ({} finer levels), coverage {} by area (and one per triangle: {}), fill holes {}, neighbour clamping {}",
         p.a_pre,
         p.a_render,
         p.gather_offset,
@@ -331,6 +331,7 @@ fn info_command(file: &Path) -> Result<()> {
         p.r_max_fraction,
         p.local_clamps,
         p.sample_spacing_fraction,
+        p.sample_levels,
         p.coverage_samples,
         p.coverage_per_triangle,
         p.fill_holes,

@@ -6,10 +6,10 @@
 //! turned towards the cache point — is closest to). The first hit in a key becomes that key's
 //! sample point, and every hit in the key reads that sample. A hit is at most its cube's
 //! diagonal from its sample. The coarsest cube is `spacing` on a side, a fraction of the
-//! scene's extent; a hit near its cache point and beside an object small against that cube —
-//! in the contact shadow of a chair in a hall — is keyed in cubes halved until they are no
-//! larger than [`NEAR_SIDE`] × its distance or [`FEATURE_SIDE`] × the object's size (at most
-//! `levels` times), so it does not read an estimate taken on the lit floor beside it however
+//! scene's extent; a hit near its cache point on a ray between two objects, one of them small
+//! against that cube — in the contact shadow of a chair in a hall — is keyed in cubes halved
+//! until they are no larger than [`NEAR_SIDE`] × its distance or [`FEATURE_SIDE`] × the
+//! object's size (at most `levels` times), so it does not read an estimate taken on the lit floor beside it however
 //! large the room around it (docs/CHOICES.md). A hit's key depends only on its own record
 //! and its cache point.
 
@@ -40,8 +40,8 @@ pub type SampleKey = (IVec3, u8);
 /// cache point …
 pub const NEAR_SIDE: f32 = 1.0;
 /// … and more than this × the size of the smaller of the two objects the hit's ray joins
-/// (the cache point's and the hit's; [`geometry::Object::size`]), and the grid has a finer
-/// level.
+/// (the cache point's and the hit's, when they differ; [`geometry::Object::size`]), and the
+/// grid has a finer level.
 pub const FEATURE_SIDE: f32 = 0.125;
 
 /// The cubes that group hit records into samples: `spacing` (m) on a side at level 0, and
@@ -55,11 +55,11 @@ pub struct SampleGrid {
 }
 
 impl SampleGrid {
-    /// The level of a hit `distance` m from its cache point, on a ray between objects the
+    /// The level of a hit `distance` m from its cache point, on a ray between two objects the
     /// smaller of which is `feature` m in size: the coarsest whose cube's side is at most
     /// [`NEAR_SIDE`] × `distance` or at most [`FEATURE_SIDE`] × `feature`, or the finest there
-    /// is. A room's cubes stay coarse; a hit beside a small object in it is keyed in cubes
-    /// at that object's scale.
+    /// is. A room's cubes stay coarse; where a small object meets the room — its contact
+    /// shadow — hits are keyed in cubes at that object's scale.
     pub fn level(&self, distance: f32, feature: f32) -> u8 {
         let (mut level, mut side) = (0, self.spacing);
         while level < self.levels && side > NEAR_SIDE * distance && side > FEATURE_SIDE * feature {
@@ -119,11 +119,16 @@ fn hit_key(
     })
 }
 
-/// The size of the smaller of the objects a hit record's ray joins: its cache point's and
-/// its hit's, m.
+/// The size of the smaller of the two objects a hit record's ray joins — its cache point's
+/// and its hit's — m; infinite for a ray from an object to itself, whose hits keep the
+/// coarsest cube (an object's own folds are finer than any cube its size allows; keying
+/// them finer cost hall-64 2.6× the samples for nothing measurable, docs/CHOICES.md).
 fn feature(scene: &Scene, point: &CachePoint, hit: &HitRecord) -> f32 {
-    let size = |t: u32| scene.objects()[scene.object_of(t)].size();
-    size(point.triangle).min(size(hit.triangle))
+    let (own, hit) = (scene.object_of(point.triangle), scene.object_of(hit.triangle));
+    match own == hit {
+        true => f32::INFINITY,
+        false => scene.objects()[own].size().min(scene.objects()[hit].size()),
+    }
 }
 
 fn sample_at(position: Vec3, normal: Vec3, level: u8) -> SamplePoint {

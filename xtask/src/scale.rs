@@ -307,10 +307,9 @@ fn accuracy(
     };
     let seed = render::pathtracer::PathSettings::default().seed;
     let reference = reference_seeded("reference", seed)?;
-    let second = match second_reference {
-        true => Some(reference_seeded("reference-second", seed ^ tests::regress::SECOND_REFERENCE_SEED)?),
-        false => None,
-    };
+    let second = second_reference
+        .then(|| reference_seeded("reference-second", seed ^ tests::regress::SECOND_REFERENCE_SEED))
+        .transpose()?;
     let mut reference_noise = serde_json::Value::Null;
     let mut rows = Vec::new();
     for &photons in photon_counts {

@@ -25,12 +25,12 @@ use std::path::{Path, PathBuf};
 
 pub const MAGIC: [u8; 8] = *b"RELUMEC\0";
 /// The format this build writes and reads. 5: hit records near their cache point read
-/// samples in finer cubes (`sample_levels`; each sample keeps its `level`); 4: cache points keep R_k before neighbour
-/// clamping (`r_gathered`) and the bake parameters say whether it was on
-/// (`neighbour_clamping`); 3: the bake parameters say whether R_k's lower
-/// clamp was local (`local_clamps`) and whether coverage had a site on every triangle
-/// (`coverage_per_triangle`); 2: hit records keep their specular chains
-/// (`ChainRecord`s); version 1 files stopped gather rays at mirrors and glass.
+/// samples in finer cubes (`sample_levels`; each sample keeps its `level`); 4: cache points
+/// keep R_k before neighbour clamping (`r_gathered`) and the bake parameters say whether it
+/// was on (`neighbour_clamping`); 3: the bake parameters say whether R_k's lower clamp was
+/// local (`local_clamps`) and whether coverage had a site on every triangle
+/// (`coverage_per_triangle`); 2: hit records keep their specular chains (`ChainRecord`s);
+/// version 1 files stopped gather rays at mirrors and glass.
 pub const FORMAT_VERSION: u32 = 5;
 const PREFIX: usize = 20;
 

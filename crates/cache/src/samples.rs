@@ -9,9 +9,9 @@
 //! scene's extent; a hit near its cache point on a ray between two objects, one of them small
 //! against that cube — in the contact shadow of a chair in a hall — is keyed in cubes halved
 //! until they are no larger than [`NEAR_SIDE`] × its distance or [`FEATURE_SIDE`] × the
-//! object's size (at most `levels` times), so it does not read an estimate taken on the lit floor beside it however
-//! large the room around it (docs/CHOICES.md). A hit's key depends only on its own record
-//! and its cache point.
+//! object's size (at most `levels` times), so it does not read an estimate taken on the lit
+//! floor beside it however large the room around it (docs/CHOICES.md). A hit's key depends
+//! only on its own record and its cache point.
 
 use crate::point::{CachePoint, ChainRecord, HitRecord, SamplePoint};
 use geometry::Scene;
@@ -85,7 +85,7 @@ impl SampleGrid {
     }
 }
 
-/// A chunk's first hit of each key (key, position, normal) in order, and for each of its
+/// A chunk's first hit of each key (key, position, normal, level) in order, and for each of its
 /// hits the index of its key's first among them ([`HitRecord::MISS`] for a miss).
 type ChunkKeys = (Vec<HitKeyed>, Vec<u32>);
 
@@ -102,8 +102,9 @@ pub fn sample_keys(samples: &[SamplePoint], grid: SampleGrid) -> SampleKeys {
 type HitKeyed = (SampleKey, Vec3, Vec3, u8);
 
 /// The key, position, normal and level a hit record reads its sample by (`None` for a
-/// miss): the cube holding the hit at the level its distance from its cache point gives, and
-/// the side of its triangle facing its cache point — or the side its chain arrived on.
+/// miss): the cube holding the hit at the level its distance from its cache point and the
+/// objects its ray joins give ([`SampleGrid::level`]), and the side of its triangle facing its
+/// cache point — or the side its chain arrived on.
 /// `index` is the hit's flat index, `point` its cache point.
 fn hit_key(
     scene: &Scene,
@@ -122,7 +123,7 @@ fn hit_key(
 /// The size of the smaller of the two objects a hit record's ray joins — its cache point's
 /// and its hit's — m; infinite for a ray from an object to itself, whose hits keep the
 /// coarsest cube (an object's own folds are finer than any cube its size allows; keying
-/// them finer cost hall-64 2.6× the samples for nothing measurable, docs/CHOICES.md).
+/// them finer gave hall-64 2.6× the samples for 0.0008 of its mean, docs/CHOICES.md).
 fn feature(scene: &Scene, point: &CachePoint, hit: &HitRecord) -> f32 {
     let (own, hit) = (scene.object_of(point.triangle), scene.object_of(hit.triangle));
     match own == hit {

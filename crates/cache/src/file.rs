@@ -205,15 +205,7 @@ fn params_from(r: &ParamsRecord) -> Result<BakeParams, FileErrorKind> {
         fill_holes: r.fill_holes,
         neighbour_clamping: r.neighbour_clamping,
     };
-    let ok = |x: f32| x.is_finite() && x > 0.0;
-    if p.gather_rays == 0
-        || !ok(p.a_pre)
-        || !ok(p.a_render)
-        || !ok(p.r_min_fraction)
-        || !ok(p.r_max_fraction)
-        || !ok(p.sample_spacing_fraction)
-        || p.sample_levels > crate::MAX_SAMPLE_LEVELS
-    {
+    if !p.in_range() {
         return Err(FileErrorKind::Corrupt("bake parameters are out of range".into()));
     }
     Ok(p)

@@ -115,6 +115,21 @@ impl BakeParams {
         samples::SampleGrid { spacing: self.sample_spacing_fraction * extent, levels: self.sample_levels }
     }
 
+    /// Whether a bake can take these parameters: at least one gather ray, positive finite
+    /// thresholds, clamps (r_min ≤ r_max) and sample spacing, at most [`MAX_SAMPLE_LEVELS`].
+    /// The one check for a bake and for a file's parameters.
+    pub fn in_range(&self) -> bool {
+        let ok = |x: f32| x.is_finite() && x > 0.0;
+        self.gather_rays > 0
+            && ok(self.a_pre)
+            && ok(self.a_render)
+            && ok(self.r_min_fraction)
+            && ok(self.r_max_fraction)
+            && self.r_min_fraction <= self.r_max_fraction
+            && ok(self.sample_spacing_fraction)
+            && self.sample_levels <= MAX_SAMPLE_LEVELS
+    }
+
     /// The paper's setting: N = 200.
     pub fn paper() -> BakeParams {
         BakeParams {
@@ -420,15 +435,7 @@ impl Cache {
         if scene.n_triangles() == 0 {
             return Err(BakeError::EmptyScene);
         }
-        let ok = |x: f32| x.is_finite() && x > 0.0;
-        if params.gather_rays == 0
-            || !ok(params.a_pre)
-            || !ok(params.a_render)
-            || !ok(params.r_min_fraction)
-            || params.r_max_fraction < params.r_min_fraction
-            || !ok(params.sample_spacing_fraction)
-            || params.sample_levels > MAX_SAMPLE_LEVELS
-        {
+        if !params.in_range() {
             return Err(BakeError::BadParams(format!("{params:?}")));
         }
         let extent = scene.bounds().extent();

@@ -512,6 +512,10 @@ pub struct Scene {
     /// Unit geometric normal per triangle (derived from the vertices; cached because every
     /// hit needs it).
     face_normals: Vec<Vec3>,
+    /// Whether a triangle has a mirror or glass material (materials other than their
+    /// emission never change, so it is found once: [`Scene::has_specular`] is asked per
+    /// frame and per photon-map build, and scanning millions of triangles cost ms).
+    has_specular: bool,
     /// See [`Scene::generation`].
     generation: u64,
 }
@@ -818,9 +822,11 @@ impl Scene {
             cameras,
             bounds: Bounds::EMPTY,
             face_normals: Vec::new(),
+            has_specular: false,
             generation: new_generation(),
         };
         scene.face_normals = scene.compute_face_normals();
+        scene.has_specular = scene.material_ids.iter().any(|&m| scene.materials[m as usize].specular != Specular::None);
         scene.emitters = scene.find_emitters();
         for o in 0..scene.objects.len() {
             scene.update_object_bounds(o);
@@ -1091,7 +1097,7 @@ impl Scene {
 
     /// Whether any material is specular: the scene then needs a caustic map.
     pub fn has_specular(&self) -> bool {
-        self.material_ids.iter().any(|&m| self.materials[m as usize].specular != Specular::None)
+        self.has_specular
     }
 
     /// The position at barycentrics (b1, b2) of triangle `t`, m: [`Scene::surface_point`]'s,

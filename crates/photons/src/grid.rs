@@ -141,23 +141,28 @@ impl PhotonGrid {
         (c.z * self.dims.y + c.y) * self.dims.x + c.x
     }
 
+    /// The lowest and highest cells of the box of the ball of `radius` about `p`, clamped
+    /// into the grid; `None` when the box lies outside it (or the grid is empty).
+    #[inline]
+    fn cells_within(&self, p: Vec3, radius: f32) -> Option<(UVec3, UVec3)> {
+        if self.positions.is_empty() || !p.is_finite() {
+            return None;
+        }
+        let lo_f = (p - radius - self.origin) / self.cell_size;
+        let hi_f = (p + radius - self.origin) / self.cell_size;
+        // Entirely outside the grid.
+        if hi_f.cmplt(Vec3::ZERO).any() || lo_f.cmpge(self.dims.as_vec3()).any() {
+            return None;
+        }
+        Some((self.cell_coords(p - radius), self.cell_coords(p + radius)))
+    }
+
     /// Calls `visit(i, d²)` for every photon within `radius` of `p` whose normal has
     /// `normal · n ≥ min_cos`.
     #[inline]
     fn for_each_within(&self, p: Vec3, n: Vec3, radius: f32, min_cos: f32, mut visit: impl FnMut(u32, f32)) {
-        if self.positions.is_empty() || !p.is_finite() {
-            return;
-        }
+        let Some((lo, hi)) = self.cells_within(p, radius) else { return };
         let r2 = radius * radius;
-        let lo_f = (p - radius - self.origin) / self.cell_size;
-        let hi_f = (p + radius - self.origin) / self.cell_size;
-        let dims_f = self.dims.as_vec3();
-        // Entirely outside the grid.
-        if hi_f.cmplt(Vec3::ZERO).any() || lo_f.cmpge(dims_f).any() {
-            return;
-        }
-        let lo = self.cell_coords(p - radius);
-        let hi = self.cell_coords(p + radius);
         for z in lo.z..=hi.z {
             for y in lo.y..=hi.y {
                 let row = (z * self.dims.y + y) * self.dims.x;
@@ -171,6 +176,21 @@ impl PhotonGrid {
                 }
             }
         }
+    }
+
+    /// How many photons the cells [`PhotonGrid::for_each_within`] visits for (`p`, `radius`)
+    /// hold: at least as many as it can find.
+    #[inline]
+    fn photons_in_cells_within(&self, p: Vec3, radius: f32) -> usize {
+        let Some((lo, hi)) = self.cells_within(p, radius) else { return 0 };
+        let mut count = 0;
+        for z in lo.z..=hi.z {
+            for y in lo.y..=hi.y {
+                let row = (z * self.dims.y + y) * self.dims.x;
+                count += (self.cell_start[(row + hi.x + 1) as usize] - self.cell_start[(row + lo.x) as usize]) as usize;
+            }
+        }
+        count
     }
 
     /// All photons within `radius` of `p` facing like `n` (normal · n ≥ `min_cos`).
@@ -202,9 +222,12 @@ impl PhotonGrid {
     ) -> f32 {
         found.clear();
         // First within 0.7 × max_radius (a smaller region of cells); when that already holds
-        // k photons, the k nearest are among them. Otherwise search the whole radius.
+        // k photons, the k nearest are among them. Otherwise search the whole radius. Where
+        // the smaller region's cells hold fewer than k photons in all (a sparse map, such as
+        // a caustic map away from its caustics), the first search cannot succeed and is
+        // skipped: counting them costs a subtraction per row of cells.
         let first_radius = 0.7 * max_radius;
-        if first_radius > self.cell_size {
+        if first_radius > self.cell_size && self.photons_in_cells_within(p, first_radius) >= k {
             self.for_each_within(p, n, first_radius, min_cos, |i, d2| found.push((d2, i)));
         }
         if found.len() < k {
@@ -272,9 +295,12 @@ mod tests {
 
         #[test]
         fn knn_query_equals_brute_force(seed in any::<u64>(), n in 0usize..3000, k in 1usize..120, r in 0.01f32..0.6,
+                                        cells_per_radius in 0.6f32..5.0,
                                         x in -0.2f32..1.2, y in -0.2f32..1.2, z in -0.2f32..0.5) {
             let photons = random_photons(seed, n);
-            let grid = PhotonGrid::build(&photons, r);
+            // Cells of a fraction of the radius too (the maps' are half of it), so that the
+            // first, smaller search runs — or is skipped where its cells hold fewer than k.
+            let grid = PhotonGrid::build(&photons, r / cells_per_radius);
             let p = Vec3::new(x, y, z);
             let result = grid.k_nearest(p, Vec3::Z, k, r, 0.5);
             let mut expected: Vec<f32> = brute_within(&photons, p, Vec3::Z, r, 0.5).iter().map(|q| (q.position - p).length_squared()).collect();

@@ -128,20 +128,55 @@ pub fn render_reference_seeded(case: &RegressCase, size: u32, spp: u32, seed: u6
     estimate.image()
 }
 
-/// The committed reference's own noise as the metrics count it, from its difference to the
-/// second reference (same samples per pixel, independent paths): `rrmse_masked` and
-/// `block_bias_rms` of that difference over √2 (one reference's share) — `None` without a
-/// second reference. Our frame's `rrmse_masked`² is its error against the true image² plus
-/// the noise's² (the two are independent), so no frame measures below it; likewise for the
-/// block bias.
-pub fn reference_noise(case: &RegressCase, size: u32, emitter_mask: &[bool]) -> Option<(f64, f64)> {
+/// Our frame's own error and the committed reference's own noise, told apart by the second,
+/// independent reference of the case (`cargo xtask refs --second`) — `None` without one.
+///
+/// A frame's `rrmse_masked`² against the reference is its error against the true image²
+/// plus the reference's noise² (the two are independent), so no frame measures below that
+/// noise. With three images whose errors are independent — ours (e), the reference (n₁),
+/// the second reference (n₂) — the three pairwise differences give each one's share (the
+/// "three-cornered hat" of clock comparisons): d(ours, ref)² = e² + n₁², d(ours, second)² =
+/// e² + n₂², d(ref, second)² = n₁² + n₂², so e² = (d(ours, ref)² + d(ours, second)² −
+/// d(ref, second)²) / 2. Unlike d(ref, second)/√2, this does not assume the two references
+/// equally noisy (a-rest's committed reference holds 0.028 of noise, its second 0.020). The
+/// same for `block_bias_rms`, a root mean square over blocks too.
+pub fn separate_reference_noise(
+    case: &RegressCase,
+    size: u32,
+    ours: &Image,
+    emitter_mask: &[bool],
+) -> Option<Separated> {
     let reference = load_reference(case, size).ok()?;
     let second = Image::load_exr(&second_reference_path(case, size)).ok()?;
-    if (second.width, second.height) != (reference.width, reference.height) {
+    if (second.width, second.height) != (reference.width, reference.height)
+        || (ours.width, ours.height) != (reference.width, reference.height)
+    {
         return None;
     }
-    let (m, _) = compare(&second, &reference, emitter_mask);
-    Some((m.rrmse_masked / std::f64::consts::SQRT_2, m.block_bias_rms / std::f64::consts::SQRT_2))
+    let (to_reference, _) = compare(ours, &reference, emitter_mask);
+    let (to_second, _) = compare(ours, &second, emitter_mask);
+    let (between, _) = compare(&second, &reference, emitter_mask);
+    // Each share from its three pairwise figures (clamped at 0: the estimate is noisy too).
+    let shares = |f: fn(&Metrics) -> f64| {
+        let (a, b, c) = (f(&to_reference).powi(2), f(&to_second).powi(2), f(&between).powi(2));
+        (((a + b - c) / 2.0).max(0.0).sqrt(), ((a - b + c) / 2.0).max(0.0).sqrt())
+    };
+    let (rrmse_own, rrmse_reference_noise) = shares(|m| m.rrmse_masked);
+    let (block_bias_own, block_bias_reference_noise) = shares(|m| m.block_bias_rms);
+    Some(Separated { rrmse_own, rrmse_reference_noise, block_bias_own, block_bias_reference_noise })
+}
+
+/// What [`separate_reference_noise`] finds.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Separated {
+    /// Our frame's `rrmse_masked` against the true image.
+    pub rrmse_own: f64,
+    /// The committed reference's share of `rrmse_masked`.
+    pub rrmse_reference_noise: f64,
+    /// Our frame's `block_bias_rms` against the true image.
+    pub block_bias_own: f64,
+    /// The committed reference's share of `block_bias_rms`.
+    pub block_bias_reference_noise: f64,
 }
 
 /// Which frame of a case is compared.

@@ -68,9 +68,9 @@ pub fn regress(full: bool, json: bool) -> Result<()> {
             let label = rest.label();
             match regress::measure(&case, size, &ours) {
                 Ok((m, map)) => {
-                    // The reference's own noise, where a second reference was made.
-                    let noise = regress::reference_noise(&case, size, &ours.emitter_mask);
-                    let beyond = |x: f64, n: f64| (x * x - n * n).max(0.0).sqrt();
+                    // Our error and the reference's noise apart, where a second reference
+                    // was made.
+                    let separated = regress::separate_reference_noise(&case, size, &ours.image, &ours.emitter_mask);
                     let result = match rest {
                         Rest::Seconds(_) => "reported".to_owned(),
                         _ => match regress::within_thresholds(&case, size, rest, &m) {
@@ -89,10 +89,10 @@ pub fn regress(full: bool, json: bool) -> Result<()> {
                                 "samples_per_pixel": ours.samples_per_pixel, "shadow_samples_per_pixel": ours.shadow_samples_per_pixel, "ms": ours.ms,
                                 "rel_mse": m.rel_mse, "rrmse_masked": m.rrmse_masked, "block_bias_rms": m.block_bias_rms,
                                 "block_bias_p99": m.block_bias_p99, "mean_ratio": m.mean_ratio, "flip": m.flip, "result": result,
-                                "rrmse_reference_noise": noise.map(|n| n.0),
-                                "rrmse_beyond_reference_noise": noise.map(|n| beyond(m.rrmse_masked, n.0)),
-                                "block_bias_rms_reference_noise": noise.map(|n| n.1),
-                                "block_bias_rms_beyond_reference_noise": noise.map(|n| beyond(m.block_bias_rms, n.1)),
+                                "rrmse_reference_noise": separated.map(|s| s.rrmse_reference_noise),
+                                "rrmse_beyond_reference_noise": separated.map(|s| s.rrmse_own),
+                                "block_bias_rms_reference_noise": separated.map(|s| s.block_bias_reference_noise),
+                                "block_bias_rms_beyond_reference_noise": separated.map(|s| s.block_bias_own),
                             })
                         );
                     } else {

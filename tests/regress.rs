@@ -100,12 +100,11 @@ pub fn reference_path(case: &RegressCase, size: u32) -> PathBuf {
     refs_dir().join(format!("{}-{size}.exr", case.name.trim_end_matches("-fresh")))
 }
 
-/// Where the second, independent reference of a case goes (`cargo xtask refs --second`; not
-/// committed): what the committed one's own noise is measured against.
+/// Where the second, independent reference of a case goes (`cargo xtask refs --second`):
+/// what the committed one's own noise is told apart by. Those of a-rest and c-rest at 512²,
+/// the cases whose rRMSE the indirect-accuracy issue sets a target for, are committed.
 pub fn second_reference_path(case: &RegressCase, size: u32) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../target/refs-second")
-        .join(format!("{}-{size}.exr", case.name.trim_end_matches("-fresh")))
+    refs_dir().join("second").join(format!("{}-{size}.exr", case.name.trim_end_matches("-fresh")))
 }
 
 /// The seed of the second references' paths (xor the reference path tracer's).
@@ -148,14 +147,18 @@ pub fn separate_reference_noise(
 ) -> Option<Separated> {
     let reference = load_reference(case, size).ok()?;
     let second = Image::load_exr(&second_reference_path(case, size)).ok()?;
-    if (second.width, second.height) != (reference.width, reference.height)
-        || (ours.width, ours.height) != (reference.width, reference.height)
-    {
+    separate(ours, &reference, &second, emitter_mask)
+}
+
+/// [`separate_reference_noise`] of these images; `None` when their sizes differ.
+pub fn separate(ours: &Image, reference: &Image, second: &Image, emitter_mask: &[bool]) -> Option<Separated> {
+    let size = |i: &Image| (i.width, i.height);
+    if size(second) != size(reference) || size(ours) != size(reference) {
         return None;
     }
-    let (to_reference, _) = compare(ours, &reference, emitter_mask);
-    let (to_second, _) = compare(ours, &second, emitter_mask);
-    let (between, _) = compare(&second, &reference, emitter_mask);
+    let (to_reference, _) = compare(ours, reference, emitter_mask);
+    let (to_second, _) = compare(ours, second, emitter_mask);
+    let (between, _) = compare(second, reference, emitter_mask);
     // Each share from its three pairwise figures (clamped at 0: the estimate is noisy too).
     let shares = |f: fn(&Metrics) -> f64| {
         let (a, b, c) = (f(&to_reference).powi(2), f(&to_second).powi(2), f(&between).powi(2));
@@ -428,4 +431,36 @@ pub fn within_thresholds(case: &RegressCase, size: u32, rest: Rest, metrics: &Me
         }
     }
     if over.is_empty() { Ok(()) } else { Err(over.join(", ")) }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A grey image with each pixel offset by `amplitude` × ±1 as `sign(x, y)` says.
+    fn perturbed(amplitude: f32, sign: impl Fn(u32, u32) -> bool) -> Image {
+        let (width, height) = (32, 32);
+        let pixels = (0..width * height)
+            .map(|i| Vec3::splat(1.0 + if sign(i % width, i / width) { amplitude } else { -amplitude }))
+            .collect();
+        Image { width, height, pixels }
+    }
+
+    /// Three images whose offsets from the same grey are mutually orthogonal (zero-mean
+    /// checkers along x, along y, and along both in 2×2 cells): the three-cornered hat gets
+    /// each one's error back exactly, however unequal the two references' noise.
+    #[test]
+    fn separation_recovers_each_images_error() {
+        let (e, n1, n2) = (0.01, 0.03, 0.02);
+        let ours = perturbed(e, |x, _| x % 2 == 0);
+        let reference = perturbed(n1, |_, y| y % 2 == 0);
+        let second = perturbed(n2, |x, y| (x / 2 + y / 2) % 2 == 0);
+        let s = separate(&ours, &reference, &second, &[]).expect("same sizes");
+        assert!((s.rrmse_own - e as f64).abs() < 1e-6, "{s:?}");
+        assert!((s.rrmse_reference_noise - n1 as f64).abs() < 1e-6, "{s:?}");
+        // Each 16-px block averages the checkers out: no block bias anywhere.
+        assert!(s.block_bias_own < 1e-6 && s.block_bias_reference_noise < 1e-6, "{s:?}");
+        let other = Image { width: 8, ..ours.clone() };
+        assert!(separate(&other, &reference, &second, &[]).is_none());
+    }
 }

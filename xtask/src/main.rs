@@ -144,7 +144,7 @@ fn run() -> Result<()> {
              scale-one NAME bake|render|accuracy DIR [--local-clamps] [--photons N] [--second-reference]   one phase of one generated scene (hall-K, room-F); --photons: the accuracy phase at that count only; --second-reference: and the reference's own noise\n  \
              fuzz [--cases N] [--seed S]   mutated cache and .glb files (default 20000 cases per reader)\n  \
              stiff                  the stiff and extreme cases, pass/fail with what was measured\n  \
-             refs [--full] [--spp N] [--case PREFIX] [--second]   path-traced references for the regression suite (assets/refs; --second: independent ones in target/refs-second, to measure the references' noise)\n  \
+             refs [--full] [--spp N] [--case PREFIX] [--second]   path-traced references for the regression suite (assets/refs; --second: independent ones in assets/refs/second, to tell the references' noise apart)\n  \
              regress [--full] [--json]  the regression suite against the references; report in target/regress\n  \
              report [--size N] [--ref-spp N]   error against run time, docs/REPORT.md\n  \
              screenshot             the viewer under Xvfb: docs/viewer*.png"

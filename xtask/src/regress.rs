@@ -11,7 +11,7 @@ fn size(full: bool) -> u32 {
 
 /// Renders the path-traced references (EXR) for every case, or the cases whose name starts
 /// with `only`; with `second`, the independent second references instead (another seed,
-/// into `target/refs-second`), which `regress` measures the references' own noise against.
+/// into `assets/refs/second`), which `regress` tells the references' own noise apart by.
 pub fn refs(full: bool, spp: u32, only: Option<&str>, second: bool) -> Result<()> {
     let size = size(full);
     // A fresh twin shares its case's reference.

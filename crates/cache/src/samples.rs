@@ -115,7 +115,12 @@ fn hit_key(
     grid: SampleGrid,
 ) -> Option<HitKeyed> {
     hit_surface(scene, point, hit, index, chains).map(|(position, normal)| {
-        let level = grid.level(position.distance(point.position()), feature(scene, point, hit));
+        let distance = position.distance(point.position());
+        // A hit whose coarsest cube is already no larger than its distance stays at level 0
+        // whatever the objects (`SampleGrid::level`): their sizes, two searches over the
+        // objects, are looked up only for the hits near their point.
+        let near = grid.levels > 0 && grid.spacing > NEAR_SIDE * distance;
+        let level = grid.level(distance, if near { feature(scene, point, hit) } else { f32::INFINITY });
         (grid.key(position, normal, level), position, normal, level)
     })
 }
@@ -252,15 +257,15 @@ pub fn assign_samples(
 /// [`assign_samples_dense`]: 64 MB of record indices.
 const DENSE_SLOTS: i64 = 1 << 24;
 
-/// [`assign_samples`] of a grid that keys every hit at level 0 through a dense table of every key the
-/// scene's surfaces can have (the cubes of side `spacing` over its box, one of margin around it, by the six normal
-/// directions): in parallel, each record lowers its key's slot to its own index (an atomic
-/// minimum); the records that are their slot's minimum are the keys' first hits, in record
-/// order the samples; then each record reads its slot's sample. The hashed chunks'
-/// result bit for bit (tested), in 0.7–0.8× their time on scene b's 3.4M records (most of
-/// what is left is finding each hit's point and face). `None`, with
-/// nothing changed, when the table would be larger than [`DENSE_SLOTS`] or a hit lies
-/// outside it.
+/// [`assign_samples`] of a grid that keys every hit at level 0, through a dense table of
+/// every key the scene's surfaces can have (the cubes of side `spacing` over its box, one of
+/// margin around it, by the six normal directions): in parallel, each record lowers its
+/// key's slot to its own index (an atomic minimum); the records that are their slot's
+/// minimum are the keys' first hits, in record order the samples; then each record reads its
+/// slot's sample. The hashed chunks' result bit for bit (tested), in 0.7–0.8× their time on
+/// scene b's 3.4M records (most of what is left is finding each hit's point and face).
+/// `None`, with nothing changed, when the table would be larger than [`DENSE_SLOTS`] or a
+/// hit lies outside it.
 fn assign_samples_dense(
     scene: &Scene,
     points: &[CachePoint],

@@ -139,11 +139,12 @@ fn passes_at_rest_average_independent_caustic_maps() {
 /// At rest the first refinement pass lights the frame from a map of `rest_photon_factor`
 /// times the photons, whose indirect light replaces (not joins) the sub-frames lit by the
 /// smaller map; a camera move keeps the larger map (no photon work), a light move goes back
-/// to the moving frames' count.
+/// to the moving frames' count, and the next larger map takes the unmoved lights' photons
+/// from the one before.
 #[test]
 fn refinement_at_rest_lights_the_frame_with_more_photons() {
     let scene = scene_a_with_bulb(Vec3::new(0.3, 0.4, 0.3));
-    let (_, cache) = bake(&scene);
+    let (bvh, cache) = bake(&scene);
     let mut r = renderer(&scene, cache.clone());
     let (base, factor) = (r.settings().photons.emitted, r.settings().rest_photon_factor);
     assert!(factor > 1);
@@ -185,6 +186,22 @@ fn refinement_at_rest_lights_the_frame_with_more_photons() {
         .unwrap();
     r.render(&b, &moved).unwrap();
     assert_eq!(r.photons_emitted(), base);
+
+    // The next pass at rest builds the larger map again, with the photons of the light that
+    // did not move (the area light) taken from the larger map before: the same map as one
+    // traced afresh under the moved lights, photon for photon.
+    r.refine(&never).expect("a refinement pass");
+    let map = r.photon_map().expect("rendered");
+    let rest = &r.settings().photons;
+    let params = photons::PhotonParams {
+        emitted: rest.emitted * factor as usize,
+        caustic_candidates: rest.caustic_candidates * factor as usize,
+        ..rest.clone()
+    };
+    let fresh = photons::PhotonMap::build(&scene, &moved, &bvh, &params).unwrap();
+    assert!(0 < map.report.photons_reused && map.report.photons_reused < map.report.emitted);
+    assert_eq!(map.global.len(), fresh.global.len());
+    assert!((0..map.global.len() as u32).all(|i| map.global.photon(i) == fresh.global.photon(i)));
 }
 
 #[test]

@@ -521,6 +521,11 @@ struct Lit {
     /// The map of `RenderSettings::photons` when refinement replaced it, whose photons the
     /// next light change reuses for the lights it leaves as they are.
     base_map: Option<PhotonMap>,
+    /// The last map of `rest_photon_factor` times the photons, made under earlier lights of
+    /// the same scene, while refinement has not made one for these: the next one takes the
+    /// photons of the lights that stayed as they were from it (after a light move, the
+    /// first pass at rest traces only the moved light's photons).
+    rest_map_before: Option<PhotonMap>,
     /// The irradiance `photon_map` gives the glass branches, by key ([`add_branches`]).
     branch_irradiance: BranchIrradiance,
 }
@@ -931,21 +936,29 @@ impl Renderer {
                         self.lighting.invalidate();
                         stats.photons_ms = t.elapsed().as_secs_f64() * 1e3;
                         stats.photon_map_rebuilt = true;
+                        let mut rest_map_before = None;
+                        let previous = previous.map(|c| {
+                            rest_map_before = match c.lit.photon_factor {
+                                1 => c.lit.rest_map_before,
+                                _ => Some(c.lit.photon_map),
+                            };
+                            Previous {
+                                view: c.view,
+                                subframes: c.subframes,
+                                last_used: c.last_used,
+                                shading: c.shading,
+                                indirect_carriable: false,
+                                lights_kept: false,
+                            }
+                        });
                         let lit = Lit {
                             lights: lights.clone(),
                             photon_map,
                             photon_factor: 1,
                             base_map: None,
+                            rest_map_before,
                             branch_irradiance: BranchIrradiance::new(),
                         };
-                        let previous = previous.map(|c| Previous {
-                            view: c.view,
-                            subframes: c.subframes,
-                            last_used: c.last_used,
-                            shading: c.shading,
-                            indirect_carriable: false,
-                            lights_kept: false,
-                        });
                         (lit, previous)
                     }
                     Err(e) => {
@@ -1359,9 +1372,11 @@ impl Renderer {
             }
             return;
         }
+        let before = lit.rest_map_before.as_ref();
         if let Ok(Some(map)) =
-            PhotonMap::build_cancellable(&self.scene, &lit.lights, &self.bvh, &params, None, Some(cancel))
+            PhotonMap::build_cancellable(&self.scene, &lit.lights, &self.bvh, &params, before, Some(cancel))
         {
+            lit.rest_map_before = None;
             let base = std::mem::replace(&mut lit.photon_map, map);
             lit.branch_irradiance.clear();
             lit.base_map = lit.base_map.take().or(Some(base));

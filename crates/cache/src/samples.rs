@@ -302,7 +302,11 @@ fn assign_samples_dense(
                 return NONE;
             }
             let slot = (((c.z * dims.y + c.y) * dims.x + c.x) * 6 + normal_bucket(normal) as i64) as usize;
-            slots[slot].fetch_min(j as u32, Ordering::Relaxed);
+            // Most records find their key's slot already lower (a thread's records come in
+            // order): a plain load spares them the locked read-modify-write.
+            if slots[slot].load(Ordering::Relaxed) > j as u32 {
+                slots[slot].fetch_min(j as u32, Ordering::Relaxed);
+            }
             slot as u32
         })
         .collect();

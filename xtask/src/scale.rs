@@ -283,7 +283,8 @@ const BLOCK_BIAS_TARGET: f64 = 0.03;
 /// count of `photon_counts` (smallest first; [`PHOTON_COUNTS`] by default); the figures at the
 /// first count are the row's. With `second_reference`, an independent reference (another
 /// seed, cached too) measures the first one's noise: `reference_noise` holds the first
-/// against the second.
+/// against the second, and the first count's frame's and the first reference's own shares
+/// of the error, told apart by the three pairwise differences (`regress::separate`).
 fn accuracy(
     hall: &Hall,
     cache_path: &Path,
@@ -331,8 +332,14 @@ fn accuracy(
         let (m, _) = tests::regress::compare(renderer.image(), &reference, &mask);
         if let (Some(second), true) = (&second, reference_noise.is_null()) {
             let (n, _) = tests::regress::compare(&reference, second, &mask);
+            // Each image's own error, from the three pairwise differences.
+            let separated = tests::regress::separate(renderer.image(), &reference, second, &mask);
             reference_noise = serde_json::json!({
                 "mean_ratio": n.mean_ratio, "block_bias_rms": n.block_bias_rms, "rrmse_masked": n.rrmse_masked,
+                "rrmse_own": separated.map(|s| s.rrmse_own),
+                "rrmse_reference_noise": separated.map(|s| s.rrmse_reference_noise),
+                "block_bias_own": separated.map(|s| s.block_bias_own),
+                "block_bias_reference_noise": separated.map(|s| s.block_bias_reference_noise),
             });
         }
         if photons == photon_counts[0] {

@@ -120,6 +120,12 @@ impl PhotonGrid {
         Photon { position: self.positions[i], normal: self.normals[i], flux: self.flux[i] }
     }
 
+    /// Position of photon `i`, m.
+    #[inline]
+    pub fn position(&self, i: u32) -> Vec3 {
+        self.positions[i as usize]
+    }
+
     /// Flux of photon `i`, W (RGB).
     #[inline]
     pub fn flux(&self, i: u32) -> Vec3 {

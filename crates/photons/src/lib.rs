@@ -38,7 +38,7 @@ pub use trace::PathStats;
 
 use geometry::sampling::Rng;
 use geometry::{Bvh, Lights, Scene};
-use glam::Vec3;
+use glam::{Vec2, Vec3};
 use rayon::prelude::*;
 use std::f32::consts::PI;
 use std::sync::Arc;
@@ -104,6 +104,25 @@ pub enum Filter {
     /// Jensen's cone filter: w = 1 − d/(k r), normalised by (1 − 2/(3k)) so a uniform density
     /// is estimated without bias; sharper edges (caustics) at more variance. k ≥ 1.
     Cone { k: f32 },
+    /// Every photon weighs the same, over the area the photons cover instead of the whole
+    /// disk: E = c_m Σ Φ / A, A the area of the convex hull of the m = k − 1 photons inside
+    /// the disk and the query point, mapped to the query's tangent plane by Lambert's
+    /// azimuthal equal-area projection (areas of a sphere kept, as the box's π r² keeps
+    /// them), c_m what makes it unbiased for photons uniform around the query
+    /// ([`hull_calibration`]). Where part of the disk
+    /// holds no surface that faces like the query's — within r of a wall's edge or corner,
+    /// or of a contact — the box estimate divides by area that cannot receive photons (half
+    /// the disk at a straight edge: 50% low, a quarter at a corner: 75% low); the hull
+    /// measures the area the photons came from. The query point is part of the hull, so the
+    /// estimate still falls off away from where the photons are (at a shadow's edge the
+    /// light does too; without it the hull would carry the lit side's density into the
+    /// shadow), and photons spread all around the query keep the box ([`lopsided`]): photons
+    /// uniform up to a straight edge are estimated 10% low at the edge, 18% at a corner
+    /// (`hull_estimate_is_unbiased_up_to_edges_and_corners`). At most 4× the
+    /// box estimate (a quarter disk); with fewer than k photons within `max_radius`, the box
+    /// estimate. Not for a caustic map, where a caustic's edge is sharp and the hull spreads
+    /// its full strength towards it (scene c's moving frame: block bias 3.6% → 6.9%).
+    Hull,
 }
 
 /// How the density estimate gathers photons: the k nearest within `max_radius`.
@@ -129,11 +148,13 @@ pub struct EstimateParams {
 }
 
 impl EstimateParams {
-    /// k = 24, photons within 60° of the query's normal (cos 0.5), and `max_radius` twice the
+    /// k = 24, photons within 60° of the query's normal (cos 0.5), `max_radius` twice the
     /// radius that holds k photons at the scene's mean photon density (`n_stored` photons over
-    /// `surface_area` m²). Chosen against the path-traced references (`cargo xtask stages`,
-    /// docs/CHOICES.md): with k = 64 and 45° the dragon of scene b came out 1.9% too dark;
-    /// with the estimate unbiased (the k-th photon left out) smaller k blurs less.
+    /// `surface_area` m²), and the hull's area ([`Filter::Hull`]). Chosen against the
+    /// path-traced references (`cargo xtask stages`, docs/CHOICES.md): with k = 64 and 45°
+    /// the dragon of scene b came out 1.9% too dark; with the estimate unbiased (the k-th
+    /// photon left out) smaller k blurs less; the hull's area takes the moving frames'
+    /// darkening along edges and contacts away (scene b's moving frame: mean 0.987 → 0.993).
     pub fn for_scene(surface_area: f32, n_stored: usize) -> EstimateParams {
         EstimateParams::for_scene_k(surface_area, n_stored, 24)
     }
@@ -142,7 +163,9 @@ impl EstimateParams {
     pub fn for_scene_k(surface_area: f32, n_stored: usize, k: usize) -> EstimateParams {
         let density = n_stored.max(1) as f32 / surface_area.max(f32::MIN_POSITIVE);
         let radius_for_k = (k as f32 / (PI * density)).sqrt();
-        EstimateParams { k, max_radius: 2.0 * radius_for_k, filter: Filter::Box, min_cos: 0.5 }
+        // The hull's calibration found here, once per k, not in the first estimate.
+        hull_calibration(k.saturating_sub(1));
+        EstimateParams { k, max_radius: 2.0 * radius_for_k, filter: Filter::Hull, min_cos: 0.5 }
     }
 }
 
@@ -505,7 +528,11 @@ impl PhotonMap {
 
     /// Irradiance from caustic paths (L S+ D) only, W/m²; zero without a caustic map.
     pub fn caustic_irradiance(&self, p: Vec3, n: Vec3) -> Vec3 {
-        self.caustic.as_ref().map_or(Vec3::ZERO, |c| density_estimate(c, p, n, &self.estimate))
+        let estimate = match self.estimate.filter {
+            Filter::Hull => EstimateParams { filter: Filter::Box, ..self.estimate },
+            _ => self.estimate,
+        };
+        self.caustic.as_ref().map_or(Vec3::ZERO, |c| density_estimate(c, p, n, &estimate))
     }
 }
 
@@ -540,6 +567,33 @@ pub fn density_estimate_with(
             let sum: Vec3 = found.iter().filter(|x| inside(x.0)).map(|&(_, i)| grid.flux(i)).sum();
             sum / (PI * r2)
         }
+        Filter::Hull => {
+            let (mut sum, mut offsets, mut m) = (Vec3::ZERO, Vec3::ZERO, 0);
+            for &(_, i) in found.iter().filter(|x| inside(x.0)) {
+                (sum, offsets, m) = (sum + grid.flux(i), offsets + (grid.position(i) - p), m + 1);
+            }
+            let calibration = (found.len() >= params.k).then(|| hull_calibration(params.k - 1)).flatten();
+            let (Some(c), true) = (calibration, lopsided(offsets - n * offsets.dot(n), m, r2)) else {
+                return sum / (PI * r2);
+            };
+            let frame = geometry::sampling::Frame::from_normal(n);
+            // Lambert's azimuthal equal-area map of the photon around the query: its direction
+            // on the tangent plane, at its distance; on a sphere it keeps areas (the cap
+            // within chord r has the area π r²), so a curved surface is not shrunk to its
+            // projection.
+            let on_plane = |&(d2, i): &(f32, u32)| {
+                let d = grid.position(i) - p;
+                let q = Vec2::new(d.dot(frame.tangent), d.dot(frame.bitangent));
+                q * (d2 / q.length_squared()).sqrt().min(1e6)
+            };
+            let area = HULL_SCRATCH.with_borrow_mut(|(points, hull)| {
+                points.clear();
+                points.extend(found.iter().filter(|x| inside(x.0)).map(on_plane));
+                points.push(Vec2::ZERO);
+                hull_area(points, hull)
+            });
+            sum * (c / area).min(4.0 / (PI * r2))
+        }
         Filter::Cone { k } => {
             let k = k.max(1.0);
             let r = r2.sqrt();
@@ -549,6 +603,102 @@ pub fn density_estimate_with(
         }
     }
 }
+
+thread_local! {
+    /// [`Filter::Hull`]'s points and hull.
+    static HULL_SCRATCH: std::cell::RefCell<(Vec<Vec2>, Vec<Vec2>)> = const { std::cell::RefCell::new((Vec::new(), Vec::new())) };
+}
+
+/// The area of the convex hull of `points` (Andrew's monotone chain; `points` is sorted, `hull`
+/// scratch), m² for points in m; 0 for fewer than three points not on a line.
+fn hull_area(points: &mut [Vec2], hull: &mut Vec<Vec2>) -> f32 {
+    points.sort_unstable_by(|a, b| a.x.total_cmp(&b.x).then(a.y.total_cmp(&b.y)));
+    hull.clear();
+    // The lower chain left to right, then the upper one back; each drops its last point (the
+    // other chain's first).
+    for pass in [false, true] {
+        let start = hull.len();
+        let mut add = |q: Vec2| {
+            while hull.len() >= start + 2
+                && (hull[hull.len() - 1] - hull[hull.len() - 2]).perp_dot(q - hull[hull.len() - 2]) <= 0.0
+            {
+                hull.pop();
+            }
+            hull.push(q);
+        };
+        if pass {
+            points.iter().rev().for_each(|&q| add(q));
+        } else {
+            points.iter().for_each(|&q| add(q));
+        }
+        hull.pop();
+    }
+    let m = hull.len();
+    if m < 3 {
+        return 0.0;
+    }
+    0.5 * (0..m).map(|i| hull[i].perp_dot(hull[(i + 1) % m])).sum::<f32>().abs()
+}
+
+/// Whether m photons, whose offsets from the query sum to `offsets` along the surface, lie
+/// off to one side of it: their centroid further from the query than twice its standard
+/// deviation for photons uniform in the disk of squared radius `r2` (r / (2√m) along each
+/// axis). Only then does [`Filter::Hull`] measure their hull; photons all around the query
+/// cover the disk, and the box's area is exact there and adds no noise (the hull's spread
+/// about its mean is a fifth more than the box's at k = 24). The gate reads the photons'
+/// positions around the query only, which for a uniform density do not depend on the
+/// radius: the box estimates it keeps are unbiased, and the hull's calibration is taken
+/// over the point sets it passes.
+fn lopsided(offsets: Vec3, m: usize, r2: f32) -> bool {
+    let m = m as f32;
+    (offsets / m).length_squared() * m > r2
+}
+
+/// Photon counts up to which [`hull_calibration`] is known.
+const MAX_HULL_PHOTONS: usize = 256;
+
+/// c_m of [`Filter::Hull`] for m photons: 1 / (π E[1/H_m | lopsided]), H_m the area of the
+/// hull of m points uniform in a unit disk and its centre, over the point sets [`lopsided`]
+/// passes. Given the disk's radius r (the k-th photon's distance), the m photons inside are
+/// uniform in it for a uniform density, independently of r, so E[c_m Σ Φ / (r² H_m) |
+/// lopsided] = m Φ / (π r²), the unbiased box estimate's mean. Found once per m by 2^17
+/// deterministic Monte Carlo trials (about 2^14 of them lopsided: the mean to about 0.2%;
+/// 43 ms on 2 threads, when [`EstimateParams::for_scene_k`] first plans an estimate of that
+/// k); `None` for m < 3 or m > [`MAX_HULL_PHOTONS`].
+fn hull_calibration(m: usize) -> Option<f32> {
+    static CALIBRATION: [std::sync::OnceLock<f32>; MAX_HULL_PHOTONS + 1] =
+        [const { std::sync::OnceLock::new() }; MAX_HULL_PHOTONS + 1];
+    let cell = CALIBRATION.get(m).filter(|_| m >= 3)?;
+    Some(*cell.get_or_init(|| {
+        let trials = 1u64 << 17;
+        // Summed in trial order, so the figure does not depend on the threads.
+        let inverse_areas: Vec<Option<f64>> = (0..trials)
+            .into_par_iter()
+            .map_init(
+                || (Vec::new(), Vec::new()),
+                |(points, hull), trial| {
+                    let mut rng = Rng::for_index(HULL_CALIBRATION_STREAM ^ m as u64, trial);
+                    points.clear();
+                    points.extend((0..m).map(|_| {
+                        let (r, phi) = (rng.next_f32().sqrt(), 2.0 * PI * rng.next_f32());
+                        Vec2::new(r * phi.cos(), r * phi.sin())
+                    }));
+                    let offsets = points.iter().copied().sum::<Vec2>().extend(0.0);
+                    if !lopsided(offsets, m, 1.0) {
+                        return None;
+                    }
+                    points.push(Vec2::ZERO);
+                    Some(1.0 / hull_area(points, hull).max(1e-6) as f64)
+                },
+            )
+            .collect();
+        let (n, sum) = inverse_areas.iter().flatten().fold((0u32, 0.0), |(n, s), x| (n + 1, s + x));
+        (n as f64 / (std::f64::consts::PI * sum)) as f32
+    }))
+}
+
+/// The random stream of [`hull_calibration`]'s trials.
+const HULL_CALIBRATION_STREAM: u64 = 0x4011_ca11;
 
 #[cfg(test)]
 mod tests {
@@ -618,6 +768,57 @@ mod tests {
         // The unaimed estimate's relative noise is about 1/√n_unaimed (1%).
         let relative = ((aimed - unaimed).abs() / unaimed).max_element();
         assert!(relative < 0.03, "aimed {aimed}, unaimed {unaimed}");
+    }
+
+    #[test]
+    fn hull_area_of_known_shapes() {
+        let (mut hull, v) = (Vec::new(), |x, y| Vec2::new(x, y));
+        // A unit square with points inside and on its edges.
+        let mut square = [v(0., 0.), v(1., 0.), v(0.5, 0.5), v(1., 1.), v(0., 1.), v(0.5, 0.), v(0.2, 0.7)];
+        assert_eq!(hull_area(&mut square, &mut hull), 1.0);
+        assert_eq!(hull_area(&mut [v(0., 0.), v(2., 0.), v(0., 1.)], &mut hull), 1.0);
+        assert_eq!(hull_area(&mut [v(0., 0.), v(1., 1.), v(2., 2.)], &mut hull), 0.0);
+        assert_eq!(hull_area(&mut [v(3., 1.)], &mut hull), 0.0);
+    }
+
+    /// Photons of 1 W each, uniform on 400 separate square tiles (0.1 m, 0.05 m apart): the
+    /// hull's estimate is the density inside a tile and close to it at the middle of its
+    /// edges and at its corners (a half and a quarter of the disk on the tile), where the box
+    /// estimate is a half and a quarter of it; averaged over four spots of each kind on every
+    /// tile.
+    #[test]
+    fn hull_estimate_is_unbiased_up_to_edges_and_corners() {
+        let (tiles, side, pitch, per_tile) = (20, 0.1f32, 0.15f32, 1000);
+        let tile_corner = |t: usize| Vec3::new((t % tiles) as f32, 0.0, (t / tiles) as f32) * pitch;
+        let photons: Vec<Photon> = (0..tiles * tiles * per_tile)
+            .map(|i| {
+                let mut rng = Rng::for_index(11, i as u64);
+                let position = tile_corner(i / per_tile) + Vec3::new(rng.next_f32(), 0.0, rng.next_f32()) * side;
+                Photon { position, normal: Vec3::Y, flux: Vec3::ONE }
+            })
+            .collect();
+        let density = per_tile as f64 / (side * side) as f64;
+        let hull = EstimateParams { k: 24, max_radius: 0.04, filter: Filter::Hull, min_cos: 0.5 };
+        let boxed = EstimateParams { filter: Filter::Box, ..hull };
+        let grid = PhotonGrid::build(&photons, 0.5 * hull.max_radius);
+        let mean = |params: &EstimateParams, spots: &[[f32; 2]]| {
+            let sum: f64 = (0..tiles * tiles)
+                .flat_map(|t| spots.iter().map(move |s| tile_corner(t) + Vec3::new(s[0], 0.0, s[1]) * side))
+                .map(|p| density_estimate(&grid, p, Vec3::Y, params).x as f64)
+                .sum();
+            sum / (tiles * tiles * spots.len()) as f64 / density
+        };
+        let inside = [[0.35, 0.35], [0.65, 0.35], [0.35, 0.65], [0.65, 0.65]];
+        let edges = [[0.0, 0.5], [1.0, 0.5], [0.5, 0.0], [0.5, 1.0]];
+        let corners = [[0.0, 0.0], [1.0, 0.0], [0.0, 1.0], [1.0, 1.0]];
+        // The query point is part of the hull, which therefore reaches past the photons to
+        // the tile's edge, and the few sets at an edge that do not look lopsided keep the
+        // box: 10% and 18% low there, against 50% and 75% in the box.
+        for (spots, area, low) in [(inside, 1.0, 0.02), (edges, 0.5, 0.14), (corners, 0.25, 0.22)] {
+            let (h, b) = (mean(&hull, &spots), mean(&boxed, &spots));
+            assert!(h > 1.0 - low && h < 1.02, "hull at {spots:?}: {h}");
+            assert!((b - area).abs() < 0.02, "box at {spots:?}: {b}");
+        }
     }
 
     /// Photons of 1 W each, uniform on the unit square: the density estimate's mean over the

@@ -163,6 +163,7 @@ fn refinement_at_rest_lights_the_frame_with_more_photons() {
     // centre sub-frame left out): (4 · mean of 4 − centre) / 3, pixel by pixel.
     let mut settings = r.settings().clone();
     settings.photons.emitted = base * factor as usize;
+    settings.photons.filter = photons::Filter::Box; // the estimate of the map at rest
     settings.rest_photon_factor = 1;
     let mut big = renderer_with(&scene, cache, settings);
     big.render(&a, scene.lights()).unwrap();
@@ -196,6 +197,7 @@ fn refinement_at_rest_lights_the_frame_with_more_photons() {
     let params = photons::PhotonParams {
         emitted: rest.emitted * factor as usize,
         caustic_candidates: rest.caustic_candidates * factor as usize,
+        filter: photons::Filter::Box,
         ..rest.clone()
     };
     let fresh = photons::PhotonMap::build(&scene, &moved, &bvh, &params).unwrap();

@@ -126,6 +126,12 @@ impl PhotonGrid {
         self.positions[i as usize]
     }
 
+    /// Unit normal of the surface photon `i` landed on.
+    #[inline]
+    pub fn normal(&self, i: u32) -> Vec3 {
+        self.normals[i as usize]
+    }
+
     /// Flux of photon `i`, W (RGB).
     #[inline]
     pub fn flux(&self, i: u32) -> Vec3 {

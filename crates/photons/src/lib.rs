@@ -80,6 +80,8 @@ pub struct PhotonParams {
     /// Density-estimate parameters; `None` derives them from the scene's surface area and the
     /// number of photons stored ([`EstimateParams::for_scene`]).
     pub estimate: Option<EstimateParams>,
+    /// The density estimate's kernel where `estimate` is `None`.
+    pub filter: Filter,
 }
 
 impl Default for PhotonParams {
@@ -92,6 +94,7 @@ impl Default for PhotonParams {
             caustic_candidates: 6_500,
             caustic_seed: 0,
             estimate: None,
+            filter: Filter::Hull,
         }
     }
 }
@@ -116,12 +119,15 @@ pub enum Filter {
     /// measures the area the photons came from. The query point is part of the hull, so the
     /// estimate still falls off away from where the photons are (at a shadow's edge the
     /// light does too; without it the hull would carry the lit side's density into the
-    /// shadow), and photons spread all around the query keep the box ([`lopsided`]): photons
+    /// shadow), and photons spread all around the query or over a surface that is not flat
+    /// keep the box ([`lopsided`], [`HULL_MIN_COS`]): photons
     /// uniform up to a straight edge are estimated 10% low at the edge, 18% at a corner
     /// (`hull_estimate_is_unbiased_up_to_edges_and_corners`). At most 4× the
     /// box estimate (a quarter disk); with fewer than k photons within `max_radius`, the box
     /// estimate. Not for a caustic map, where a caustic's edge is sharp and the hull spreads
-    /// its full strength towards it (scene c's moving frame: block bias 3.6% → 6.9%).
+    /// its full strength towards it (scene c's moving frame: block bias 3.6% → 6.9%), and
+    /// not where shadows are many and photons plenty (the renderer's map at rest,
+    /// docs/CHOICES.md).
     Hull,
 }
 
@@ -153,8 +159,9 @@ impl EstimateParams {
     /// `surface_area` m²), and the hull's area ([`Filter::Hull`]). Chosen against the
     /// path-traced references (`cargo xtask stages`, docs/CHOICES.md): with k = 64 and 45°
     /// the dragon of scene b came out 1.9% too dark; with the estimate unbiased (the k-th
-    /// photon left out) smaller k blurs less; the hull's area takes the moving frames'
-    /// darkening along edges and contacts away (scene b's moving frame: mean 0.987 → 0.993).
+    /// photon left out) smaller k blurs less; the hull's area takes most of the moving
+    /// frames' darkening along edges and contacts away (scene b's moving frame: mean 0.987 →
+    /// 0.990; [`PhotonParams::filter`] picks the kernel of a map's estimate).
     pub fn for_scene(surface_area: f32, n_stored: usize) -> EstimateParams {
         EstimateParams::for_scene_k(surface_area, n_stored, 24)
     }
@@ -471,7 +478,10 @@ impl PhotonMap {
         // global grid is this map's too, shared rather than built again (a rebuild for
         // another caustic seed).
         let n_global: usize = main.iter().map(|s| s.global.len()).sum();
-        let estimate = params.estimate.unwrap_or_else(|| EstimateParams::for_scene(scene.surface_area(), n_global));
+        let estimate = params.estimate.unwrap_or_else(|| EstimateParams {
+            filter: params.filter,
+            ..EstimateParams::for_scene(scene.surface_area(), n_global)
+        });
         let same_global = previous
             .filter(|p| kept.is_some() && main.iter().all(|s| s.reused) && p.estimate == estimate)
             .map(|p| Arc::clone(&p.global));
@@ -568,12 +578,13 @@ pub fn density_estimate_with(
             sum / (PI * r2)
         }
         Filter::Hull => {
-            let (mut sum, mut offsets, mut m) = (Vec3::ZERO, Vec3::ZERO, 0);
+            let (mut sum, mut offsets, mut m, mut flat) = (Vec3::ZERO, Vec3::ZERO, 0, true);
             for &(_, i) in found.iter().filter(|x| inside(x.0)) {
                 (sum, offsets, m) = (sum + grid.flux(i), offsets + (grid.position(i) - p), m + 1);
+                flat &= grid.normal(i).dot(n) >= HULL_MIN_COS;
             }
             let calibration = (found.len() >= params.k).then(|| hull_calibration(params.k - 1)).flatten();
-            let (Some(c), true) = (calibration, lopsided(offsets - n * offsets.dot(n), m, r2)) else {
+            let (Some(c), true) = (calibration, flat && lopsided(offsets - n * offsets.dot(n), m, r2)) else {
                 return sum / (PI * r2);
             };
             let frame = geometry::sampling::Frame::from_normal(n);
@@ -653,6 +664,16 @@ fn lopsided(offsets: Vec3, m: usize, r2: f32) -> bool {
     let m = m as f32;
     (offsets / m).length_squared() * m > r2
 }
+
+/// The least cosine between the query's normal and every photon's for [`Filter::Hull`] to
+/// measure the photons' hull (8°): on a flat neighbourhood — a wall, a floor up to its edges,
+/// corners and contacts — the hull is the area the photons came from; on a finely detailed
+/// or thin surface (a dragon's scales and claws, where photons are few against the detail)
+/// the photons accepted by the normal test cover more surface than their map shows, and the
+/// hull would make it bright (hall-64 at rest with the hull on every surface: mean 1.010 →
+/// 1.019), so such neighbourhoods keep the
+/// box.
+const HULL_MIN_COS: f32 = 0.99;
 
 /// Photon counts up to which [`hull_calibration`] is known.
 const MAX_HULL_PHOTONS: usize = 256;

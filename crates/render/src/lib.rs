@@ -1350,9 +1350,14 @@ impl Renderer {
         let lit = &mut current.lit;
         let factor = self.settings.rest_photon_factor;
         let base = &self.settings.photons;
+        // The box estimate at rest: with 8× the photons the disks are √8 times smaller, so
+        // the box's darkening along edges is small, and the hull's area, which makes the lit
+        // side of a shadow's edge exact but leaves its dark side lit, adds light where
+        // shadows are many (hall-64's rested mean 1.010 → 1.011; docs/CHOICES.md).
         let params = PhotonParams {
             emitted: base.emitted * factor as usize,
             caustic_candidates: base.caustic_candidates * factor as usize,
+            filter: photons::Filter::Box,
             ..base.clone()
         };
         if lit.photon_factor >= factor {

@@ -149,10 +149,11 @@ pub fn run(size: u32) -> Result<()> {
         rows.push(("… and final gathering at every pixel (no interpolation)".into(), image, s));
         // The photon map's share: 8× the photons of the frame's map (itself the rested
         // frame's, `rest_photon_factor` × the moving frames'; the estimate's radius shrinks by
-        // √8).
+        // √8), estimated with the frame's map's kernel.
         let more = {
             let mut params = renderer.settings().photons.clone();
             params.emitted = renderer.photons_emitted() * 8;
+            params.filter = map.estimate.filter;
             params.caustic_candidates *= 8 * renderer.settings().rest_photon_factor as usize;
             photons::PhotonMap::build(&scene, scene.lights(), &bvh, &params)?
         };

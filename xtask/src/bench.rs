@@ -438,9 +438,13 @@ fn frame_run(
 /// Runs of each configuration of `bench frames` (each a fresh renderer on the same bake).
 const RUNS: usize = 3;
 
+/// Frames of `bench frames`' camera orbit and light orbit (its first frame places the
+/// light): the same moves `bench scale` compares the halls' frames with.
+pub const ORBIT_FRAMES: usize = 9;
+
 fn frames_bench(options: &Options) -> Result<()> {
     let size = 512;
-    let n = 9;
+    let n = ORBIT_FRAMES;
     if !options.json {
         println!(
             "bench frames — {size}×{size}, {} threads, {RUNS} runs of {n} camera-move and {} light-move frames, medians over the runs [p10–p90]",

@@ -222,7 +222,10 @@ pub fn one(
                 .image()
                 .save_png(&png, render::Exposure::Auto)
                 .with_context(|| format!("writing {}", png.display()))?;
-            let orbit = render::Shots::orbit_camera(&scene, &camera, 5);
+            // The camera and the bulb move as in `bench frames` (the same angles), so that
+            // the frames compare with scene b's.
+            let n = crate::bench::ORBIT_FRAMES;
+            let orbit = render::Shots::orbit_camera(&scene, &camera, n);
             let (mut cam, mut lights) = (camera.clone(), bulb(&hall, 0.0));
             let mut camera = Vec::new();
             for (i, shot) in orbit.frames.iter().enumerate() {
@@ -233,7 +236,7 @@ pub fn one(
             let stage = |f: fn(&render::FrameStats) -> f64| median(camera[1..].iter().map(f).collect());
             let camera_ms: Vec<f64> = camera.iter().map(|s| s.total_ms).collect();
             let light: Vec<render::FrameStats> =
-                (1..5).map(|i| renderer.render(&cam, &bulb(&hall, i as f32 / 5.0))).collect::<Result<_, _>>()?;
+                (1..n).map(|i| renderer.render(&cam, &bulb(&hall, i as f32 / n as f32))).collect::<Result<_, _>>()?;
             let light_stage = |f: fn(&render::FrameStats) -> f64| median(light.iter().map(f).collect());
             let light_ms: Vec<f64> = light.iter().map(|s| s.total_ms).collect();
             println!(

@@ -44,6 +44,49 @@ struct ScreenTriangle {
     inv_z: Vec3,
 }
 
+/// A vertex of an object in view as the triangles' culling reads it: the planes of the
+/// view volume it lies outside of (bit i: [`ViewVolume::inside`]'s distance i < 0), and,
+/// where it is inside all of them, its pixel position.
+#[derive(Clone, Copy)]
+struct Projected {
+    pixel: Vec2,
+    outside: u32,
+}
+
+/// The triangles of a run of a mesh that may cover a pixel centre, in triangle order, and
+/// per band of [`BAND`] rows the ones whose rows (grown by a pixel) meet it.
+struct Run {
+    triangles: Vec<ScreenTriangle>,
+    bins: Vec<Vec<u32>>,
+}
+
+impl Run {
+    /// Adds `tri` (whose box holds a pixel centre of an image `height` rows high).
+    fn push(&mut self, tri: ScreenTriangle, height: usize) {
+        let (y0, y1) = tri.p.iter().fold((f32::MAX, f32::MIN), |(a, b), p| (a.min(p.y), b.max(p.y)));
+        let last_band = self.bins.len() - 1;
+        let first = ((y0 - 1.0).max(0.0) as usize / BAND).min(last_band);
+        let last = ((y1 + 1.0).clamp(0.0, height as f32 - 1.0) as usize / BAND).min(last_band);
+        let i = self.triangles.len() as u32;
+        for bin in &mut self.bins[first..=last] {
+            bin.push(i);
+        }
+        self.triangles.push(tri);
+    }
+}
+
+/// The pixels (columns `x`, rows `y`) whose centres may lie inside a box on the screen.
+struct PixelBox {
+    x: std::ops::Range<usize>,
+    y: std::ops::Range<usize>,
+}
+
+impl PixelBox {
+    fn pixels(&self) -> usize {
+        self.x.len() * self.y.len()
+    }
+}
+
 /// The screen mapping: pixel (px, py) looks along (u, v) = ((px − cx)/sx, (cy − py)/sy).
 #[derive(Clone, Copy)]
 struct Screen {
@@ -65,21 +108,40 @@ pub fn visible_triangles(scene: &Scene, camera: &Camera, width: u32, height: u32
 /// centre: pixel (x, y)'s sample at ndc ((x + offset.x)/width, (y + offset.y)/height) (a
 /// sub-frame of a box-filtered image).
 pub fn visible_triangles_at(scene: &Scene, camera: &Camera, width: u32, height: u32, offset: Vec2) -> Vec<u32> {
+    candidates_at(scene, camera, width, height, offset, false)
+}
+
+/// What the G-buffer starts from: [`visible_triangles_at`], except that an object holding
+/// more than [`MAX_RASTER_TRIANGLES_PER_PIXEL`] triangles per pixel of its box on the
+/// screen is not rasterised, and every pixel its box covers gets [`NO_TRIANGLE`], so that
+/// [`primary_hit`] traces it: such an object costs more to rasterise than its pixels cost
+/// to trace. The rest of the screen — walls, floors, the few-triangle objects of a room —
+/// keeps its rasterised candidates. Either way the hits are the ray tracer's.
+pub fn primary_candidates(scene: &Scene, camera: &Camera, width: u32, height: u32, offset: Vec2) -> Vec<u32> {
+    candidates_at(scene, camera, width, height, offset, true)
+}
+
+fn candidates_at(scene: &Scene, camera: &Camera, width: u32, height: u32, offset: Vec2, trace_dense: bool) -> Vec<u32> {
     let (w, h) = (width as usize, height as usize);
     let space = ViewSpace::new(scene, camera, width, height);
     let (sx, sy, volume) = (space.sx, space.sy, space.volume);
     // The screen is shifted so that the sample point lands on the pixel centre the
     // rasteriser tests.
     let (cx, cy) = (0.5 * width as f32 + 0.5 - offset.x, 0.5 * height as f32 + 0.5 - offset.y);
-    let to_view = |v: Vec3| space.to_view(v);
-    let outside = |v: &[Vec3]| volume.outside(v);
-    let objects = space.objects_in_view(scene);
-    let mut view = vec![Vec3::ZERO; scene.positions().len()];
-    for o in &objects {
-        let range = o.vertices.start as usize..o.vertices.end as usize;
-        view[range.clone()].par_iter_mut().zip(&scene.positions()[range]).for_each(|(v, &p)| *v = to_view(p));
-    }
     let project = |v: Vec3| Vec2::new(cx + sx * v.x / v.z, cy - sy * v.y / v.z);
+    let mut objects = space.objects_in_view(scene);
+    // The objects left to the ray tracer, by the pixels their boxes cover.
+    let mut traced: Vec<PixelBox> = Vec::new();
+    if trace_dense {
+        objects.retain(|o| {
+            let b = space.screen_box(&o.bounds, project, w, h);
+            let dense = o.triangles.len() as f64 > MAX_RASTER_TRIANGLES_PER_PIXEL * b.pixels() as f64;
+            if dense {
+                traced.push(b);
+            }
+            !dense
+        });
+    }
     let mapping = Screen { cx, cy, sx, sy };
     // Whether a projected triangle's box holds a pixel centre of the image (with the
     // coverage margin): the many triangles of fine meshes smaller than a pixel mostly hold
@@ -93,48 +155,98 @@ pub fn visible_triangles_at(scene: &Scene, camera: &Camera, width: u32, height: 
         x0 <= x1 && y0 <= y1
     };
 
-    let triangles = scene.triangles();
-    let screen: Vec<ScreenTriangle> = objects
-        .iter()
-        .flat_map(|o| o.triangles.start..o.triangles.end)
-        .collect::<Vec<u32>>()
+    // The vertices of the objects in view, each object's run after the one before: in view
+    // space, and projected once for all the triangles that share them (most triangles of a
+    // fine mesh are dropped on their vertices' pixels alone, so those are kept apart).
+    let mut first_vertex = Vec::with_capacity(objects.len());
+    let mut n_vertices = 0;
+    for o in &objects {
+        first_vertex.push(n_vertices);
+        n_vertices += o.vertices.len();
+    }
+    let positions = scene.positions();
+    let mut view: Vec<Vec3> = Vec::with_capacity(n_vertices);
+    for o in &objects {
+        let run = &positions[o.vertices.start as usize..o.vertices.end as usize];
+        view.par_extend(run.par_iter().map(|&p| space.to_view(p)));
+    }
+    let projected: Vec<Projected> = view
         .par_iter()
-        .flat_map_iter(|&t| {
-            let v = triangles[t as usize].map(|i| view[i as usize]);
-            let clipped = if outside(&v) { Clipped::default() } else { volume.clip(v) };
-            // The plane n · p = d: 1/z = n · (u, v, 1) / d.
-            let n = (v[1] - v[0]).cross(v[2] - v[0]);
-            let inv_z = n / n.dot(v[0]);
-            clipped.into_iter().filter_map(move |poly| {
-                let tri = ScreenTriangle { triangle: t, p: poly.map(project), inv_z };
-                (tri.p.iter().all(|p| p.is_finite()) && inv_z.is_finite() && covers_a_centre(&tri.p)).then_some(tri)
-            })
+        .map(|&v| {
+            let outside = volume.outcode(v);
+            Projected { pixel: if outside == 0 { project(v) } else { Vec2::ZERO }, outside }
         })
         .collect();
 
-    // Bin by bands of rows.
+    // The triangles that may cover a pixel centre, in object and triangle order (ties in
+    // depth go to the first rasterised), set up in parallel runs.
+    const RUN: u32 = 4096;
+    let triangles = scene.triangles();
+    let runs: Vec<(usize, std::ops::Range<u32>)> = objects
+        .iter()
+        .enumerate()
+        .flat_map(|(k, o)| {
+            (o.triangles.start..o.triangles.end)
+                .step_by(RUN as usize)
+                .map(move |t| (k, t..(t + RUN).min(o.triangles.end)))
+        })
+        .collect();
     let n_bands = h.div_ceil(BAND);
-    let mut bins: Vec<Vec<u32>> = vec![Vec::new(); n_bands];
-    for (i, tri) in screen.iter().enumerate() {
-        let (y0, y1) = tri.p.iter().fold((f32::MAX, f32::MIN), |(a, b), p| (a.min(p.y), b.max(p.y)));
-        let (x0, x1) = tri.p.iter().fold((f32::MAX, f32::MIN), |(a, b), p| (a.min(p.x), b.max(p.x)));
-        if x1 < -1.0 || x0 > w as f32 + 1.0 || y1 < -1.0 || y0 > h as f32 + 1.0 {
-            continue;
-        }
-        let first = ((y0 - 1.0).max(0.0) as usize / BAND).min(n_bands - 1);
-        let last = ((y1 + 1.0).clamp(0.0, h as f32 - 1.0) as usize / BAND).min(n_bands - 1);
-        for bin in &mut bins[first..=last] {
-            bin.push(i as u32);
-        }
-    }
+    let runs: Vec<Run> = runs
+        .par_iter()
+        .map(|(k, run)| {
+            let (o, first) = (objects[*k], first_vertex[*k]);
+            let local = |i: u32| (i - o.vertices.start) as usize + first;
+            let mut out = Run { triangles: Vec::new(), bins: vec![Vec::new(); n_bands] };
+            for t in run.clone() {
+                let vertices = triangles[t as usize].map(local);
+                let v = vertices.map(|i| projected[i]);
+                if v[0].outside & v[1].outside & v[2].outside != 0 {
+                    continue; // all three outside one plane
+                }
+                let corners = vertices.map(|i| view[i]);
+                // The plane n · p = d: 1/z = n · (u, v, 1) / d.
+                let plane = || {
+                    let n = (corners[1] - corners[0]).cross(corners[2] - corners[0]);
+                    n / n.dot(corners[0])
+                };
+                if v[0].outside | v[1].outside | v[2].outside == 0 {
+                    // Wholly inside the volume: no clipping, the vertices' pixels as they are.
+                    let p = v.map(|v| v.pixel);
+                    if p.iter().all(|p| p.is_finite()) && covers_a_centre(&p) {
+                        let inv_z = plane();
+                        if inv_z.is_finite() {
+                            out.push(ScreenTriangle { triangle: t, p, inv_z }, h);
+                        }
+                    }
+                    continue;
+                }
+                let inv_z = plane();
+                for poly in volume.clip(corners) {
+                    let tri = ScreenTriangle { triangle: t, p: poly.map(project), inv_z };
+                    if tri.p.iter().all(|p| p.is_finite()) && inv_z.is_finite() && covers_a_centre(&tri.p) {
+                        out.push(tri, h);
+                    }
+                }
+            }
+            out
+        })
+        .collect();
 
     let mut ids = vec![NO_TRIANGLE; w * h];
-    ids.par_chunks_mut(w * BAND).zip(bins.par_iter()).enumerate().for_each(|(band, (rows, bin))| {
+    ids.par_chunks_mut(w * BAND).enumerate().for_each(|(band, rows)| {
         let row0 = band * BAND;
         let n_rows = rows.len() / w;
         let mut depth = vec![0.0f32; rows.len()]; // 1/z: larger is nearer; 0 = nothing yet
-        for &i in bin {
-            rasterise(&screen[i as usize], &mapping, rows, &mut depth, w, row0, n_rows);
+        for run in &runs {
+            for &i in &run.bins[band] {
+                rasterise(&run.triangles[i as usize], &mapping, rows, &mut depth, w, row0, n_rows);
+            }
+        }
+        for b in &traced {
+            for y in b.y.start.max(row0)..b.y.end.min(row0 + n_rows) {
+                rows[(y - row0) * w..][b.x.clone()].fill(NO_TRIANGLE);
+            }
         }
     });
     ids
@@ -221,22 +333,15 @@ impl IntoIterator for Clipped {
     }
 }
 
-/// Rasterising pays while the objects in view hold at most this many triangles per pixel;
-/// past it, tracing every camera ray through the BVH is faster (its cost grows with the
-/// pixels and only logarithmically with the triangles). Measured on the halls of
-/// `cargo xtask bench scale` at 512², G-buffer ms rasterised / traced: 191k triangles
-/// 27.7 / 39.1, 765k 51.2 / 44.2, 3.06M 112 / 62 — the two meet near 2 per pixel.
-pub const MAX_RASTER_TRIANGLES_PER_PIXEL: f64 = 2.0;
-
-/// Whether [`visible_triangles`] is worth its cost for a `width`×`height` view from
-/// `camera`: the objects whose boxes meet the view hold at most
-/// [`MAX_RASTER_TRIANGLES_PER_PIXEL`] triangles per pixel. Either way the hits are the ray
-/// tracer's; only the time to find them differs.
-pub fn rasterising_pays(scene: &Scene, camera: &Camera, width: u32, height: u32) -> bool {
-    let objects = ViewSpace::new(scene, camera, width, height).objects_in_view(scene);
-    let triangles: usize = objects.iter().map(|o| o.triangles.len()).sum();
-    triangles as f64 <= MAX_RASTER_TRIANGLES_PER_PIXEL * (width as f64 * height as f64)
-}
+/// An object is rasterised while it holds at most this many triangles per pixel of its box
+/// on the screen; past it, tracing the camera rays of those pixels through the BVH is faster
+/// (that cost grows with the pixels and only logarithmically with the triangles). Measured
+/// on the halls of `cargo xtask bench scale` (dragons on a floor, all rasterised, against
+/// every camera ray traced), [`visible_triangles`] plus [`primary_hit`] / the BVH, ms: 0.73
+/// triangles per pixel (191k at 512²) 26–31 / 46; 2.9 (765k at 512²) 38–48 / 47–51, (3.06M
+/// at 1024²) 185–213 / 246–266; 11.7 (3.06M at 512²) 70–95 / 62–69, (765k at 256²) 24–27 /
+/// 19–20 — the two meet near 4 per pixel.
+pub const MAX_RASTER_TRIANGLES_PER_PIXEL: f64 = 4.0;
 
 /// A camera's view space (x right, y up, z forward, from the eye), its scale in pixels and
 /// its view volume.
@@ -267,6 +372,36 @@ impl ViewSpace {
     fn to_view(&self, v: Vec3) -> Vec3 {
         let d = v - self.eye;
         Vec3::new(d.dot(self.right), d.dot(self.up), d.dot(self.forward))
+    }
+
+    /// The pixels whose centres the world box `b` may cover on a `w`×`h` screen, `project`
+    /// mapping view space to pixels: the box of its projected corners grown by a pixel, or
+    /// the whole screen where a corner lies behind the near plane.
+    fn screen_box(&self, b: &crate::Bounds, project: impl Fn(Vec3) -> Vec2, w: usize, h: usize) -> PixelBox {
+        let whole = PixelBox { x: 0..w, y: 0..h };
+        let (mut min, mut max) = (Vec2::splat(f32::INFINITY), Vec2::splat(f32::NEG_INFINITY));
+        for i in 0..8 {
+            let corner = Vec3::new(
+                if i & 1 == 0 { b.min.x } else { b.max.x },
+                if i & 2 == 0 { b.min.y } else { b.max.y },
+                if i & 4 == 0 { b.min.z } else { b.max.z },
+            );
+            let v = self.to_view(corner);
+            if v.z <= self.volume.near {
+                return whole;
+            }
+            let p = project(v);
+            (min, max) = (min.min(p), max.max(p));
+        }
+        if !(min.is_finite() && max.is_finite()) {
+            return whole;
+        }
+        // Pixel centres (x + ½, y + ½) within the box grown by one pixel.
+        let range = |lo: f32, hi: f32, n: usize| {
+            let end = ((hi + 0.5).floor() + 1.0).clamp(0.0, n as f32) as usize;
+            ((lo - 1.5).ceil().clamp(0.0, n as f32) as usize).min(end)..end
+        };
+        PixelBox { x: range(min.x, max.x, w), y: range(min.y, max.y, h) }
     }
 
     /// The objects whose boxes do not lie wholly outside the view volume.
@@ -302,6 +437,13 @@ impl ViewVolume {
     /// Whether the points `v` all lie outside one of the five planes (so does their hull).
     fn outside(&self, v: &[Vec3]) -> bool {
         (0..5).any(|plane| v.iter().all(|&p| self.inside(p)[plane] < 0.0))
+    }
+
+    /// The planes `p` lies outside of, a bit each (bit i: [`ViewVolume::inside`]'s distance
+    /// i < 0): a triangle whose vertices share a bit lies outside that plane, one whose
+    /// vertices have none is wholly inside.
+    fn outcode(&self, p: Vec3) -> u32 {
+        self.inside(p).iter().enumerate().fold(0, |code, (i, &d)| code | (((d < 0.0) as u32) << i))
     }
 
     /// Signed distances (≥ 0 inside) of `p` to the five planes.
@@ -361,21 +503,40 @@ impl ViewVolume {
 mod tests {
     use super::*;
 
-    /// Rasterising pays for the dragon's 48k triangles at 512² (0.2 per pixel), not at 64²
-    /// (12 per pixel), nor when the camera looks past the dragon at the walls only: the
-    /// count is of the objects in view.
+    /// The dragon's 48k triangles are rasterised at 512² (about 1 per pixel of its box on the
+    /// screen); at 64² its box's pixels are left to the ray tracer (about 80 per pixel),
+    /// the walls around it still rasterised; and when the camera looks past the dragon it is
+    /// not looked at.
     #[test]
-    fn rasterising_pays_while_triangles_per_pixel_are_few() {
+    fn objects_too_fine_for_their_pixels_are_left_to_the_ray_tracer() {
         let scene = crate::builtin_scene("cornell-dragon").unwrap();
+        let bvh = Bvh::build(&scene);
         let camera = scene.cameras[0].clone();
-        assert!(rasterising_pays(&scene, &camera, 512, 512));
-        assert!(!rasterising_pays(&scene, &camera, 64, 64));
+        let dragon = scene.find_object("dragon").unwrap();
+        let on_dragon = |t: u32| scene.object_of(t) == dragon;
+        let fine = primary_candidates(&scene, &camera, 512, 512, Vec2::splat(0.5));
+        assert_eq!(fine, visible_triangles(&scene, &camera, 512, 512));
+        assert!(fine.iter().any(|&t| t != NO_TRIANGLE && on_dragon(t)));
+        let coarse = primary_candidates(&scene, &camera, 64, 64, Vec2::splat(0.5));
+        assert!(coarse.iter().all(|&t| t == NO_TRIANGLE || !on_dragon(t)));
+        // The pixels left to the ray tracer hold the dragon's box, and the rest is rasterised.
+        let all = visible_triangles(&scene, &camera, 64, 64);
+        let plane = camera.image_plane(1.0);
+        let (mut traced, mut kept) = (0, 0);
+        for (k, (&c, &a)) in coarse.iter().zip(&all).enumerate() {
+            let ndc = Vec2::new((k % 64) as f32 + 0.5, (k / 64) as f32 + 0.5) / 64.0;
+            let hit = bvh.closest_hit(&Ray::new(camera.eye, plane.direction(ndc), f32::INFINITY));
+            if hit.is_some_and(|h| on_dragon(h.triangle)) {
+                assert_eq!(c, NO_TRIANGLE, "pixel {k} sees the dragon but has a candidate");
+            }
+            traced += (c == NO_TRIANGLE && a != NO_TRIANGLE) as usize;
+            kept += (c == a && a != NO_TRIANGLE) as usize;
+        }
+        assert!(traced > 0 && kept > traced, "{traced} pixels traced, {kept} kept");
         // Looking up from the floor's corner at the ceiling: the dragon is below the view.
         let up = Camera::look_at("up", Vec3::new(0.01, 0.01, 0.01), Vec3::new(0.02, 1.0, 0.02), Vec3::X, 0.3).unwrap();
         let in_view = ViewSpace::new(&scene, &up, 64, 64).objects_in_view(&scene);
-        let dragon = scene.find_object("dragon").unwrap();
         assert!(in_view.iter().all(|o| !std::ptr::eq(*o, &scene.objects()[dragon])));
-        assert!(rasterising_pays(&scene, &up, 64, 64));
     }
 
     /// The hits found through the rasteriser are the ray tracer's: same distance at every

@@ -132,8 +132,16 @@ fn run() -> Result<()> {
                 ),
                 None => None,
             };
+            let size = match rest.iter().position(|a| *a == "--size") {
+                Some(i) => Some(
+                    rest.get(i + 1)
+                        .and_then(|n| n.parse().ok())
+                        .ok_or_else(|| anyhow::anyhow!("--size needs a number"))?,
+                ),
+                None => None,
+            };
             let (local_clamps, second) = (rest.contains(&"--local-clamps"), rest.contains(&"--second-reference"));
-            scale::one(name, phase, std::path::Path::new(dir), local_clamps, photons, second)
+            scale::one(name, phase, std::path::Path::new(dir), local_clamps, photons, second, size)
         }
         ["bench", what, rest @ ..] => bench::run(what, &measure::Options::parse(rest)?),
         _ => bail!(
@@ -141,7 +149,7 @@ fn run() -> Result<()> {
              commands:\n  assets                 regenerate assets/*.glb from assets/source\n  \
              bench rays|photons|cache|frames|lookups|area|move|view [--json]   measured figures on scenes a, b and c (view: a and b)\n  \
              bench scale [--json] [--max-k K] [--local-clamps] [--no-accuracy] | --replot   halls of K = 1, 4, 16, 64 dragons (48k to 3M triangles): every cost, and the error against a path-traced view, against size\n  \
-             scale-one NAME bake|render|accuracy DIR [--local-clamps] [--photons N] [--second-reference]   one phase of one generated scene (hall-K, room-F); --photons: the accuracy phase at that count only; --second-reference: and the reference's own noise\n  \
+             scale-one NAME bake|render|accuracy|primary DIR [--local-clamps] [--photons N] [--second-reference] [--size N]   one phase of one generated scene (hall-K, room-F); --photons: the accuracy phase at that count only; --second-reference: and the reference's own noise; primary: camera rays' first hits rasterised and traced, at --size (512)\n  \
              fuzz [--cases N] [--seed S]   mutated cache and .glb files (default 20000 cases per reader)\n  \
              stiff                  the stiff and extreme cases, pass/fail with what was measured\n  \
              refs [--full] [--spp N] [--case PREFIX] [--second]   path-traced references for the regression suite (assets/refs; --second: independent ones in assets/refs/second, to tell the references' noise apart)\n  \

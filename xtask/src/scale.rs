@@ -171,10 +171,11 @@ fn peak_mb() -> Option<f64> {
     Some(kb / 1024.0)
 }
 
-/// `scale-one NAME bake|render|accuracy DIR [--local-clamps] [--photons N]
-/// [--second-reference]`: one phase of one hall, its figures as one JSON object. `photons`
-/// cuts the accuracy phase's sweep to that one count; `second_reference` also measures the
-/// reference's own noise against an independent one.
+/// `scale-one NAME bake|render|accuracy|primary DIR [--local-clamps] [--photons N]
+/// [--second-reference] [--size N]`: one phase of one hall, its figures as one JSON object.
+/// `photons` cuts the accuracy phase's sweep to that one count; `second_reference` also
+/// measures the reference's own noise against an independent one; `size` is the primary
+/// phase's image side (512 by default; that phase reads nothing from `dir`).
 pub fn one(
     name: &str,
     phase: &str,
@@ -182,6 +183,7 @@ pub fn one(
     local_clamps: bool,
     photons: Option<usize>,
     second_reference: bool,
+    size: Option<u32>,
 ) -> Result<()> {
     let cache_path = dir.join(format!("{name}.relume"));
     let hall = scene_named(name)?;
@@ -267,9 +269,52 @@ pub fn one(
             let figures = accuracy(&hall, &cache_path, dir, &counts, second_reference)?;
             println!("{figures}");
         }
-        other => bail!("scale-one: unknown phase {other} (bake, render, accuracy)"),
+        "primary" => println!("{}", primary_visibility(&scene, size.unwrap_or(512))),
+        other => bail!("scale-one: unknown phase {other} (bake, render, accuracy, primary)"),
     }
     Ok(())
+}
+
+/// The primary-visibility phase: the first hits of camera 0's `size`² rays at pixel centres
+/// found both ways the G-buffer can, each timed as a median of 5 runs, ms — every object in
+/// view rasterised and each candidate verified (`raster::visible_triangles` +
+/// `raster::primary_hit`), and every ray traced (`Bvh::closest_hit`) — and which way the
+/// G-buffer takes (`raster::rasterising_pays`). The figures behind
+/// `raster::MAX_RASTER_TRIANGLES_PER_PIXEL`.
+fn primary_visibility(scene: &Scene, size: u32) -> serde_json::Value {
+    use geometry::raster::{primary_hit, rasterising_pays, visible_triangles};
+    use rayon::prelude::*;
+    let bvh = Bvh::build(scene);
+    let camera = &scene.cameras[0];
+    let plane = camera.image_plane(1.0);
+    let rays: Vec<geometry::Ray> = (0..size * size)
+        .map(|i| {
+            let ndc = Vec2::new((i % size) as f32 + 0.5, (i / size) as f32 + 0.5) / size as f32;
+            geometry::Ray::new(camera.eye, plane.direction(ndc), f32::INFINITY)
+        })
+        .collect();
+    let timed = |f: &dyn Fn() -> usize| {
+        median(
+            (0..5)
+                .map(|_| {
+                    let start = Instant::now();
+                    std::hint::black_box(f());
+                    start.elapsed().as_secs_f64() * 1e3
+                })
+                .collect(),
+        )
+    };
+    let rasterised_ms = timed(&|| {
+        let candidates = visible_triangles(scene, camera, size, size);
+        rays.par_iter().zip(&candidates).filter(|(r, c)| primary_hit(scene, &bvh, r, **c).0.is_some()).count()
+    });
+    let traced_ms = timed(&|| rays.par_iter().filter(|r| bvh.closest_hit(r).is_some()).count());
+    serde_json::json!({
+        "triangles": scene.n_triangles(), "size": size,
+        "triangles_per_pixel": scene.n_triangles() as f64 / (size as f64 * size as f64),
+        "rasterised_ms": rasterised_ms, "traced_ms": traced_ms,
+        "gbuffer_rasterises": rasterising_pays(scene, camera, size, size),
+    })
 }
 
 /// Side of the accuracy phase's images, pixels.

@@ -75,18 +75,6 @@ impl Run {
     }
 }
 
-/// The pixels (columns `x`, rows `y`) whose centres may lie inside a box on the screen.
-struct PixelBox {
-    x: std::ops::Range<usize>,
-    y: std::ops::Range<usize>,
-}
-
-impl PixelBox {
-    fn pixels(&self) -> usize {
-        self.x.len() * self.y.len()
-    }
-}
-
 /// The screen mapping: pixel (px, py) looks along (u, v) = ((px − cx)/sx, (cy − py)/sy).
 #[derive(Clone, Copy)]
 struct Screen {
@@ -108,20 +96,6 @@ pub fn visible_triangles(scene: &Scene, camera: &Camera, width: u32, height: u32
 /// centre: pixel (x, y)'s sample at ndc ((x + offset.x)/width, (y + offset.y)/height) (a
 /// sub-frame of a box-filtered image).
 pub fn visible_triangles_at(scene: &Scene, camera: &Camera, width: u32, height: u32, offset: Vec2) -> Vec<u32> {
-    candidates_at(scene, camera, width, height, offset, false)
-}
-
-/// What the G-buffer starts from: [`visible_triangles_at`], except that an object holding
-/// more than [`MAX_RASTER_TRIANGLES_PER_PIXEL`] triangles per pixel of its box on the
-/// screen is not rasterised, and every pixel its box covers gets [`NO_TRIANGLE`], so that
-/// [`primary_hit`] traces it: such an object costs more to rasterise than its pixels cost
-/// to trace. The rest of the screen — walls, floors, the few-triangle objects of a room —
-/// keeps its rasterised candidates. Either way the hits are the ray tracer's.
-pub fn primary_candidates(scene: &Scene, camera: &Camera, width: u32, height: u32, offset: Vec2) -> Vec<u32> {
-    candidates_at(scene, camera, width, height, offset, true)
-}
-
-fn candidates_at(scene: &Scene, camera: &Camera, width: u32, height: u32, offset: Vec2, trace_dense: bool) -> Vec<u32> {
     let (w, h) = (width as usize, height as usize);
     let space = ViewSpace::new(scene, camera, width, height);
     let (sx, sy, volume) = (space.sx, space.sy, space.volume);
@@ -129,19 +103,7 @@ fn candidates_at(scene: &Scene, camera: &Camera, width: u32, height: u32, offset
     // rasteriser tests.
     let (cx, cy) = (0.5 * width as f32 + 0.5 - offset.x, 0.5 * height as f32 + 0.5 - offset.y);
     let project = |v: Vec3| Vec2::new(cx + sx * v.x / v.z, cy - sy * v.y / v.z);
-    let mut objects = space.objects_in_view(scene);
-    // The objects left to the ray tracer, by the pixels their boxes cover.
-    let mut traced: Vec<PixelBox> = Vec::new();
-    if trace_dense {
-        objects.retain(|o| {
-            let b = space.screen_box(&o.bounds, project, w, h);
-            let dense = o.triangles.len() as f64 > MAX_RASTER_TRIANGLES_PER_PIXEL * b.pixels() as f64;
-            if dense {
-                traced.push(b);
-            }
-            !dense
-        });
-    }
+    let objects = space.objects_in_view(scene);
     let mapping = Screen { cx, cy, sx, sy };
     // Whether a projected triangle's box holds a pixel centre of the image (with the
     // coverage margin): the many triangles of fine meshes smaller than a pixel mostly hold
@@ -243,11 +205,6 @@ fn candidates_at(scene: &Scene, camera: &Camera, width: u32, height: u32, offset
                 rasterise(&run.triangles[i as usize], &mapping, rows, &mut depth, w, row0, n_rows);
             }
         }
-        for b in &traced {
-            for y in b.y.start.max(row0)..b.y.end.min(row0 + n_rows) {
-                rows[(y - row0) * w..][b.x.clone()].fill(NO_TRIANGLE);
-            }
-        }
     });
     ids
 }
@@ -333,15 +290,28 @@ impl IntoIterator for Clipped {
     }
 }
 
-/// An object is rasterised while it holds at most this many triangles per pixel of its box
-/// on the screen; past it, tracing the camera rays of those pixels through the BVH is faster
-/// (that cost grows with the pixels and only logarithmically with the triangles). Measured
-/// on the halls of `cargo xtask bench scale` (dragons on a floor, all rasterised, against
-/// every camera ray traced), [`visible_triangles`] plus [`primary_hit`] / the BVH, ms: 0.73
-/// triangles per pixel (191k at 512²) 26–31 / 46; 2.9 (765k at 512²) 38–48 / 47–51, (3.06M
-/// at 1024²) 185–213 / 246–266; 11.7 (3.06M at 512²) 70–95 / 62–69, (765k at 256²) 24–27 /
-/// 19–20 — the two meet near 4 per pixel.
+/// Rasterising pays while the objects in view hold at most this many triangles per pixel;
+/// past it, tracing every camera ray through the BVH is faster (its cost grows with the
+/// pixels and only logarithmically with the triangles). Measured on the halls of
+/// `cargo xtask bench scale` (`cargo xtask scale-one NAME primary DIR [--size N]`: every
+/// object rasterised and each candidate verified, against every camera ray traced), ms: 0.73
+/// triangles per pixel (191k at 512²) 26–31 / 46; 2.9 (765k at 512²) 33–48 / 44–51, (3.06M
+/// at 1024²) 185–213 / 246–266; 11.7 (3.06M at 512²) 66–95 / 53–69, (765k at 256²) 24–27 /
+/// 19–20 — the two meet near 4 per pixel. (Deciding per object, by the triangles per pixel
+/// of its box on the screen, was tried: at a limit of 4 it traced 18% of hall-16's pixels
+/// for 38 ms against 33 rasterised, at 16 it rasterised hall-64's nearer dragons for 62 ms
+/// against 56 traced — no better than this one choice for the view.)
 pub const MAX_RASTER_TRIANGLES_PER_PIXEL: f64 = 4.0;
+
+/// Whether [`visible_triangles`] is worth its cost for a `width`×`height` view from
+/// `camera`: the objects whose boxes meet the view hold at most
+/// [`MAX_RASTER_TRIANGLES_PER_PIXEL`] triangles per pixel. Either way the hits are the ray
+/// tracer's; only the time to find them differs.
+pub fn rasterising_pays(scene: &Scene, camera: &Camera, width: u32, height: u32) -> bool {
+    let objects = ViewSpace::new(scene, camera, width, height).objects_in_view(scene);
+    let triangles: usize = objects.iter().map(|o| o.triangles.len()).sum();
+    triangles as f64 <= MAX_RASTER_TRIANGLES_PER_PIXEL * (width as f64 * height as f64)
+}
 
 /// A camera's view space (x right, y up, z forward, from the eye), its scale in pixels and
 /// its view volume.
@@ -372,36 +342,6 @@ impl ViewSpace {
     fn to_view(&self, v: Vec3) -> Vec3 {
         let d = v - self.eye;
         Vec3::new(d.dot(self.right), d.dot(self.up), d.dot(self.forward))
-    }
-
-    /// The pixels whose centres the world box `b` may cover on a `w`×`h` screen, `project`
-    /// mapping view space to pixels: the box of its projected corners grown by a pixel, or
-    /// the whole screen where a corner lies behind the near plane.
-    fn screen_box(&self, b: &crate::Bounds, project: impl Fn(Vec3) -> Vec2, w: usize, h: usize) -> PixelBox {
-        let whole = PixelBox { x: 0..w, y: 0..h };
-        let (mut min, mut max) = (Vec2::splat(f32::INFINITY), Vec2::splat(f32::NEG_INFINITY));
-        for i in 0..8 {
-            let corner = Vec3::new(
-                if i & 1 == 0 { b.min.x } else { b.max.x },
-                if i & 2 == 0 { b.min.y } else { b.max.y },
-                if i & 4 == 0 { b.min.z } else { b.max.z },
-            );
-            let v = self.to_view(corner);
-            if v.z <= self.volume.near {
-                return whole;
-            }
-            let p = project(v);
-            (min, max) = (min.min(p), max.max(p));
-        }
-        if !(min.is_finite() && max.is_finite()) {
-            return whole;
-        }
-        // Pixel centres (x + ½, y + ½) within the box grown by one pixel.
-        let range = |lo: f32, hi: f32, n: usize| {
-            let end = ((hi + 0.5).floor() + 1.0).clamp(0.0, n as f32) as usize;
-            ((lo - 1.5).ceil().clamp(0.0, n as f32) as usize).min(end)..end
-        };
-        PixelBox { x: range(min.x, max.x, w), y: range(min.y, max.y, h) }
     }
 
     /// The objects whose boxes do not lie wholly outside the view volume.
@@ -503,40 +443,21 @@ impl ViewVolume {
 mod tests {
     use super::*;
 
-    /// The dragon's 48k triangles are rasterised at 512² (about 1 per pixel of its box on the
-    /// screen); at 64² its box's pixels are left to the ray tracer (about 80 per pixel),
-    /// the walls around it still rasterised; and when the camera looks past the dragon it is
-    /// not looked at.
+    /// Rasterising pays for the dragon's 48k triangles at 512² (0.2 per pixel), not at 64²
+    /// (12 per pixel), nor when the camera looks past the dragon at the walls only: the
+    /// count is of the objects in view.
     #[test]
-    fn objects_too_fine_for_their_pixels_are_left_to_the_ray_tracer() {
+    fn rasterising_pays_while_triangles_per_pixel_are_few() {
         let scene = crate::builtin_scene("cornell-dragon").unwrap();
-        let bvh = Bvh::build(&scene);
         let camera = scene.cameras[0].clone();
-        let dragon = scene.find_object("dragon").unwrap();
-        let on_dragon = |t: u32| scene.object_of(t) == dragon;
-        let fine = primary_candidates(&scene, &camera, 512, 512, Vec2::splat(0.5));
-        assert_eq!(fine, visible_triangles(&scene, &camera, 512, 512));
-        assert!(fine.iter().any(|&t| t != NO_TRIANGLE && on_dragon(t)));
-        let coarse = primary_candidates(&scene, &camera, 64, 64, Vec2::splat(0.5));
-        assert!(coarse.iter().all(|&t| t == NO_TRIANGLE || !on_dragon(t)));
-        // The pixels left to the ray tracer hold the dragon's box, and the rest is rasterised.
-        let all = visible_triangles(&scene, &camera, 64, 64);
-        let plane = camera.image_plane(1.0);
-        let (mut traced, mut kept) = (0, 0);
-        for (k, (&c, &a)) in coarse.iter().zip(&all).enumerate() {
-            let ndc = Vec2::new((k % 64) as f32 + 0.5, (k / 64) as f32 + 0.5) / 64.0;
-            let hit = bvh.closest_hit(&Ray::new(camera.eye, plane.direction(ndc), f32::INFINITY));
-            if hit.is_some_and(|h| on_dragon(h.triangle)) {
-                assert_eq!(c, NO_TRIANGLE, "pixel {k} sees the dragon but has a candidate");
-            }
-            traced += (c == NO_TRIANGLE && a != NO_TRIANGLE) as usize;
-            kept += (c == a && a != NO_TRIANGLE) as usize;
-        }
-        assert!(traced > 0 && kept > traced, "{traced} pixels traced, {kept} kept");
+        assert!(rasterising_pays(&scene, &camera, 512, 512));
+        assert!(!rasterising_pays(&scene, &camera, 64, 64));
         // Looking up from the floor's corner at the ceiling: the dragon is below the view.
         let up = Camera::look_at("up", Vec3::new(0.01, 0.01, 0.01), Vec3::new(0.02, 1.0, 0.02), Vec3::X, 0.3).unwrap();
         let in_view = ViewSpace::new(&scene, &up, 64, 64).objects_in_view(&scene);
+        let dragon = scene.find_object("dragon").unwrap();
         assert!(in_view.iter().all(|o| !std::ptr::eq(*o, &scene.objects()[dragon])));
+        assert!(rasterising_pays(&scene, &up, 64, 64));
     }
 
     /// The hits found through the rasteriser are the ray tracer's: same distance at every

@@ -119,10 +119,11 @@ impl GBuffer {
         let plane = camera.image_plane(width as f32 / height as f32);
         // The first hit of each camera ray: the rasteriser's candidate triangle (the nearest
         // covering the ray's point of the pixel), verified with the exact ray/triangle test,
-        // or the BVH where it has none or the test fails — and where an object too finely
-        // meshed for rasterising to pay may be seen (`primary_candidates`).
+        // or the BVH where it has none or the test fails — or the BVH's for every ray, where
+        // the view holds too many triangles for rasterising to pay.
         let offset = jitter.offset();
-        let candidates = geometry::raster::primary_candidates(scene, camera, width, height, offset);
+        let candidates = geometry::raster::rasterising_pays(scene, camera, width, height)
+            .then(|| geometry::raster::visible_triangles_at(scene, camera, width, height, offset));
         let mut pixels = crate::par_vec(
             (width * height) as usize,
             GPixel { surface: None, emitted: Vec3::ZERO, throughput: Vec3::ONE },
@@ -137,7 +138,10 @@ impl GBuffer {
             }
             let mut hits = [None; crate::TILE];
             for (k, hit) in hits[..n].iter_mut().enumerate() {
-                *hit = geometry::raster::primary_hit(scene, bvh, &rays[k], candidates[first + k]).0;
+                *hit = match &candidates {
+                    Some(candidates) => geometry::raster::primary_hit(scene, bvh, &rays[k], candidates[first + k]).0,
+                    None => bvh.closest_hit(&rays[k]),
+                };
             }
             for (k, px) in run.iter_mut().enumerate() {
                 *px = trace_primary(scene, bvh, rays[k], hits[k], max_specular_depth, (first + k) as u32, branches);

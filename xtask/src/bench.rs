@@ -53,7 +53,8 @@ fn segments(scene: &Scene, n: usize) -> Vec<Ray> {
         .collect()
 }
 
-fn primary_rays(scene: &Scene, size: u32) -> Vec<Ray> {
+/// Camera 0's rays through the pixel centres of a `size`² image, row by row.
+pub(crate) fn primary_rays(scene: &Scene, size: u32) -> Vec<Ray> {
     let camera = &scene.cameras[0];
     (0..size * size)
         .map(|i| {

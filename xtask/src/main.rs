@@ -39,6 +39,14 @@ fn main() {
     }
 }
 
+/// The number after `flag` in `args`, if `flag` is there; an error if what follows is not one.
+fn number_after<T: std::str::FromStr>(args: &[&str], flag: &str) -> Result<Option<T>> {
+    args.iter()
+        .position(|a| *a == flag)
+        .map(|i| args.get(i + 1).and_then(|n| n.parse().ok()).ok_or_else(|| anyhow::anyhow!("{flag} needs a number")))
+        .transpose()
+}
+
 /// `cargo xtask fuzz`: the test suite's fuzz targets with `--cases` per reader.
 fn fuzz(args: &[&str]) -> Result<()> {
     let value = |flag: &str| {
@@ -81,15 +89,7 @@ fn run() -> Result<()> {
         ["regress", rest @ ..] => regress::regress(rest.contains(&"--full"), rest.contains(&"--json")),
         ["report", "--replot"] => report::replot(512),
         ["report", rest @ ..] => {
-            let number = |flag: &str, default: u32| -> Result<u32> {
-                match rest.iter().position(|a| *a == flag) {
-                    Some(i) => rest
-                        .get(i + 1)
-                        .and_then(|s| s.parse().ok())
-                        .ok_or_else(|| anyhow::anyhow!("{flag} needs a number")),
-                    None => Ok(default),
-                }
-            };
+            let number = |flag: &str, default: u32| -> Result<u32> { Ok(number_after(rest, flag)?.unwrap_or(default)) };
             let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build()?;
             pool.install(|| report::report(number("--size", 512)?, number("--ref-spp", tests::regress::REFERENCE_SPP)?))
         }
@@ -124,22 +124,7 @@ fn run() -> Result<()> {
             scale::bench(&measure::Options::parse(&rest)?, max_k, scale)
         }
         ["scale-one", name, phase, dir, rest @ ..] => {
-            let photons = match rest.iter().position(|a| *a == "--photons") {
-                Some(i) => Some(
-                    rest.get(i + 1)
-                        .and_then(|n| n.parse().ok())
-                        .ok_or_else(|| anyhow::anyhow!("--photons needs a number"))?,
-                ),
-                None => None,
-            };
-            let size = match rest.iter().position(|a| *a == "--size") {
-                Some(i) => Some(
-                    rest.get(i + 1)
-                        .and_then(|n| n.parse().ok())
-                        .ok_or_else(|| anyhow::anyhow!("--size needs a number"))?,
-                ),
-                None => None,
-            };
+            let (photons, size) = (number_after(rest, "--photons")?, number_after(rest, "--size")?);
             let (local_clamps, second) = (rest.contains(&"--local-clamps"), rest.contains(&"--second-reference"));
             scale::one(name, phase, std::path::Path::new(dir), local_clamps, photons, second, size)
         }

@@ -286,29 +286,17 @@ fn primary_visibility(scene: &Scene, size: u32) -> serde_json::Value {
     use rayon::prelude::*;
     let bvh = Bvh::build(scene);
     let camera = &scene.cameras[0];
-    let plane = camera.image_plane(1.0);
-    let rays: Vec<geometry::Ray> = (0..size * size)
-        .map(|i| {
-            let ndc = Vec2::new((i % size) as f32 + 0.5, (i / size) as f32 + 0.5) / size as f32;
-            geometry::Ray::new(camera.eye, plane.direction(ndc), f32::INFINITY)
-        })
-        .collect();
-    let timed = |f: &dyn Fn() -> usize| {
-        median(
-            (0..5)
-                .map(|_| {
-                    let start = Instant::now();
-                    std::hint::black_box(f());
-                    start.elapsed().as_secs_f64() * 1e3
-                })
-                .collect(),
-        )
-    };
-    let rasterised_ms = timed(&|| {
-        let candidates = visible_triangles(scene, camera, size, size);
-        rays.par_iter().zip(&candidates).filter(|(r, c)| primary_hit(scene, &bvh, r, **c).0.is_some()).count()
-    });
-    let traced_ms = timed(&|| rays.par_iter().filter(|r| bvh.closest_hit(r).is_some()).count());
+    let rays = crate::bench::primary_rays(scene, size);
+    let rasterised_ms = 1e3
+        * crate::measure::median_seconds(5, || {
+            let candidates = visible_triangles(scene, camera, size, size);
+            let hits = rays.par_iter().zip(&candidates).filter(|(r, c)| primary_hit(scene, &bvh, r, **c).0.is_some());
+            std::hint::black_box(hits.count());
+        });
+    let traced_ms = 1e3
+        * crate::measure::median_seconds(5, || {
+            std::hint::black_box(rays.par_iter().filter(|r| bvh.closest_hit(r).is_some()).count());
+        });
     serde_json::json!({
         "triangles": scene.n_triangles(), "size": size,
         "triangles_per_pixel": scene.n_triangles() as f64 / (size as f64 * size as f64),

@@ -376,7 +376,7 @@ struct ViewVolume {
 impl ViewVolume {
     /// Whether the points `v` all lie outside one of the five planes (so does their hull).
     fn outside(&self, v: &[Vec3]) -> bool {
-        (0..5).any(|plane| v.iter().all(|&p| self.inside(p)[plane] < 0.0))
+        v.iter().fold(u32::MAX, |shared, &p| shared & self.outcode(p)) != 0
     }
 
     /// The planes `p` lies outside of, a bit each (bit i: [`ViewVolume::inside`]'s distance

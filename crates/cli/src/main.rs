@@ -156,8 +156,8 @@ struct ViewArgs {
     #[arg(long)]
     exposure: Option<f32>,
     /// Photons emitted for the photon map while anything moves; refinement at rest rebuilds
-    /// it once with 8× as many.
-    #[arg(long, default_value_t = 50_000)]
+    /// it once with 4× as many.
+    #[arg(long, default_value_t = 100_000)]
     photons: usize,
     /// Area-light shadow samples per pixel each refinement pass adds (the frame after a
     /// camera move traces one per 2×2 pixels).
@@ -187,8 +187,8 @@ struct RenderArgs {
     #[arg(long)]
     exposure: Option<f32>,
     /// Photons emitted for a frame's photon map; a frame refined to more than 1 sample per
-    /// pixel is lit from a map of 8× as many.
-    #[arg(long, default_value_t = 50_000)]
+    /// pixel is lit from a map of 4× as many.
+    #[arg(long, default_value_t = 100_000)]
     photons: usize,
     /// Samples per pixel of each frame written: jittered sub-frames averaged by a box filter
     /// (anti-aliasing), each adding `--area-samples` area-light shadow samples; 1 writes the

@@ -129,13 +129,16 @@ impl Default for RenderSettings {
             shadow_history: 16,
             indirect_per_subframe: true,
             max_specular_depth: 8,
-            photons: PhotonParams { emitted: 50_000, ..PhotonParams::default() },
+            // Twice the photons (and caustic candidates) of 2026-12-15's moving frames, so the
+            // map at rest (×4) is the same: the moving frames' block bias fell by a quarter
+            // for 10–15 ms of scene b's light move (docs/CHOICES.md).
+            photons: PhotonParams { emitted: 100_000, caustic_candidates: 13_000, ..PhotonParams::default() },
             a_render: None,
             max_new_points_per_pass: None,
             defer_covered_holes: true,
             rotational_gradients: true,
             translational_gradients: true,
-            rest_photon_factor: 8,
+            rest_photon_factor: 4,
             carry_shading: true,
             resolve_edges: true,
             progressive_caustics: true,

@@ -420,15 +420,17 @@ pub fn report(size: u32, ref_spp: u32) -> Result<()> {
 
         // This method: N, thresholds, photons.
         let mut paper_run = None;
+        // The moving frames' photon count, and half and twice it.
+        let moving_photons = RenderSettings::default().photons.emitted;
         for (n, a_pre, a_render, photons) in [
-            (50, 0.15, 0.3, 50_000),
-            (100, 0.15, 0.3, 50_000),
-            (200, 0.15, 0.3, 50_000),
-            (400, 0.15, 0.3, 50_000),
-            (200, 0.3, 0.5, 50_000),
-            (200, 0.1, 0.2, 50_000),
-            (200, 0.15, 0.3, 25_000),
-            (200, 0.15, 0.3, 100_000),
+            (50, 0.15, 0.3, moving_photons),
+            (100, 0.15, 0.3, moving_photons),
+            (200, 0.15, 0.3, moving_photons),
+            (400, 0.15, 0.3, moving_photons),
+            (200, 0.3, 0.5, moving_photons),
+            (200, 0.1, 0.2, moving_photons),
+            (200, 0.15, 0.3, moving_photons / 2),
+            (200, 0.15, 0.3, moving_photons * 2),
         ] {
             let params = BakeParams { gather_rays: n, a_pre, a_render, ..BakeParams::paper() };
             let (bake, cam_s, light, cam_e, cache) = ours(&scene, &bvh, &params, photons, size, &reference);
@@ -454,7 +456,7 @@ pub fn report(size: u32, ref_spp: u32) -> Result<()> {
                 });
             }
             points.push(Point { scene: label, method: "ours, bake", setting, seconds: bake, rel_mse: cam_e });
-            if n == 200 && a_pre == 0.15 && photons == 50_000 {
+            if n == 200 && a_pre == 0.15 && photons == moving_photons {
                 paper_run = Some((bake, cam_s, light, cam_e, cache));
             }
         }
@@ -532,7 +534,7 @@ pub fn report(size: u32, ref_spp: u32) -> Result<()> {
             &scene,
             scene.lights(),
             &bvh,
-            &photons::PhotonParams { emitted: 50_000, ..Default::default() },
+            &photons::PhotonParams { emitted: moving_photons, ..Default::default() },
         )
         .unwrap();
         let mut ward_cache = None;
@@ -616,8 +618,7 @@ pub fn report(size: u32, ref_spp: u32) -> Result<()> {
 
         // Figures.
         let ours_image = {
-            let mut settings = RenderSettings { width: size, height: size, ..Default::default() };
-            settings.photons.emitted = 50_000;
+            let settings = RenderSettings { width: size, height: size, ..Default::default() };
             let mut r = Renderer::new(scene.clone(), Bvh::build(&scene), cache.clone(), settings).unwrap();
             r.render(&scene.cameras[0], scene.lights()).unwrap();
             r.image().clone()

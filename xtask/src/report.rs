@@ -530,13 +530,7 @@ pub fn report(size: u32, ref_spp: u32) -> Result<()> {
 
         // Ward's screen-space cache; after a light move every gather ray is traced again.
         let sites: Vec<GatherSite> = view_sites(&scene, &bvh, size).into_iter().flatten().collect();
-        let map = photons::PhotonMap::build(
-            &scene,
-            scene.lights(),
-            &bvh,
-            &photons::PhotonParams { emitted: moving_photons, ..Default::default() },
-        )
-        .unwrap();
+        let map = photons::PhotonMap::build(&scene, scene.lights(), &bvh, &RenderSettings::default().photons).unwrap();
         let mut ward_cache = None;
         for n in [50u32, 100, 200] {
             let params = BakeParams { gather_rays: n, ..BakeParams::paper() };

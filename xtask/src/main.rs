@@ -49,13 +49,8 @@ fn number_after<T: std::str::FromStr>(args: &[&str], flag: &str) -> Result<Optio
 
 /// `cargo xtask fuzz`: the test suite's fuzz targets with `--cases` per reader.
 fn fuzz(args: &[&str]) -> Result<()> {
-    let value = |flag: &str| {
-        args.iter()
-            .position(|a| *a == flag)
-            .map(|i| args.get(i + 1).copied().ok_or_else(|| anyhow::anyhow!("{flag} needs a value")))
-    };
-    let cases: u32 = value("--cases").transpose()?.map_or(Ok(20_000), str::parse).context("--cases needs a number")?;
-    let seed: u64 = value("--seed").transpose()?.map_or(Ok(0x5eed), str::parse).context("--seed needs a number")?;
+    let cases: u32 = number_after(args, "--cases")?.unwrap_or(20_000);
+    let seed: u64 = number_after(args, "--seed")?.unwrap_or(0x5eed);
     let status = std::process::Command::new(std::env::var("CARGO").unwrap_or_else(|_| "cargo".into()))
         .args(["test", "--release", "-p", "tests", "--test", "fuzz", "--", "--nocapture", "--test-threads", "1"])
         .env("RELUME_FUZZ_CASES", cases.to_string())
@@ -77,12 +72,7 @@ fn run() -> Result<()> {
         ["stiff"] => stiff(),
         ["refs", rest @ ..] => {
             let full = rest.contains(&"--full");
-            let spp = rest
-                .iter()
-                .position(|a| *a == "--spp")
-                .and_then(|i| rest.get(i + 1))
-                .map_or(Ok(tests::regress::REFERENCE_SPP), |s| s.parse())
-                .map_err(|_| anyhow::anyhow!("--spp needs a number"))?;
+            let spp = number_after(rest, "--spp")?.unwrap_or(tests::regress::REFERENCE_SPP);
             let only = rest.iter().position(|a| *a == "--case").and_then(|i| rest.get(i + 1)).copied();
             regress::refs(full, spp, only, rest.contains(&"--second"))
         }
